@@ -1,0 +1,122 @@
+"""Image and depth feature extractors: Table I rows "Stereo Encoder", "Depth Stem", "Depth Encoder".
+
+Both map their modality to a ``d = 128`` feature (``x^c`` and ``x^l`` of section IV-B). Submodule names
+are stable (``backbone``, ``backbone_right``, ``bbox_mlp``, ``fc1``, ``fc2``, ``stem``, ``fc``) so a state
+dict prefix such as ``image_encoder.`` copies between variants that share an encoder.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from prinet.models.backbone import FEATURE_DIM, IMAGENET_MEAN, IMAGENET_STD, resnet18_backbone
+
+D_FEATURE = 128
+"""``d``: width of the per-modality features x^c and x^l (Table I)."""
+
+BBOX_DIM = 8
+"""Length of the box vector b of eq. (6)."""
+
+
+class ImageEncoder(nn.Module):
+    """Image feature ``x^c`` (Table I "Stereo Encoder").
+
+    ``ReLU([RN18(I_L), RN18(I_R), MLP_8->64->128(b)] -> Linear_1152->256) -> Drop(0.3) -> Linear_256->128 -> ReLU``.
+    ``views=1`` (one image, e.g. the masked full image) and ``use_bbox=False`` (ROI crops only) give the
+    other input strategies of section V-B; only the width of ``fc1``'s input changes
+    (``512 * views + 128 * use_bbox``). Images arrive in [0, 1]; ImageNet mean/std is applied here, so an
+    exported graph takes raw [0, 1] crops. ``siamese=True`` shares one ResNet18 between the two views.
+
+    Shapes: left, right (B, 3, H, W), bbox (B, 8) -> (B, 128)
+    """
+
+    def __init__(
+        self,
+        views: int = 2,
+        use_bbox: bool = True,
+        siamese: bool = True,
+        pretrained: str | None = None,
+        dropout: float = 0.3,
+    ) -> None:
+        super().__init__()
+        if views not in (1, 2):
+            raise ValueError(f"ImageEncoder views: expected 1 or 2, found {views}")
+        self.views = views
+        self.backbone = resnet18_backbone(pretrained)
+        self.backbone_right = resnet18_backbone(pretrained) if views == 2 and not siamese else None
+        self.bbox_mlp = (
+            nn.Sequential(nn.Linear(BBOX_DIM, 64), nn.ReLU(inplace=True), nn.Linear(64, 128))
+            if use_bbox
+            else None
+        )
+        in_dim = FEATURE_DIM * views + (128 if use_bbox else 0)
+        self.fc1 = nn.Linear(in_dim, 256)
+        self.drop = nn.Dropout(dropout)
+        self.fc2 = nn.Linear(256, D_FEATURE)
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, left: Tensor, right: Tensor | None = None, bbox: Tensor | None = None) -> Tensor:
+        B = left.shape[0]
+        if self.views == 1:
+            feats = [self.backbone(self._normalise(left))]  # (B, 512)
+        elif self.backbone_right is None:
+            # Siamese: both views through the shared ResNet in one call.
+            both = self.backbone(self._normalise(torch.cat([left, right], dim=0)))  # (2B, 512)
+            feats = [both[:B], both[B:]]
+        else:
+            feats = [self.backbone(self._normalise(left)), self.backbone_right(self._normalise(right))]
+        if self.bbox_mlp is not None:
+            feats.append(self.bbox_mlp(bbox))  # (B, 128)
+        x = torch.cat(feats, dim=1)  # (B, 1152) for stereo + box
+        x = self.drop(F.relu(self.fc1(x)))
+        return F.relu(self.fc2(x))  # (B, 128)
+
+    def _normalise(self, images: Tensor) -> Tensor:
+        return (images - self.mean) / self.std
+
+
+class DepthStem(nn.Module):
+    """Maps the C-channel geometric tensor to the 3 channels a ResNet expects (Table I "Depth Stem").
+
+    ``ReLU(BN(Conv_C->16 3x3)) -> ReLU(BN(Conv_16->32 3x3)) -> Conv_32->3 1x1``; the 3x3 convolutions are
+    padded (resolution kept) and carry no bias (the BatchNorm that follows has one); the 1x1 has a bias.
+
+    Shapes: (B, C, H, W) -> (B, 3, H, W)
+    """
+
+    def __init__(self, in_channels: int = 5) -> None:
+        super().__init__()
+        self.in_channels = in_channels
+        self.conv1 = nn.Conv2d(in_channels, 16, 3, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(16)
+        self.conv2 = nn.Conv2d(16, 32, 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(32)
+        self.conv3 = nn.Conv2d(32, 3, 1)
+
+    def forward(self, geo: Tensor) -> Tensor:
+        x = F.relu(self.bn1(self.conv1(geo)))
+        x = F.relu(self.bn2(self.conv2(x)))
+        return self.conv3(x)
+
+
+class DepthEncoder(nn.Module):
+    """Depth feature ``x^l`` from the geometric tensor (Table I "Depth Encoder").
+
+    ``ReLU(Stem_C->3 -> RN18 conv1..layer4 -> AvgPool -> Linear_512->128) -> Drop(0.2)``.
+
+    Shapes: (B, C, H, W) -> (B, 128)
+    """
+
+    def __init__(self, in_channels: int = 5, pretrained: str | None = None, dropout: float = 0.2) -> None:
+        super().__init__()
+        self.stem = DepthStem(in_channels)
+        self.backbone = resnet18_backbone(pretrained)
+        self.fc = nn.Linear(FEATURE_DIM, D_FEATURE)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, geo: Tensor) -> Tensor:
+        x = self.backbone(self.stem(geo))  # (B, 512)
+        return self.drop(F.relu(self.fc(x)))  # (B, 128)

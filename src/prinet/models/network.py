@@ -1,0 +1,251 @@
+"""The localization models: PRI-Net and the baselines of section V, each as ``encode`` + ``regress``.
+
+``encode(batch) -> Latent`` runs on the edge device and ``regress(latent) -> (B, 3)`` on the server;
+``regress`` reads only ``latent.z`` and ``latent.y_img``, so those two are all that crosses the wire.
+The other ``Latent`` fields exist for the training losses (eq. (12) auxiliary terms, eq. (15) KL).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import Tensor, nn
+
+from prinet.models.batch import Batch
+from prinet.models.bottleneck import DeterministicBottleneck, VariationalBottleneck, kl_divergence
+from prinet.models.encoders import D_FEATURE, DepthEncoder, ImageEncoder
+from prinet.models.fusion import ResidualAttentionFusion
+from prinet.models.heads import ImageHead, MLPHead, ResidualRegressor
+from prinet.models.pointnet import PointNetEncoder
+from prinet.models.profiles import ModelConfig
+
+ImageStrategy = Literal["roi_bbox", "roi", "masked_full"]
+
+
+@dataclass
+class Latent:
+    """What ``encode`` produces.
+
+    - ``z``: the transmitted latent (k-dim for the bottleneck variants, the 128-d feature for the
+      single-modality baselines, the 256-d concatenation for Simple Concat; see ``model.latent_dim``).
+    - ``y_img``: the image base estimate y^c = H_c(x^c) of eq. (11); ``None`` for Depth Only (no image branch).
+    - ``mu``, ``logvar``: posterior parameters (VIB variants only, else ``None``).
+    - ``y_depth``: the auxiliary depth-branch estimate y^l (variants with a depth/point branch).
+    - ``kl``: per-sample KL of eq. (15), 1/2 included, beta not applied (VIB variants only, else ``None``).
+
+    Shapes: z (B, latent_dim); y_img, y_depth (B, 3); mu, logvar (B, k); kl (B,)
+    """
+
+    z: Tensor
+    y_img: Tensor | None
+    mu: Tensor | None = None
+    logvar: Tensor | None = None
+    y_depth: Tensor | None = None
+    kl: Tensor | None = None
+
+
+class LocalizationModel(nn.Module):
+    """Common interface: ``encode``, ``regress``, ``forward = regress . encode``, parameter groups.
+
+    ``input_fields`` names the ``Batch`` fields the variant reads (a loader may skip the rest).
+    """
+
+    ENCODER_PREFIXES = ("image_encoder.", "depth_encoder.")
+    input_fields: tuple[str, ...] = ()
+    latent_dim: int
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+
+    def encode(self, batch: Batch) -> Latent:
+        raise NotImplementedError
+
+    def regress(self, latent: Latent) -> Tensor:
+        raise NotImplementedError
+
+    def forward(self, batch: Batch) -> Tensor:
+        return self.regress(self.encode(batch))
+
+    def parameter_groups(self) -> dict[str, list[nn.Parameter]]:
+        """``{"encoder": ..., "new": ...}``: the ResNet-based encoders vs everything else.
+
+        Section V-A fine-tunes the encoders (taken from Image Only / Depth Only runs, see
+        :meth:`load_submodules`) at 1e-5 and trains the new modules at 1e-4. The PointNet of the
+        point-cloud baseline has no pretraining run, so it counts as new.
+        """
+        groups: dict[str, list[nn.Parameter]] = {"encoder": [], "new": []}
+        for name, param in self.named_parameters():
+            groups["encoder" if name.startswith(self.ENCODER_PREFIXES) else "new"].append(param)
+        return groups
+
+    def load_submodules(self, state: Mapping[str, Tensor], prefixes: tuple[str, ...]) -> list[str]:
+        """Copy every parameter/buffer under ``prefixes`` (e.g. ``("image_encoder.", "image_head.")``) from a
+        state dict of another variant; returns the copied keys. Missing keys or shape mismatches raise."""
+        own = self.state_dict()
+        keys = [k for k in own if k.startswith(prefixes)]
+        if not keys:
+            raise ValueError(f"load_submodules: this model has nothing under {prefixes}")
+        missing = [k for k in keys if k not in state]
+        if missing:
+            raise ValueError(
+                f"load_submodules: source state dict lacks {len(missing)} keys, e.g. {missing[:3]}"
+            )
+        for k in keys:
+            if state[k].shape != own[k].shape:
+                raise ValueError(
+                    f"load_submodules: {k}: expected shape {tuple(own[k].shape)}, found {tuple(state[k].shape)}"
+                )
+        self.load_state_dict({k: state[k] for k in keys}, strict=False)
+        return keys
+
+    @property
+    def _name(self) -> str:
+        return self.cfg.variant or type(self).__name__
+
+    def _geo(self, batch: Batch) -> Tensor:
+        geo = batch.require("geo", self._name)
+        if geo.shape[1] != self.cfg.geo_channels:
+            raise ValueError(
+                f"Batch.geo: model {self._name!r} expects {self.cfg.geo_channels} channels "
+                f"(ModelConfig.geo_channels), found {geo.shape[1]}"
+            )
+        return geo
+
+
+class PRINet(LocalizationModel):
+    """Stereo encoder + depth branch, RAF, bottleneck, residual regression (Table I, section IV).
+
+    ``depth_input="geo"`` reads the 3DPCS geometric tensor with the CNN depth encoder (PRI-Net);
+    ``"points"`` reads the raw ROI-frustum points with a PointNet (the section V-C baseline).
+    ``bottleneck="vib"`` is the VIB of eqs. (13)-(15); ``"mlp"`` the deterministic one of Table II.
+    """
+
+    def __init__(
+        self,
+        cfg: ModelConfig,
+        depth_input: Literal["geo", "points"] = "geo",
+        bottleneck: Literal["vib", "mlp"] = "vib",
+    ) -> None:
+        super().__init__(cfg)
+        self.depth_input, self.latent_dim = depth_input, cfg.latent_dim
+        self.input_fields = ("left", "right", "bbox") + (
+            ("geo",) if depth_input == "geo" else ("points", "n_points")
+        )
+        self.image_encoder = ImageEncoder(2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout)
+        if depth_input == "geo":
+            self.depth_encoder = DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout)
+        else:
+            self.point_encoder = PointNetEncoder(cfg.point_scale_m, cfg.depth_dropout)
+        self.image_head = ImageHead()
+        self.depth_head = MLPHead(D_FEATURE)
+        self.fusion = ResidualAttentionFusion()
+        vib = bottleneck == "vib"
+        self.bottleneck = (
+            VariationalBottleneck(cfg.latent_dim) if vib else DeterministicBottleneck(cfg.latent_dim)
+        )
+        self.regressor = ResidualRegressor(cfg.latent_dim)
+
+    def encode(self, batch: Batch) -> Latent:
+        req = self._name
+        x_c = self.image_encoder(
+            batch.require("left", req), batch.require("right", req), batch.require("bbox", req)
+        )
+        if self.depth_input == "geo":
+            x_l = self.depth_encoder(self._geo(batch))  # (B, 128)
+        else:
+            x_l = self.point_encoder(batch.require("points", req), batch.require("n_points", req))
+        y_img = self.image_head(x_c)  # y^c = H_c(x^c), eq. (11)
+        y_depth = self.depth_head(x_l)  # auxiliary y^l, eq. (12)
+        x_pre = self.fusion(x_c, x_l)  # eqs. (9)-(10) and the pre-branch
+        if isinstance(self.bottleneck, VariationalBottleneck):
+            z, mu, logvar = self.bottleneck(x_pre)  # eqs. (13)-(14)
+            return Latent(z, y_img, mu, logvar, y_depth, kl_divergence(mu, logvar))  # eq. (15)
+        return Latent(self.bottleneck(x_pre), y_img, y_depth=y_depth)
+
+    def regress(self, latent: Latent) -> Tensor:
+        return self.regressor(latent.z, latent.y_img)  # eq. (11): y^c + H_F(z)
+
+
+class ImageOnly(LocalizationModel):
+    """Image Only baseline: ``y = H_c(x^c)``; ``z`` is the 128-d image feature x^c (no bottleneck).
+
+    ``strategy`` is the input of section V-B: ``roi_bbox`` (stereo crops + box vector, Table I's encoder),
+    ``roi`` (stereo crops only) or ``masked_full`` (the masked full left image, one view, no box).
+    """
+
+    def __init__(self, cfg: ModelConfig, strategy: ImageStrategy = "roi_bbox") -> None:
+        super().__init__(cfg)
+        self.strategy, self.latent_dim = strategy, D_FEATURE
+        views = 1 if strategy == "masked_full" else 2
+        self.input_fields = {"roi_bbox": ("left", "right", "bbox"), "roi": ("left", "right")}.get(
+            strategy, ("full_left",)
+        )
+        self.image_encoder = ImageEncoder(
+            views, strategy == "roi_bbox", cfg.siamese, cfg.pretrained, cfg.image_dropout
+        )
+        self.image_head = ImageHead()
+
+    def encode(self, batch: Batch) -> Latent:
+        inputs = [batch.require(name, self._name) for name in self.input_fields]
+        x_c = self.image_encoder(*inputs)  # (B, 128)
+        return Latent(x_c, self.image_head(x_c))
+
+    def regress(self, latent: Latent) -> Tensor:
+        return self.image_head(latent.z)  # H_c(x^c)
+
+
+class DepthOnly(LocalizationModel):
+    """Depth Only baseline: ``y = y^l = H_l(x^l)`` from the geometric tensor; ``z = x^l`` (128-d).
+
+    Its ``Latent.y_img`` is ``None``: there is no image branch.
+    """
+
+    input_fields = ("geo",)
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.latent_dim = D_FEATURE
+        self.depth_encoder = DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout)
+        self.depth_head = MLPHead(D_FEATURE)
+
+    def encode(self, batch: Batch) -> Latent:
+        x_l = self.depth_encoder(self._geo(batch))  # (B, 128)
+        return Latent(x_l, None, y_depth=self.depth_head(x_l))
+
+    def regress(self, latent: Latent) -> Tensor:
+        return self.depth_head(latent.z)
+
+
+class SimpleConcat(LocalizationModel):
+    """Simple Concat baseline: ``y = Linear_64->3(ReLU(Linear_256->64([x^c; x^l])))``.
+
+    No gating, no residual on y^c, no bottleneck: ``z`` is the 256-d concatenation. The auxiliary image
+    and depth heads are kept (same losses as PRI-Net), but the output does not use them.
+    """
+
+    input_fields = ("left", "right", "bbox", "geo")
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.latent_dim = 2 * D_FEATURE
+        self.image_encoder = ImageEncoder(2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout)
+        self.depth_encoder = DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout)
+        self.image_head = ImageHead()
+        self.depth_head = MLPHead(D_FEATURE)
+        self.regressor = MLPHead(2 * D_FEATURE)
+
+    def encode(self, batch: Batch) -> Latent:
+        req = self._name
+        x_c = self.image_encoder(
+            batch.require("left", req), batch.require("right", req), batch.require("bbox", req)
+        )
+        x_l = self.depth_encoder(self._geo(batch))
+        x_f = torch.cat([x_c, x_l], dim=1)  # (B, 256)
+        return Latent(x_f, self.image_head(x_c), y_depth=self.depth_head(x_l))
+
+    def regress(self, latent: Latent) -> Tensor:
+        return self.regressor(latent.z)

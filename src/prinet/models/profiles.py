@@ -1,0 +1,78 @@
+"""``ModelConfig``: what a model variant is built from, and the ``paper`` / ``quick`` profiles.
+
+The profiles change input sizes only; every module (and so every parameter count) is the same in both.
+Training options (learning rates, loss weights, beta) belong to the training config, not here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture and input-size settings shared by every registered variant.
+
+    - ``variant``: registry name (``None`` until :func:`prinet.models.build_model` records it).
+    - ``latent_dim``: k, the width of the bottleneck latent z (paper: 32; Table II sweeps 8..64).
+    - ``pretrained``: ResNet18 weights: ``None`` (random), ``"imagenet"`` (torchvision) or a state-dict path.
+    - ``siamese``: one ResNet18 shared by the left and right crops (``False``: one per view).
+    - ``geo_channels``: C of the geometric tensor (depth stem input; default 5, see DESIGN.md).
+    - ``crop_hw``: (H, W) of the image crops; ``depth_hw``: (H, W) of the geometric tensor.
+    - ``max_points``: P, the padded number of ROI-frustum points (point-cloud baseline).
+    - ``point_scale_m``: metres per unit of PointNet input (coordinates are divided by it).
+    - ``image_dropout`` / ``depth_dropout``: Table I's Drop(0.3) in the stereo encoder, Drop(0.2) in the
+      depth (or point) encoder.
+    """
+
+    variant: str | None = None
+    latent_dim: int = 32
+    pretrained: str | None = None
+    siamese: bool = True
+    geo_channels: int = 5
+    crop_hw: tuple[int, int] = (224, 224)
+    depth_hw: tuple[int, int] = (224, 224)
+    max_points: int = 512
+    point_scale_m: float = 10.0
+    image_dropout: float = 0.3
+    depth_dropout: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.latent_dim < 1:
+            raise ValueError(f"ModelConfig.latent_dim: expected >= 1, found {self.latent_dim}")
+        if self.geo_channels < 1:
+            raise ValueError(f"ModelConfig.geo_channels: expected >= 1, found {self.geo_channels}")
+        for name in ("crop_hw", "depth_hw"):
+            hw = getattr(self, name)
+            if len(hw) != 2 or min(hw) < 32:
+                raise ValueError(
+                    f"ModelConfig.{name}: expected (H, W) with H, W >= 32 (ResNet18), found {hw}"
+                )
+        if self.max_points < 1:
+            raise ValueError(f"ModelConfig.max_points: expected >= 1, found {self.max_points}")
+        for name in ("image_dropout", "depth_dropout"):
+            p = getattr(self, name)
+            if not 0.0 <= p < 1.0:
+                raise ValueError(f"ModelConfig.{name}: expected a probability in [0, 1), found {p}")
+
+
+PROFILES: dict[str, ModelConfig] = {
+    # Table I exactly: 224x224 crops and depth tensors (AvgPool 7->1 after layer4), k = 32.
+    "paper": ModelConfig(latent_dim=32, crop_hw=(224, 224), depth_hw=(224, 224), max_points=512),
+    # Same modules and k at 64x64 (layer4 is 2x2), for 2-core CPU runs.
+    "quick": ModelConfig(latent_dim=32, crop_hw=(64, 64), depth_hw=(64, 64), max_points=128),
+}
+
+
+def model_profile(name: str, **overrides: object) -> ModelConfig:
+    """The ``paper`` or ``quick`` :class:`ModelConfig`, with optional field overrides (``latent_dim=8``)."""
+    if name not in PROFILES:
+        raise ValueError(f"model profile: unknown {name!r} (known: {', '.join(PROFILES)})")
+    fields = {f.name for f in dataclasses.fields(ModelConfig)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(
+            f"model profile override: unknown key {unknown[0]!r} (known: {', '.join(sorted(fields))})"
+        )
+    return dataclasses.replace(PROFILES[name], **overrides)

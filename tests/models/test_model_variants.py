@@ -1,0 +1,168 @@
+"""Every registered variant, at the quick profile: shapes, finiteness, gradients, determinism, KL, split."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from prinet.models import Batch, Latent, build_model, example_batch, kl_divergence, list_models, model_profile
+
+CFG = model_profile("quick")
+B = 2
+VIB_VARIANTS = {"prinet", "prinet_pointnet"}
+# Modules trained only by an auxiliary loss of eq. (12): the output does not depend on them.
+AUX_ONLY = {
+    "prinet": ("depth_head.",),
+    "prinet_mlp": ("depth_head.",),
+    "prinet_pointnet": ("depth_head.",),
+    "simple_concat": ("image_head.", "depth_head."),
+}
+EXPECTED_LATENT = {"prinet": 32, "prinet_mlp": 32, "prinet_pointnet": 32, "simple_concat": 256}
+
+
+@pytest.fixture(scope="module", params=list_models())
+def model(request):
+    torch.manual_seed(0)
+    return build_model(request.param, CFG)
+
+
+@pytest.fixture(scope="module")
+def batch():
+    return example_batch(CFG, batch_size=B, seed=0)
+
+
+def training_loss(latent: Latent, y: torch.Tensor) -> torch.Tensor:
+    """Every term the trainer may use: L_fusion + L_img + L_depth + KL (weights irrelevant here)."""
+    terms = [y, latent.y_img, latent.y_depth]
+    loss = sum(t.square().sum() for t in terms if t is not None)
+    return loss + (latent.kl.sum() if latent.kl is not None else 0.0)
+
+
+def test_registry_lists_all_paper_variants():
+    assert list_models() == sorted(
+        [
+            "prinet",
+            "prinet_mlp",
+            "prinet_pointnet",
+            "image_only",
+            "image_only_roi",
+            "image_only_masked_full",
+            "depth_only",
+            "simple_concat",
+        ]  # fmt: skip
+    )
+
+
+def test_output_and_latent_shapes(model, batch):
+    model.train()
+    latent = model.encode(batch)
+    y = model.regress(latent)
+    assert y.shape == (B, 3) and y.dtype == torch.float32
+    assert torch.isfinite(y).all()
+    assert model.latent_dim == EXPECTED_LATENT.get(model.cfg.variant, 128)
+    assert latent.z.shape == (B, model.latent_dim)
+    if model.cfg.variant == "depth_only":
+        assert latent.y_img is None
+    else:
+        assert latent.y_img.shape == (B, 3) and torch.isfinite(latent.y_img).all()
+    if latent.y_depth is not None:
+        assert latent.y_depth.shape == (B, 3)
+
+
+def test_every_parameter_receives_a_gradient(model, batch):
+    model.train()
+    torch.manual_seed(1)
+    model.zero_grad(set_to_none=True)
+    latent = model.encode(batch)
+    training_loss(latent, model.regress(latent)).backward()
+    for name, p in model.named_parameters():
+        assert p.grad is not None, name
+        assert torch.isfinite(p.grad).all(), name
+        assert p.grad.abs().sum() > 0, name
+
+
+def test_output_alone_reaches_all_but_auxiliary_heads(model, batch):
+    model.train()
+    torch.manual_seed(2)
+    model.zero_grad(set_to_none=True)
+    model(batch).sum().backward()
+    untouched = {n for n, p in model.named_parameters() if p.grad is None or p.grad.abs().sum() == 0}
+    aux = AUX_ONLY.get(model.cfg.variant, ())
+    assert untouched == {n for n, _ in model.named_parameters() if n.startswith(aux)}
+
+
+def test_eval_mode_is_deterministic(model, batch):
+    model.eval()
+    with torch.no_grad():
+        torch.manual_seed(3)
+        a = model(batch)
+        torch.manual_seed(4)  # a different global RNG state must not matter in eval
+        b = model(batch)
+    assert torch.equal(a, b)
+
+
+def test_regress_needs_only_z_and_y_img(model, batch):
+    """The server-side contract: a Latent stripped to (z, y_img) regresses to the same output."""
+    model.eval()
+    with torch.no_grad():
+        full = model.encode(batch)
+        y = model.regress(full)
+        y_wire = model.regress(
+            Latent(z=full.z.clone(), y_img=None if full.y_img is None else full.y_img.clone())
+        )
+    assert torch.equal(y, y_wire)
+
+
+def test_kl_fields(model, batch):
+    model.train()
+    latent = model.encode(batch)
+    if model.cfg.variant not in VIB_VARIANTS:
+        assert latent.kl is None and latent.mu is None and latent.logvar is None
+        return
+    assert latent.kl.shape == (B,)
+    assert (latent.kl >= 0).all()
+    torch.testing.assert_close(latent.kl, kl_divergence(latent.mu, latent.logvar))
+    assert not torch.equal(latent.z, latent.mu)  # a reparameterised sample while training
+    model.eval()
+    with torch.no_grad():
+        latent = model.encode(batch)
+    assert torch.equal(latent.z, latent.mu)  # z = mu at inference
+
+
+@pytest.mark.parametrize("name", sorted(VIB_VARIANTS))
+def test_kl_is_zero_when_posterior_is_prior(name, batch):
+    model = build_model(name, CFG).train()
+    with torch.no_grad():
+        for p in model.bottleneck.parameters():
+            p.zero_()  # mu = 0, log sigma^2 = 0 for every input
+    latent = model.encode(batch)
+    assert torch.equal(latent.mu, torch.zeros(B, 32)) and torch.equal(latent.logvar, torch.zeros(B, 32))
+    assert torch.equal(latent.kl, torch.zeros(B))
+
+
+def test_reads_only_its_input_fields(model, batch):
+    only = Batch(**{name: getattr(batch, name) for name in model.input_fields})
+    model.eval()
+    with torch.no_grad():
+        assert torch.equal(model(only), model(batch))
+
+
+def test_missing_input_field_is_named(model, batch):
+    for name in model.input_fields:
+        fields = {f.name: getattr(batch, f.name) for f in dataclasses.fields(batch)}
+        fields[name] = None
+        if name in ("points", "n_points"):
+            fields["points"] = fields["n_points"] = None
+        with pytest.raises(ValueError, match=f"Batch.{name if name != 'n_points' else 'points'} is None"):
+            model(Batch(**fields))
+
+
+def test_parameter_groups_partition_the_parameters(model):
+    groups = model.parameter_groups()
+    ids = [id(p) for g in groups.values() for p in g]
+    assert len(ids) == len(set(ids)) == len(list(model.parameters()))
+    encoder = {
+        id(p) for n, p in model.named_parameters() if n.startswith(("image_encoder.", "depth_encoder."))
+    }
+    assert {id(p) for p in groups["encoder"]} == encoder
+    assert encoder  # every variant has a ResNet-based encoder

@@ -1,0 +1,121 @@
+"""Parameter counts of every module and variant, derived here from Table I's layer arithmetic."""
+
+import pytest
+from torch import nn
+
+from prinet.models import build_model, model_profile
+from prinet.models.backbone import resnet18_backbone
+from prinet.models.encoders import DepthStem
+
+
+def linear(n_in: int, n_out: int) -> int:
+    return n_in * n_out + n_out
+
+
+def conv(n_in: int, n_out: int, k: int, bias: bool = False) -> int:
+    return n_in * n_out * k * k + (n_out if bias else 0)
+
+
+def bn(c: int) -> int:
+    return 2 * c  # weight and bias (running stats are buffers)
+
+
+def basic_block(n_in: int, n_out: int) -> int:
+    n = conv(n_in, n_out, 3) + bn(n_out) + conv(n_out, n_out, 3) + bn(n_out)
+    return n + (conv(n_in, n_out, 1) + bn(n_out) if n_in != n_out else 0)  # 1x1 downsample
+
+
+# ResNet18 without fc: conv1 7x7 + bn1, then 4 layers of 2 basic blocks.
+RN18 = (
+    conv(3, 64, 7)
+    + bn(64)
+    + sum(basic_block(a, b) + basic_block(b, b) for a, b in [(64, 64), (64, 128), (128, 256), (256, 512)])
+)
+# Table I, row by row.
+BBOX_MLP = linear(8, 64) + linear(64, 128)
+STEREO = RN18 + BBOX_MLP + linear(512 + 512 + 128, 256) + linear(256, 128)
+STEM = conv(5, 16, 3) + bn(16) + conv(16, 32, 3) + bn(32) + conv(32, 3, 1, bias=True)
+DEPTH = STEM + RN18 + linear(512, 128)
+GATE = linear(256, 128) + linear(128, 128)
+CROSS_FUSION = 2 * GATE
+PRE_BRANCH = linear(256, 128)
+IMAGE_HEAD = linear(128, 3)
+DEPTH_HEAD = linear(128, 64) + linear(64, 3)
+POINTNET = linear(3, 64) + linear(64, 64) + linear(64, 128) + linear(128, 1024) + linear(1024, 128)
+
+
+def ib(k: int) -> int:
+    return 2 * linear(128, k)  # mu and log sigma^2 heads
+
+
+def regressor(k: int) -> int:
+    return linear(k, 64) + linear(64, 3)
+
+
+def prinet(k: int) -> int:
+    return STEREO + DEPTH + CROSS_FUSION + PRE_BRANCH + ib(k) + IMAGE_HEAD + DEPTH_HEAD + regressor(k)
+
+
+def count(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+@pytest.fixture(scope="module")
+def paper_prinet():
+    return build_model("prinet", model_profile("paper"))
+
+
+def test_resnet18_without_fc_matches_arithmetic_and_torchvision_figure():
+    assert RN18 == 11_689_512 - linear(512, 1000)  # torchvision's published ResNet18 size minus its fc
+    assert count(resnet18_backbone(None)) == RN18 == 11_176_512
+
+
+def test_each_table1_module_count(paper_prinet):
+    m = paper_prinet
+    assert m.image_encoder.fc1.in_features == 1152 == 512 + 512 + 128
+    assert count(m.image_encoder.bbox_mlp) == BBOX_MLP == 8_896
+    assert count(m.image_encoder) == STEREO
+    assert count(m.depth_encoder.stem) == STEM == 5_523
+    assert count(m.depth_encoder) == DEPTH
+    assert count(m.fusion.gate_c) == count(m.fusion.gate_l) == GATE == 49_408
+    assert count(m.fusion) == CROSS_FUSION + PRE_BRANCH
+    assert count(m.bottleneck) == ib(32) == 8_256
+    assert count(m.image_head) == IMAGE_HEAD == 387
+    assert count(m.depth_head) == DEPTH_HEAD == 8_451
+    assert count(m.regressor) == regressor(32) == 2_307
+
+
+def test_paper_prinet_k32_siamese_total(paper_prinet):
+    assert count(paper_prinet) == prinet(32) == 22_912_284
+
+
+def test_stem_input_channels_follow_geo_channels():
+    assert count(DepthStem(3)) == STEM - conv(5, 16, 3) + conv(3, 16, 3)
+
+
+@pytest.mark.parametrize("k", [8, 16, 64])
+def test_latent_dim_sweep_changes_only_bottleneck_and_regressor(k):
+    assert count(build_model("prinet", model_profile("quick", latent_dim=k))) == prinet(k)
+
+
+def test_separate_resnets_add_one_resnet18():
+    m = build_model("prinet", model_profile("quick", siamese=False))
+    assert count(m) == prinet(32) + RN18
+
+
+@pytest.mark.parametrize(
+    ("name", "expected"),
+    [
+        ("prinet_mlp", prinet(32) - ib(32) + linear(128, 32)),
+        ("prinet_pointnet", prinet(32) - DEPTH + POINTNET),
+        ("image_only", STEREO + IMAGE_HEAD),
+        ("image_only_roi", RN18 + linear(1024, 256) + linear(256, 128) + IMAGE_HEAD),
+        ("image_only_masked_full", RN18 + linear(512, 256) + linear(256, 128) + IMAGE_HEAD),
+        ("depth_only", DEPTH + DEPTH_HEAD),
+        ("simple_concat", STEREO + DEPTH + IMAGE_HEAD + DEPTH_HEAD + linear(256, 64) + linear(64, 3)),
+    ],
+)
+def test_variant_totals(name, expected):
+    # Parameter counts do not depend on the profile (same modules, other input sizes).
+    assert count(build_model(name, model_profile("quick"))) == expected
+    assert count(build_model(name, model_profile("paper"))) == expected
