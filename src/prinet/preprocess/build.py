@@ -1,0 +1,183 @@
+"""``prinet preprocess``: dataset folder -> cache (pair, rectify, detect, crop, splat), parallel and resumable.
+
+Work is cut into jobs of ``shard_size`` paired samples of one sequence; each job writes one shard
+atomically (``prinet.preprocess.cache.write_shard``). Finished shards of an interrupted run are kept and
+reused (their config hash must match); the manifest is written last, so a cache with a manifest is whole.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import platform
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+import prinet
+from prinet.config import config_hash
+from prinet.data.mmaud import Dataset, open_dataset
+from prinet.preprocess.cache import (
+    CacheConfig,
+    cache_manifest,
+    check_compatible,
+    shard_meta,
+    write_manifest,
+    write_shard,
+)
+from prinet.preprocess.sample import SKIP_REASONS, Record, SampleProcessor, Skip
+from prinet.preprocess.splat import DROP_REASONS
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Job:
+    split: str
+    sequence: str  # key, "train/seq0001"
+    index: int  # k-th shard of the sequence
+    start: int
+    stop: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.sequence.replace('/', '__')}__{self.index:05d}"
+
+
+def plan_jobs(ds: Dataset, config: CacheConfig) -> tuple[list[Job], dict]:
+    """Pair every sequence and cut it into jobs; also return the pairing counts per sequence."""
+    jobs, pairing = [], {}
+    for seq in ds.sequences():
+        n = len(seq.samples(gate_ms=config.gate_ms))
+        pairing[seq.key] = seq.pair(_pairing_config(config)).summary()
+        for k, start in enumerate(range(0, n, config.shard_size)):
+            jobs.append(Job(seq.split, seq.key, k, start, min(start + config.shard_size, n)))
+    return jobs, pairing
+
+
+def _pairing_config(config: CacheConfig):
+    from prinet.data.pairing import PairingConfig
+
+    return PairingConfig(gate_ms=config.gate_ms)
+
+
+# Per-worker state, built once by _init_worker (rectification maps and the detector are reused).
+_WORKER: dict = {}
+
+
+def _init_worker(data_root: str, out: str, config: CacheConfig, strict: bool, skip_bad: bool) -> None:
+    cv2.setNumThreads(1)  # one process per core already
+    ds = open_dataset(data_root, skip_bad=skip_bad)
+    _WORKER.update(
+        ds=ds, out=Path(out), config=config, strict=strict,
+        processor=SampleProcessor(ds.calib, config.sample, config.detector, config.detection, config.truth),
+    )  # fmt: skip
+
+
+def _run_job(job: Job) -> tuple[str, dict]:
+    ds, config = _WORKER["ds"], _WORKER["config"]
+    samples = ds.sequence(job.sequence).samples(gate_ms=config.gate_ms)[job.start : job.stop]
+    records: list[Record] = []
+    skipped: Counter = Counter()
+    dropped: Counter = Counter()
+    for sample in samples:
+        out = _WORKER["processor"].process(sample)
+        if isinstance(out, Skip):
+            if _WORKER["strict"]:
+                raise ValueError(f"{sample.sequence} @ {sample.t:.6f}: {out.reason} {out.detail}".strip())
+            skipped[out.reason] += 1
+            if out.detail:
+                log.warning("skipped %s @ %.6f: %s", sample.sequence, sample.t, out.detail)
+            continue
+        dropped.update(out.dropped_points)
+        records.append(out)
+    meta = {
+        "sequence": job.sequence, "split": job.split, "frames": len(samples), "config_hash": config_hash(config),
+        "skipped": {r: skipped[r] for r in SKIP_REASONS}, "points_dropped": {r: dropped[r] for r in DROP_REASONS},
+    }  # fmt: skip
+    write_shard(_WORKER["out"], job.name, records, meta, config.sample)
+    return job.name, {**meta, "n": len(records)}
+
+
+def build_cache(
+    data_root: str | Path,
+    out: str | Path,
+    config: CacheConfig,
+    workers: int = 2,
+    strict: bool = False,
+    skip_bad: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Preprocess ``data_root`` into the cache folder ``out``; returns the manifest. See the module docstring."""
+    data_root, out = Path(data_root), Path(out)
+    ds = open_dataset(data_root, skip_bad=skip_bad)
+    if ds.calib is None:
+        raise ValueError(
+            f"{data_root}: no calib.yaml at the dataset root (cameras and cam_from_lidar are needed)"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    check_compatible(out, config)
+    jobs, pairing = plan_jobs(ds, config)
+    if not jobs:
+        raise ValueError(f"{data_root}: no paired samples found (check `prinet inspect --data {data_root}`)")
+    want = config_hash(config)
+    metas = {j.name: m for j in jobs if (m := shard_meta(out, j.name)) and m.get("config_hash") == want}
+    todo = [j for j in jobs if j.name not in metas]
+    if metas:
+        log.info("resuming: %d of %d shards already done", len(metas), len(jobs))
+    init = (str(data_root), str(out), config, strict, skip_bad)
+    bar = _progress(sum(j.stop - j.start for j in todo), progress)
+    sizes = {j.name: j.stop - j.start for j in todo}
+    if workers <= 1 or len(todo) <= 1:
+        _init_worker(*init)
+        results = map(_run_job, todo)
+        pool = None
+    else:
+        pool = mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=_init_worker, initargs=init)
+        results = pool.imap_unordered(_run_job, todo)
+    try:
+        for name, meta in results:
+            metas[name] = meta
+            bar.update(sizes[name])
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+    shards = [
+        {"name": j.name, "sequence": j.sequence, "split": j.split, "n": metas[j.name]["n"]} for j in jobs
+    ]
+    counts = _counts([metas[j.name] for j in jobs], pairing)
+    rectified = ds.calib.left.rectified
+    versions = {"prinet": prinet.__version__, "numpy": np.__version__, "opencv": cv2.__version__,
+                "python": platform.python_version()}  # fmt: skip
+    manifest = cache_manifest(config, rectified, shards, counts, str(data_root.resolve()), versions)
+    write_manifest(out, manifest)
+    return manifest
+
+
+def _counts(metas: list[dict], pairing: dict) -> dict:
+    skipped, dropped, frames = Counter(), Counter(), 0
+    per_sequence: Counter = Counter()
+    for m in metas:
+        skipped.update(m["skipped"])
+        dropped.update(m["points_dropped"])
+        frames += m["frames"]
+        per_sequence[m["sequence"]] += m["n"]
+    return {
+        "samples": sum(m["n"] for m in metas),
+        "paired_frames": frames,
+        "skipped": {r: skipped[r] for r in SKIP_REASONS},
+        "points_dropped": {r: dropped[r] for r in DROP_REASONS},
+        "per_sequence": dict(per_sequence),
+        "pairing": pairing,
+    }
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="preprocess", unit="frame", disable=not enabled, dynamic_ncols=True)

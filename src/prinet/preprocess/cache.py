@@ -1,0 +1,269 @@
+"""The training cache: shards of preprocessed samples plus ``manifest.json``, and a memory-mapped Dataset.
+
+Layout of a cache directory::
+
+    manifest.json                 format, version, config + hash, counts, fields, shards (written last)
+    shards/<name>/<field>.npy     one .npy per field; <name> = <split>__<sequence>__<k>
+    shards/<name>/meta.json       that shard's sample count and skip counts (its completion marker)
+
+A shard is written into a temporary folder and renamed into place, so an interrupted run leaves only
+complete shards, and a rerun reuses them. A cache whose manifest (or shards) came from another config is
+refused with a message naming both hashes. ``prinet.preprocess.build`` writes caches; this module reads them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from prinet.config import config_hash, to_dict
+from prinet.geometry.camera import PinholeCamera
+from prinet.preprocess.detect import DetectorConfig, TruthDetectorConfig
+from prinet.preprocess.roi import RoiConfig
+from prinet.preprocess.sample import Record, SampleConfig
+from prinet.preprocess.splat import GeoConfig
+
+FORMAT = "prinet-cache"
+VERSION = 1
+MANIFEST = "manifest.json"
+SHARDS = "shards"
+
+
+def fields_of(config: SampleConfig) -> dict[str, tuple[tuple[int, ...], str]]:
+    """Per-sample shape and dtype of every cache field under ``config``."""
+    hc, wc = config.roi.crop_hw
+    hd, wd = config.depth_hw
+    c = len(config.geo.channels)
+    return {
+        "left": ((3, hc, wc), "uint8"),
+        "right": ((3, hc, wc), "uint8"),
+        "full_left": ((3, hc, wc), "uint8"),
+        "bbox": ((8,), "float32"),
+        "box_px": ((2, 4), "float32"),
+        "view_px": ((4,), "float32"),
+        "geo": ((c, hd, wd), "float16"),
+        "points": ((config.max_points, 3), "float32"),
+        "n_points": ((), "int32"),
+        "target": ((3,), "float32"),
+        "class_id": ((), "int16"),
+        "t": ((), "float64"),
+    }
+
+
+@dataclass(frozen=True)
+class CacheConfig:
+    """Everything that determines a cache's content (its hash names the cache).
+
+    ``detector`` is ``truth`` or ``onnx:PATH`` (``detection`` configures the latter, ``truth`` the former);
+    ``gate_ms`` the pairing gate; ``shard_size`` the samples per
+    shard (also the unit of resumption and of parallel work).
+    """
+
+    sample: SampleConfig = SampleConfig()
+    detector: str = "truth"
+    detection: DetectorConfig = DetectorConfig()
+    truth: TruthDetectorConfig = TruthDetectorConfig()
+    gate_ms: float = 50.0
+    shard_size: int = 256
+
+    def __post_init__(self) -> None:
+        if self.shard_size < 1:
+            raise ValueError(f"CacheConfig.shard_size: expected >= 1, found {self.shard_size}")
+
+
+def cache_profile(name: str) -> CacheConfig:
+    """The ``quick`` (64-px crops and depth views, for the ``quick`` scenario on a CPU) or ``paper``
+    (Table I's 224 x 224) cache config."""
+    profiles = {
+        "quick": CacheConfig(
+            sample=SampleConfig(
+                roi=RoiConfig(crop_hw=(64, 64), context=2.0, min_size_px=16.0),
+                geo=GeoConfig(radius=2),
+                depth_hw=(64, 64),
+                max_points=256,
+            ),
+            shard_size=128,
+        ),
+        "paper": CacheConfig(
+            sample=SampleConfig(
+                roi=RoiConfig(crop_hw=(224, 224), context=2.0, min_size_px=32.0),
+                geo=GeoConfig(radius=3),
+                depth_hw=(224, 224),
+                max_points=1024,
+            )
+        ),
+    }
+    if name not in profiles:
+        raise ValueError(f"cache profile: unknown {name!r} (known: {', '.join(profiles)})")
+    return profiles[name]
+
+
+def write_shard(root: Path, name: str, records: list[Record], meta: dict, config: SampleConfig) -> None:
+    """Write one shard atomically: every field into a temporary folder, ``meta.json`` last, then rename."""
+    shards = root / SHARDS
+    shards.mkdir(parents=True, exist_ok=True)
+    final = shards / name
+    tmp = shards / f".tmp-{name}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    for field_name, (shape, dtype) in fields_of(config).items():
+        data = np.empty((len(records), *shape), dtype)
+        for i, rec in enumerate(records):
+            data[i] = getattr(rec, field_name)
+        np.save(tmp / f"{field_name}.npy", data)
+    (tmp / "meta.json").write_text(json.dumps({**meta, "n": len(records)}, indent=1))
+    if final.exists():  # an incomplete leftover of an older run (no meta.json): replace it
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+
+
+def shard_meta(root: Path, name: str) -> dict | None:
+    """The meta of a complete shard, or None when absent or incomplete."""
+    path = root / SHARDS / name / "meta.json"
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def write_manifest(root: Path, manifest: dict) -> None:
+    tmp = root / f".{MANIFEST}.tmp"
+    tmp.write_text(json.dumps(manifest, indent=1))
+    os.replace(tmp, root / MANIFEST)
+
+
+def check_compatible(root: Path, config: CacheConfig) -> None:
+    """Refuse to add to a cache made with a different config (hash in manifest or in any shard)."""
+    want = config_hash(config)
+    found = None
+    if (root / MANIFEST).is_file():
+        found = _read_manifest(root).get("config_hash")
+    elif (root / SHARDS).is_dir():
+        for shard in sorted((root / SHARDS).iterdir()):
+            meta = shard_meta(root, shard.name)
+            if meta is not None:
+                found = meta.get("config_hash")
+                break
+    if found is not None and found != want:
+        raise ValueError(
+            f"{root}: cache was made with config hash {found}, this run asks for {want}; "
+            "use another --out folder (or delete this one)"
+        )
+
+
+def _read_manifest(root: Path) -> dict:
+    path = root / MANIFEST
+    try:
+        manifest = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(
+            f"{root}: not a prinet cache (no {MANIFEST}; run `prinet preprocess` first)"
+        ) from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: unreadable manifest ({exc})") from None
+    if manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
+        raise ValueError(
+            f"{path}: expected format {FORMAT!r} version {VERSION}, found "
+            f"{manifest.get('format')!r} version {manifest.get('version')!r}"
+        )
+    return manifest
+
+
+class Cache:
+    """A finished cache, memory-mapped: ``len(cache)`` samples over its shards, in manifest order.
+
+    ``sequences`` (N,) str and ``splits`` (N,) str name each sample's flight; ``target`` (N, 3) float32 and
+    ``t`` (N,) float64 are loaded; image and depth fields stay on disk until indexed.
+    """
+
+    def __init__(self, root: str | Path, expect_hash: str | None = None):
+        self.root = Path(root)
+        self.manifest = _read_manifest(self.root)
+        if expect_hash is not None and self.manifest["config_hash"] != expect_hash:
+            raise ValueError(
+                f"{self.root}: cache config hash {self.manifest['config_hash']} does not match the requested "
+                f"{expect_hash}"
+            )
+        self.fields = {k: (tuple(v["shape"]), v["dtype"]) for k, v in self.manifest["fields"].items()}
+        self.channels = tuple(self.manifest["channels"])
+        self.rectified_left = PinholeCamera.from_dict(
+            self.manifest["rectified_left"], f"{self.root}/{MANIFEST}"
+        )
+        self._shards = []
+        seqs, splits = [], []
+        for shard in self.manifest["shards"]:
+            folder = self.root / SHARDS / shard["name"]
+            arrays = {}
+            for name, (shape, dtype) in self.fields.items():
+                path = folder / f"{name}.npy"
+                try:
+                    arr = np.load(path, mmap_mode="r", allow_pickle=False)
+                except (OSError, ValueError) as exc:
+                    raise ValueError(f"{path}: unreadable cache field ({exc})") from None
+                if arr.shape != (shard["n"], *shape) or arr.dtype != np.dtype(dtype):
+                    raise ValueError(
+                        f"{path}: expected {(shard['n'], *shape)} {dtype}, found {arr.shape} {arr.dtype}"
+                    )
+                arrays[name] = arr
+            self._shards.append(arrays)
+            seqs += [shard["sequence"]] * shard["n"]
+            splits += [shard["split"]] * shard["n"]
+        self.sequences = np.array(seqs, dtype=object)
+        self.splits = np.array(splits, dtype=object)
+        sizes = [s["n"] for s in self.manifest["shards"]]
+        self._starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self.target = self.column("target")
+        self.t = self.column("t")
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    @property
+    def config(self) -> dict:
+        return self.manifest["config"]
+
+    def locate(self, index: int) -> tuple[int, int]:
+        if not 0 <= index < len(self):
+            raise IndexError(f"cache index {index} out of range 0..{len(self) - 1}")
+        shard = int(np.searchsorted(self._starts, index, side="right") - 1)
+        return shard, int(index - self._starts[shard])
+
+    def record(self, index: int) -> dict[str, np.ndarray]:
+        """Every field of sample ``index`` (arrays read from the memory maps)."""
+        shard, local = self.locate(index)
+        return {name: np.asarray(arr[local]) for name, arr in self._shards[shard].items()}
+
+    def column(self, name: str) -> np.ndarray:
+        """One field for all samples, concatenated in memory (use for small fields)."""
+        if name not in self.fields:
+            raise ValueError(f"{self.root}: no field {name!r} (fields: {', '.join(self.fields)})")
+        shape, dtype = self.fields[name]
+        parts = [np.asarray(s[name]) for s in self._shards]
+        return np.concatenate(parts) if parts else np.zeros((0, *shape), dtype)
+
+
+def cache_manifest(config: CacheConfig, rectified_left: PinholeCamera, shards: list[dict], counts: dict,
+                   source: str, versions: dict) -> dict:  # fmt: skip
+    """The manifest.json payload of a finished cache."""
+    fields = fields_of(config.sample)
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "config": to_dict(config),
+        "config_hash": config_hash(config),
+        "source": source,
+        "rectified_left": rectified_left.to_dict(),
+        "channels": list(config.sample.geo.channels),
+        "fields": {k: {"shape": list(s), "dtype": d} for k, (s, d) in fields.items()},
+        "counts": counts,
+        "shards": shards,
+        "versions": versions,
+    }

@@ -1,0 +1,130 @@
+"""``CacheDataset``: a torch Dataset over a :class:`~prinet.preprocess.cache.Cache` that yields ``Batch``es.
+
+Batches are read whole (``__getitems__``: one fancy-indexed read per shard and field, not one per sample)
+and converted once: uint8 crops -> float in [0, 1], float16 geometric tensors -> float32. Use it with
+``torch.utils.data.DataLoader(ds, batch_size=..., collate_fn=collate_batches)``.
+
+Evaluation-time interference (paper Sec. V-D, Table II), seeded per sample so every run sees the same noise:
+``mask_size_px`` occludes the image crops with a random square (side defined at 224-px crops, scaled to the
+crop size); ``mask_ratio`` drops each LiDAR point of the depth view with that probability and re-splats the
+geometric tensor from the points that are left.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from prinet.config import from_dict
+from prinet.models.batch import Batch
+from prinet.preprocess.cache import Cache
+from prinet.preprocess.roi import occlusion_squares
+from prinet.preprocess.sample import SampleConfig, depth_camera
+from prinet.preprocess.splat import geometric_tensor
+
+_IMAGE_FIELDS = ("left", "right", "full_left")
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Test-time interference: ``mask_size_px`` (0 = none; at 224 px), ``n_masks`` squares per crop,
+    ``mask_ratio`` (probability of dropping each depth-view point), ``seed``."""
+
+    mask_size_px: float = 0.0
+    n_masks: int = 1
+    mask_ratio: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.mask_size_px < 0 or self.n_masks < 0:
+            raise ValueError(f"NoiseConfig: mask_size_px and n_masks must be >= 0, found {self}")
+        if not 0.0 <= self.mask_ratio <= 1.0:
+            raise ValueError(
+                f"NoiseConfig.mask_ratio: expected a probability in [0, 1], found {self.mask_ratio}"
+            )
+
+    @property
+    def active(self) -> bool:
+        return (self.mask_size_px > 0 and self.n_masks > 0) or self.mask_ratio > 0
+
+
+class CacheDataset(Dataset):
+    """Samples ``indices`` of ``cache`` (all by default) as model inputs; see the module docstring."""
+
+    def __init__(self, cache: Cache, indices: np.ndarray | None = None, noise: NoiseConfig = NoiseConfig()):
+        self.cache = cache
+        self.indices = np.arange(len(cache)) if indices is None else np.asarray(indices, np.int64)
+        if len(self.indices) and (self.indices.min() < 0 or self.indices.max() >= len(cache)):
+            raise ValueError(f"CacheDataset: indices outside 0..{len(cache) - 1}")
+        self.noise = noise
+        self.sample_config = from_dict(SampleConfig, cache.config["sample"], f"{cache.root}/manifest.json")
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, i: int) -> Batch:
+        return self.__getitems__([i])
+
+    def __getitems__(self, items: list[int]) -> Batch:
+        idx = self.indices[np.asarray(items, np.int64)]
+        fields = self._read(idx)
+        if self.noise.active:
+            self._apply_noise(idx, fields)
+        return Batch(
+            left=_image(fields["left"]),
+            right=_image(fields["right"]),
+            full_left=_image(fields["full_left"]),
+            bbox=torch.from_numpy(fields["bbox"]),
+            geo=torch.from_numpy(fields["geo"].astype(np.float32)),
+            points=torch.from_numpy(fields["points"]),
+            n_points=torch.from_numpy(fields["n_points"].astype(np.int64)),
+            target=torch.from_numpy(fields["target"]),
+        )
+
+    def _read(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        """Gather fields for global indices, one fancy read per shard (order preserved)."""
+        located = np.array([self.cache.locate(int(i)) for i in idx]).reshape(-1, 2)
+        out = {}
+        for name, (shape, dtype) in self.cache.fields.items():
+            out[name] = np.empty((len(idx), *shape), dtype)
+        for shard in np.unique(located[:, 0]):
+            rows = np.flatnonzero(located[:, 0] == shard)
+            local = located[rows, 1]
+            for name, arr in self.cache._shards[shard].items():
+                out[name][rows] = arr[local]
+        return out
+
+    def _apply_noise(self, idx: np.ndarray, fields: dict[str, np.ndarray]) -> None:
+        noise, cfg = self.noise, self.sample_config
+        for row, index in enumerate(idx):
+            rng = np.random.default_rng([noise.seed, int(index)])
+            if noise.mask_size_px > 0:
+                for name in ("left", "right"):
+                    img = fields[name][row]  # (3, H, W)
+                    mask = occlusion_squares(img.shape[1:], noise.mask_size_px, noise.n_masks, rng)
+                    img[:, mask] = 0
+            if noise.mask_ratio > 0:
+                n = int(fields["n_points"][row])
+                pts = fields["points"][row, :n]
+                keep = rng.random(n) >= noise.mask_ratio
+                cam_v = depth_camera(
+                    self.cache.rectified_left, fields["view_px"][row].astype(np.float64), cfg.depth_hw
+                )
+                geo = geometric_tensor(pts[keep], cam_v, cfg.geo, full_camera=self.cache.rectified_left)
+                fields["geo"][row] = geo.tensor.astype(np.float16)
+
+
+def _image(arr: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(arr).float().div_(255.0)  # (B, 3, H, W) in [0, 1]
+
+
+def collate_batches(batches: list[Batch] | Batch) -> Batch:
+    """``collate_fn`` for DataLoader: ``__getitems__`` already built the Batch."""
+    if isinstance(batches, Batch):
+        return batches
+    if len(batches) == 1:
+        return batches[0]
+    raise ValueError("collate_batches: expected one Batch from CacheDataset.__getitems__")
