@@ -1,10 +1,13 @@
 """Registry behaviour and copying encoders between variants (the two-stage training of section V-A)."""
 
+import re
+from pathlib import Path
+
 import pytest
 import torch
 
 from prinet.models import build_model, describe_model, example_batch, list_models, model_profile, register
-from prinet.models.network import LocalizationModel
+from prinet.models.network import ImageOnly, LocalizationModel, PRINet
 
 CFG = model_profile("quick")
 
@@ -65,3 +68,20 @@ def test_load_submodules_errors():
         fusion.load_submodules(roi_only.state_dict(), ("image_encoder.",))
     with pytest.raises(ValueError, match="nothing under"):
         roi_only.load_submodules(fusion.state_dict(), ("depth_encoder.",))
+
+
+def test_docs_table_matches_the_registry_and_parameter_counts():
+    docs = Path(__file__).resolve().parents[2] / "docs" / "models.md"
+    section = docs.read_text().split("## Parameter counts per variant")[1].split("\n## ")[0]
+    rows = re.findall(r"^\| `(\w+)` \| ([\d,]+) \|", section, flags=re.M)
+    assert sorted(name for name, _ in rows) == list_models()
+    for name, documented in rows:
+        model = build_model(name, CFG)
+        assert sum(p.numel() for p in model.parameters()) == int(documented.replace(",", "")), name
+
+
+def test_variant_options_are_validated():
+    with pytest.raises(ValueError, match="ImageOnly strategy: expected one of .*found 'full'"):
+        ImageOnly(CFG, strategy="full")
+    with pytest.raises(ValueError, match="found 'lidar', 'vib'"):
+        PRINet(CFG, depth_input="lidar")

@@ -166,3 +166,29 @@ def test_parameter_groups_partition_the_parameters(model):
     }
     assert {id(p) for p in groups["encoder"]} == encoder
     assert encoder  # every variant has a ResNet-based encoder
+
+
+class _Edge(torch.nn.Module):
+    """What an edge export wraps: tensors in, (z, y_img) out, the Batch built inside the graph."""
+
+    def __init__(self, model):
+        super().__init__()
+        self.model = model
+
+    def forward(self, *inputs):
+        latent = self.model.encode(Batch(**dict(zip(self.model.input_fields, inputs))))
+        return latent.z, latent.y_img
+
+
+@pytest.mark.parametrize("name", ["prinet", "prinet_pointnet"])
+def test_encode_exports_as_one_graph(name, batch):
+    """torch.export captures encode whole (Batch checks included) and the graph matches eager on new inputs."""
+    model = build_model(name, CFG).eval()
+    inputs = tuple(getattr(batch, f) for f in model.input_fields)
+    graph = torch.export.export(_Edge(model).eval(), inputs).module()
+    other = example_batch(CFG, batch_size=B, seed=5)
+    z, y_img = graph(*(getattr(other, f) for f in model.input_fields))
+    with torch.no_grad():
+        latent = model.encode(other)
+    torch.testing.assert_close(z, latent.z, rtol=0, atol=0)
+    torch.testing.assert_close(y_img, latent.y_img, rtol=0, atol=0)

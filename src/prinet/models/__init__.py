@@ -1,4 +1,4 @@
-"""PRI-Net and its baselines (paper sections IV-B..IV-D, Table I); see docs/models.md.
+"""PRI-Net and its baselines (paper sections IV-A..IV-C, Table I); see docs/models.md.
 
 ``build_model(name, cfg)`` returns a :class:`LocalizationModel` with ``encode(batch) -> Latent`` (edge)
 and ``regress(latent) -> (B, 3)`` (server); ``list_models()`` names the variants.

@@ -57,7 +57,7 @@ class Batch:
             if (name == "n_points") == value.is_floating_point():
                 kind = "an integer" if name == "n_points" else "a floating-point"
                 raise ValueError(f"Batch.{name}: expected {kind} dtype, found {value.dtype}")
-            sizes[name] = value.shape[0]
+            sizes[name] = int(value.shape[0])
         if len(set(sizes.values())) > 1:
             raise ValueError(f"Batch: fields disagree on the batch size B: {sizes}")
         if (self.points is None) != (self.n_points is None):

@@ -1,4 +1,4 @@
-"""The k-dimensional bottleneck between fused feature and regressor (section IV-D, Table I, Table II).
+"""The k-dimensional bottleneck between fused feature and regressor (section IV-C, Table I, Table II).
 
 ``VariationalBottleneck`` is the VIB of eqs. (13)-(15): a diagonal Gaussian posterior with mean and
 log-variance heads ``Linear_128->k``, the reparameterisation ``z = mu + eps * exp(0.5 log sigma^2)`` while

@@ -1,6 +1,6 @@
 """Image and depth feature extractors: Table I rows "Stereo Encoder", "Depth Stem", "Depth Encoder".
 
-Both map their modality to a ``d = 128`` feature (``x^c`` and ``x^l`` of section IV-B). Submodule names
+Both map their modality to a ``d = 128`` feature (``x^c`` and ``x^l`` of section IV-A). Submodule names
 are stable (``backbone``, ``backbone_right``, ``bbox_mlp``, ``fc1``, ``fc2``, ``stem``, ``fc``) so a state
 dict prefix such as ``image_encoder.`` copies between variants that share an encoder.
 """

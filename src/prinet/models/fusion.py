@@ -1,4 +1,4 @@
-"""Residual attention fusion (RAF, section IV-C-1): eqs. (9)-(10) and Table I "Cross Fusion", "Pre-branch"."""
+"""Residual attention fusion (RAF, section IV-B-1): eqs. (9)-(10) and Table I "Cross Fusion", "Pre-branch"."""
 
 from __future__ import annotations
 

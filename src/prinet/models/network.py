@@ -131,6 +131,11 @@ class PRINet(LocalizationModel):
         bottleneck: Literal["vib", "mlp"] = "vib",
     ) -> None:
         super().__init__(cfg)
+        if depth_input not in ("geo", "points") or bottleneck not in ("vib", "mlp"):
+            raise ValueError(
+                f"PRINet: expected depth_input in ['geo', 'points'] and bottleneck in ['vib', 'mlp'], "
+                f"found {depth_input!r}, {bottleneck!r}"
+            )
         self.depth_input, self.latent_dim = depth_input, cfg.latent_dim
         self.input_fields = ("left", "right", "bbox") + (
             ("geo",) if depth_input == "geo" else ("points", "n_points")
@@ -179,11 +184,15 @@ class ImageOnly(LocalizationModel):
 
     def __init__(self, cfg: ModelConfig, strategy: ImageStrategy = "roi_bbox") -> None:
         super().__init__(cfg)
-        self.strategy, self.latent_dim = strategy, D_FEATURE
+        fields = {
+            "roi_bbox": ("left", "right", "bbox"),
+            "roi": ("left", "right"),
+            "masked_full": ("full_left",),
+        }
+        if strategy not in fields:
+            raise ValueError(f"ImageOnly strategy: expected one of {list(fields)}, found {strategy!r}")
+        self.strategy, self.latent_dim, self.input_fields = strategy, D_FEATURE, fields[strategy]
         views = 1 if strategy == "masked_full" else 2
-        self.input_fields = {"roi_bbox": ("left", "right", "bbox"), "roi": ("left", "right")}.get(
-            strategy, ("full_left",)
-        )
         self.image_encoder = ImageEncoder(
             views, strategy == "roi_bbox", cfg.siamese, cfg.pretrained, cfg.image_dropout
         )
