@@ -1,0 +1,331 @@
+"""Synthetic MMAUD: drone flights seen by the ground station's stereo fisheyes, LiDARs and radar.
+
+``simulate(config, out)`` writes the challenge layout (``<out>/<split>/seqNNNN/{Image,livox_avia,...}``)
+plus ``calib.yaml``, ``bbox/<ts>.npy`` (drone boxes in rectified pixels, only for images in which the drone
+is inside both rectified views and not hidden by the scene) and ``simulation.yaml`` (the scenario, the seed
+and what each sequence holds). The reader (:mod:`prinet.data.mmaud`) reads it like real data.
+
+Physics: the drone (:mod:`~prinet.data.uav`) flies a smooth random trajectory
+(:mod:`~prinet.data.trajectory`); cameras render it through ``MeiCamera`` (:mod:`~prinet.data.render`);
+LiDARs cast their scan patterns' beams against it and the scene (:mod:`~prinet.data.sensors`); every
+stream has its own clock (nominal rate, jitter, dropped frames). Each sequence draws from its own
+``SeedSequence([seed, index])``, so output is bit-for-bit reproducible for a seed, whatever the number of
+worker processes, and sequence k is the same whether 3 or 30 sequences are written. A sequence streams to
+disk frame by frame; every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from prinet import config as config_mod
+from prinet.data import files
+from prinet.data.calib import Calib, CameraCalib, default_rectified, write_calib
+from prinet.data.frames import BBOX, CLASS, IMAGE, LABEL
+from prinet.data.render import CameraSim, ImageConfig
+from prinet.data.scene import Scene, SceneConfig
+from prinet.data.sensors import LidarConfig, LidarSim, RadarConfig, radar_frame
+from prinet.data.trajectory import Trajectory, TrajectoryConfig
+from prinet.data.uav import DRONE_TYPES, build_drone
+from prinet.geometry.camera import MeiCamera
+from prinet.geometry.se3 import invert, pose_from_rotvec
+
+log = logging.getLogger(__name__)
+SCENARIO_DIR = config_mod.PACKAGE_CONFIGS / "scenarios"
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """The stereo camera rig: MMAUD's lenses (optionally at a lower resolution) and their mounting in L.
+
+    Both cameras share the orientation ``rotvec_rad`` (lidar_from_cam rotation; zero: camera axes = L's
+    axes, optical axis up); their centres sit ``baseline_m`` apart along the camera x axis about
+    ``centre_m``, left at -x. No official extrinsics exist: these are nominal values.
+    """
+
+    lens_scale: float = 1.0
+    baseline_m: float = 0.178
+    centre_m: tuple[float, float, float] = (0.0, 0.2, -0.1)
+    rotvec_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rectified_fov_deg: float = 120.0
+
+    def cameras(self) -> dict[str, CameraCalib]:
+        lenses = {"left": MeiCamera.mmaud_left(), "right": MeiCamera.mmaud_right()}
+        rot = pose_from_rotvec(self.rotvec_rad)[:3, :3]
+        out = {}
+        for side, sign in (("left", -1.0), ("right", 1.0)):
+            lens = lenses[side] if self.lens_scale == 1.0 else lenses[side].scaled(self.lens_scale)
+            centre = np.asarray(self.centre_m) + rot[:, 0] * (sign * self.baseline_m / 2)
+            lidar_from_cam = pose_from_rotvec(self.rotvec_rad, centre)
+            out[side] = CameraCalib(
+                lens, invert(lidar_from_cam), default_rectified(lens, self.rectified_fov_deg)
+            )
+        return out
+
+
+@dataclass(frozen=True)
+class ClockConfig:
+    """Stream rates and timing noise (LiDAR and radar rates come from their own configs)."""
+
+    camera_hz: float = 30.0
+    label_hz: float = 20.0
+    camera_jitter_ms: float = 1.5
+    label_jitter_ms: float = 4.0
+    drop_probability: float = 0.01
+    start_time_s: float = 1706255000.0
+    sequence_gap_s: float = 600.0
+
+
+def _mid360() -> LidarConfig:
+    return LidarConfig(name="lidar_360", pattern="lidar_360", translation_m=(0.0, 0.0, -0.15), rotvec_rad=(0.0, 0.0, 0.0),
+                       min_range_m=0.1, max_range_m=200.0, half_return_range_m=100.0, beam_divergence_deg=0.2)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """Everything a simulation run needs; YAML files in ``configs/scenarios/`` load into it strictly."""
+
+    name: str = "custom"
+    description: str = ""
+    sequences: int = 4
+    duration_s: float = 20.0
+    split: str = "train"
+    naming: Literal["seq0001", "seq1"] = "seq0001"
+    drones: tuple[str, ...] = ("mavic3", "m30", "m300", "phantom4")
+    label_noise_m: float = 0.003
+    label_1x3_fraction: float = 0.0
+    rig: RigConfig = field(default_factory=RigConfig)
+    image: ImageConfig = field(default_factory=ImageConfig)
+    lidars: tuple[LidarConfig, ...] = field(default_factory=lambda: (LidarConfig(), _mid360()))
+    radar: RadarConfig = field(default_factory=RadarConfig)
+    clocks: ClockConfig = field(default_factory=ClockConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+
+    def __post_init__(self) -> None:
+        unknown = [d for d in self.drones if d not in DRONE_TYPES]
+        if unknown or not self.drones:
+            raise ValueError(
+                f"ScenarioConfig.drones: unknown drone {unknown[:1]} (known: {', '.join(DRONE_TYPES)})"
+            )
+        if self.duration_s <= 0 or self.sequences < 1:
+            raise ValueError(
+                f"ScenarioConfig: need duration_s > 0 and sequences >= 1, found {self.duration_s}, {self.sequences}"
+            )
+        names = [lc.name for lc in self.lidars]
+        if len(set(names)) != len(names) or not names:
+            raise ValueError(f"ScenarioConfig.lidars: expected distinct LiDAR names, found {names}")
+
+    def calib(self) -> Calib:
+        cams = self.rig.cameras()
+        lidars = {lc.name: lc.lidar_from_sensor for lc in self.lidars}
+        note = (f"simulated rig (scenario {self.name!r}): MMAUD intrinsics x{self.rig.lens_scale:g}; "
+                "extrinsics are the scenario's nominal values, NOT official (none are published)")  # fmt: skip
+        return Calib(
+            cams["left"], cams["right"], lidars, self.radar.name if self.radar.enabled else None, note
+        )
+
+
+def available_scenarios() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+
+
+def load_scenario(name_or_path: str | Path) -> ScenarioConfig:
+    """A scenario by name (``quick``, ``mmaud_like`` ...) or from a YAML file, loaded strictly."""
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        if not path.is_file():
+            raise ValueError(f"--scenario {path}: no such file")
+        return config_mod.load_yaml(ScenarioConfig, path)
+    if str(name_or_path) not in available_scenarios():
+        raise ValueError(
+            f"--scenario {name_or_path}: unknown scenario (available: {', '.join(available_scenarios())})"
+        )
+    return config_mod.load_yaml(ScenarioConfig, SCENARIO_DIR / f"{name_or_path}.yaml")
+
+
+def stream_times(t_start: float, duration_s: float, rate_hz: float, jitter_ms: float, drop_p: float,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Frame stamps (integer microseconds, increasing) of one clock and their frame indices.
+
+    Nominal period 1/rate_hz from a random phase, Gaussian jitter, frames dropped with ``drop_p``.
+    Shapes: -> t_us (K,) int64, index (K,) int64.
+    """
+    n = int(np.floor(duration_s * rate_hz))
+    k = np.arange(n)
+    t = t_start + rng.uniform(0, 1.0 / rate_hz) + k / rate_hz + rng.normal(0, jitter_ms * 1e-3, n)
+    keep = (rng.random(n) >= drop_p) & (t >= t_start) & (t < t_start + duration_s)
+    t_us = np.round(t[keep] * 1e6).astype(np.int64)
+    idx = k[keep]
+    order = np.argsort(t_us, kind="stable")
+    t_us, idx = t_us[order], idx[order]
+    uniq = np.concatenate([[True], np.diff(t_us) > 0])
+    return t_us[uniq], idx[uniq]
+
+
+def sequence_name(cfg: ScenarioConfig, index: int) -> str:
+    return f"seq{index + 1:04d}" if cfg.naming == "seq0001" else f"seq{index + 1}"
+
+
+def simulate_sequence(cfg: ScenarioConfig, index: int, seed: int, root: str | Path,
+                      progress: Callable[[int], None] | None = None) -> dict:  # fmt: skip
+    """Write sequence ``index`` of a run with ``seed`` under ``root/<split>/``; returns its summary."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    ss = np.random.SeedSequence([int(seed), int(index)])
+    rngs = [np.random.default_rng(s) for s in ss.spawn(8 + len(cfg.lidars))]
+    rng_scene, rng_traj, rng_clock, rng_left, rng_right, rng_label, rng_radar, rng_pick = rngs[:8]
+    rng_lidars = rngs[8:]
+    calib = cfg.calib()
+    seq_dir = Path(root) / cfg.split / sequence_name(cfg, index)
+    drone = build_drone(DRONE_TYPES[cfg.drones[int(rng_pick.integers(len(cfg.drones)))]])
+    c = cfg.clocks
+    t_start = round((c.start_time_s + index * c.sequence_gap_s + rng_clock.uniform(0, 5)) * 1e6) / 1e6
+    scene = Scene(cfg.scene, rng_scene)
+    traj = Trajectory.generate(cfg.trajectory, t_start, cfg.duration_s, rng_traj)
+    cams = {
+        "left": CameraSim(calib.left, scene, cfg.image, rng_left),
+        "right": CameraSim(calib.right, scene, cfg.image, rng_right),
+    }
+    folders = [IMAGE, BBOX, LABEL, CLASS, *(lc.name for lc in cfg.lidars)] + (
+        [cfg.radar.name] if cfg.radar.enabled else []
+    )
+    for name in folders:
+        (seq_dir / name).mkdir(parents=True, exist_ok=True)
+    counts = dict.fromkeys(folders, 0)
+    tick = progress or (lambda n: None)
+
+    cam_t, _ = stream_times(
+        t_start, cfg.duration_s, c.camera_hz, c.camera_jitter_ms, c.drop_probability, rng_clock
+    )
+    for t_us in cam_t:
+        t = t_us / 1e6
+        pos, rot = traj.position(t), traj.attitude(t)
+        views = [cams[s].expose(cams[s].radiance(drone, pos, rot), t) for s in ("left", "right")]
+        stamp = files.format_timestamp(int(t_us))
+        files.write_image_pair(
+            seq_dir / IMAGE / f"{stamp}.png", views[0], views[1], cfg.image.png_compression
+        )
+        boxes = [cams[s].rect_box(drone, pos, rot) for s in ("left", "right")]
+        if boxes[0] is not None and boxes[1] is not None:
+            files.write_npy(seq_dir / BBOX / f"{stamp}.npy", np.stack(boxes))
+            counts[BBOX] += 1
+        counts[IMAGE] += 1
+        tick(1)
+
+    for lc, rng in zip(cfg.lidars, rng_lidars):
+        sim = LidarSim(lc, scene)
+        times, frame_idx = stream_times(
+            t_start, cfg.duration_s, sim.pattern.rate_hz, lc.jitter_ms, c.drop_probability, rng
+        )
+        for t_us, k in zip(times, frame_idx):
+            scan = sim.scan(int(k), t_us / 1e6, drone, traj, rng)
+            files.write_npy(seq_dir / lc.name / f"{files.format_timestamp(int(t_us))}.npy", scan.points)
+            counts[lc.name] += 1
+            tick(1)
+
+    if cfg.radar.enabled:
+        r = cfg.radar
+        for t_us in stream_times(
+            t_start, cfg.duration_s, r.rate_hz, r.jitter_ms, c.drop_probability, rng_radar
+        )[0]:
+            pts = radar_frame(r, scene, drone, traj.position(t_us / 1e6), rng_radar)
+            files.write_npy(seq_dir / r.name / f"{files.format_timestamp(int(t_us))}.npy", pts)
+            counts[r.name] += 1
+            tick(1)
+
+    label_t, _ = stream_times(
+        t_start, cfg.duration_s, c.label_hz, c.label_jitter_ms, c.drop_probability, rng_label
+    )
+    prism = traj.prism(label_t / 1e6, drone.prism_body) + rng_label.normal(
+        0, cfg.label_noise_m, (len(label_t), 3)
+    )
+    as_row = rng_label.random(len(label_t)) < cfg.label_1x3_fraction
+    for t_us, p, row in zip(label_t, prism, as_row):
+        stamp = files.format_timestamp(int(t_us))
+        files.write_npy(seq_dir / LABEL / f"{stamp}.npy", p.reshape(1, 3) if row else p)
+        files.write_npy(seq_dir / CLASS / f"{stamp}.npy", np.array([drone.drone_type.class_id], np.int64))
+        counts[LABEL] += 1
+        counts[CLASS] += 1
+        tick(1)
+    return {
+        "name": seq_dir.name,
+        "split": cfg.split,
+        "drone": drone.drone_type.name,
+        "class_id": drone.drone_type.class_id,
+        "t_start": t_start,
+        "t_end": t_start + cfg.duration_s,
+        "max_speed_mps": round(traj.max_speed, 3),
+        "frames": counts,
+    }
+
+
+def frames_per_sequence(cfg: ScenarioConfig) -> int:
+    """Nominal number of files a sequence writes (images and their boxes, clouds, labels, classes)."""
+    rates = (
+        2 * cfg.clocks.camera_hz
+        + 2 * cfg.clocks.label_hz
+        + sum(lc.scan_pattern().rate_hz for lc in cfg.lidars)
+    )
+    rates += cfg.radar.rate_hz if cfg.radar.enabled else 0.0
+    return int(cfg.duration_s * rates)
+
+
+def _run_one(args: tuple) -> dict:
+    return simulate_sequence(*args)
+
+
+def simulate(cfg: ScenarioConfig, out: str | Path, sequences: int | None = None, seed: int = 0, workers: int = 1,
+             progress: Callable[[int], None] | None = None) -> dict:  # fmt: skip
+    """Write ``sequences`` (default: the scenario's) sequences under ``out``; returns the run summary.
+
+    ``workers`` > 1 simulates sequences in parallel processes (same output). ``progress(n)`` is called as
+    files are written (per file with one worker, per finished sequence otherwise).
+    """
+    out = Path(out)
+    n = cfg.sequences if sequences is None else int(sequences)
+    if n < 1:
+        raise ValueError(f"--sequences: expected at least 1, found {n}")
+    out.mkdir(parents=True, exist_ok=True)
+    write_calib(out / "calib.yaml", cfg.calib())
+    jobs = [(cfg, i, seed, out) for i in range(n)]
+    if workers <= 1 or n == 1:
+        summaries = [simulate_sequence(*job, progress=progress) for job in jobs]
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        summaries = []
+        with ProcessPoolExecutor(max_workers=min(workers, n), mp_context=mp.get_context("fork")) as pool:
+            for summary in pool.map(_run_one, jobs):
+                summaries.append(summary)
+                if progress is not None:
+                    progress(sum(summary["frames"].values()))
+    run = {
+        "scenario": config_mod.to_dict(cfg),
+        "seed": int(seed),
+        "sequences": summaries,
+        "writer": f"prinet {_version()}",
+    }
+    import yaml
+
+    files.write_text(out / "simulation.yaml", yaml.safe_dump(run, sort_keys=False, width=120))
+    log.info("wrote %d sequences to %s", n, out)
+    return run
+
+
+def _version() -> str:
+    from prinet import __version__
+
+    return __version__
+
+
+__all__ = ["ClockConfig", "RigConfig", "ScenarioConfig", "available_scenarios", "load_scenario", "simulate",
+           "simulate_sequence", "stream_times"]  # fmt: skip
