@@ -41,10 +41,9 @@ def test_read_cloud_drops_zero_rows_and_accepts_empty_and_extra_columns(tmp_path
     [
         (np.zeros((5, 2)), r"shape \(N, 3\)"),
         (np.zeros((2, 3, 3)), r"shape \(N, 3\)"),
-        (np.full((2, 3), np.nan), "NaN"),
     ],
 )
-def test_read_cloud_errors_name_the_file(tmp_path, arr, match):
+def test_read_cloud_errors_name_the_file(tmp_path, arr, match):  # (NaN rows are not an error: see below)
     path = tmp_path / "bad.npy"
     files.write_npy(path, arr)
     with pytest.raises(DataFileError, match=match) as info:
@@ -117,3 +116,10 @@ def test_atomic_write_leaves_no_half_file(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert np.load(path).tolist() == [1.0, 1.0, 1.0]  # the old file is intact
     assert sorted(p.name for p in tmp_path.iterdir()) == ["1.0.npy"]  # no temporary left behind
+
+
+def test_read_cloud_keeps_non_finite_rows_for_the_consumer_to_count(tmp_path):
+    path = tmp_path / "nan.npy"
+    files.write_npy(path, np.array([[np.nan, 1.0, 2.0], [0.0, 0.0, 0.0], [1.0, 2.0, 3.0]]))
+    out = files.read_cloud(path)
+    assert out.shape == (2, 3) and np.isnan(out[0, 0]) and out[1].tolist() == [1.0, 2.0, 3.0]

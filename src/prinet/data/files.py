@@ -68,7 +68,7 @@ def read_cloud(path: str | Path) -> np.ndarray:
     """Points of a cloud file, all-zero (padding) rows dropped.
 
     Accepts the release's ``(N, 3)`` float arrays, extra columns (only the first three are kept) and empty
-    arrays of shape ``(0,)`` or ``(0, 3)``.
+    arrays of shape ``(0,)`` or ``(0, 3)``. Non-finite rows are kept for the consumer to drop and count.
 
     Shapes: returns (N, 3) float64, N >= 0.
     """
@@ -79,8 +79,8 @@ def read_cloud(path: str | Path) -> np.ndarray:
     if arr.ndim != 2 or arr.shape[1] < 3 or not np.issubdtype(arr.dtype, np.number):
         raise DataFileError(path, f"expected a point cloud of shape (N, 3), found {arr.dtype} {arr.shape}")
     pts = np.asarray(arr[:, :3], dtype=np.float64)
-    if not np.all(np.isfinite(pts)):
-        raise DataFileError(path, "point cloud holds NaN or infinite coordinates")
+    # NaN/inf rows (a driver's "no return") are kept: one bad point does not make the frame corrupt, and
+    # the consumer drops and counts them (3DPCS reports them as ``non_finite``).
     return pts[np.any(pts != 0.0, axis=1)]
 
 

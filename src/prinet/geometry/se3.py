@@ -12,6 +12,8 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 _ORTHO_TOL = 1e-6
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_EYE3 = np.eye(3)
 
 
 def _vector(x: ArrayLike, n: int, name: str) -> np.ndarray:
@@ -33,10 +35,11 @@ def check_pose(a_from_b: ArrayLike, name: str = "pose") -> np.ndarray:
         raise ValueError(f"{name}: expected a (4, 4) pose, found shape {pose.shape}")
     if not np.all(np.isfinite(pose)):
         raise ValueError(f"{name}: pose has non-finite entries")
-    if not np.allclose(pose[3], [0.0, 0.0, 0.0, 1.0], atol=_ORTHO_TOL):
+    if np.abs(pose[3] - _LAST_ROW).max() > _ORTHO_TOL:
         raise ValueError(f"{name}: last row must be [0, 0, 0, 1], found {pose[3].tolist()}")
     rot = pose[:3, :3]
-    if not np.allclose(rot @ rot.T, np.eye(3), atol=_ORTHO_TOL) or np.linalg.det(rot) <= 0:
+    # plain max-abs checks: np.allclose costs ~20x more, and poses are checked on every hot call
+    if np.abs(rot @ rot.T - _EYE3).max() > _ORTHO_TOL or np.linalg.det(rot) <= 0:
         raise ValueError(f"{name}: upper-left 3x3 block is not a rotation (orthonormal, det +1)")
     return pose
 

@@ -26,8 +26,6 @@ from typing import Protocol, runtime_checkable
 
 import cv2
 import numpy as np
-import torch
-import torchvision
 
 log = logging.getLogger(__name__)
 
@@ -333,6 +331,9 @@ def nms(boxes: np.ndarray, scores: np.ndarray, class_ids: np.ndarray, iou_thresh
     """
     if len(boxes) == 0:
         return np.zeros(0, dtype=np.int64)
+    import torch  # here, not at module level: truth-detector workers then never load torch (~2 s each)
+    import torchvision
+
     keep = torchvision.ops.batched_nms(
         torch.from_numpy(boxes), torch.from_numpy(scores), torch.from_numpy(class_ids), iou_threshold
     )
