@@ -194,3 +194,20 @@ def test_parallel_equals_serial_and_other_configs_are_refused(sim_data, cache, t
     with pytest.raises(ValueError, match="cache was made with config hash"):
         build.build_cache(sim_data, out, cache_profile("quick"), workers=1, progress=False)
     assert json.loads((out / "manifest.json").read_text())["config_hash"] == par.manifest["config_hash"]
+
+
+def test_missed_detections_are_skipped_and_counted(sim_data, tmp_path):
+    cfg = dataclasses.replace(exact_config(), truth=TruthDetectorConfig(miss_prob=1.0))
+    with pytest.raises(ValueError, match="no_detection_left"):
+        build.build_cache(sim_data, tmp_path / "strict", cfg, workers=1, strict=True, progress=False)
+    manifest = build.build_cache(sim_data, tmp_path / "c", cfg, workers=1, progress=False)
+    counts = manifest["counts"]
+    assert counts["samples"] == 0 and counts["skipped"]["no_detection_left"] == counts["paired_frames"]
+
+
+def test_cli_reports_bad_input_in_one_line(tmp_path, capsys):
+    from prinet.cli import main
+
+    assert main(["preprocess", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "c")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("prinet preprocess: error:") and "nowhere" in err[0]
