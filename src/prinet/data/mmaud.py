@@ -194,6 +194,7 @@ class Dataset:
         self.root = root
         self._sequences = sequences
         self.calib_path = calib_path
+        self._calib = None
 
     def __repr__(self) -> str:
         counts = ", ".join(f"{s}: {len(v)}" for s, v in self._sequences.items())
@@ -223,12 +224,14 @@ class Dataset:
 
     @property
     def calib(self):
-        """The :class:`~prinet.data.calib.Calib` of ``calib.yaml``, or None when the root has none."""
+        """The :class:`~prinet.data.calib.Calib` of ``calib.yaml`` (read once), or None when the root has none."""
         if self.calib_path is None:
             return None
-        from prinet.data.calib import read_calib
+        if self._calib is None:
+            from prinet.data.calib import read_calib
 
-        return read_calib(self.calib_path)
+            self._calib = read_calib(self.calib_path)
+        return self._calib
 
 
 def _sequence_dirs(folder: Path) -> list[Path]:

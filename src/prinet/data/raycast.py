@@ -85,39 +85,49 @@ def make(kind: int, center, size, albedo, reflectivity: float, coverage: float =
     )
 
 
+# The kernels work on any leading shape: o, d (..., 3) in the part frame, sizes broadcastable to them.
+# Reductions over the 3 coordinates are written out: numpy's reduce over a length-3 last axis is slow.
 def _hit_box(o: np.ndarray, d: np.ndarray, h: np.ndarray) -> np.ndarray:
     d = np.where(d == 0.0, 1e-300, d)  # a ray parallel to a slab: +-huge bounds give the right in/out answer
     inv = 1.0 / d
     t1 = (-h - o) * inv
     t2 = (h - o) * inv
-    t_near = np.minimum(t1, t2).max(axis=1)
-    t_far = np.maximum(t1, t2).min(axis=1)
+    lo = np.minimum(t1, t2)
+    hi = np.maximum(t1, t2)
+    t_near = np.maximum(np.maximum(lo[..., 0], lo[..., 1]), lo[..., 2])
+    t_far = np.minimum(np.minimum(hi[..., 0], hi[..., 1]), hi[..., 2])
     return np.where((t_far >= t_near) & (t_near > _EPS), t_near, np.inf)
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def _hit_ellipsoid(o: np.ndarray, d: np.ndarray, r: np.ndarray) -> np.ndarray:
     o_s, d_s = o / r, d / r
-    a = np.einsum("ij,ij->i", d_s, d_s)
-    b = np.einsum("ij,ij->i", o_s, d_s)
-    c = np.einsum("ij,ij->i", o_s, o_s) - 1.0
+    a = _dot(d_s, d_s)
+    b = _dot(o_s, d_s)
+    c = _dot(o_s, o_s) - 1.0
     disc = b * b - a * c
-    t = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
+    t = (-b - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(a, 1e-300)
     return np.where((disc >= 0) & (t > _EPS), t, np.inf)
 
 
-def _hit_cylinder(o: np.ndarray, d: np.ndarray, r: float, hz: float) -> np.ndarray:
-    a = d[:, 0] ** 2 + d[:, 1] ** 2
-    b = o[:, 0] * d[:, 0] + o[:, 1] * d[:, 1]
-    c = o[:, 0] ** 2 + o[:, 1] ** 2 - r * r
+def _hit_cylinder(o: np.ndarray, d: np.ndarray, r, hz) -> np.ndarray:
+    ox, oy, oz = o[..., 0], o[..., 1], o[..., 2]
+    dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
+    a = dx * dx + dy * dy
+    b = ox * dx + oy * dy
+    c = ox * ox + oy * oy - r * r
     disc = b * b - a * c
     with np.errstate(divide="ignore", invalid="ignore"):
         sq = np.sqrt(np.maximum(disc, 0.0))
         side_in = np.where(a > _EPS, (-b - sq) / a, np.where(c <= 0, -np.inf, np.inf))
         side_out = np.where(a > _EPS, (-b + sq) / a, np.where(c <= 0, np.inf, -np.inf))
-        z1 = (-hz - o[:, 2]) / d[:, 2]
-        z2 = (hz - o[:, 2]) / d[:, 2]
-    flat = np.abs(d[:, 2]) < _EPS
-    inside_z = np.abs(o[:, 2]) <= hz
+        z1 = (-hz - oz) / dz
+        z2 = (hz - oz) / dz
+    flat = np.abs(dz) < _EPS
+    inside_z = np.abs(oz) <= hz
     z_in = np.where(flat, np.where(inside_z, -np.inf, np.inf), np.minimum(z1, z2))
     z_out = np.where(flat, np.where(inside_z, np.inf, -np.inf), np.maximum(z1, z2))
     t_near = np.maximum(side_in, z_in)
@@ -126,49 +136,66 @@ def _hit_cylinder(o: np.ndarray, d: np.ndarray, r: float, hz: float) -> np.ndarr
     return np.where(ok, t_near, np.inf)
 
 
-def _hit_one(prims: Primitives, p: int, o: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Entry distance along each ray into primitive p (inf: miss). Rays in the parent frame."""
-    rot, size = prims.rot[p], prims.size[p]
-    o_l = (o - prims.center[p]) @ rot  # (M, 3) part frame
-    d_l = d @ rot
-    k = prims.kind[p]
-    if k == BOX:
-        return _hit_box(o_l, d_l, size)
-    if k == ELLIPSOID:
-        return _hit_ellipsoid(o_l, d_l, size)
-    return _hit_cylinder(o_l, d_l, size[0], size[2])
-
-
 def intersect(
     prims: Primitives, origins: np.ndarray, dirs: np.ndarray, t_max: np.ndarray | float = np.inf
 ) -> tuple[np.ndarray, np.ndarray]:
     """First hit of each ray: distance and primitive index (-1 and inf for a miss).
 
     ``origins`` may be one point (3,) or one per ray; ``dirs`` must be unit vectors. Hits beyond ``t_max``
-    are ignored.
+    are ignored. Rays are culled by each primitive's bounding sphere first.
 
     Shapes: origins (3,) or (N, 3), dirs (N, 3) -> t (N,) float64, part (N,) int64.
     """
     dirs = np.asarray(dirs, np.float64)
     n = dirs.shape[0]
-    origins = np.broadcast_to(np.asarray(origins, np.float64), (n, 3))
     t_best = np.broadcast_to(np.asarray(t_max, np.float64), (n,)).copy()
-    part = np.full(n, -1, np.int64)
     if n == 0 or len(prims) == 0:
-        return np.where(part >= 0, t_best, np.inf), part
+        return np.full(n, np.inf), np.full(n, -1, np.int64)
+    origins = np.asarray(origins, np.float64)
+    w = prims.center[None, :, :] - (
+        origins[None, None, :] if origins.ndim == 1 else origins[:, None, :]
+    )  # (N|1, P, 3)
+    along = np.einsum("npi,ni->np", np.broadcast_to(w, (n, *w.shape[1:])), dirs)  # (N, P)
+    perp2 = (w * w).sum(axis=2) - along * along
     radius = prims.bound_radius
-    for p in range(len(prims)):
-        w = prims.center[p] - origins  # (N, 3)
-        along = np.einsum("ij,ij->i", w, dirs)
-        perp2 = np.einsum("ij,ij->i", w, w) - along * along
-        cand = np.flatnonzero((perp2 <= radius[p] ** 2) & (along > -radius[p]) & (along - radius[p] < t_best))
-        if cand.size == 0:
-            continue
-        t = _hit_one(prims, p, origins[cand], dirs[cand])
-        better = t < t_best[cand]
-        t_best[cand[better]] = t[better]
-        part[cand[better]] = p
+    ray, prim = np.nonzero((perp2 <= radius**2) & (along > -radius))
+    part = _hit_pairs(prims, ray, prim, origins, dirs, t_best)
     return np.where(part >= 0, t_best, np.inf), part
+
+
+def intersect_dense(
+    prims: Primitives, origins: np.ndarray, dirs: np.ndarray, t_max: np.ndarray | float = np.inf
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`intersect` testing every ray against every primitive at once (no culling, no Python loop
+    over parts): fastest for few rays and few parts, such as the drone's pixels or the beams near it.
+
+    Shapes: origins (3,) or (N, 3), dirs (N, 3) -> t (N,), part (N,).
+    """
+    dirs = np.asarray(dirs, np.float64)
+    n, n_parts = dirs.shape[0], len(prims)
+    if n == 0 or n_parts == 0:
+        return np.full(n, np.inf), np.full(n, -1, np.int64)
+    origins = np.broadcast_to(np.asarray(origins, np.float64), (n, 3))
+    o_l = np.matmul(
+        origins[None, :, :] - prims.center[:, None, :], prims.rot
+    )  # (P, N, 3): (o - c) R per part
+    d_l = np.matmul(dirs[None], prims.rot)  # (P, N, 3)
+    t = np.full((n_parts, n), np.inf)
+    for kind in (BOX, ELLIPSOID, CYLINDER):
+        sel = np.flatnonzero(prims.kind == kind)
+        if sel.size == 0:
+            continue
+        size = prims.size[sel][:, None, :]  # (P_k, 1, 3)
+        if kind == BOX:
+            t[sel] = _hit_box(o_l[sel], d_l[sel], size)
+        elif kind == ELLIPSOID:
+            t[sel] = _hit_ellipsoid(o_l[sel], d_l[sel], size)
+        else:
+            t[sel] = _hit_cylinder(o_l[sel], d_l[sel], size[..., 0], size[..., 2])
+    part = np.argmin(t, axis=0)
+    t_best = t[part, np.arange(n)]
+    hit = t_best < np.broadcast_to(np.asarray(t_max, np.float64), (n,))
+    return np.where(hit, t_best, np.inf), np.where(hit, part, -1)
 
 
 class SensorCulling:
@@ -176,8 +203,8 @@ class SensorCulling:
 
     Computed once from a dense sampling of each primitive's bounding box, padded by the sampling's angular
     spacing, so the windows are conservative: a ray outside a window cannot hit that primitive. Rays are
-    then sorted by azimuth once per batch and each primitive tests only the rays in its window, which makes
-    a static scene cheap for 20 000-beam frames. A primitive containing the point, or spanning the vertical
+    then filtered by elevation, then azimuth, and each primitive tests only the rays in its window, which
+    makes a static scene cheap for 20 000-beam frames. A primitive containing the point, or spanning the vertical
     through it, tests all rays (or all azimuths).
     """
 
@@ -228,30 +255,60 @@ class SensorCulling:
 
     def candidates(self, dirs: np.ndarray) -> list[np.ndarray]:
         """Indices of the rays that may hit each primitive. Shapes: dirs (N, 3) -> P arrays of indices."""
-        az = np.arctan2(dirs[:, 1], dirs[:, 0])
         el = np.arcsin(np.clip(dirs[:, 2], -1.0, 1.0))
-        order = np.argsort(az, kind="stable")
-        az_sorted = az[order]
+        az = None
         out = []
         everything = np.arange(len(dirs))
         for p in range(len(self.all_rays)):
             if self.all_rays[p]:
                 out.append(everything)
                 continue
-            lo, hi = self.az_centre[p] + self.az_lo[p], self.az_centre[p] + self.az_hi[p]
-            if hi - lo >= 2 * np.pi - 1e-9:
-                idx = everything
-            else:
-                lo = np.angle(np.exp(1j * lo))  # wrap into (-pi, pi]
-                hi = lo + (self.az_hi[p] - self.az_lo[p])
-                if hi <= np.pi:
-                    idx = order[np.searchsorted(az_sorted, lo) : np.searchsorted(az_sorted, hi, side="right")]
-                else:
-                    idx = np.concatenate([order[np.searchsorted(az_sorted, lo) :],
-                                          order[: np.searchsorted(az_sorted, hi - 2 * np.pi, side="right")]])  # fmt: skip
-            e = el[idx]
-            out.append(idx[(e >= self.el_lo[p]) & (e <= self.el_hi[p])])
+            idx = np.flatnonzero((el >= self.el_lo[p]) & (el <= self.el_hi[p]))  # elevation first: cheap
+            width = self.az_hi[p] - self.az_lo[p]
+            if idx.size and width < 2 * np.pi - 1e-9:
+                if az is None:
+                    az = np.arctan2(dirs[:, 1], dirs[:, 0])
+                rel = np.mod(az[idx] - (self.az_centre[p] + self.az_lo[p]), 2 * np.pi)
+                idx = idx[rel <= width]
+            out.append(idx)
         return out
+
+
+def _hit_pairs(
+    prims: Primitives,
+    ray: np.ndarray,
+    prim: np.ndarray,
+    origins: np.ndarray,
+    dirs: np.ndarray,
+    t_best: np.ndarray,
+) -> np.ndarray:
+    """Test the (ray, primitive) pairs in one kernel call per primitive kind; keep the nearest hit per ray
+    in ``t_best`` (updated in place) and return each ray's part (-1: none nearer than ``t_best`` was).
+
+    Shapes: ray, prim (M,) pair indices, origins (3,) or (N, 3), dirs (N, 3), t_best (N,) -> part (N,)."""
+    part = np.full(len(dirs), -1, np.int64)
+    if ray.size == 0:
+        return part
+    rot = prims.rot[prim]  # (M, 3, 3)
+    rel = (origins - prims.center[prim]) if origins.ndim == 1 else (origins[ray] - prims.center[prim])
+    o_l = np.einsum("mi,mij->mj", rel, rot)  # (M, 3): (o - c) R
+    d_l = np.einsum("mi,mij->mj", dirs[ray], rot)  # (M, 3)
+    size = prims.size[prim]
+    kind = prims.kind[prim]
+    t = np.full(ray.size, np.inf)
+    for k, kernel in ((BOX, _hit_box), (ELLIPSOID, _hit_ellipsoid)):
+        sel = np.flatnonzero(kind == k)
+        if sel.size:
+            t[sel] = kernel(o_l[sel], d_l[sel], size[sel])
+    sel = np.flatnonzero(kind == CYLINDER)
+    if sel.size:
+        t[sel] = _hit_cylinder(o_l[sel], d_l[sel], size[sel, 0], size[sel, 2])
+    hit = np.flatnonzero(t < t_best[ray])
+    if hit.size:
+        np.minimum.at(t_best, ray[hit], t[hit])
+        won = hit[t[hit] == t_best[ray[hit]]]  # the nearest pair of each ray (ties: the last part wins)
+        part[ray[won]] = prim[won]
+    return part
 
 
 def intersect_single_origin(
@@ -269,26 +326,20 @@ def intersect_single_origin(
     dirs = np.asarray(dirs, np.float64)
     n = dirs.shape[0]
     t_best = np.broadcast_to(np.asarray(t_max, np.float64), (n,)).copy()
-    part = np.full(n, -1, np.int64)
     if n == 0 or len(prims) == 0:
-        return np.full(n, np.inf), part
+        return np.full(n, np.inf), np.full(n, -1, np.int64)
     origin = np.asarray(origin, np.float64)
     if culling is not None:
         cands = culling.candidates(dirs)
+        ray = np.concatenate(cands)
+        prim = np.repeat(np.arange(len(prims)), [len(c) for c in cands])
     else:
         w = prims.center - origin  # (P, 3)
         radius = prims.bound_radius
         along = dirs @ w.T  # (N, P)
         perp2 = (w * w).sum(axis=1) - along * along
-        near = (perp2 <= radius**2) & (along > -radius)
-        cands = [np.flatnonzero(near[:, p]) for p in range(len(prims))]
-    for p, cand in enumerate(cands):
-        if cand.size == 0:
-            continue
-        t = _hit_one(prims, p, np.broadcast_to(origin, (cand.size, 3)), dirs[cand])
-        better = t < t_best[cand]
-        t_best[cand[better]] = t[better]
-        part[cand[better]] = p
+        ray, prim = np.nonzero((perp2 <= radius**2) & (along > -radius))
+    part = _hit_pairs(prims, ray, prim, origin, dirs, t_best)
     return np.where(part >= 0, t_best, np.inf), part
 
 

@@ -135,8 +135,8 @@ class LidarSim:
         rot = trajectory.attitude(tc)  # (M, 3, 3) world_from_body
         origin_body = np.einsum("mji,mj->mi", rot, self.origin - pos)  # R^T (o - p)
         dirs_body = np.einsum("mji,mj->mi", rot, dirs[cand])
-        t_solid, p_solid = raycast.intersect(drone.solid, origin_body, dirs_body, t_max=t_hit[cand])
-        t_rotor, p_rotor = raycast.intersect(
+        t_solid, p_solid = raycast.intersect_dense(drone.solid, origin_body, dirs_body, t_max=t_hit[cand])
+        t_rotor, p_rotor = raycast.intersect_dense(
             drone.rotors, origin_body, dirs_body, t_max=np.minimum(t_solid, t_hit[cand])
         )
         rotor_first = (p_rotor >= 0) & (rng.random(cand.size) < drone.rotors.coverage[np.maximum(p_rotor, 0)])
