@@ -48,8 +48,8 @@ def stage_times(data: Path, profile: str, n: int = 40) -> dict[str, float]:
         clouds = [s.load_cloud(m) for m in config.sample.lidars if s.has(m)]
         boxes = s.load_bbox()
         t = tick("read clouds/labels/boxes", t)
-        rect = proc.rectifiers["left"].full(raw_l)
-        t = tick("rectify full left (masked-full input)", t)
+        proc.rectifiers["left"].masked_full(raw_l, boxes[0])
+        t = tick("masked-full input (box pixels only)", t)
         for side, raw, box in (("left", raw_l, boxes[0]), ("right", raw_r, boxes[1])):
             proc.rectifiers[side].crop(raw, crop_box(box, config.sample.roi), config.sample.roi.crop_hw)
         t = tick("render both crops", t)
@@ -57,7 +57,6 @@ def stage_times(data: Path, profile: str, n: int = 40) -> dict[str, float]:
         cam_v = depth_camera(proc.rectified, crop_box(boxes[0], config.sample.roi), config.sample.depth_hw)
         geometric_tensor(pts, cam_v, config.sample.geo, full_camera=proc.rectified)
         t = tick("3DPCS geometric tensor", t)
-        del rect
     t = time.perf_counter()
     for s in samples:
         proc.process(s)

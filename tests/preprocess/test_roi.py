@@ -71,3 +71,11 @@ def test_rectifier_rejects_wrong_images():
         r.full(np.zeros((10, 10, 3), np.uint8))
     with pytest.raises(ValueError, match=r"raw image: expected \(H, W, 3\) uint8, found float64"):
         r.full(np.zeros((96, 128, 3)))
+
+
+def test_masked_full_equals_masking_the_full_rectified_view():
+    mei = MeiCamera.mmaud_left().scaled(0.25)
+    r = Rectifier(mei, PinholeCamera.from_fov(120.0, 320, 240))
+    raw = np.random.default_rng(1).integers(0, 255, (240, 320, 3), dtype=np.uint8)
+    for box in ([100.3, 80.7, 131.2, 99.9], [-20.0, -5.0, 12.5, 30.0], [300.0, 200.0, 330.0, 260.0]):
+        np.testing.assert_array_equal(r.masked_full(raw, box), mask_outside_box(r.full(raw), box))

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from prinet.geometry.camera import MeiCamera, PinholeCamera
+from prinet.preprocess.roi import box_pixels
 
 
 def _check_image(raw: np.ndarray, camera: MeiCamera) -> None:
@@ -44,11 +45,29 @@ class Rectifier:
     def full(self, raw: np.ndarray) -> np.ndarray:
         """The whole rectified view. Shapes: raw (H, W, 3) uint8 -> (H_r, W_r, 3) uint8."""
         _check_image(raw, self.camera)
+        map_u, map_v = self._maps()
+        return cv2.remap(raw, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def masked_full(self, raw: np.ndarray, box: ArrayLike) -> np.ndarray:
+        """``mask_outside_box(self.full(raw), box)``, remapping only the pixels inside ``box``.
+
+        Shapes: raw (H, W, 3) uint8 -> (H_r, W_r, 3) uint8.
+        """
+        _check_image(raw, self.camera)
+        rows, cols = box_pixels(box, self.rectified.hw)
+        map_u, map_v = self._maps()
+        out = np.zeros((*self.rectified.hw, 3), np.uint8)
+        if rows.stop > rows.start and cols.stop > cols.start:
+            out[rows, cols] = cv2.remap(
+                raw, map_u[rows, cols], map_v[rows, cols], cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT, borderValue=0,
+            )  # fmt: skip
+        return out
+
+    def _maps(self) -> tuple[np.ndarray, np.ndarray]:
         if self._full_maps is None:  # once per camera
             self._full_maps = self.camera.rectify_maps(self.rectified, self.rect_from_cam)
-        return cv2.remap(
-            raw, *self._full_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
-        )
+        return self._full_maps
 
     def crop(self, raw: np.ndarray, box: ArrayLike, out_hw: tuple[int, int]) -> np.ndarray:
         """The rectified view inside ``box`` ([u0, v0, u1, v1], rectified pixels) resized to ``out_hw``.

@@ -85,17 +85,23 @@ def crop_box(box: ArrayLike, config: RoiConfig) -> np.ndarray:
     return np.array([cu - w / 2, cv - h / 2, cu + w / 2, cv + h / 2])
 
 
+def box_pixels(box: ArrayLike, image_hw: tuple[int, int]) -> tuple[slice, slice]:
+    """Rows and columns of the pixels whose centres lie inside ``box``, clipped to the image."""
+    u0, v0, u1, v1 = check_box(box)
+    h, w = image_hw
+    rows = slice(int(np.clip(np.ceil(v0), 0, h)), int(np.clip(np.floor(v1) + 1, 0, h)))
+    cols = slice(int(np.clip(np.ceil(u0), 0, w)), int(np.clip(np.floor(u1) + 1, 0, w)))
+    return rows, cols
+
+
 def mask_outside_box(image: np.ndarray, box: ArrayLike) -> np.ndarray:
     """The masked-full strategy: a copy of ``image`` with every pixel whose centre is outside ``box`` black.
 
     Shapes: image (H, W, 3) -> (H, W, 3), same dtype.
     """
-    u0, v0, u1, v1 = check_box(box)
-    h, w = image.shape[:2]
-    c0, c1 = int(np.clip(np.ceil(u0), 0, w)), int(np.clip(np.floor(u1) + 1, 0, w))
-    r0, r1 = int(np.clip(np.ceil(v0), 0, h)), int(np.clip(np.floor(v1) + 1, 0, h))
+    rows, cols = box_pixels(box, image.shape[:2])
     out = np.zeros_like(image)
-    out[r0:r1, c0:c1] = image[r0:r1, c0:c1]
+    out[rows, cols] = image[rows, cols]
     return out
 
 

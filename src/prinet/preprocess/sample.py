@@ -126,8 +126,8 @@ class SampleProcessor:
             class_id = sample.load_class()
         except DataFileError as exc:
             return Skip("bad_file", str(exc))
-        # The full rectified left view feeds the masked-full strategy; the right one only a real detector.
-        rect_left = self.rectifiers["left"].full(raw_left)
+        # A real detector needs the full rectified views; the truth detector only their size.
+        rect_left = None if self.is_truth else self.rectifiers["left"].full(raw_left)
         if self.is_truth:
             try:
                 self._truth_boxes = sample.load_bbox()
@@ -135,12 +135,10 @@ class SampleProcessor:
                 return Skip("bad_file", str(exc))
         boxes = {}
         for side, raw in (("left", raw_left), ("right", raw_right)):
-            if side == "left":
-                image = rect_left
-            elif self.is_truth:  # the truth detector only needs the image's size
+            if self.is_truth:
                 image = np.broadcast_to(np.zeros((1, 1, 3), np.uint8), (*self.rectified_hw(side), 3))
             else:
-                image = self.rectifiers[side].full(raw)
+                image = rect_left if side == "left" else self.rectifiers[side].full(raw)
             box = best_box(self.detector.detect(image, key=(sample.sequence, round(sample.t, 6), side)))
             if box is None:
                 return Skip(f"no_detection_{side}")
@@ -151,7 +149,10 @@ class SampleProcessor:
             side: self.rectifiers[side].crop(raw, crop_box(boxes[side], cfg.roi), hw)
             for side, raw in (("left", raw_left), ("right", raw_right))
         }
-        masked = mask_outside_box(rect_left, boxes["left"])
+        if rect_left is None:
+            masked = self.rectifiers["left"].masked_full(raw_left, boxes["left"])
+        else:
+            masked = mask_outside_box(rect_left, boxes["left"])
         full_left = cv2.resize(masked, (hw[1], hw[0]), interpolation=cv2.INTER_AREA)
 
         view_px = crop_box(boxes["left"], cfg.roi) if cfg.depth_view == "roi" else full_view(self.rectified)
