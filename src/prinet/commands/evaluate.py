@@ -1,0 +1,80 @@
+"""prinet evaluate: a run's best checkpoint on its held-out test sequences -> metrics JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+HELP = (
+    "evaluate a run on its test sequences (per-axis/3D RMSE, error percentiles, range bins), optionally noisy"
+)
+EXAMPLES = """
+  prinet evaluate --run runs/prinet --cache cache/quick
+  prinet evaluate --run runs/prinet --mask-size 20 --mask-ratio 0.1      # Table II interference
+  prinet evaluate --run runs/prinet --split val --out val.json
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run", required=True, help="run directory written by `prinet train`")
+    p.add_argument("--cache", help="cache folder (default: the one the run was trained on)")
+    p.add_argument(
+        "--split", choices=["test", "val", "train"], default="test", help="part of the run's split"
+    )
+    p.add_argument("--mask-size", type=float, default=0.0, help="occlusion square side in px at 224-px crops")
+    p.add_argument("--n-masks", type=int, default=1, help="occlusion squares per crop (default 1)")
+    p.add_argument("--mask-ratio", type=float, default=0.0, help="probability of dropping each LiDAR point")
+    p.add_argument("--noise-seed", type=int, default=0)
+    p.add_argument(
+        "--range-edges", help="range bin edges in metres, e.g. 0,10,20,40 (default 0,10,20,30,40,60,inf)"
+    )
+    p.add_argument("--out", help="JSON path (default RUN/eval/<split>[_mask.._ratio..].json)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing JSON")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def parse_edges(text: str | None) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        return tuple(math.inf if t.strip() in ("inf", "Inf") else float(t) for t in text.split(","))
+    except ValueError:
+        raise ValueError(f"--range-edges: expected comma-separated numbers, found {text!r}") from None
+
+
+def format_table(result: dict) -> str:
+    """The human-readable lines of an evaluation result."""
+    m, b = result["metrics"], result["baseline_train_mean"]
+    lines = [f"{result['model']} on {result['split']} ({m['count']} samples, noise {result['noise']})",
+             f"{'':>22s} {'x':>8s} {'y':>8s} {'z':>8s} {'mean':>8s} {'3D':>8s} {'median':>8s} {'p95':>8s}"]  # fmt: skip
+    for name, r in (("RMSE / error [m]", m), ("train-mean baseline", b)):
+        axes = " ".join(f"{r['rmse_m'][a]:8.4f}" for a in "xyz")
+        lines.append(f"{name:>22s} {axes} {r['rmse_mean_m']:8.4f} {r['rmse_3d_m']:8.4f} "
+                     f"{r['error_median_m']:8.4f} {r['error_p95_m']:8.4f}")  # fmt: skip
+    for key, s in result.get("folds_summary", {}).items():
+        lines.append(f"{'folds ' + key:>22s} {s['mean']:.4f} ± {s['std']:.4f} (n={s['n']})")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from prinet.preprocess.dataset import NoiseConfig
+    from prinet.train import evaluate_run
+    from prinet.train.evaluate import eval_tag
+    from prinet.train.metrics import DEFAULT_RANGE_EDGES_M
+    from prinet.train.run import write_json
+
+    noise = NoiseConfig(args.mask_size, args.n_masks, args.mask_ratio, args.noise_seed)
+    out = Path(args.out) if args.out else Path(args.run) / "eval" / f"{eval_tag(args.split, noise)}.json"
+    if out.exists() and not args.force:
+        raise ValueError(f"--out {out}: exists; pass --force to overwrite it")
+    result = evaluate_run(args.run, args.cache, noise, args.split, parse_edges(args.range_edges) or DEFAULT_RANGE_EDGES_M,
+                          args.batch_size, args.device, progress=not args.no_progress)  # fmt: skip
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_json(out, result)
+    print(format_table(result))
+    print(json.dumps({"out": str(out), "rmse_mean_m": result["metrics"]["rmse_mean_m"]}))
+    return 0

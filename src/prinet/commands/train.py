@@ -1,0 +1,143 @@
+"""prinet train: a cache + a model name -> a run directory (checkpoints, config, metrics)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+HELP = "train a model variant on a cache (Lightning; early stopping, two-stage, cross-validation, DDP)"
+EXAMPLES = """
+  prinet train --cache cache/quick --model image_only --out runs/image
+  prinet train --cache cache/quick --model prinet --out runs/prinet --init-from image=runs/image depth=runs/depth
+  prinet train --cache cache/quick --model prinet --out runs/prinet2 --stages auto    # stage 1 trained first
+  prinet train --cache cache/quick --model prinet --out runs/cv --cv 5                # every fold, best picked
+  prinet train --cache cache/quick --model prinet --out runs/prinet --resume          # continue from last.ckpt
+  prinet train --cache cache/paper --model prinet --out runs/p --accelerator gpu --devices 4 --strategy ddp
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cache", required=True, help="cache folder written by `prinet preprocess`")
+    p.add_argument("--model", required=True, help="registered variant (prinet, image_only, depth_only, ...)")
+    p.add_argument(
+        "--out", required=True, help="run directory (refused if it holds a run, see --resume/--force)"
+    )
+    p.add_argument(
+        "--profile", choices=["quick", "paper"], help="model input sizes (default: match the cache)"
+    )
+    p.add_argument("--latent-dim", type=int, help="k, the bottleneck width (default 32)")
+    p.add_argument("--model-config", help="ModelConfig YAML (strict keys) instead of --profile")
+    p.add_argument("--config", help="TrainConfig YAML (strict keys); the options below override it")
+    p.add_argument("--init-from", nargs="+", metavar="ROLE=RUN", help="stage-1 encoders: image=RUN depth=RUN")
+    p.add_argument("--stages", choices=["auto", "one"], default="one",
+                   help="auto: train the Image Only / Depth Only stage first for fusion models (default one)")  # fmt: skip
+    group = p.add_mutually_exclusive_group()
+    group.add_argument(
+        "--cv", type=int, metavar="K", help="train all K folds, report mean ± std, pick the best"
+    )
+    group.add_argument("--fold", type=int, metavar="I", help="train fold I of --folds (default 0)")
+    p.add_argument("--folds", type=int, metavar="K", help="number of folds of the training part (default 5)")
+    p.add_argument("--resume", action="store_true", help="continue a killed run from last.ckpt")
+    p.add_argument("--force", action="store_true", help="delete an existing run in --out first")
+    for name, tp in (("max-epochs", int), ("max-steps", int), ("patience", int), ("batch-size", int),
+                     ("lr-new", float), ("lr-encoder", float), ("beta", float), ("seed", int),
+                     ("num-workers", int)):  # fmt: skip
+        p.add_argument(f"--{name}", type=tp, help=f"TrainConfig.{name.replace('-', '_')}")
+    p.add_argument("--pretrained", help="ResNet18 weights: imagenet or a state-dict path (default none)")
+    p.add_argument("--accelerator", default="cpu", help="Lightning accelerator (cpu, gpu, auto; default cpu)")
+    p.add_argument("--devices", default="1", help="Lightning devices: a count, 'auto', or ids '0,1'")
+    p.add_argument("--num-nodes", type=int, default=1)
+    p.add_argument("--strategy", default="auto", help="Lightning strategy (auto, ddp, ...)")
+    p.add_argument("--precision", default="32-true", help="Lightning precision (32-true, bf16-mixed, ...)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def parse_init_from(items: list[str] | None) -> dict[str, str]:
+    out = {}
+    for item in items or []:
+        role, sep, path = item.partition("=")
+        if not sep or not role or not path:
+            raise ValueError(f"--init-from: expected ROLE=RUN (image=... depth=...), found {item!r}")
+        out[role] = path
+    return out
+
+
+def train_config_from(args: argparse.Namespace):
+    import dataclasses
+
+    from prinet.config import load_yaml
+    from prinet.train import TrainConfig
+
+    cfg = load_yaml(TrainConfig, args.config) if args.config else TrainConfig()
+    names = (
+        "max_epochs",
+        "max_steps",
+        "patience",
+        "batch_size",
+        "lr_new",
+        "lr_encoder",
+        "beta",
+        "seed",
+        "num_workers",
+    )
+    changes = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
+    if args.cv is not None:
+        changes["n_folds"] = args.cv
+    elif args.folds is not None:
+        changes["n_folds"] = args.folds
+    return dataclasses.replace(cfg, **changes)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not getattr(args, "debug", False):
+        logging.getLogger("lightning").setLevel(logging.WARNING)  # its device banners and tips
+    from prinet.config import load_yaml
+    from prinet.models import ModelConfig
+    from prinet.preprocess.cache import Cache
+    from prinet.train import HardwareConfig, train_cv, train_run, train_stages
+    from prinet.train.fit import resolve_model_config
+
+    train = train_config_from(args)
+    overrides = {
+        k: v for k, v in (("latent_dim", args.latent_dim), ("pretrained", args.pretrained)) if v is not None
+    }
+    base = load_yaml(ModelConfig, args.model_config) if args.model_config else None
+    model_config = resolve_model_config(Cache(args.cache), base, args.profile, **overrides)
+    hardware = HardwareConfig(
+        args.accelerator, str(args.devices), args.num_nodes, args.strategy, args.precision
+    )
+    init_from = parse_init_from(args.init_from)
+    if init_from and args.stages == "auto":
+        raise ValueError("--init-from and --stages auto both choose the stage-1 encoders; give one")
+    common = {
+        "hardware": hardware,
+        "resume": args.resume,
+        "force": args.force,
+        "progress": not args.no_progress,
+    }
+    if args.cv is not None:
+        summary = train_cv(args.out, args.cache, args.model, model_config, train, stages=args.stages == "auto",
+                           init_from=init_from, **common)  # fmt: skip
+        for key, s in summary["val_summary"].items():
+            print(f"{key:>18s}  {s['mean']:.4f} ± {s['std']:.4f}  (n={s['n']})")
+    elif args.stages == "auto":
+        summary = train_stages(
+            args.out, args.cache, args.model, model_config, train, fold=args.fold or 0, **common
+        )
+    else:
+        summary = train_run(args.out, args.cache, args.model, model_config, train, fold=args.fold or 0,
+                            init_from=init_from, **common)  # fmt: skip
+    brief = {
+        k: summary[k] for k in ("model", "best_epoch", "best_val_loss", "epochs", "global_step", "wall_s")
+    }
+    print(
+        json.dumps(
+            {
+                "run": args.out,
+                **brief,
+                "best_val_rmse_mean_m": summary["best_val_metrics"].get("val_rmse_mean_m"),
+            }
+        )
+    )
+    return 0

@@ -1,0 +1,116 @@
+"""``TrainConfig``: optimisation, loss weights, early stopping and split settings of one training run.
+
+Model architecture lives in :class:`prinet.models.ModelConfig`; hardware (accelerator, devices, nodes,
+strategy) in :class:`HardwareConfig`, which is recorded in a run but does not change its result on one device.
+Both configs load strictly from YAML with :func:`prinet.config.load_yaml`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings of one training run (paper section V-A where it says, documented choices where not).
+
+    - ``lr_new`` / ``lr_encoder``: Adam learning rates of new modules and of encoders copied from stage-1
+      (Image Only / Depth Only) runs; an encoder that was not copied trains at ``lr_new``.
+    - ``weight_decay``: Adam's (L2) weight decay, 5e-4. ``batch_size``: 32.
+    - ``max_epochs``, ``max_steps`` (-1: no limit), ``patience``: early stopping on ``val_loss`` (epochs
+      without an improvement of at least ``min_delta``).
+    - ``lambda_fusion``, ``lambda_img``, ``lambda_depth``: λ1..λ3 of eq. (12); ``beta``: β of eq. (15) on the
+      batch mean of the per-sample KL. ``loss``: ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee),
+      on standardised targets, averaged over the three axes.
+    - ``test_fraction``, ``n_folds``, ``split_seed``: the 8:2 sequence split and the grouped folds of its
+      training part (one fold validates: early stopping and checkpoint selection).
+    - ``seed``: model initialisation, data order, dropout and VIB noise (0 is a valid seed).
+    - ``num_workers``: DataLoader worker processes (0: load in the training process).
+    - ``log_every_n_steps``: rows of ``metrics.csv``; ``deterministic``: ``torch.use_deterministic_algorithms``.
+    - ``gradient_clip_norm``: clip the global gradient norm (``None``: off; the paper does not clip).
+    """
+
+    lr_new: float = 1e-4
+    lr_encoder: float = 1e-5
+    weight_decay: float = 5e-4
+    batch_size: int = 32
+    max_epochs: int = 100
+    max_steps: int = -1
+    patience: int = 10
+    min_delta: float = 0.0
+    lambda_fusion: float = 1.0
+    lambda_img: float = 0.5
+    lambda_depth: float = 0.5
+    beta: float = 1e-3
+    loss: Literal["mse", "smooth_l1"] = "mse"
+    smooth_l1_beta: float = 1.0
+    test_fraction: float = 0.2
+    n_folds: int = 5
+    split_seed: int = 0
+    seed: int = 0
+    num_workers: int = 0
+    log_every_n_steps: int = 10
+    deterministic: bool = False
+    gradient_clip_norm: float | None = None
+
+    def __post_init__(self) -> None:
+        positive = {"lr_new": self.lr_new, "lr_encoder": self.lr_encoder, "batch_size": self.batch_size,
+                    "max_epochs": self.max_epochs, "patience": self.patience,
+                    "log_every_n_steps": self.log_every_n_steps, "smooth_l1_beta": self.smooth_l1_beta}  # fmt: skip
+        for name, value in positive.items():
+            if not value > 0:
+                raise ValueError(f"TrainConfig.{name}: expected > 0, found {value}")
+        non_negative = {"weight_decay": self.weight_decay, "min_delta": self.min_delta, "beta": self.beta,
+                        "lambda_fusion": self.lambda_fusion, "lambda_img": self.lambda_img,
+                        "lambda_depth": self.lambda_depth, "num_workers": self.num_workers,
+                        "seed": self.seed, "split_seed": self.split_seed}  # fmt: skip
+        for name, value in non_negative.items():
+            if value < 0:
+                raise ValueError(f"TrainConfig.{name}: expected >= 0, found {value}")
+        if self.max_steps == 0 or self.max_steps < -1:
+            raise ValueError(f"TrainConfig.max_steps: expected -1 (no limit) or >= 1, found {self.max_steps}")
+        if self.loss not in ("mse", "smooth_l1"):
+            raise ValueError(f"TrainConfig.loss: expected 'mse' or 'smooth_l1', found {self.loss!r}")
+        if not 0.0 < self.test_fraction < 1.0:
+            raise ValueError(
+                f"TrainConfig.test_fraction: expected a value in (0, 1), found {self.test_fraction}"
+            )
+        if self.n_folds < 2:
+            raise ValueError(f"TrainConfig.n_folds: expected >= 2, found {self.n_folds}")
+        if self.gradient_clip_norm is not None and self.gradient_clip_norm <= 0:
+            raise ValueError(
+                f"TrainConfig.gradient_clip_norm: expected > 0 or None, found {self.gradient_clip_norm}"
+            )
+
+
+@dataclass(frozen=True)
+class HardwareConfig:
+    """Where a run trains: passed through to ``lightning.pytorch.Trainer``.
+
+    ``devices`` is an int, ``"auto"`` or a comma list of device ids (``"0,1"``); ``strategy`` e.g. ``"auto"``,
+    ``"ddp"``; ``precision`` e.g. ``"32-true"`` or ``"bf16-mixed"``.
+    """
+
+    accelerator: str = "cpu"
+    devices: str = "1"
+    num_nodes: int = 1
+    strategy: str = "auto"
+    precision: str = "32-true"
+
+    def __post_init__(self) -> None:
+        if self.num_nodes < 1:
+            raise ValueError(f"HardwareConfig.num_nodes: expected >= 1, found {self.num_nodes}")
+
+    def trainer_devices(self) -> int | str | list[int]:
+        """``devices`` in the form Lightning takes."""
+        text = self.devices.strip()
+        if text.isdigit():
+            return int(text)
+        if "," in text:
+            return [int(d) for d in text.split(",") if d.strip()]
+        return text
+
+
+DEFAULT_TRAIN = TrainConfig()
+DEFAULT_HARDWARE = HardwareConfig()

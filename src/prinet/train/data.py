@@ -1,0 +1,204 @@
+"""The data side of training: which samples a run uses (split by sequence), in which order, and the DataModule.
+
+A run's split is fixed once, from the cache's labelled samples (finite target): the 8:2 test split by
+sequence (:func:`prinet.data.splits.train_test_split`, balanced by frame count), then grouped folds of the
+training part (:func:`prinet.data.splits.kfold`); fold ``i`` validates, the others train. The sequence lists
+are stored in the run's ``config.json``, so evaluation reads the very same test sequences.
+
+Data order is a function of ``(seed, epoch)`` only (:class:`EpochBatchSampler`), so a resumed run sees the
+same batches as an uninterrupted one, and under DDP each rank takes a disjoint, equal-sized share.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import lightning.pytorch as pl
+import numpy as np
+from torch.utils.data import DataLoader, Sampler
+
+from prinet.data.splits import kfold, train_test_split
+from prinet.preprocess.cache import Cache
+from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
+from prinet.train.config import TrainConfig
+
+PARTS = ("train", "val", "test")
+NO_NOISE = NoiseConfig()
+
+
+@dataclass(frozen=True)
+class RunSplit:
+    """The sequences of one run: ``test`` (held out), ``val`` (fold ``fold`` of ``n_folds``), ``train``."""
+
+    train: tuple[str, ...]
+    val: tuple[str, ...]
+    test: tuple[str, ...]
+    fold: int
+    n_folds: int
+    test_fraction: float
+    seed: int
+
+    def to_dict(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> RunSplit:
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+    def sequences(self, part: str) -> tuple[str, ...]:
+        if part not in PARTS:
+            raise ValueError(f"split part: expected one of {list(PARTS)}, found {part!r}")
+        return getattr(self, part)
+
+
+def labelled_mask(cache: Cache) -> np.ndarray:
+    """Samples with a finite target (unlabelled samples carry NaN and never train or evaluate). (N,) bool."""
+    return np.isfinite(cache.target).all(axis=1)
+
+
+def plan_split(cache: Cache, cfg: TrainConfig, fold: int = 0) -> RunSplit:
+    """The split of a run on ``cache``: test by sequence, then fold ``fold`` of the training part validates."""
+    if len(cache) == 0:
+        raise ValueError(f"{cache.root}: the cache holds no samples (empty manifest); nothing to train on")
+    labelled = labelled_mask(cache)
+    if not labelled.any():
+        raise ValueError(
+            f"{cache.root}: none of the {len(cache)} samples has a finite target; nothing to train on"
+        )
+    if not 0 <= fold < cfg.n_folds:
+        raise ValueError(f"fold: expected 0..{cfg.n_folds - 1} (n_folds={cfg.n_folds}), found {fold}")
+    seqs, counts = np.unique(cache.sequences[labelled].astype(str), return_counts=True)
+    sizes = dict(zip(seqs.tolist(), counts.tolist()))
+    need = cfg.n_folds + 1
+    if len(seqs) < need:
+        raise ValueError(
+            f"{cache.root}: {len(seqs)} labelled sequences; a test split plus {cfg.n_folds} folds needs at "
+            f"least {need} (use fewer folds, e.g. --folds 2, or a cache with more sequences)"
+        )
+    outer = train_test_split(list(seqs), cfg.test_fraction, cfg.split_seed, sizes=sizes)
+    if len(outer.train) < cfg.n_folds:
+        raise ValueError(
+            f"{cache.root}: the training part has {len(outer.train)} sequences, fewer than n_folds={cfg.n_folds}"
+        )
+    inner = kfold(list(outer.train), cfg.n_folds, cfg.split_seed, sizes=sizes)[fold]
+    return RunSplit(inner.train, inner.test, outer.test, fold, cfg.n_folds, cfg.test_fraction, cfg.split_seed)
+
+
+def split_indices(cache: Cache, split: RunSplit, part: str) -> np.ndarray:
+    """Labelled sample indices of ``part`` (train/val/test); a sequence missing from the cache is an error."""
+    wanted = split.sequences(part)
+    present = set(np.unique(cache.sequences.astype(str)).tolist())
+    missing = [s for s in wanted if s not in present]
+    if missing:
+        raise ValueError(
+            f"{cache.root}: the run's {part} sequences {missing[:3]} are not in this cache "
+            f"({len(missing)} missing); evaluate on the cache the run was trained on"
+        )
+    sel = np.isin(cache.sequences.astype(str), list(wanted)) & labelled_mask(cache)
+    return np.flatnonzero(sel)
+
+
+def target_statistics(target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis mean and std (ddof 0) of training targets; a constant axis gets std 1. Shapes: (N, 3) -> (3,), (3,)."""
+    target = np.asarray(target, np.float64)
+    if len(target) == 0:
+        raise ValueError("target statistics: no training samples")
+    mean, std = target.mean(axis=0), target.std(axis=0)
+    return mean, np.where(std > 1e-6, std, 1.0)
+
+
+class EpochBatchSampler(Sampler[list[int]]):
+    """Batches of positions ``0..n-1``; the order depends only on ``(seed, epoch)`` (Lightning calls ``set_epoch``).
+
+    ``shuffle``: a fresh seeded permutation each epoch (else ascending). With ``world_size > 1`` rank ``r``
+    takes positions ``r, r + w, r + 2w, ...`` of it; ``even`` (training) first drops the last ``n mod w`` so
+    every rank runs the same number of steps and no sample is seen twice in an epoch.
+    """
+
+    def __init__(self, n: int, batch_size: int, seed: int = 0, shuffle: bool = True, rank: int = 0,
+                 world_size: int = 1, even: bool = True) -> None:  # fmt: skip
+        if n < 1 or batch_size < 1 or not 0 <= rank < world_size:
+            raise ValueError(
+                f"EpochBatchSampler: bad n={n}, batch_size={batch_size}, rank={rank}/{world_size}"
+            )
+        self.n, self.batch_size, self.seed, self.shuffle = n, batch_size, seed, shuffle
+        self.rank, self.world_size, self.even = rank, world_size, even
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def positions(self) -> np.ndarray:
+        """This rank's positions for the current epoch, in order. (n_rank,) int64."""
+        order = (
+            np.random.default_rng([self.seed, self.epoch]).permutation(self.n)
+            if self.shuffle
+            else np.arange(self.n)
+        )
+        if self.even:
+            order = order[: self.n - self.n % self.world_size]
+        return order[self.rank :: self.world_size].astype(np.int64)
+
+    def __iter__(self) -> Iterator[list[int]]:
+        pos = self.positions()
+        for start in range(0, len(pos), self.batch_size):
+            yield pos[start : start + self.batch_size].tolist()
+
+    def __len__(self) -> int:
+        n_rank = len(self.positions())
+        return -(-n_rank // self.batch_size)
+
+
+class CacheDataModule(pl.LightningDataModule):
+    """Train/val/test loaders over a cache's ``indices`` (dict part -> global sample indices).
+
+    Batches come whole from :class:`CacheDataset` (one read per shard and field); targets stay in metres
+    (the LightningModule standardises them). ``noise`` applies to val/test only.
+    """
+
+    def __init__(self, cache_root: str | Path, indices: dict[str, np.ndarray], batch_size: int = 32,
+                 num_workers: int = 0, seed: int = 0, noise: NoiseConfig = NO_NOISE) -> None:  # fmt: skip
+        super().__init__()
+        self.cache_root, self.indices = (
+            str(cache_root),
+            {k: np.asarray(v, np.int64) for k, v in indices.items()},
+        )
+        self.batch_size, self.num_workers, self.seed, self.noise = batch_size, num_workers, seed, noise
+        self.cache: Cache | None = None
+        self.samplers: dict[str, EpochBatchSampler] = {}
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.cache is None:
+            self.cache = Cache(self.cache_root)
+
+    def _rank(self) -> tuple[int, int]:
+        trainer = self.trainer
+        return (trainer.global_rank, trainer.world_size) if trainer is not None else (0, 1)
+
+    def loader(self, part: str) -> DataLoader:
+        """The DataLoader of ``part``: shuffled and evenly sharded for ``train``, in order for the others."""
+        self.setup()
+        idx = self.indices.get(part)
+        if idx is None or len(idx) == 0:
+            raise ValueError(f"{self.cache_root}: the {part} part of this run has no labelled samples")
+        train = part == "train"
+        noise = NoiseConfig() if train else self.noise
+        rank, world = self._rank()
+        sampler = EpochBatchSampler(len(idx), self.batch_size, self.seed, shuffle=train, rank=rank,
+                                    world_size=world, even=train)  # fmt: skip
+        self.samplers[part] = sampler
+        workers = self.num_workers
+        return DataLoader(CacheDataset(self.cache, idx, noise=noise), batch_sampler=sampler,
+                          collate_fn=collate_batches, num_workers=workers,
+                          persistent_workers=workers > 0 and train)  # fmt: skip
+
+    def train_dataloader(self) -> DataLoader:
+        return self.loader("train")
+
+    def val_dataloader(self) -> DataLoader:
+        return self.loader("val")
+
+    def test_dataloader(self) -> DataLoader:
+        return self.loader("test")

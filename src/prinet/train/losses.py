@@ -1,0 +1,77 @@
+"""The training objective: eq. (12)'s auxiliary-supervised localisation loss plus eq. (15)'s β·KL.
+
+``L = λ1·L_fusion + λ2·L_img + λ3·L_depth + β·mean_b(KL_b)``, each ``L_*`` the MSE (or Smooth L1) of a
+branch's estimate against the standardised target, averaged over batch and axes. Which terms exist depends on
+the variant: ``L_fusion`` is always the loss of the model output ``ŷ = regress(encode(x))``; ``L_img`` and
+``L_depth`` are added only when the image estimate ``y^c`` / depth estimate ``y^l`` is a separate head, not
+the output itself (Image Only's output *is* ``y^c``, Depth Only's *is* ``y^l``, so they train on ``L_fusion``
+alone and are not double-counted); the KL only for the variational bottleneck.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch.nn.functional as F
+from torch import Tensor
+
+from prinet.models.network import DepthOnly, ImageOnly, Latent, LocalizationModel
+from prinet.train.config import TrainConfig
+
+
+@dataclass(frozen=True)
+class LossTerms:
+    """The objective and its parts (scalars; unused parts ``None``)."""
+
+    total: Tensor
+    fusion: Tensor
+    img: Tensor | None = None
+    depth: Tensor | None = None
+    kl: Tensor | None = None
+
+    def as_dict(self) -> dict[str, Tensor]:
+        parts = {"loss": self.total, "loss_fusion": self.fusion, "loss_img": self.img,
+                 "loss_depth": self.depth, "kl": self.kl}  # fmt: skip
+        return {k: v for k, v in parts.items() if v is not None}
+
+
+def regression_loss(pred: Tensor, target: Tensor, cfg: TrainConfig) -> Tensor:
+    """Mean over batch and axes of the MSE or Smooth L1 between ``pred`` and ``target``. Shapes: (B, 3) -> ()."""
+    if cfg.loss == "mse":
+        return F.mse_loss(pred, target)
+    return F.smooth_l1_loss(pred, target, beta=cfg.smooth_l1_beta)
+
+
+def auxiliary_terms(model: LocalizationModel) -> tuple[bool, bool]:
+    """Whether ``model`` gets the ``L_img`` and ``L_depth`` terms (a head separate from its output)."""
+    return not isinstance(model, ImageOnly), not isinstance(model, DepthOnly)
+
+
+def localization_loss(
+    model: LocalizationModel, latent: Latent, pred: Tensor, target: Tensor, cfg: TrainConfig
+) -> LossTerms:
+    """The objective for one batch. Shapes: pred, target (B, 3) standardised; latent as produced by ``encode``."""
+    use_img, use_depth = auxiliary_terms(model)
+    fusion = regression_loss(pred, target, cfg)
+    total = cfg.lambda_fusion * fusion  # eq. (12), first term
+    img = depth = kl = None
+    if use_img and latent.y_img is not None:
+        img = regression_loss(latent.y_img, target, cfg)
+        total = total + cfg.lambda_img * img
+    if use_depth and latent.y_depth is not None:
+        depth = regression_loss(latent.y_depth, target, cfg)
+        total = total + cfg.lambda_depth * depth
+    if latent.kl is not None:
+        kl = latent.kl.mean()  # eq. (15): ½ Σ_j (μ² + σ² − log σ² − 1), per sample, then the batch mean
+        total = total + cfg.beta * kl
+    return LossTerms(total, fusion, img, depth, kl)
+
+
+def standardise(target: Tensor, mean: Tensor, std: Tensor) -> Tensor:
+    """Targets in units of the training statistics. Shapes: target (B, 3); mean, std (3,)."""
+    return (target - mean) / std
+
+
+def destandardise(pred: Tensor, mean: Tensor, std: Tensor) -> Tensor:
+    """Inverse of :func:`standardise`: standardised predictions back to metres."""
+    return pred * std + mean

@@ -1,0 +1,140 @@
+"""``LocalizationModule``: the LightningModule that trains any registered variant (paper section V-A).
+
+It standardises targets with the training statistics it holds as buffers (so they travel in every
+checkpoint), computes the objective of :mod:`prinet.train.losses`, and builds Adam with two learning rates:
+encoder parameters copied from stage-1 runs (``pretrained_keys``) at ``lr_encoder``, all others at ``lr_new``.
+
+Randomness: the global torch generator (dropout, VIB ε) is reseeded at every epoch start from
+``(seed, epoch, rank)``, so a run resumed from ``last.ckpt`` continues exactly as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import lightning.pytorch as pl
+import numpy as np
+import torch
+from torch import Tensor
+
+from prinet.config import to_dict
+from prinet.models import Batch, LocalizationModel, ModelConfig, build_model
+from prinet.train import checkpoint
+from prinet.train.config import TrainConfig
+from prinet.train.losses import destandardise, localization_loss, standardise
+from prinet.train.metrics import AXES
+
+
+def epoch_seed(seed: int, epoch: int, rank: int) -> int:
+    """The torch seed of one epoch on one rank (independent streams for every triple)."""
+    return int(np.random.SeedSequence([seed, epoch, rank]).generate_state(1)[0])
+
+
+def optimizer_groups(
+    model: LocalizationModel, pretrained_keys: Sequence[str], cfg: TrainConfig
+) -> list[dict]:
+    """Adam parameter groups: ``encoder`` (copied encoder weights, ``lr_encoder``) and ``new`` (``lr_new``).
+
+    An encoder parameter not in ``pretrained_keys`` (e.g. a depth encoder trained from scratch) is new.
+    The ``encoder`` group is left out when empty, so the group layout is fixed by ``pretrained_keys``.
+    """
+    encoder_ids = {id(p) for p in model.parameter_groups()["encoder"]}
+    keys = set(pretrained_keys)
+    fine, new = [], []
+    for name, param in model.named_parameters():
+        (fine if id(param) in encoder_ids and name in keys else new).append(param)
+    groups = [{"params": new, "lr": cfg.lr_new, "name": "new"}]
+    if fine:
+        groups.insert(0, {"params": fine, "lr": cfg.lr_encoder, "name": "encoder"})
+    return groups
+
+
+def describe_groups(groups: list[dict]) -> dict:
+    """``{name: {"lr", "tensors", "parameters"}}`` of optimizer groups, for ``config.json``."""
+    return {g["name"]: {"lr": g["lr"], "tensors": len(g["params"]),
+                        "parameters": int(sum(p.numel() for p in g["params"]))} for g in groups}  # fmt: skip
+
+
+class LocalizationModule(pl.LightningModule):
+    """Trains variant ``model_name`` on standardised targets. Shapes: target_mean, target_std (3,) metres."""
+
+    def __init__(self, model_name: str, model_config: ModelConfig, train_config: TrainConfig,
+                 target_mean: Sequence[float], target_std: Sequence[float],
+                 pretrained_keys: Sequence[str] = ()) -> None:  # fmt: skip
+        super().__init__()
+        self.model_name, self.train_config = model_name, train_config
+        self.model: LocalizationModel = build_model(model_name, model_config)
+        self.register_buffer("target_mean", torch.tensor(list(target_mean), dtype=torch.float32))
+        self.register_buffer("target_std", torch.tensor(list(target_std), dtype=torch.float32))
+        if self.target_mean.shape != (3,) or self.target_std.shape != (3,) or not (self.target_std > 0).all():
+            raise ValueError(f"target normalisation: expected 3 means and 3 positive stds, found "
+                             f"{target_mean}, {target_std}")  # fmt: skip
+        self.pretrained_keys = tuple(pretrained_keys)
+        self._val: dict[str, Tensor] = {}
+
+    def forward(self, batch: Batch) -> Tensor:
+        """Predicted positions in metres. Shapes: -> (B, 3)."""
+        return destandardise(self.model(batch), self.target_mean, self.target_std)
+
+    def _step(self, batch: Batch):
+        if batch.target is None:
+            raise ValueError("training batch has no target")
+        target = standardise(batch.target, self.target_mean, self.target_std)  # (B, 3)
+        latent = self.model.encode(batch)
+        pred = self.model.regress(latent)  # (B, 3), standardised
+        return localization_loss(self.model, latent, pred, target, self.train_config), pred
+
+    def training_step(self, batch: Batch, batch_idx: int) -> Tensor:
+        terms, _ = self._step(batch)
+        logged = {f"train_{k}": v.detach() for k, v in terms.as_dict().items()}
+        self.log_dict(logged, on_step=True, on_epoch=True, batch_size=batch.batch_size)
+        self.log("loss", terms.total.detach(), prog_bar=True, logger=False, batch_size=batch.batch_size)
+        return terms.total
+
+    def on_train_epoch_start(self) -> None:
+        torch.manual_seed(epoch_seed(self.train_config.seed, self.current_epoch, self.global_rank))
+
+    def on_validation_epoch_start(self) -> None:
+        self._val = {}
+
+    def validation_step(self, batch: Batch, batch_idx: int) -> None:
+        terms, pred = self._step(batch)
+        n = batch.batch_size
+        err_m = destandardise(pred, self.target_mean, self.target_std) - batch.target  # (B, 3) metres
+        sums = {f"val_{k}": v.detach() * n for k, v in terms.as_dict().items()}
+        sums["sq_err_m"] = (err_m.detach() ** 2).sum(dim=0)
+        sums["n"] = torch.tensor(float(n), device=pred.device)
+        for k, v in sums.items():
+            self._val[k] = self._val[k] + v if k in self._val else v
+
+    def on_validation_epoch_end(self) -> None:
+        if not self._val:
+            return
+        keys = sorted(self._val)
+        flat = torch.cat([self._val[k].reshape(-1).double() for k in keys])
+        flat = self.trainer.strategy.reduce(flat, reduce_op="sum")  # exact over ranks (uneven shards)
+        sizes = [self._val[k].numel() for k in keys]
+        total = dict(zip(keys, torch.split(flat, sizes)))
+        n = total.pop("n")[0]
+        rmse = torch.sqrt(total.pop("sq_err_m") / n)
+        logged = {k: (v[0] / n).float() for k, v in total.items()}
+        logged.update({f"val_rmse_{a}_m": rmse[i].float() for i, a in enumerate(AXES)})
+        logged["val_rmse_mean_m"] = rmse.mean().float()
+        self.log("val_loss", logged.pop("val_loss"), prog_bar=True, sync_dist=True)
+        self.log_dict(logged, sync_dist=True)
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        groups = optimizer_groups(self.model, self.pretrained_keys, self.train_config)
+        return torch.optim.Adam(groups, weight_decay=self.train_config.weight_decay)
+
+    def on_save_checkpoint(self, ckpt: dict) -> None:
+        ckpt["prinet"] = {
+            "format": checkpoint.FORMAT,
+            "version": checkpoint.VERSION,
+            "model": self.model_name,
+            "model_config": to_dict(self.model.cfg),
+            "train_config": to_dict(self.train_config),
+            "target_mean": self.target_mean.tolist(),
+            "target_std": self.target_std.tolist(),
+            "pretrained_keys": list(self.pretrained_keys),
+        }

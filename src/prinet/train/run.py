@@ -1,0 +1,188 @@
+"""The run directory: what a training run writes, when it may write it, and where it came from.
+
+::
+
+    config.json          model (name + ModelConfig), train (TrainConfig), data (cache path + hash), split
+                         (sequence lists), init (stage-1 sources, copied keys), optimizer groups, hardware,
+                         seed, git revision, package versions
+    normalisation.json   mean / std of the training targets (metres, per axis)
+    best.ckpt, last.ckpt Lightning checkpoints (+ "prinet" metadata), written atomically
+    metrics.csv          Lightning's CSV log (per-step train losses, per-epoch validation metrics)
+    summary.json         written when training ended: best epoch / val loss / val metrics, steps, wall time
+    stage1/<variant>/    stage-1 runs of ``--stages auto``;  folds/<i>/  fold runs of ``--cv``
+
+Nothing that exists is replaced unless the caller asked for ``resume`` (continue from ``last.ckpt``) or
+``force`` (delete the artefacts above first, and only those).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import shutil
+import subprocess
+import time
+from importlib import metadata
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+RUN_FORMAT = "prinet-run"
+RUN_VERSION = 1
+CONFIG, NORMALISATION, SUMMARY, METRICS = "config.json", "normalisation.json", "summary.json", "metrics.csv"
+ARTEFACT_FILES = (CONFIG, NORMALISATION, SUMMARY, METRICS, "hparams.yaml", "best.ckpt", "last.ckpt",
+                  "cv.json", ".best.ckpt.tmp", ".last.ckpt.tmp")  # fmt: skip
+ARTEFACT_DIRS = ("stage1", "folds", "eval")
+PACKAGES = ("prinet", "torch", "torchvision", "lightning", "numpy", "opencv-contrib-python-headless")
+
+
+def is_rank_zero() -> bool:
+    """Whether this process is global rank 0 (before a Trainer exists: from the launcher's environment)."""
+    if "RANK" in os.environ:
+        return int(os.environ["RANK"]) == 0
+    return int(os.environ.get("LOCAL_RANK", 0)) == 0 and int(os.environ.get("NODE_RANK", 0)) == 0
+
+
+def write_json(path: str | Path, data: object) -> None:
+    """Write JSON atomically (temporary file in the same folder, then rename)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+
+
+def read_json(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: missing") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: unreadable JSON ({exc})") from None
+
+
+def read_run_config(run: str | Path) -> dict:
+    """``config.json`` of a run directory, checked to be one."""
+    run = Path(run)
+    if not (run / CONFIG).is_file():
+        raise ValueError(f"{run}: not a prinet run directory (no {CONFIG}; train one with `prinet train`)")
+    cfg = read_json(run / CONFIG)
+    if cfg.get("format") != RUN_FORMAT or cfg.get("version") != RUN_VERSION:
+        raise ValueError(f"{run / CONFIG}: expected format {RUN_FORMAT!r} version {RUN_VERSION}, found "
+                         f"{cfg.get('format')!r} version {cfg.get('version')!r}")  # fmt: skip
+    return cfg
+
+
+def existing_artefacts(run: Path) -> list[str]:
+    return [n for n in (*ARTEFACT_FILES, *ARTEFACT_DIRS) if (run / n).exists()]
+
+
+def finished(run: str | Path) -> bool:
+    """Training of this run ended (``summary.json`` says so, and ``best.ckpt`` exists)."""
+    run = Path(run)
+    if not (run / SUMMARY).is_file() or not (run / "best.ckpt").is_file():
+        return False
+    try:
+        return bool(read_json(run / SUMMARY).get("finished"))
+    except ValueError:
+        return False
+
+
+def remove_artefacts(run: Path) -> None:
+    """Delete what a run writes (files and stage/fold/eval folders above), nothing else."""
+    for name in ARTEFACT_FILES:
+        (run / name).unlink(missing_ok=True)
+    for name in ARTEFACT_DIRS:
+        if (run / name).is_dir():
+            shutil.rmtree(run / name)
+
+
+def prepare_run_dir(run: str | Path, resume: bool, force: bool, write: bool = True) -> str:
+    """Decide what to do with ``run``: ``"fresh"``, ``"resume"`` (``last.ckpt`` exists) or ``"finished"``.
+
+    An existing run is an error unless ``resume`` or ``force``; ``force`` removes its artefacts (only
+    when ``write``: other ranks decide the same way without touching the disk). ``resume`` with no
+    ``last.ckpt`` (killed before the first validation) starts fresh.
+    """
+    run = Path(run)
+    if run.exists() and not run.is_dir():
+        raise ValueError(f"--out {run}: exists and is not a directory")
+    found = existing_artefacts(run) if run.is_dir() else []
+    blocking = [n for n in found if n not in ("stage1", "folds")]  # sub-runs are reused, not overwritten
+    if force:
+        if write and found:
+            log.info("%s: --force: removing %s", run, ", ".join(found))
+            remove_artefacts(run)
+        state = "fresh"
+    elif resume and finished(run):
+        state = "finished"
+    elif resume and (run / "last.ckpt").is_file():
+        state = "resume"
+    elif resume:  # killed before its first checkpoint: nothing to continue
+        if write:
+            for name in ARTEFACT_FILES:
+                (run / name).unlink(missing_ok=True)
+        state = "fresh"
+    elif blocking:
+        raise ValueError(f"--out {run}: already holds a training run ({', '.join(blocking)}); pass --resume "
+                         "to continue it or --force to delete it and start over")  # fmt: skip
+    else:
+        state = "fresh"
+    if write:
+        run.mkdir(parents=True, exist_ok=True)
+    return state
+
+
+def git_revision() -> dict | None:
+    """``{"revision", "dirty"}`` of the source tree prinet is imported from, or ``None`` outside git."""
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=10, check=True).stdout.strip()  # fmt: skip
+        status = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                                capture_output=True, text=True, timeout=10, check=True).stdout  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {"revision": rev, "dirty": bool(status.strip())}
+
+
+def package_versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def provenance() -> dict:
+    """Where and with what a run was made (recorded in ``config.json``)."""
+    return {"git": git_revision(), "versions": package_versions(), "platform": platform.platform(),
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}  # fmt: skip
+
+
+# Keys of TrainConfig a resumed run may change (they do not alter what was already trained).
+RESUMABLE_CHANGES = ("max_epochs", "max_steps", "patience", "num_workers", "log_every_n_steps")
+
+
+def check_resumable(stored: dict, requested: dict, run: Path) -> None:
+    """Refuse to resume ``run`` with a different model, data, split or training config."""
+    diffs = []
+    for key in ("model", "data_hash", "fold"):
+        if stored.get(key) != requested.get(key):
+            diffs.append(f"{key}: stored {stored.get(key)!r}, requested {requested.get(key)!r}")
+    if requested.get("model_config") is not None and stored["model_config"] != requested["model_config"]:
+        keys = [
+            k for k in stored["model_config"] if stored["model_config"][k] != requested["model_config"].get(k)
+        ]
+        diffs.append(f"model config keys {keys}")
+    train_s, train_r = stored["train"], requested["train"]
+    keys = [k for k in train_s if k not in RESUMABLE_CHANGES and train_s[k] != train_r.get(k)]
+    if keys:
+        diffs.append(f"train config keys {keys}")
+    if diffs:
+        raise ValueError(f"{run}: cannot resume, the request differs from the stored run ({'; '.join(diffs)}); "
+                         "use the same options, or --force to start over")  # fmt: skip

@@ -1,0 +1,88 @@
+"""Run splits by sequence, the epoch-seeded batch sampler, target statistics."""
+
+import json
+
+import numpy as np
+import pytest
+
+from prinet.preprocess.cache import Cache
+from prinet.train.config import TrainConfig
+from prinet.train.data import EpochBatchSampler, RunSplit, plan_split, split_indices, target_statistics
+from tests.fixtures.synthetic_cache import make_synthetic_cache
+
+
+def test_split_is_by_sequence_and_folds_partition_the_training_part(small_cache):
+    cache = Cache(small_cache)
+    cfg = TrainConfig(n_folds=5)
+    splits = [plan_split(cache, cfg, fold=i) for i in range(5)]
+    test = set(splits[0].test)
+    assert len(test) == 2  # 20% of 10 equal-sized sequences
+    for s in splits:
+        assert (
+            set(s.test) == test and not set(s.train) & set(s.val) and not (set(s.train) | set(s.val)) & test
+        )
+        assert set(s.train) | set(s.val) | test == set(np.unique(cache.sequences))
+    vals = [set(s.val) for s in splits]
+    assert sum(len(v) for v in vals) == 8 and set().union(*vals) == set(splits[0].train) | set(splits[0].val)
+    idx = {p: split_indices(cache, splits[1], p) for p in ("train", "val", "test")}
+    assert sum(len(v) for v in idx.values()) == len(cache)
+    for part, i in idx.items():  # samples follow their sequence
+        assert set(cache.sequences[i]) == set(splits[1].sequences(part))
+    assert plan_split(cache, cfg, fold=1) == splits[1]  # deterministic
+    assert RunSplit.from_dict(json.loads(json.dumps(splits[1].to_dict()))) == splits[1]
+    assert plan_split(cache, TrainConfig(n_folds=5, split_seed=3), 1).test != splits[1].test
+
+
+def test_unlabelled_samples_never_enter_a_split(tmp_path):
+    root = make_synthetic_cache(tmp_path, n_sequences=4, per_sequence=5)
+    target = np.load(root / "shards" / "train__seq0002__00000" / "target.npy")
+    target[[1, 3]] = np.nan
+    np.save(root / "shards" / "train__seq0002__00000" / "target.npy", target)
+    cache = Cache(root)
+    split = plan_split(cache, TrainConfig(n_folds=2))
+    every = np.concatenate([split_indices(cache, split, p) for p in ("train", "val", "test")])
+    assert len(every) == 18 and np.isfinite(cache.target[every]).all()
+
+
+def test_split_errors_name_the_problem(tmp_path, small_cache):
+    cache = Cache(small_cache)
+    with pytest.raises(ValueError, match="at least 11"):
+        plan_split(cache, TrainConfig(n_folds=10))
+    with pytest.raises(ValueError, match="fold: expected 0..4"):
+        plan_split(cache, TrainConfig(n_folds=5), fold=5)
+    other = make_synthetic_cache(tmp_path / "other", n_sequences=3, per_sequence=2)
+    split = plan_split(cache, TrainConfig(n_folds=5))
+    with pytest.raises(ValueError, match="not in this cache"):
+        split_indices(Cache(other), split, "test")
+
+
+def test_sampler_order_depends_on_seed_and_epoch_only():
+    a, b = EpochBatchSampler(23, 5, seed=4), EpochBatchSampler(23, 5, seed=4)
+    first = list(a)
+    assert [len(x) for x in first] == [5, 5, 5, 5, 3] and len(a) == 5
+    assert sorted(sum(first, [])) == list(range(23))
+    a.set_epoch(1)
+    assert list(a) != first
+    b.set_epoch(1)
+    assert list(a) == list(b)  # a resumed run (fresh sampler, same epoch) sees the same batches
+    b.set_epoch(0)
+    assert list(b) == first
+
+
+def test_sampler_shards_are_disjoint_and_even_across_ranks():
+    shards = [EpochBatchSampler(23, 4, seed=0, rank=r, world_size=3) for r in range(3)]
+    for s in shards:
+        s.set_epoch(2)
+    seen = [sum(list(s), []) for s in shards]
+    assert [len(x) for x in seen] == [7, 7, 7]  # 23 - 23 % 3 = 21, 7 per rank
+    assert len(set().union(*map(set, seen))) == 21
+    val = [EpochBatchSampler(23, 4, shuffle=False, rank=r, world_size=3, even=False) for r in range(3)]
+    assert sorted(sum((sum(list(s), []) for s in val), [])) == list(
+        range(23)
+    )  # evaluation: every sample once
+
+
+def test_target_statistics():
+    mean, std = target_statistics(np.array([[0.0, 1.0, 10.0], [2.0, 1.0, 30.0]]))
+    np.testing.assert_allclose(mean, [1.0, 1.0, 20.0])
+    np.testing.assert_allclose(std, [1.0, 1.0, 10.0])  # a constant axis gets std 1, not 0

@@ -1,0 +1,125 @@
+"""A run directory end to end on a tiny cache: contents, overwrite protection, exact resume, atomic checkpoints."""
+
+import hashlib
+import json
+
+import lightning.pytorch as pl
+import numpy as np
+import pytest
+import torch
+
+from prinet.preprocess.cache import Cache
+from prinet.train import TrainConfig, read_checkpoint, train_run
+from prinet.train.checkpoint import load_model
+from prinet.train.data import RunSplit, split_indices
+
+TINY = TrainConfig(n_folds=2, batch_size=4, max_epochs=1, log_every_n_steps=1)
+
+
+def _sha(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_run_directory_holds_config_checkpoints_metrics_and_normalisation(tiny_cache, tmp_path):
+    run = tmp_path / "run"
+    summary = train_run(run, tiny_cache, "depth_only", train=TINY, progress=False)
+    assert summary["finished"] and summary["global_step"] == 2 and summary["best_epoch"] == 0
+    names = {p.name for p in run.iterdir()}
+    assert {
+        "config.json",
+        "normalisation.json",
+        "best.ckpt",
+        "last.ckpt",
+        "metrics.csv",
+        "summary.json",
+    } <= names
+    assert not [n for n in names if n.endswith(".tmp")]
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["model"]["name"] == "depth_only" and cfg["train"]["batch_size"] == 4 and cfg["seed"] == 0
+    assert cfg["data"]["cache_hash"] == Cache(tiny_cache).manifest["config_hash"]
+    assert cfg["optimizer"]["groups"]["new"]["lr"] == 1e-4 and "encoder" not in cfg["optimizer"]["groups"]
+    assert set(cfg["versions"]) >= {"torch", "lightning", "prinet", "python"} and "git" in cfg
+    # normalisation = statistics of exactly the training sequences' targets
+    cache = Cache(tiny_cache)
+    train_idx = split_indices(cache, RunSplit.from_dict(cfg["split"]), "train")
+    norm = json.loads((run / "normalisation.json").read_text())
+    np.testing.assert_allclose(norm["mean_m"], cache.target[train_idx].mean(axis=0), rtol=1e-6)
+    np.testing.assert_allclose(norm["std_m"], cache.target[train_idx].std(axis=0), rtol=1e-5)
+    loaded = load_model(run / "best.ckpt")  # weights_only=True inside
+    torch.testing.assert_close(loaded.target_mean, torch.tensor(norm["mean_m"], dtype=torch.float32))
+    rows = (run / "metrics.csv").read_text().splitlines()
+    assert "train_loss_step" in rows[0] and "val_rmse_z_m" in rows[0] and len(rows) >= 3
+
+
+def test_existing_run_is_not_overwritten_without_force(tiny_cache, tmp_path):
+    run = tmp_path / "run"
+    train_run(run, tiny_cache, "depth_only", train=TINY, progress=False)
+    before = {p.name: _sha(p) for p in run.iterdir() if p.is_file()}
+    with pytest.raises(ValueError, match="already holds a training run.*--resume.*--force"):
+        train_run(run, tiny_cache, "depth_only", train=TINY, progress=False)
+    assert {p.name: _sha(p) for p in run.iterdir() if p.is_file()} == before
+    again = train_run(
+        run, tiny_cache, "depth_only", train=TINY, resume=True, progress=False
+    )  # finished: reused
+    assert again == json.loads((run / "summary.json").read_text())
+    assert {p.name: _sha(p) for p in run.iterdir() if p.is_file()} == before
+    with pytest.raises(ValueError, match="cannot resume.*train config keys \\['lr_new'\\]"):
+        train_run(run, tiny_cache, "depth_only", train=TrainConfig(**{**TINY.__dict__, "lr_new": 1e-3}),
+                  resume=True, progress=False)  # fmt: skip
+    (run / "notes.txt").write_text("mine")
+    train_run(run, tiny_cache, "depth_only", train=TrainConfig(**{**TINY.__dict__, "seed": 3}), force=True,
+              progress=False)  # fmt: skip
+    assert json.loads((run / "config.json").read_text())["seed"] == 3
+    assert (run / "notes.txt").read_text() == "mine"  # --force deletes run artefacts only
+
+
+class Crash(RuntimeError):
+    pass
+
+
+def _crash_callback(epoch):
+    """A callback that kills training at the start of ``epoch``."""
+
+    class _Crash(pl.Callback):
+        def on_train_epoch_start(self, trainer, pl_module):
+            if trainer.current_epoch == epoch:
+                raise Crash(f"killed at epoch {epoch}")
+
+    return _Crash()
+
+
+def test_resume_continues_exactly_and_a_kill_during_a_write_keeps_the_old_checkpoint(
+    tiny_cache, tmp_path, monkeypatch
+):
+    cfg = TrainConfig(**{**TINY.__dict__, "max_epochs": 2})
+    ref = train_run(tmp_path / "ref", tiny_cache, "image_only", train=cfg, progress=False)
+    run = tmp_path / "run"
+    with pytest.raises(Crash):
+        train_run(run, tiny_cache, "image_only", train=cfg, progress=False, callbacks=[_crash_callback(1)])
+    assert not (run / "summary.json").exists() and (run / "last.ckpt").is_file()
+    good = _sha(run / "last.ckpt")
+
+    import lightning.fabric.plugins.io.torch_io as torch_io
+
+    def torn_write(checkpoint, filepath):  # the process dies half-way through writing the file
+        data = __import__("io").BytesIO()
+        torch.save(checkpoint, data)
+        with open(filepath, "wb") as f:
+            f.write(data.getvalue()[: len(data.getvalue()) // 2])
+        raise Crash("killed during a checkpoint write")
+
+    monkeypatch.setattr(torch_io, "_atomic_save", torn_write)
+    with pytest.raises(Crash):
+        train_run(run, tiny_cache, "image_only", train=cfg, resume=True, progress=False)
+    monkeypatch.undo()
+    assert _sha(run / "last.ckpt") == good  # the previous checkpoint is intact and loads
+    read_checkpoint(run / "last.ckpt")
+    with pytest.raises(ValueError, match="truncated or corrupt"):
+        read_checkpoint(run / ".last.ckpt.tmp")
+
+    resumed = train_run(run, tiny_cache, "image_only", train=cfg, resume=True, progress=False)
+    assert resumed["resumed"] and resumed["global_step"] == ref["global_step"] == 4
+    a, b = load_model(tmp_path / "ref" / "last.ckpt").model, load_model(run / "last.ckpt").model
+    for (name, x), y in zip(a.state_dict().items(), b.state_dict().values()):
+        torch.testing.assert_close(x, y, rtol=0, atol=0, msg=name)  # bit-identical to the uninterrupted run
+    assert resumed["best_val_loss"] == pytest.approx(ref["best_val_loss"], rel=1e-6)
