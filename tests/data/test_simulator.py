@@ -182,3 +182,17 @@ def test_simulate_cli(tmp_path, capsys):
     )
     assert cli.main(["simulate", "--scenario", "nope", "--out", str(out)]) == 1
     assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_memory_does_not_grow_with_sequence_length(tmp_path):
+    import tracemalloc
+
+    from prinet.data.simulator import simulate_sequence
+
+    peaks = []
+    for k, duration in enumerate((0.5, 2.0)):
+        tracemalloc.start()
+        simulate_sequence(tiny(duration_s=duration), 0, 0, tmp_path / str(k))
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert peaks[1] < 1.15 * peaks[0]  # 4x the frames, the same peak: frames stream to disk

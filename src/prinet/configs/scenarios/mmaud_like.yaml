@@ -7,6 +7,8 @@ sequences: 20
 duration_s: 60.0
 drones: [mavic3, m30, m300, phantom4]
 label_1x3_fraction: 0.02    # the release stores a few labels as (1, 3)
+image:
+  noise_bank_frames: 2      # slices of a 2-frame noise bank: fresh per-pixel noise costs ~0.1 s per 1280x960 view
 rig:
   lens_scale: 1.0
   baseline_m: 0.178
