@@ -3,6 +3,7 @@
 import dataclasses
 import hashlib
 import json
+import re
 
 import numpy as np
 import pytest
@@ -57,8 +58,8 @@ def sim_run(tmp_path_factory):
     written = {}
     real = files.write_npy
 
-    def record(path, arr):
-        written[str(path)] = np.array(arr, copy=True)
+    def record(path, arr):  # sequences are written in .<name>.partial, renamed <name> when complete
+        written[re.sub(r"/\.(seq\d+)\.partial/", r"/\1/", str(path))] = np.array(arr, copy=True)
         real(path, arr)
 
     mp = pytest.MonkeyPatch()
@@ -196,3 +197,29 @@ def test_memory_does_not_grow_with_sequence_length(tmp_path):
         peaks.append(tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
     assert peaks[1] < 1.15 * peaks[0]  # 4x the frames, the same peak: frames stream to disk
+
+
+def test_withheld_labels_go_to_the_official_csv(tmp_path):
+    from prinet.data.mmaud import read_results_csv
+
+    run = simulate(
+        tiny(duration_s=1.0, split="val", withhold_labels=True, naming="seq1"), tmp_path, sequences=1
+    )
+    seq = open_dataset(tmp_path).sequence("val/seq1")
+    assert not seq.has_labels and "ground_truth" not in seq.modalities
+    rows = read_results_csv(tmp_path / "val_labels.csv")
+    assert len(rows) > 15 and {r.sequence for r in rows} == {"seq1"}
+    assert {r.classification for r in rows} == {run["sequences"][0]["class_id"]}
+    samples = seq.samples(ref_t=np.array([r.timestamp for r in rows]))  # pair at the answer key's times
+    assert len(samples) >= 0.9 * len(rows) and all(s.load_label() is None for s in samples)
+
+
+def test_rerun_replaces_a_sequence_without_mixing(tmp_path):
+    cfg = tiny(duration_s=0.5)
+    simulate(cfg, tmp_path, sequences=1, seed=1)
+    simulate(cfg, tmp_path, sequences=1, seed=2)
+    fresh = tmp_path / "fresh"
+    simulate(cfg, fresh, sequences=1, seed=2)
+    names = sorted(p.name for p in (tmp_path / "train/seq0001/Image").iterdir())
+    assert names == sorted(p.name for p in (fresh / "train/seq0001/Image").iterdir())
+    assert not list((tmp_path / "train").glob(".*"))  # no partial folder left

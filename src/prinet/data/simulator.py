@@ -17,6 +17,8 @@ disk frame by frame; every file is written atomically.
 from __future__ import annotations
 
 import logging
+import os
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +30,7 @@ from prinet import config as config_mod
 from prinet.data import files
 from prinet.data.calib import Calib, CameraCalib, default_rectified, write_calib
 from prinet.data.frames import BBOX, CLASS, IMAGE, LABEL
+from prinet.data.mmaud import ResultRow, write_results_csv
 from prinet.data.render import CameraSim, ImageConfig
 from prinet.data.scene import Scene, SceneConfig
 from prinet.data.sensors import LidarConfig, LidarSim, RadarConfig, radar_frame
@@ -100,6 +103,7 @@ class ScenarioConfig:
     drones: tuple[str, ...] = ("mavic3", "m30", "m300", "phantom4")
     label_noise_m: float = 0.003
     label_1x3_fraction: float = 0.0
+    withhold_labels: bool = False  # like the val/test release: labels go to <root>/<split>_labels.csv instead
     rig: RigConfig = field(default_factory=RigConfig)
     image: ImageConfig = field(default_factory=ImageConfig)
     lidars: tuple[LidarConfig, ...] = field(default_factory=lambda: (LidarConfig(), _mid360()))
@@ -175,52 +179,41 @@ def sequence_name(cfg: ScenarioConfig, index: int) -> str:
 
 def simulate_sequence(cfg: ScenarioConfig, index: int, seed: int, root: str | Path,
                       progress: Callable[[int], None] | None = None) -> dict:  # fmt: skip
-    """Write sequence ``index`` of a run with ``seed`` under ``root/<split>/``; returns its summary."""
+    """Write sequence ``index`` of a run with ``seed`` under ``root/<split>/``; returns its summary.
+
+    The sequence is written into a hidden ``.<name>.partial`` folder (ignored by the reader) that replaces
+    ``<name>`` when complete, so a crash leaves no half sequence and a rerun never mixes two runs' files.
+    With ``withhold_labels`` the summary carries the labels as ``withheld_labels`` (rows for the CSV).
+    """
     import cv2
 
     cv2.setNumThreads(1)
     ss = np.random.SeedSequence([int(seed), int(index)])
     rngs = [np.random.default_rng(s) for s in ss.spawn(8 + len(cfg.lidars))]
     rng_scene, rng_traj, rng_clock, rng_left, rng_right, rng_label, rng_radar, rng_pick = rngs[:8]
-    rng_lidars = rngs[8:]
-    calib = cfg.calib()
-    seq_dir = Path(root) / cfg.split / sequence_name(cfg, index)
+    name = sequence_name(cfg, index)
+    final_dir = Path(root) / cfg.split / name
+    seq_dir = final_dir.with_name(f".{name}.partial")
+    if seq_dir.exists():
+        shutil.rmtree(seq_dir)
     drone = build_drone(DRONE_TYPES[cfg.drones[int(rng_pick.integers(len(cfg.drones)))]])
     c = cfg.clocks
     t_start = round((c.start_time_s + index * c.sequence_gap_s + rng_clock.uniform(0, 5)) * 1e6) / 1e6
     scene = Scene(cfg.scene, rng_scene)
     traj = Trajectory.generate(cfg.trajectory, t_start, cfg.duration_s, rng_traj)
-    cams = {
-        "left": CameraSim(calib.left, scene, cfg.image, rng_left),
-        "right": CameraSim(calib.right, scene, cfg.image, rng_right),
-    }
-    folders = [IMAGE, BBOX, LABEL, CLASS, *(lc.name for lc in cfg.lidars)] + (
-        [cfg.radar.name] if cfg.radar.enabled else []
-    )
-    for name in folders:
-        (seq_dir / name).mkdir(parents=True, exist_ok=True)
+    folders = [IMAGE, BBOX, *(lc.name for lc in cfg.lidars)] + ([cfg.radar.name] if cfg.radar.enabled else [])
+    folders += [] if cfg.withhold_labels else [LABEL, CLASS]
+    for folder in folders:
+        (seq_dir / folder).mkdir(parents=True, exist_ok=True)
     counts = dict.fromkeys(folders, 0)
     tick = progress or (lambda n: None)
-
-    cam_t, _ = stream_times(
-        t_start, cfg.duration_s, c.camera_hz, c.camera_jitter_ms, c.drop_probability, rng_clock
-    )
-    for t_us in cam_t:
-        t = t_us / 1e6
-        pos, rot = traj.position(t), traj.attitude(t)
-        views = [cams[s].expose(cams[s].radiance(drone, pos, rot), t) for s in ("left", "right")]
-        stamp = files.format_timestamp(int(t_us))
-        files.write_image_pair(
-            seq_dir / IMAGE / f"{stamp}.png", views[0], views[1], cfg.image.png_compression
-        )
-        boxes = [cams[s].rect_box(drone, pos, rot) for s in ("left", "right")]
-        if boxes[0] is not None and boxes[1] is not None:
-            files.write_npy(seq_dir / BBOX / f"{stamp}.npy", np.stack(boxes))
-            counts[BBOX] += 1
-        counts[IMAGE] += 1
-        tick(1)
-
-    for lc, rng in zip(cfg.lidars, rng_lidars):
+    calib = cfg.calib()
+    cams = [
+        CameraSim(calib.left, scene, cfg.image, rng_left),
+        CameraSim(calib.right, scene, cfg.image, rng_right),
+    ]
+    _write_images(cfg, seq_dir, cams, drone, traj, t_start, rng_clock, counts, tick)
+    for lc, rng in zip(cfg.lidars, rngs[8:]):
         sim = LidarSim(lc, scene)
         times, frame_idx = stream_times(
             t_start, cfg.duration_s, sim.pattern.rate_hz, lc.jitter_ms, c.drop_probability, rng
@@ -230,7 +223,6 @@ def simulate_sequence(cfg: ScenarioConfig, index: int, seed: int, root: str | Pa
             files.write_npy(seq_dir / lc.name / f"{files.format_timestamp(int(t_us))}.npy", scan.points)
             counts[lc.name] += 1
             tick(1)
-
     if cfg.radar.enabled:
         r = cfg.radar
         for t_us in stream_times(
@@ -240,23 +232,12 @@ def simulate_sequence(cfg: ScenarioConfig, index: int, seed: int, root: str | Pa
             files.write_npy(seq_dir / r.name / f"{files.format_timestamp(int(t_us))}.npy", pts)
             counts[r.name] += 1
             tick(1)
-
-    label_t, _ = stream_times(
-        t_start, cfg.duration_s, c.label_hz, c.label_jitter_ms, c.drop_probability, rng_label
-    )
-    prism = traj.prism(label_t / 1e6, drone.prism_body) + rng_label.normal(
-        0, cfg.label_noise_m, (len(label_t), 3)
-    )
-    as_row = rng_label.random(len(label_t)) < cfg.label_1x3_fraction
-    for t_us, p, row in zip(label_t, prism, as_row):
-        stamp = files.format_timestamp(int(t_us))
-        files.write_npy(seq_dir / LABEL / f"{stamp}.npy", p.reshape(1, 3) if row else p)
-        files.write_npy(seq_dir / CLASS / f"{stamp}.npy", np.array([drone.drone_type.class_id], np.int64))
-        counts[LABEL] += 1
-        counts[CLASS] += 1
-        tick(1)
-    return {
-        "name": seq_dir.name,
+    withheld = _write_labels(cfg, seq_dir, name, drone, traj, t_start, rng_label, counts, tick)
+    if final_dir.exists():
+        shutil.rmtree(final_dir)
+    os.replace(seq_dir, final_dir)
+    summary = {
+        "name": name,
         "split": cfg.split,
         "drone": drone.drone_type.name,
         "class_id": drone.drone_type.class_id,
@@ -265,6 +246,48 @@ def simulate_sequence(cfg: ScenarioConfig, index: int, seed: int, root: str | Pa
         "max_speed_mps": round(traj.max_speed, 3),
         "frames": counts,
     }
+    if cfg.withhold_labels:
+        summary["withheld_labels"] = withheld
+    return summary
+
+
+def _write_images(cfg, seq_dir, cams, drone, traj, t_start, rng, counts, tick) -> None:
+    c = cfg.clocks
+    for t_us in stream_times(
+        t_start, cfg.duration_s, c.camera_hz, c.camera_jitter_ms, c.drop_probability, rng
+    )[0]:
+        t = t_us / 1e6
+        pos, rot = traj.position(t), traj.attitude(t)
+        left, right = (cam.expose(cam.radiance(drone, pos, rot), t) for cam in cams)
+        stamp = files.format_timestamp(int(t_us))
+        files.write_image_pair(seq_dir / IMAGE / f"{stamp}.png", left, right, cfg.image.png_compression)
+        boxes = [cam.rect_box(drone, pos, rot) for cam in cams]
+        if boxes[0] is not None and boxes[1] is not None:
+            files.write_npy(seq_dir / BBOX / f"{stamp}.npy", np.stack(boxes))
+            counts[BBOX] += 1
+        counts[IMAGE] += 1
+        tick(1)
+
+
+def _write_labels(cfg, seq_dir, name, drone, traj, t_start, rng, counts, tick) -> list:
+    c = cfg.clocks
+    label_t, _ = stream_times(t_start, cfg.duration_s, c.label_hz, c.label_jitter_ms, c.drop_probability, rng)
+    prism = traj.prism(label_t / 1e6, drone.prism_body) + rng.normal(0, cfg.label_noise_m, (len(label_t), 3))
+    as_row = rng.random(len(label_t)) < cfg.label_1x3_fraction
+    class_id = drone.drone_type.class_id
+    if cfg.withhold_labels:
+        return [
+            ResultRow(name, t_us / 1e6, tuple(float(v) for v in p), class_id)
+            for t_us, p in zip(label_t, prism)
+        ]
+    for t_us, p, row in zip(label_t, prism, as_row):
+        stamp = files.format_timestamp(int(t_us))
+        files.write_npy(seq_dir / LABEL / f"{stamp}.npy", p.reshape(1, 3) if row else p)
+        files.write_npy(seq_dir / CLASS / f"{stamp}.npy", np.array([class_id], np.int64))
+        counts[LABEL] += 1
+        counts[CLASS] += 1
+        tick(1)
+    return []
 
 
 def frames_per_sequence(cfg: ScenarioConfig) -> int:
@@ -308,6 +331,9 @@ def simulate(cfg: ScenarioConfig, out: str | Path, sequences: int | None = None,
                 summaries.append(summary)
                 if progress is not None:
                     progress(sum(summary["frames"].values()))
+    withheld = [row for s in summaries for row in s.pop("withheld_labels", [])]
+    if cfg.withhold_labels:
+        write_results_csv(out / f"{cfg.split}_labels.csv", withheld)
     run = {
         "scenario": config_mod.to_dict(cfg),
         "seed": int(seed),
