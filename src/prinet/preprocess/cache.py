@@ -87,6 +87,9 @@ def cache_profile(name: str) -> CacheConfig:
                 depth_hw=(64, 64),
                 max_points=256,
             ),
+            # The quick scenario images at 1/4 of MMAUD's resolution: a detector that finds 2-px drones
+            # at full resolution finds 0.5-px ones here.
+            truth=TruthDetectorConfig(min_box_px=0.5),
             shard_size=128,
         ),
         "paper": CacheConfig(
