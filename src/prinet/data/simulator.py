@@ -326,7 +326,7 @@ def simulate(cfg: ScenarioConfig, out: str | Path, sequences: int | None = None,
         from concurrent.futures import ProcessPoolExecutor
 
         summaries = []
-        with ProcessPoolExecutor(max_workers=min(workers, n), mp_context=mp.get_context("fork")) as pool:
+        with ProcessPoolExecutor(max_workers=min(workers, n), mp_context=mp.get_context("spawn")) as pool:
             for summary in pool.map(_run_one, jobs):
                 summaries.append(summary)
                 if progress is not None:
