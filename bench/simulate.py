@@ -122,7 +122,7 @@ def main() -> int:
     )
     print(
         "disk per paired frame (kB): "
-        + ", ".join(f"{k} {v / 1e3:.0f}" for k, v in par["bytes_per_paired_frame_by_modality"].items())
+        + ", ".join(f"{k} {v / 1e3:.2f}" for k, v in par["bytes_per_paired_frame_by_modality"].items())
     )
     if mem:
         print("peak RSS of one sequence (MB): " + ", ".join(f"{k}: {v:.0f}" for k, v in mem.items()))
