@@ -146,9 +146,9 @@ def read_image_pair(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     h, w2 = img.shape[:2]
     if w2 % 2:
         raise DataFileError(path, f"expected an even width (two views side by side), found {h} x {w2}")
-    rgb = img[:, :, ::-1]  # (H, 2W, 3) BGR -> RGB
     w = w2 // 2
-    return np.ascontiguousarray(rgb[:, :w]), np.ascontiguousarray(rgb[:, w:])
+    # BGR -> RGB per half in one SIMD pass each (faster than a reversed view + a contiguous copy)
+    return cv2.cvtColor(img[:, :w], cv2.COLOR_BGR2RGB), cv2.cvtColor(img[:, w:], cv2.COLOR_BGR2RGB)
 
 
 def check_png(path: str | Path) -> tuple[int, int]:
