@@ -72,14 +72,16 @@ def _init_worker(data_root: str, out: str, config: CacheConfig, strict: bool, sk
     cv2.setNumThreads(1)  # one process per core already
     ds = open_dataset(data_root, skip_bad=skip_bad)
     _WORKER.update(
-        ds=ds, out=Path(out), config=config, strict=strict,
+        ds=ds, out=Path(out), config=config, strict=strict, paired={},
         processor=SampleProcessor(ds.calib, config.sample, config.detector, config.detection, config.truth),
     )  # fmt: skip
 
 
 def _run_job(job: Job) -> tuple[str, dict]:
-    ds, config = _WORKER["ds"], _WORKER["config"]
-    samples = ds.sequence(job.sequence).samples(gate_ms=config.gate_ms)[job.start : job.stop]
+    ds, config, paired = _WORKER["ds"], _WORKER["config"], _WORKER["paired"]
+    if job.sequence not in paired:  # pair each sequence once per worker, not once per shard
+        paired[job.sequence] = ds.sequence(job.sequence).samples(gate_ms=config.gate_ms)
+    samples = paired[job.sequence][job.start : job.stop]
     records: list[Record] = []
     skipped: Counter = Counter()
     dropped: Counter = Counter()
