@@ -66,17 +66,16 @@ def stage_times(data: Path, profile: str, n: int = 40) -> dict[str, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per sequence")
+    parser.add_argument("--seconds", type=float, default=30.0, help="simulated seconds per quick sequence")
+    parser.add_argument("--seconds-full", type=float, default=12.0, help="... per full-resolution sequence")
     args = parser.parse_args()
     tmp = RESULTS / "tmp_preprocess"
     shutil.rmtree(tmp, ignore_errors=True)
     rows, stages = [], {}
-    for label, lens_scale, profile in (
-        ("quick (320x240 per view)", None, "quick"),
-        ("MMAUD 2560x960", 1.0, "quick"),
-    ):
-        scenario = load_scenario("quick")
-        scenario = dataclasses.replace(scenario, duration_s=args.seconds)
+    runs = (("quick (320x240 per view)", None, args.seconds), ("MMAUD 2560x960", 1.0, args.seconds_full))
+    for label, lens_scale, seconds in runs:
+        profile = "quick"
+        scenario = dataclasses.replace(load_scenario("quick"), duration_s=seconds)
         if lens_scale is not None:
             scenario = dataclasses.replace(
                 scenario, rig=dataclasses.replace(scenario.rig, lens_scale=lens_scale)
@@ -87,10 +86,15 @@ def main() -> None:
         manifest = build_cache(data, cache, cache_profile(profile), workers=2, progress=False)
         wall = time.perf_counter() - t0
         frames = manifest["counts"]["paired_frames"]
-        rows.append({"data": label, "paired_frames": frames, "samples": manifest["counts"]["samples"],
-                     "wall_s": wall, "frames_per_s": frames / wall})  # fmt: skip
         stages[label] = stage_times(data, profile)
-    print_table(rows, ["data", "paired_frames", "samples", "wall_s", "frames_per_s"])
+        per_sample_s = stages[label]["whole process() per sample"] / 1e3
+        rows.append({"data": label, "paired_frames": frames, "samples": manifest["counts"]["samples"],
+                     "wall_s": wall, "frames_per_s": frames / wall,
+                     "steady_2_workers_fps": 2 / per_sample_s})  # fmt: skip
+    print_table(rows, ["data", "paired_frames", "samples", "wall_s", "frames_per_s", "steady_2_workers_fps"])
+    print(
+        "(wall includes starting 2 worker processes and pairing; steady = 2 / per-sample time of one process)"
+    )
     for label, acc in stages.items():
         print(f"\nwhere the time goes, {label} (ms per sample, one process):")
         print_table([{"stage": k, "ms": v} for k, v in acc.items()], ["stage", "ms"])
