@@ -80,6 +80,20 @@ def _seed_phases(seed: int, n: int) -> np.ndarray:
     return np.random.default_rng(seed).uniform(0.0, 2.0 * np.pi, size=n)
 
 
+def _cos_sin(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of angles (rad): reduced modulo 2 pi in float64, evaluated with NumPy's float32 SIMD
+    kernels (about 50x faster than float64 here; ~1e-7 rad is far below any beam's divergence)."""
+    a = (angle - (2.0 * np.pi) * np.floor(angle * (0.5 / np.pi))).astype(np.float32)  # np.mod is 10x slower
+    return np.cos(a).astype(np.float64), np.sin(a).astype(np.float64)
+
+
+def _unit_directions(azimuth: np.ndarray, elevation: np.ndarray) -> np.ndarray:
+    """Eq. (4) with r = 1, on the fast trig path. Shapes: (N,), (N,) -> (N, 3)."""
+    cos_az, sin_az = _cos_sin(azimuth)
+    cos_el, sin_el = _cos_sin(elevation)
+    return np.stack([cos_el * cos_az, cos_el * sin_az, sin_el], axis=-1)
+
+
 @dataclass(frozen=True)
 class LivoxAvia:
     """Livox Avia non-repetitive rosette (boresight +x); see the module docstring."""
@@ -102,9 +116,10 @@ class LivoxAvia:
         a1 = 2 * np.pi * self.prism1_hz * t + phase1 + 2 * np.pi * laser / self.n_lasers + laser_phase
         a2 = 2 * np.pi * self.prism2_hz * t + phase2
         # Each prism deflects by half the field: their sum sweeps the disc (a rosette), scaled per axis.
-        az = math.radians(self.fov_h_deg / 2) * 0.5 * (np.cos(a1) + np.cos(a2))
-        el = math.radians(self.fov_v_deg / 2) * 0.5 * (np.sin(a1) + np.sin(a2))
-        return spherical_to_cartesian(1.0, az, el)
+        (c1, s1), (c2, s2) = _cos_sin(a1), _cos_sin(a2)
+        az = math.radians(self.fov_h_deg / 2) * 0.5 * (c1 + c2)
+        el = math.radians(self.fov_v_deg / 2) * 0.5 * (s1 + s2)
+        return _unit_directions(az, el)
 
 
 @dataclass(frozen=True)
@@ -128,7 +143,7 @@ class LivoxMid360:
         s = (self.nod_hz * t + nod_phase / (2 * np.pi)) % 1.0
         tri = 1.0 - np.abs(2.0 * s - 1.0)
         el = np.radians(self.elev_min_deg + (self.elev_max_deg - self.elev_min_deg) * tri)
-        return spherical_to_cartesian(1.0, np.angle(np.exp(1j * az)), el)
+        return _unit_directions(az, el)
 
 
 @dataclass(frozen=True)
