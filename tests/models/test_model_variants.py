@@ -7,7 +7,8 @@ import torch
 
 from prinet.models import Batch, Latent, build_model, example_batch, kl_divergence, list_models, model_profile
 
-CFG = model_profile("quick")
+# The quick profile at smaller, non-square sizes (H != W, crops != depth) so an axis swap would show.
+CFG = model_profile("quick", crop_hw=(32, 48), depth_hw=(48, 32))
 B = 2
 VIB_VARIANTS = {"prinet", "prinet_pointnet"}
 # Modules trained only by an auxiliary loss of eq. (12): the output does not depend on them.
