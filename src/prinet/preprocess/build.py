@@ -20,6 +20,7 @@ import numpy as np
 import prinet
 from prinet.config import config_hash
 from prinet.data.mmaud import Dataset, open_dataset
+from prinet.data.pairing import PairingConfig
 from prinet.preprocess.cache import (
     CacheConfig,
     cache_manifest,
@@ -51,17 +52,12 @@ def plan_jobs(ds: Dataset, config: CacheConfig) -> tuple[list[Job], dict]:
     """Pair every sequence and cut it into jobs; also return the pairing counts per sequence."""
     jobs, pairing = [], {}
     for seq in ds.sequences():
-        n = len(seq.samples(gate_ms=config.gate_ms))
-        pairing[seq.key] = seq.pair(_pairing_config(config)).summary()
+        paired = seq.pair(PairingConfig(gate_ms=config.gate_ms))
+        n = paired.n_paired  # = len(seq.samples(gate_ms)), which the workers build
+        pairing[seq.key] = paired.summary()
         for k, start in enumerate(range(0, n, config.shard_size)):
             jobs.append(Job(seq.split, seq.key, k, start, min(start + config.shard_size, n)))
     return jobs, pairing
-
-
-def _pairing_config(config: CacheConfig):
-    from prinet.data.pairing import PairingConfig
-
-    return PairingConfig(gate_ms=config.gate_ms)
 
 
 # Per-worker state, built once by _init_worker (rectification maps and the detector are reused).
