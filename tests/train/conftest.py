@@ -27,3 +27,19 @@ def small_cache(tmp_path_factory):
     return make_synthetic_cache(
         tmp_path_factory.mktemp("small_cache"), n_sequences=10, per_sequence=24, seed=2
     )
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_cache, tmp_path_factory):
+    """A finished one-epoch Depth Only run on ``tiny_cache`` (copy it before changing it)."""
+    from prinet.train import TrainConfig, train_run
+
+    run = tmp_path_factory.mktemp("tiny_run") / "run"
+    train_run(
+        run,
+        tiny_cache,
+        "depth_only",
+        train=TrainConfig(n_folds=2, batch_size=4, max_epochs=1),
+        progress=False,
+    )
+    return run

@@ -8,7 +8,7 @@ from torch.utils.data import DataLoader, TensorDataset
 from prinet.models import model_profile
 from prinet.train.checkpoint import read_checkpoint
 from prinet.train.config import TrainConfig
-from prinet.train.fit import INIT_PREFIXES, run_callbacks
+from prinet.train.fit import INIT_PREFIXES, quiet_lightning, run_callbacks
 from prinet.train.module import LocalizationModule, epoch_seed, optimizer_groups
 
 CFG = model_profile("quick")
@@ -64,7 +64,8 @@ def test_early_stopping_and_best_checkpoint_follow_the_scripted_loss(tmp_path):
     data = DataLoader(TensorDataset(torch.ones(4, 1)), batch_size=2)
     trainer = pl.Trainer(max_epochs=len(losses), callbacks=[stopper, saver], logger=False, enable_checkpointing=False,
                          enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0)  # fmt: skip
-    trainer.fit(Scripted(losses), data, data)
+    with quiet_lightning():
+        trainer.fit(Scripted(losses), data, data)
     assert trainer.current_epoch == 7  # epochs 0..6 ran: 3 without improvement after epoch 3
     assert stopper.stopped_epoch == 6 and saver.best_epoch == 3 and saver.best_score == 3.0
     best = torch.load(tmp_path / "best.ckpt", weights_only=True)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 
 HELP = "train a model variant on a cache (Lightning; early stopping, two-stage, cross-validation, DDP)"
 EXAMPLES = """
@@ -90,13 +89,13 @@ def train_config_from(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    if not getattr(args, "debug", False):
-        logging.getLogger("lightning").setLevel(logging.WARNING)  # its device banners and tips
     from prinet.config import load_yaml
     from prinet.models import ModelConfig
     from prinet.preprocess.cache import Cache
     from prinet.train import HardwareConfig, train_cv, train_run, train_stages
-    from prinet.train.fit import resolve_model_config
+    from prinet.train.fit import quiet_lightning_logs, resolve_model_config
+
+    quiet_lightning_logs(getattr(args, "debug", False))
 
     train = train_config_from(args)
     overrides = {

@@ -48,7 +48,7 @@ def train_cv(out: str | Path, cache: str | Path, model: str, model_config: Model
     """Train all ``train.n_folds`` folds of ``model`` (optionally two-stage each) and pick the best fold."""
     out = Path(out)
     zero = rundir.is_rank_zero()
-    state = rundir.prepare_run_dir(out, resume, force, write=zero)
+    state = rundir.prepare_run_dir(out, resume, force, write=zero, rank_zero=zero)
     if state == "finished":
         return rundir.read_json(out / rundir.SUMMARY)
     common = {"hardware": hardware, "progress": progress, "callbacks": callbacks, "resume": True}

@@ -92,19 +92,28 @@ def resolve_init_source(source: str | Path) -> Path:
     return path
 
 
-def copy_stage1(module: LocalizationModule, init_from: Mapping[str, str | Path]) -> tuple[list[str], dict]:
-    """Copy each role's encoder and head from its stage-1 checkpoint; returns (copied keys, record)."""
-    keys: list[str] = []
-    record = {}
+def read_stage1(init_from: Mapping[str, str | Path]) -> dict[str, tuple[Path, dict]]:
+    """Read each role's stage-1 checkpoint (before anything is written): ``{role: (path, checkpoint)}``."""
+    out = {}
     for role, source in sorted(init_from.items()):
         if role not in INIT_PREFIXES:
             raise ValueError(f"--init-from {role}=...: unknown role (known: {', '.join(INIT_PREFIXES)})")
         path = resolve_init_source(source)
-        ckpt = read_checkpoint(path)
+        out[role] = (path, read_checkpoint(path))
+    return out
+
+
+def copy_stage1(
+    module: LocalizationModule, stage1: Mapping[str, tuple[Path, dict]]
+) -> tuple[list[str], dict]:
+    """Copy each role's encoder and head from its stage-1 checkpoint; returns (copied keys, record)."""
+    keys: list[str] = []
+    record = {}
+    for role, (path, ckpt) in stage1.items():
         try:
             copied = module.model.load_submodules(model_state(ckpt), INIT_PREFIXES[role])
         except ValueError as exc:
-            raise ValueError(f"--init-from {role}={source}: {exc}") from None
+            raise ValueError(f"--init-from {role}={path}: {exc}") from None
         src_mean = ckpt["state_dict"]["target_mean"]
         if not torch.allclose(src_mean, module.target_mean, rtol=1e-4, atol=1e-4):
             log.warning("--init-from %s: its target normalisation %s differs from this run's %s (another "
@@ -122,6 +131,12 @@ def copy_stage1(module: LocalizationModule, init_from: Mapping[str, str | Path])
 # num_workers=0 is deliberate, tiny test runs have fewer batches than the logging interval.
 _HARMLESS = ("Experiment logs directory", "isinstance\\(treespec, LeafSpec\\)", "The number of training batches",
              "does not have many workers")  # fmt: skip
+
+
+def quiet_lightning_logs(debug: bool = False) -> None:
+    """Lightning's device banners and tips at INFO hide our own lines: show its warnings only (unless debug)."""
+    for name in ("lightning.pytorch", "lightning.fabric"):
+        logging.getLogger(name).setLevel(logging.DEBUG if debug else logging.WARNING)
 
 
 @contextlib.contextmanager
@@ -167,7 +182,9 @@ def train_run(out: str | Path, cache: str | Path, model: str, model_config: Mode
     cache_obj = Cache(cache)
     zero = rundir.is_rank_zero()
     requested = _requested(model, model_config, train, cache_obj, fold)
-    state = rundir.prepare_run_dir(out, resume, force, write=zero)
+    state = rundir.prepare_run_dir(
+        out, resume, force, write=False, rank_zero=zero
+    )  # decide; write once the inputs are checked
     if state == "finished":
         stored = rundir.read_run_config(out)
         rundir.check_resumable(_stored_view(stored), requested, out)
@@ -176,6 +193,7 @@ def train_run(out: str | Path, cache: str | Path, model: str, model_config: Mode
     if state == "resume":
         stored = rundir.read_run_config(out)
         rundir.check_resumable(_stored_view(stored), requested, out)
+        read_checkpoint(out / LAST)  # a truncated or foreign last.ckpt: one clear error before Lightning
         model_config = from_dict(ModelConfig, stored["model"]["config"], str(out / rundir.CONFIG))
         model_config = dataclasses.replace(model_config, variant=None)
         split = RunSplit.from_dict(stored["split"])
@@ -184,6 +202,7 @@ def train_run(out: str | Path, cache: str | Path, model: str, model_config: Mode
         model_config = resolve_model_config(cache_obj, model_config)
         split = plan_split(cache_obj, train, fold)
         pretrained_keys = []
+        stage1 = read_stage1(init_from or {})
     indices = {part: split_indices(cache_obj, split, part) for part in PARTS}
     for part in ("train", "val"):
         if len(indices[part]) == 0:
@@ -193,9 +212,10 @@ def train_run(out: str | Path, cache: str | Path, model: str, model_config: Mode
     module = LocalizationModule(model, model_config, train, mean.tolist(), std.tolist(), pretrained_keys)
     init_record: dict = {}
     if state == "fresh" and init_from:
-        pretrained_keys, init_record = copy_stage1(module, init_from)
+        pretrained_keys, init_record = copy_stage1(module, stage1)
         module.pretrained_keys = tuple(pretrained_keys)
     groups = describe_groups(optimizer_groups(module.model, module.pretrained_keys, train))
+    rundir.prepare_run_dir(out, resume, force, write=zero, rank_zero=zero)
     if zero and state == "fresh":
         config = {
             "format": rundir.RUN_FORMAT, "version": rundir.RUN_VERSION,
@@ -232,6 +252,8 @@ def train_run(out: str | Path, cache: str | Path, model: str, model_config: Mode
         trainer.fit(
             module, datamodule=data, ckpt_path=out / LAST if state == "resume" else None, weights_only=True
         )
+        if saver.best_epoch < 0:  # max_steps ended training before the first epoch-end validation
+            trainer.validate(module, datamodule=data, verbose=False)
     summary = {
         "finished": True, "model": model, "fold": fold, "best_epoch": saver.best_epoch,
         "best_step": saver.best_step, "best_val_loss": saver.best_score, "best_val_metrics": saver.best_metrics,

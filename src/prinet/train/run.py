@@ -99,12 +99,15 @@ def remove_artefacts(run: Path) -> None:
             shutil.rmtree(run / name)
 
 
-def prepare_run_dir(run: str | Path, resume: bool, force: bool, write: bool = True) -> str:
+def prepare_run_dir(
+    run: str | Path, resume: bool, force: bool, write: bool = True, rank_zero: bool = True
+) -> str:
     """Decide what to do with ``run``: ``"fresh"``, ``"resume"`` (``last.ckpt`` exists) or ``"finished"``.
 
     An existing run is an error unless ``resume`` or ``force``; ``force`` removes its artefacts (only
     when ``write``: other ranks decide the same way without touching the disk). ``resume`` with no
-    ``last.ckpt`` (killed before the first validation) starts fresh.
+    ``last.ckpt`` (killed before the first validation) starts fresh. Other DDP ranks (``rank_zero`` false)
+    start when rank 0 has already written this run's ``config.json``, so they do not treat it as a conflict.
     """
     run = Path(run)
     if run.exists() and not run.is_dir():
@@ -125,7 +128,7 @@ def prepare_run_dir(run: str | Path, resume: bool, force: bool, write: bool = Tr
             for name in ARTEFACT_FILES:
                 (run / name).unlink(missing_ok=True)
         state = "fresh"
-    elif blocking:
+    elif blocking and rank_zero:
         raise ValueError(f"--out {run}: already holds a training run ({', '.join(blocking)}); pass --resume "
                          "to continue it or --force to delete it and start over")  # fmt: skip
     else:

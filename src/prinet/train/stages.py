@@ -42,7 +42,8 @@ def train_stages(out: str | Path, cache: str | Path, model: str, model_config: M
     common = {"fold": fold, "hardware": hardware, "progress": progress, "callbacks": callbacks}
     if not roles:
         return train_run(out, cache, model, model_config, train, resume=resume, force=force, **common)
-    state = rundir.prepare_run_dir(out, resume, force, write=rundir.is_rank_zero())
+    zero = rundir.is_rank_zero()
+    state = rundir.prepare_run_dir(out, resume, force, write=zero, rank_zero=zero)
     if state == "finished":
         return train_run(out, cache, model, model_config, train, resume=True, **common)
     model_config = resolve_model_config(Cache(cache), model_config)

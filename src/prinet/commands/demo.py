@@ -1,0 +1,190 @@
+"""prinet demo: the whole path on a small simulated set — simulate, preprocess, train, evaluate, compare.
+
+Steps (each reused when a rerun finds it finished): simulate many short ``quick`` flights (``DIR/data``;
+cameras at 10 Hz and labels at 5 Hz instead of 30/20 Hz: neighbouring frames 50 ms apart are near copies, so
+for the same CPU time more, shorter flights give the models more diverse positions and backgrounds),
+preprocess them into a cache (``DIR/cache``), train Image Only and Depth Only (stage 1), then PRI-Net from
+their encoders (stage 2, ``DIR/runs/prinet``), evaluate the three on the held-out test sequences, and print
+per-axis RMSE per model with PRI-Net's Z-axis change against Image Only; ``DIR/rmse.png`` is the bar chart
+and ``DIR/demo.json`` the numbers (and the wall time of each step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+HELP = "simulate -> preprocess -> train Image Only, Depth Only, PRI-Net -> evaluate -> RMSE table + chart"
+EXAMPLES = """
+  prinet demo                          # into ./prinet-demo (rerun: finished steps are reused)
+  prinet demo --out /tmp/demo --sequences 12 --duration 5 --max-epochs 2   # smaller and faster
+"""
+log = logging.getLogger("prinet.demo")
+CAMERA_HZ, LABEL_HZ = 10.0, 5.0
+MODELS = (("Image Only", "stage1/image_only"), ("Depth Only", "stage1/depth_only"), ("PRI-Net", "."))
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="prinet-demo", help="working folder (default ./prinet-demo)")
+    p.add_argument("--sequences", type=int, default=40, help="simulated flights (default 40)")
+    p.add_argument("--duration", type=float, default=8.0, help="seconds per flight (default 8)")
+    p.add_argument("--seed", type=int, default=0, help="simulation and training seed (default 0)")
+    p.add_argument("--max-epochs", type=int, default=6, help="epochs per training stage (default 6)")
+    p.add_argument("--workers", type=int, default=2, help="processes for simulate/preprocess (default 2)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def demo_train_config(max_epochs: int, seed: int):
+    """The demo's TrainConfig: the paper's 10x ratio of learning rates at 10x the paper's values (short CPU
+    runs from random weights, no ImageNet weights offline); 5 folds as in the paper (40 flights: 8 test,
+    ~6 validate, ~26 train)."""
+    from prinet.train import TrainConfig
+
+    return TrainConfig(lr_new=1e-3, lr_encoder=1e-4, max_epochs=max_epochs, patience=max_epochs, n_folds=5,
+                       seed=seed, log_every_n_steps=5)  # fmt: skip
+
+
+def simulate_step(
+    out: Path, sequences: int, duration_s: float, seed: int, workers: int, progress: bool
+) -> Path:
+    import dataclasses
+
+    import yaml
+    from tqdm import tqdm
+
+    from prinet.config import to_dict
+    from prinet.data.simulator import frames_per_sequence, load_scenario, simulate
+
+    quick = load_scenario("quick")
+    clocks = dataclasses.replace(quick.clocks, camera_hz=CAMERA_HZ, label_hz=LABEL_HZ)
+    cfg = dataclasses.replace(quick, duration_s=duration_s, sequences=sequences, clocks=clocks)
+    data = out / "data"
+    done = data / "simulation.yaml"
+    if done.is_file():
+        stored = yaml.safe_load(done.read_text())
+        if stored.get("scenario") == to_dict(cfg) and stored.get("seed") == seed:
+            log.info("[1/5] simulate: reusing %s", data)
+            return data
+        raise ValueError(f"{data}: holds another simulation (scenario or seed differ); use another --out")
+    log.info("[1/5] simulate: %d x %.0f s quick flights -> %s", sequences, duration_s, data)
+    total = sequences * frames_per_sequence(cfg)
+    with tqdm(total=total, desc="simulate", unit="file", file=sys.stderr, disable=not progress) as bar:
+        simulate(cfg, data, sequences=sequences, seed=seed, workers=workers, progress=bar.update)
+    return data
+
+
+def preprocess_step(data: Path, out: Path, workers: int, progress: bool) -> Path:
+    from prinet.config import config_hash
+    from prinet.preprocess.build import build_cache
+    from prinet.preprocess.cache import Cache, cache_profile
+
+    cache, config = out / "cache", cache_profile("quick")
+    if (cache / "manifest.json").is_file() and Cache(cache).manifest.get("config_hash") == config_hash(
+        config
+    ):
+        log.info("[2/5] preprocess: reusing %s", cache)
+        return cache
+    log.info("[2/5] preprocess -> %s", cache)
+    build_cache(data, cache, config, workers=workers, progress=progress)
+    return cache
+
+
+def rmse_table(results: dict[str, dict]) -> tuple[str, dict]:
+    """The printed table and its numbers: per-axis / mean RMSE per model, the train-mean baseline, and
+    PRI-Net's Z-axis change against Image Only (paper: -26.3 %)."""
+    rows = {
+        name: r["metrics"]["rmse_m"] | {"mean": r["metrics"]["rmse_mean_m"]} for name, r in results.items()
+    }
+    first = next(iter(results.values()))
+    rows["train mean (baseline)"] = first["baseline_train_mean"]["rmse_m"] | {
+        "mean": first["baseline_train_mean"]["rmse_mean_m"]
+    }
+    z_change = None
+    if "PRI-Net" in rows and "Image Only" in rows:
+        z_change = 100.0 * (rows["PRI-Net"]["z"] - rows["Image Only"]["z"]) / rows["Image Only"]["z"]
+    lines = [f"test RMSE [m] on {first['metrics']['count']} samples of {len(first['sequences'])} held-out flights",
+             f"{'model':<22s} {'x':>8s} {'y':>8s} {'z':>8s} {'mean':>8s}"]  # fmt: skip
+    for name, r in rows.items():
+        lines.append(f"{name:<22s} {r['x']:8.3f} {r['y']:8.3f} {r['z']:8.3f} {r['mean']:8.3f}")
+    if z_change is not None:
+        lines.append(f"PRI-Net Z-axis RMSE vs Image Only: {z_change:+.1f} % (paper: -26.3 %)")
+    return "\n".join(lines), {"rmse_m": rows, "z_change_vs_image_only_pct": z_change}
+
+
+def plot_rmse(rows: dict[str, dict], path: Path) -> None:
+    """Grouped bar chart of per-axis RMSE per model (written atomically)."""
+    import os
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    names, axes = list(rows), ("x", "y", "z", "mean")
+    width = 0.8 / len(names)
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+    for i, name in enumerate(names):
+        ax.bar(np.arange(len(axes)) + (i - (len(names) - 1) / 2) * width, [rows[name][a] for a in axes], width,
+               label=name)  # fmt: skip
+    ax.set_xticks(np.arange(len(axes)), ["X", "Y", "Z", "mean"])
+    ax.set_ylabel("test RMSE [m]")
+    ax.set_title("prinet demo: per-axis test RMSE")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def run(args: argparse.Namespace) -> int:
+    from prinet.train.fit import quiet_lightning_logs
+
+    quiet_lightning_logs(getattr(args, "debug", False))
+    from prinet.preprocess.dataset import NoiseConfig
+    from prinet.train import evaluate_run, train_stages
+    from prinet.train.run import write_json
+
+    out, progress = Path(args.out), not args.no_progress
+    out.mkdir(parents=True, exist_ok=True)
+    walls: dict[str, float] = {}
+    t0 = time.perf_counter()
+    data = simulate_step(out, args.sequences, args.duration, args.seed, args.workers, progress)
+    walls["simulate_s"] = time.perf_counter() - t0
+    t = time.perf_counter()
+    cache = preprocess_step(data, out, args.workers, progress)
+    walls["preprocess_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    log.info(
+        "[3/5] train: Image Only, Depth Only (stage 1), then PRI-Net from their encoders -> %s", out / "runs"
+    )
+    runs = out / "runs" / "prinet"
+    train_stages(runs, cache, "prinet", train=demo_train_config(args.max_epochs, args.seed), resume=True,
+                 progress=progress)  # fmt: skip
+    walls["train_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    log.info("[4/5] evaluate on the held-out test flights")
+    results = {}
+    for name, sub in MODELS:
+        path = runs / sub / "eval" / "test.json"
+        if not path.is_file():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_json(path, evaluate_run(runs / sub, cache, NoiseConfig(), progress=progress))
+        results[name] = json.loads(path.read_text())
+    walls["evaluate_s"] = time.perf_counter() - t
+    table, numbers = rmse_table(results)
+    plot_rmse(numbers["rmse_m"], out / "rmse.png")
+    walls["total_s"] = time.perf_counter() - t0
+    log.info("[5/5] table, chart %s", out / "rmse.png")
+    write_json(out / "demo.json", {**numbers, "wall": walls, "args": {k: v for k, v in vars(args).items()
+                                                                       if not k.startswith("_")}})  # fmt: skip
+    print(table)
+    print(
+        f"chart: {out / 'rmse.png'}   numbers: {out / 'demo.json'}   this run: {walls['total_s'] / 60:.1f} min"
+    )
+    return 0

@@ -1,0 +1,68 @@
+"""`prinet train` / `prinet evaluate` / demo helpers through the command line entry point."""
+
+import json
+
+import pytest
+
+from prinet.cli import main
+from prinet.commands.demo import plot_rmse, rmse_table
+
+
+def test_train_then_evaluate_with_noise(tiny_cache, tmp_path, capsys):
+    run = tmp_path / "run"
+    args = ["train", "--cache", str(tiny_cache), "--model", "depth_only", "--out", str(run), "--folds", "2",
+            "--batch-size", "4", "--max-epochs", "1", "--seed", "0", "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert line["model"] == "depth_only" and line["global_step"] == 2
+    assert main(args) == 1 and "--resume" in capsys.readouterr().err  # refuses to overwrite
+    assert main([*args, "--resume"]) == 0  # finished: reused
+    capsys.readouterr()
+    assert (
+        main(["evaluate", "--run", str(run), "--mask-size", "40", "--mask-ratio", "0.5", "--no-progress"])
+        == 0
+    )
+    out = run / "eval" / "test_mask40_ratio0.5.json"
+    result = json.loads(out.read_text())
+    assert result["noise"] == {"mask_size_px": 40.0, "n_masks": 1, "mask_ratio": 0.5, "seed": 0}
+    assert set(result["metrics"]["rmse_m"]) == {"x", "y", "z"} and result["metrics"]["count"] == 8
+    assert [b["count"] for b in result["metrics"]["range_bins"]] and "RMSE / error" in capsys.readouterr().out
+    assert (
+        main(["evaluate", "--run", str(run), "--mask-size", "40", "--mask-ratio", "0.5", "--no-progress"])
+        == 1
+    )
+    assert "--force" in capsys.readouterr().err
+    clean = run / "eval" / "clean.json"
+    assert (
+        main(
+            ["evaluate", "--run", str(run), "--out", str(clean), "--range-edges", "0,20,inf", "--no-progress"]
+        )
+        == 0
+    )
+    plain = json.loads(clean.read_text())
+    assert len(plain["metrics"]["range_bins"]) == 2
+    assert plain["metrics"]["rmse_mean_m"] != result["metrics"]["rmse_mean_m"]  # the noise changed the inputs
+
+
+def test_bad_init_from_syntax_is_one_line(tiny_cache, tmp_path, capsys):
+    code = main(["train", "--cache", str(tiny_cache), "--model", "prinet", "--out", str(tmp_path / "r"),
+                 "--init-from", "image:runs/x"])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(err) == 1 and "expected ROLE=RUN" in err[0]
+
+
+def _result(x, y, z, count=10):
+    m = {"rmse_m": {"x": x, "y": y, "z": z}, "rmse_mean_m": (x + y + z) / 3, "count": count}
+    return {"metrics": m, "baseline_train_mean": {"rmse_m": {"x": 4.0, "y": 4.0, "z": 8.0}, "rmse_mean_m": 16 / 3},
+            "sequences": ["a", "b"]}  # fmt: skip
+
+
+def test_demo_table_reports_the_z_change_and_plots(tmp_path):
+    results = {"Image Only": _result(1.0, 1.0, 2.0), "Depth Only": _result(2.0, 2.0, 1.0),
+               "PRI-Net": _result(0.9, 0.9, 1.5)}  # fmt: skip
+    text, numbers = rmse_table(results)
+    assert numbers["z_change_vs_image_only_pct"] == pytest.approx(-25.0)
+    assert "-25.0 %" in text and "train mean (baseline)" in text
+    assert numbers["rmse_m"]["PRI-Net"]["mean"] == pytest.approx(3.3 / 3)
+    plot_rmse(numbers["rmse_m"], tmp_path / "rmse.png")
+    assert (tmp_path / "rmse.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

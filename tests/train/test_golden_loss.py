@@ -1,0 +1,78 @@
+"""A tiny deterministic PRI-Net run reproduces a stored loss curve (silent changes to losses, data order,
+initialisation or the optimizer show up here).
+
+Regenerate after an *intended* change (and say why in the commit)::
+
+    .venv/bin/python -m tests.train.test_golden_loss --regen
+
+The run: synthetic cache (3 sequences x 8, seed 1, quick profile), PRI-Net, batch 4, 3 epochs (6 steps),
+seed 0, CPU, one thread, ``torch.use_deterministic_algorithms``, ``num_workers=0``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import lightning.pytorch as pl
+import pytest
+import torch
+
+from prinet.train import TrainConfig, train_run
+from tests.fixtures.synthetic_cache import make_synthetic_cache
+
+GOLDEN = Path(__file__).parent / "golden" / "prinet_tiny_loss.json"
+CONFIG = TrainConfig(
+    n_folds=2, batch_size=4, max_epochs=3, lr_new=1e-3, lr_encoder=1e-4, seed=0, deterministic=True
+)
+RTOL = 1e-5
+
+
+class Recorder(pl.Callback):
+    def __init__(self):
+        self.steps: list[dict] = []
+        self.val: list[float] = []
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        logged = {k: float(v) for k, v in trainer.callback_metrics.items() if k.endswith("_step")}
+        self.steps.append({"loss": float(outputs["loss"]), **logged})
+
+    def on_validation_end(self, trainer, pl_module):
+        self.val.append(float(trainer.callback_metrics["val_loss"]))
+
+
+def golden_curve(workdir: Path) -> dict:
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # summation order of CPU kernels depends on the thread count
+    try:
+        cache = make_synthetic_cache(workdir / "cache", n_sequences=3, per_sequence=8, seed=1)
+        rec = Recorder()
+        train_run(workdir / "run", cache, "prinet", train=CONFIG, progress=False, callbacks=[rec])
+    finally:
+        torch.set_num_threads(threads)
+    return {"config": {"model": "prinet", "cache": "synthetic 3x8 seed 1", **CONFIG.__dict__},
+            "steps": rec.steps, "val_loss": rec.val}  # fmt: skip
+
+
+def test_loss_curve_matches_golden(tmp_path):
+    golden = json.loads(GOLDEN.read_text())
+    got = golden_curve(tmp_path)
+    assert len(got["steps"]) == len(golden["steps"]) == 6
+    for i, (a, b) in enumerate(zip(got["steps"], golden["steps"])):
+        assert set(a) == set(b), f"step {i}: logged terms changed"
+        for key in b:
+            assert a[key] == pytest.approx(b[key], rel=RTOL), f"step {i} {key}"
+    assert got["val_loss"] == pytest.approx(golden["val_loss"], rel=RTOL)
+    assert {"train_loss_img_step", "train_loss_depth_step", "train_kl_step"} <= set(golden["steps"][0])
+
+
+if __name__ == "__main__":
+    if "--regen" not in sys.argv:
+        sys.exit("usage: python -m tests.train.test_golden_loss --regen")
+    with tempfile.TemporaryDirectory() as d:
+        curve = golden_curve(Path(d))
+    GOLDEN.parent.mkdir(parents=True, exist_ok=True)
+    GOLDEN.write_text(json.dumps(curve, indent=1) + "\n")
+    print(f"wrote {GOLDEN}: losses {[round(s['loss'], 6) for s in curve['steps']]}")

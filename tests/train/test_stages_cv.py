@@ -1,0 +1,81 @@
+"""Two-stage training (encoders copied, fine-tuned at lr_encoder) and grouped cross-validation."""
+
+import json
+
+import pytest
+import torch
+
+from prinet.train import TrainConfig, evaluate_run, stage1_roles, train_cv, train_stages
+from prinet.train.checkpoint import load_model
+
+TINY = TrainConfig(n_folds=2, batch_size=4, max_epochs=1)
+
+
+def test_stage1_roles_per_variant():
+    assert stage1_roles("prinet") == ("image", "depth") and stage1_roles("simple_concat") == (
+        "image",
+        "depth",
+    )
+    assert stage1_roles("prinet_pointnet") == ("image",)
+    assert stage1_roles("image_only") == () and stage1_roles("depth_only") == ()
+
+
+def test_two_stage_copies_encoders_and_fine_tunes_them_slowly(tiny_cache, tmp_path):
+    run = tmp_path / "prinet"
+    cfg = TrainConfig(**{**TINY.__dict__, "lr_new": 1e-3, "lr_encoder": 1e-6})
+    summary = train_stages(run, tiny_cache, "prinet", train=cfg, progress=False)
+    assert summary["finished"] and summary["global_step"] == 2
+    for variant in ("image_only", "depth_only"):
+        assert json.loads((run / "stage1" / variant / "summary.json").read_text())["finished"]
+    config = json.loads((run / "config.json").read_text())
+    sources = config["init"]["sources"]
+    assert sources["image"]["checkpoint"].endswith("stage1/image_only/best.ckpt")
+    assert sources["depth"]["model"] == "depth_only"
+    fused = load_model(run / "last.ckpt").model
+    groups = config["optimizer"]["groups"]
+    encoder_params = sum(
+        p.numel() for n, p in fused.named_parameters() if n.startswith(("image_encoder.", "depth_encoder."))
+    )
+    assert groups["encoder"] == {
+        "lr": 1e-6,
+        "tensors": groups["encoder"]["tensors"],
+        "parameters": encoder_params,
+    }
+    assert groups["new"]["lr"] == 1e-3
+    # 2 Adam steps move a parameter by about 2 lr: encoders barely (1e-6), new modules visibly (1e-3)
+    image = load_model(run / "stage1" / "image_only" / "best.ckpt").model.state_dict()
+    depth = load_model(run / "stage1" / "depth_only" / "best.ckpt").model.state_dict()
+    params = dict(fused.named_parameters())
+    enc_shift = max((params[k] - v).abs().max().item() for src in (image, depth) for k, v in src.items()
+                    if k in params and k.startswith(("image_encoder.", "depth_encoder.")))  # fmt: skip
+    head_shift = max(
+        (params[k] - v).abs().max().item() for k, v in image.items() if k.startswith("image_head.")
+    )
+    assert 0 < enc_shift <= 3e-6 and head_shift > 5e-4
+    # rerunning reuses every finished stage; without --resume an existing run is refused
+    assert train_stages(run, tiny_cache, "prinet", train=cfg, resume=True, progress=False) == summary
+    with pytest.raises(ValueError, match="already holds a training run"):
+        train_stages(run, tiny_cache, "prinet", train=cfg, progress=False)
+
+
+def test_cross_validation_trains_every_fold_and_picks_the_best(tiny_cache, tmp_path):
+    run = tmp_path / "cv"
+    summary = train_cv(run, tiny_cache, "depth_only", train=TINY, progress=False)
+    folds = [json.loads((run / "folds" / str(i) / "summary.json").read_text()) for i in range(2)]
+    losses = [f["best_val_loss"] for f in folds]
+    assert summary["selected_fold"] == losses.index(min(losses)) and summary["n_folds"] == 2
+    val = summary["val_summary"]["val_loss"]
+    assert val["mean"] == pytest.approx(sum(losses) / 2) and val["n"] == 2
+    vals = [json.loads((run / "folds" / str(i) / "config.json").read_text())["split"] for i in range(2)]
+    assert vals[0]["test"] == vals[1]["test"] and not set(vals[0]["val"]) & set(vals[1]["val"])
+    chosen = run / "folds" / str(summary["selected_fold"]) / "best.ckpt"
+    assert (run / "best.ckpt").read_bytes() == chosen.read_bytes()
+    result = evaluate_run(run)
+    per_fold = [evaluate_run(run / "folds" / str(i))["metrics"]["rmse_mean_m"] for i in range(2)]
+    assert result["folds_summary"]["rmse_mean_m"]["mean"] == pytest.approx(sum(per_fold) / 2)
+    assert result["metrics"]["rmse_mean_m"] == pytest.approx(per_fold[summary["selected_fold"]])
+    assert (
+        train_cv(run, tiny_cache, "depth_only", train=TINY, resume=True, progress=False)["selected_fold"]
+        == (summary["selected_fold"])
+    )
+    assert torch.equal(load_model(run / "best.ckpt").target_mean, load_model(chosen).target_mean)
