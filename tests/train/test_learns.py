@@ -27,7 +27,7 @@ def test_prinet_halves_the_train_mean_baseline_in_bounded_steps(small_cache, tmp
 
 @pytest.mark.slow
 def test_prinet_two_stage_on_simulated_flights(tmp_path):
-    """The same bar on simulator data: the demo's flights and training settings (about 7 minutes)."""
+    """The same bar on simulator data, with the demo's flights and training (7 min idle, ~19 min under load)."""
     from prinet.commands.demo import demo_train_config, preprocess_step, simulate_step
     from prinet.train import train_stages
 

@@ -182,9 +182,8 @@ def train_run(out: str | Path, cache: str | Path, model: str, model_config: Mode
     cache_obj = Cache(cache)
     zero = rundir.is_rank_zero()
     requested = _requested(model, model_config, train, cache_obj, fold)
-    state = rundir.prepare_run_dir(
-        out, resume, force, write=False, rank_zero=zero
-    )  # decide; write once the inputs are checked
+    # decide only; the folder is touched once every input below has been checked
+    state = rundir.prepare_run_dir(out, resume, force, write=False, rank_zero=zero)
     if state == "finished":
         stored = rundir.read_run_config(out)
         rundir.check_resumable(_stored_view(stored), requested, out)
