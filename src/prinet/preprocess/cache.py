@@ -233,16 +233,29 @@ class Cache:
     def config(self) -> dict:
         return self.manifest["config"]
 
-    def locate(self, index: int) -> tuple[int, int]:
-        if not 0 <= index < len(self):
-            raise IndexError(f"cache index {index} out of range 0..{len(self) - 1}")
-        shard = int(np.searchsorted(self._starts, index, side="right") - 1)
-        return shard, int(index - self._starts[shard])
+    def locate(self, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Shard and row within it of each global index. Shapes: (N,) -> (N,) int64, (N,) int64."""
+        idx = np.asarray(indices, np.int64)
+        if idx.size and (idx.min() < 0 or idx.max() >= len(self)):
+            raise IndexError(
+                f"cache index out of range 0..{len(self) - 1}: {idx[(idx < 0) | (idx >= len(self))][:3]}"
+            )
+        shard = np.searchsorted(self._starts, idx, side="right") - 1
+        return shard, idx - self._starts[shard]
+
+    def read(self, indices: np.ndarray) -> dict[str, np.ndarray]:
+        """Every field of the samples ``indices``, in that order: one fancy-indexed read per shard and field."""
+        shard, local = self.locate(indices)
+        out = {name: np.empty((len(shard), *shape), dtype) for name, (shape, dtype) in self.fields.items()}
+        for k in np.unique(shard):
+            rows = np.flatnonzero(shard == k)
+            for name, arr in self._shards[k].items():
+                out[name][rows] = arr[local[rows]]
+        return out
 
     def record(self, index: int) -> dict[str, np.ndarray]:
-        """Every field of sample ``index`` (arrays read from the memory maps)."""
-        shard, local = self.locate(index)
-        return {name: np.asarray(arr[local]) for name, arr in self._shards[shard].items()}
+        """Every field of sample ``index``."""
+        return {name: value[0] for name, value in self.read(np.array([index])).items()}
 
     def column(self, name: str) -> np.ndarray:
         """One field for all samples, concatenated in memory (use for small fields)."""

@@ -70,7 +70,7 @@ class CacheDataset(Dataset):
 
     def __getitems__(self, items: list[int]) -> Batch:
         idx = self.indices[np.asarray(items, np.int64)]
-        fields = self._read(idx)
+        fields = self.cache.read(idx)
         if self.noise.active:
             self._apply_noise(idx, fields)
         return Batch(
@@ -83,19 +83,6 @@ class CacheDataset(Dataset):
             n_points=torch.from_numpy(fields["n_points"].astype(np.int64)),
             target=torch.from_numpy(fields["target"]),
         )
-
-    def _read(self, idx: np.ndarray) -> dict[str, np.ndarray]:
-        """Gather fields for global indices, one fancy read per shard (order preserved)."""
-        located = np.array([self.cache.locate(int(i)) for i in idx]).reshape(-1, 2)
-        out = {}
-        for name, (shape, dtype) in self.cache.fields.items():
-            out[name] = np.empty((len(idx), *shape), dtype)
-        for shard in np.unique(located[:, 0]):
-            rows = np.flatnonzero(located[:, 0] == shard)
-            local = located[rows, 1]
-            for name, arr in self.cache._shards[shard].items():
-                out[name][rows] = arr[local]
-        return out
 
     def _apply_noise(self, idx: np.ndarray, fields: dict[str, np.ndarray]) -> None:
         noise, cfg = self.noise, self.sample_config
