@@ -2,6 +2,7 @@
 
 import shutil
 
+import numpy as np
 import pytest
 
 from prinet.cli import main
@@ -24,7 +25,10 @@ def test_empty_cache(tmp_path):
     root.mkdir()
     config = cache_profile("quick")
     write_manifest(
-        root, cache_manifest(config, PinholeCamera.from_fov(120.0, 320, 240), [], {"samples": 0}, "x", {})
+        root,
+        cache_manifest(
+            config, PinholeCamera.from_fov(120.0, 320, 240), np.eye(4), [], {"samples": 0}, "x", {}
+        ),
     )
     with pytest.raises(ValueError, match="holds no samples"):
         train_run(tmp_path / "run", root, "image_only", train=TINY, progress=False)

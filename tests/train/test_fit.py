@@ -37,14 +37,20 @@ def test_run_directory_holds_config_checkpoints_metrics_and_normalisation(tiny_c
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["model"]["name"] == "depth_only" and cfg["train"]["batch_size"] == 4 and cfg["seed"] == 0
     assert cfg["data"]["cache_hash"] == Cache(tiny_cache).manifest["config_hash"]
-    assert cfg["optimizer"]["groups"]["new"]["lr"] == 1e-4 and "encoder" not in cfg["optimizer"]["groups"]
+    assert (
+        cfg["optimizer"]["groups"]["new"]["lr"] == TINY.lr_new and "encoder" not in cfg["optimizer"]["groups"]
+    )
+    assert cfg["optimizer"]["name"] == "AdamW" and cfg["optimizer"]["schedule"] == "onecycle"
     assert set(cfg["versions"]) >= {"torch", "lightning", "prinet", "python"} and "git" in cfg
-    # normalisation = statistics of exactly the training sequences' targets
+    # normalisation = statistics of exactly the training sequences' targets, in the ray space (default): the
+    # synthetic boxes are centred on the UAV, so the offsets from the box ray are 0 and z is the depth
     cache = Cache(tiny_cache)
     train_idx = split_indices(cache, RunSplit.from_dict(cfg["split"]), "train")
     norm = json.loads((run / "normalisation.json").read_text())
-    np.testing.assert_allclose(norm["mean_m"], cache.target[train_idx].mean(axis=0), rtol=1e-6)
-    np.testing.assert_allclose(norm["std_m"], cache.target[train_idx].std(axis=0), rtol=1e-5)
+    depth_m = cache.target[train_idx, 2].astype(np.float64)  # the synthetic LiDAR frame is the rect frame
+    assert norm["target_space"]["kind"] == "ray"
+    np.testing.assert_allclose(norm["mean_m"], [0.0, 0.0, depth_m.mean()], atol=1e-4)
+    np.testing.assert_allclose(norm["std_m"], [depth_m.std()] * 3, rtol=1e-6)
     loaded = load_model(run / "best.ckpt")  # weights_only=True inside
     torch.testing.assert_close(loaded.target_mean, torch.tensor(norm["mean_m"], dtype=torch.float32))
     rows = (run / "metrics.csv").read_text().splitlines()
@@ -64,7 +70,7 @@ def test_existing_run_is_not_overwritten_without_force(tiny_cache, tmp_path):
     assert again == json.loads((run / "summary.json").read_text())
     assert {p.name: _sha(p) for p in run.iterdir() if p.is_file()} == before
     with pytest.raises(ValueError, match="cannot resume.*train config keys \\['lr_new'\\]"):
-        train_run(run, tiny_cache, "depth_only", train=TrainConfig(**{**TINY.__dict__, "lr_new": 1e-3}),
+        train_run(run, tiny_cache, "depth_only", train=TrainConfig(**{**TINY.__dict__, "lr_new": 3e-3}),
                   resume=True, progress=False)  # fmt: skip
     (run / "notes.txt").write_text("mine")
     train_run(run, tiny_cache, "depth_only", train=TrainConfig(**{**TINY.__dict__, "seed": 3}), force=True,

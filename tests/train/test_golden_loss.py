@@ -25,8 +25,17 @@ from tests.fixtures.synthetic_cache import make_synthetic_cache
 
 GOLDEN = Path(__file__).parent / "golden" / "prinet_tiny_loss.json"
 CONFIG = TrainConfig(
-    n_folds=2, batch_size=4, max_epochs=3, lr_new=1e-3, lr_encoder=1e-4, seed=0, deterministic=True
-)
+    n_folds=2,
+    batch_size=4,
+    max_epochs=3,
+    lr_new=1e-3,
+    lr_encoder=1e-4,
+    seed=0,
+    deterministic=True,
+    target="lidar",
+    optimizer="adam",
+    schedule="constant",
+)  # the recipe this curve was recorded with (the defaults changed since: ray target, AdamW, one-cycle)
 RTOL = 1e-5
 
 

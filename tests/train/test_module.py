@@ -10,13 +10,14 @@ from prinet.train.checkpoint import read_checkpoint
 from prinet.train.config import TrainConfig
 from prinet.train.fit import INIT_PREFIXES, quiet_lightning, run_callbacks
 from prinet.train.module import LocalizationModule, epoch_seed, optimizer_groups
+from prinet.train.targets import TargetSpace
 
 CFG = model_profile("quick")
 
 
 def test_copied_encoders_train_at_lr_encoder_and_the_rest_at_lr_new():
     torch.manual_seed(0)
-    module = LocalizationModule("prinet", CFG, TrainConfig(), [0, 0, 0], [1, 1, 1])
+    module = LocalizationModule("prinet", CFG, TrainConfig(), TargetSpace("lidar", (0, 0, 0), (1, 1, 1)))
     state = module.model.state_dict()
     image_keys = [k for k in state if k.startswith(INIT_PREFIXES["image"])]
     groups = optimizer_groups(module.model, image_keys, TrainConfig(lr_new=1e-4, lr_encoder=1e-5))

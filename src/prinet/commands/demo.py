@@ -5,8 +5,9 @@ cameras at 10 Hz and labels at 5 Hz instead of 30/20 Hz: neighbouring frames 50 
 for the same CPU time more, shorter flights give the models more diverse positions and backgrounds),
 preprocess them into a cache (``DIR/cache``), train Image Only and Depth Only (stage 1), then PRI-Net from
 their encoders (stage 2, ``DIR/runs/prinet``), evaluate the three on the held-out test sequences, and print
-per-axis RMSE per model with PRI-Net's Z-axis change against Image Only; ``DIR/rmse.png`` is the bar chart
-and ``DIR/demo.json`` the numbers (and the wall time of each step).
+per-axis RMSE per model beside the geometric floor (``lidar_cluster``, ``box_fit``) and the train-mean
+ceiling, with PRI-Net's Z-axis change against Image Only; ``DIR/rmse.png`` is the bar chart and
+``DIR/demo.json`` the numbers (and the wall time of each step).
 """
 
 from __future__ import annotations
@@ -21,11 +22,12 @@ from pathlib import Path
 HELP = "simulate -> preprocess -> train Image Only, Depth Only, PRI-Net -> evaluate -> RMSE table + chart"
 EXAMPLES = """
   prinet demo                          # into ./prinet-demo (rerun: finished steps are reused)
-  prinet demo --out /tmp/demo --sequences 12 --duration 5 --max-epochs 2   # smaller and faster
+  prinet demo --out /tmp/demo --sequences 12 --duration 5 --max-steps 40   # smaller and faster
 """
 log = logging.getLogger("prinet.demo")
 CAMERA_HZ, LABEL_HZ = 10.0, 5.0
 MODELS = (("Image Only", "stage1/image_only"), ("Depth Only", "stage1/depth_only"), ("PRI-Net", "."))
+DEMO_STEPS = 400
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -33,19 +35,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sequences", type=int, default=40, help="simulated flights (default 40)")
     p.add_argument("--duration", type=float, default=8.0, help="seconds per flight (default 8)")
     p.add_argument("--seed", type=int, default=0, help="simulation and training seed (default 0)")
-    p.add_argument("--max-epochs", type=int, default=6, help="epochs per training stage (default 6)")
+    p.add_argument("--max-steps", type=int, default=DEMO_STEPS,
+                   help=f"optimiser steps per training stage (default {DEMO_STEPS})")  # fmt: skip
     p.add_argument("--workers", type=int, default=2, help="processes for simulate/preprocess (default 2)")
     p.add_argument("--no-progress", action="store_true")
 
 
-def demo_train_config(max_epochs: int, seed: int):
-    """The demo's TrainConfig: the paper's 10x ratio of learning rates at 10x the paper's values (short CPU
-    runs from random weights, no ImageNet weights offline); 5 folds as in the paper (40 flights: 8 test,
-    ~6 validate, ~26 train)."""
+def demo_train_config(max_steps: int, seed: int):
+    """The demo's TrainConfig: the default recipe (see docs/training.md) with ``max_steps`` per stage; 5 folds as
+    in the paper (40 flights: 8 test, ~6 validate, ~26 train)."""
     from prinet.train import TrainConfig
 
-    return TrainConfig(lr_new=1e-3, lr_encoder=1e-4, max_epochs=max_epochs, patience=max_epochs, n_folds=5,
-                       seed=seed, log_every_n_steps=5)  # fmt: skip
+    return TrainConfig(max_steps=max_steps, seed=seed, log_every_n_steps=5)
 
 
 def simulate_step(
@@ -77,12 +78,20 @@ def simulate_step(
     return data
 
 
-def preprocess_step(data: Path, out: Path, workers: int, progress: bool) -> Path:
+def preprocess_step(
+    data: Path, out: Path, workers: int, progress: bool, keep_no_points: bool = False
+) -> Path:
+    """The quick-profile cache of ``data`` in ``out/cache`` (``out/cache_all`` with ``keep_no_points``: the
+    samples whose depth view holds no LiDAR point are kept, with an empty depth view)."""
+    import dataclasses
+
     from prinet.config import config_hash
     from prinet.preprocess.build import build_cache
     from prinet.preprocess.cache import Cache, cache_profile
 
-    cache, config = out / "cache", cache_profile("quick")
+    cache, config = out / ("cache_all" if keep_no_points else "cache"), cache_profile("quick")
+    if keep_no_points:
+        config = dataclasses.replace(config, sample=dataclasses.replace(config.sample, require_points=False))
     if (cache / "manifest.json").is_file() and Cache(cache).manifest.get("config_hash") == config_hash(
         config
     ):
@@ -94,52 +103,37 @@ def preprocess_step(data: Path, out: Path, workers: int, progress: bool) -> Path
 
 
 def rmse_table(results: dict[str, dict]) -> tuple[str, dict]:
-    """The printed table and its numbers: per-axis / mean RMSE per model, the train-mean baseline, and
-    PRI-Net's Z-axis change against Image Only (paper: -26.3 %)."""
-    rows = {
-        name: r["metrics"]["rmse_m"] | {"mean": r["metrics"]["rmse_mean_m"]} for name, r in results.items()
-    }
+    """The printed table and its numbers: per-axis / mean RMSE per model, the geometric floor (``lidar_cluster``,
+    ``box_fit``, when the results carry them), the train-mean ceiling, each row's ratio to ``lidar_cluster``,
+    and PRI-Net's Z-axis change against Image Only (paper: -26.3 %)."""
+
+    def row(metrics: dict) -> dict:
+        return metrics["rmse_m"] | {"mean": metrics["rmse_mean_m"]}
+
+    rows = {name: row(r["metrics"]) for name, r in results.items()}
     first = next(iter(results.values()))
-    rows["train mean (baseline)"] = first["baseline_train_mean"]["rmse_m"] | {
-        "mean": first["baseline_train_mean"]["rmse_mean_m"]
-    }
+    for name, entry in first.get("baselines", {}).items():
+        rows[f"{name} (floor)" if name == "lidar_cluster" else name] = row(entry["metrics"])
+    rows["train mean (ceiling)"] = row(first["baseline_train_mean"])
     z_change = None
     if "PRI-Net" in rows and "Image Only" in rows:
         z_change = 100.0 * (rows["PRI-Net"]["z"] - rows["Image Only"]["z"]) / rows["Image Only"]["z"]
+    floor = rows.get("lidar_cluster (floor)")
     lines = [f"test RMSE [m] on {first['metrics']['count']} samples of {len(first['sequences'])} held-out flights",
-             f"{'model':<22s} {'x':>8s} {'y':>8s} {'z':>8s} {'mean':>8s}"]  # fmt: skip
+             f"{'estimator':<22s} {'x':>8s} {'y':>8s} {'z':>8s} {'mean':>8s} {'x floor':>8s}"]  # fmt: skip
     for name, r in rows.items():
-        lines.append(f"{name:<22s} {r['x']:8.3f} {r['y']:8.3f} {r['z']:8.3f} {r['mean']:8.3f}")
+        ratio = f"{r['mean'] / floor['mean']:8.2f}" if floor else f"{'':8s}"
+        lines.append(f"{name:<22s} {r['x']:8.3f} {r['y']:8.3f} {r['z']:8.3f} {r['mean']:8.3f} {ratio}")
     if z_change is not None:
         lines.append(f"PRI-Net Z-axis RMSE vs Image Only: {z_change:+.1f} % (paper: -26.3 %)")
     return "\n".join(lines), {"rmse_m": rows, "z_change_vs_image_only_pct": z_change}
 
 
 def plot_rmse(rows: dict[str, dict], path: Path) -> None:
-    """Grouped bar chart of per-axis RMSE per model (written atomically)."""
-    import os
+    """Grouped bar chart of per-axis RMSE per model and baseline (written atomically)."""
+    from prinet.plots import plot_rmse_bars
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    names, axes = list(rows), ("x", "y", "z", "mean")
-    width = 0.8 / len(names)
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
-    for i, name in enumerate(names):
-        ax.bar(np.arange(len(axes)) + (i - (len(names) - 1) / 2) * width, [rows[name][a] for a in axes], width,
-               label=name)  # fmt: skip
-    ax.set_xticks(np.arange(len(axes)), ["X", "Y", "Z", "mean"])
-    ax.set_ylabel("test RMSE [m]")
-    ax.set_title("prinet demo: per-axis test RMSE")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
+    plot_rmse_bars(rows, path, "prinet demo: per-axis test RMSE (log scale)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -164,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
         "[3/5] train: Image Only, Depth Only (stage 1), then PRI-Net from their encoders -> %s", out / "runs"
     )
     runs = out / "runs" / "prinet"
-    train_stages(runs, cache, "prinet", train=demo_train_config(args.max_epochs, args.seed), resume=True,
+    train_stages(runs, cache, "prinet", train=demo_train_config(args.max_steps, args.seed), resume=True,
                  progress=progress)  # fmt: skip
     walls["train_s"] = time.perf_counter() - t
     t = time.perf_counter()

@@ -23,6 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--detector", help="truth (simulator boxes) or onnx:PATH (a YOLOv7 export)")
     p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     p.add_argument("--strict", action="store_true", help="stop at the first sample that would be skipped")
+    p.add_argument("--keep-no-points", action="store_true",
+                   help="keep samples whose depth view holds no LiDAR point (empty depth view, n_points = 0)")  # fmt: skip
     p.add_argument("--skip-bad", action="store_true", help="skip files whose names do not parse (counted)")
     p.add_argument("--no-progress", action="store_true")
 
@@ -37,6 +39,8 @@ def run(args: argparse.Namespace) -> int:
     config = load_yaml(CacheConfig, args.config) if args.config else cache_profile(args.profile)
     if args.detector:
         config = dataclasses.replace(config, detector=args.detector)
+    if args.keep_no_points:
+        config = dataclasses.replace(config, sample=dataclasses.replace(config.sample, require_points=False))
     manifest = build_cache(
         args.data, args.out, config, workers=args.workers, strict=args.strict, skip_bad=args.skip_bad,
         progress=not args.no_progress,

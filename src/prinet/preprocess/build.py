@@ -152,7 +152,8 @@ def build_cache(
     rectified = ds.calib.left.rectified
     versions = {"prinet": prinet.__version__, "numpy": np.__version__, "opencv": cv2.__version__,
                 "python": platform.python_version()}  # fmt: skip
-    manifest = cache_manifest(config, rectified, shards, counts, str(data_root.resolve()), versions)
+    manifest = cache_manifest(config, rectified, ds.calib.left.rect_from_lidar, shards, counts,
+                              str(data_root.resolve()), versions)  # fmt: skip
     write_manifest(out, manifest)
     return manifest
 

@@ -200,6 +200,7 @@ class Cache:
         self.rectified_left = PinholeCamera.from_dict(
             self.manifest["rectified_left"], f"{self.root}/{MANIFEST}"
         )
+        self.rect_from_lidar = self._rect_from_lidar()
         self._shards = []
         seqs, splits = [], []
         for shard in self.manifest["shards"]:
@@ -228,6 +229,23 @@ class Cache:
 
     def __len__(self) -> int:
         return int(self._starts[-1])
+
+    def _rect_from_lidar(self) -> np.ndarray:
+        """``rect_from_lidar`` (4, 4) from the manifest; caches written before it was recorded there read it
+        from the source dataset's ``calib.yaml``."""
+        from prinet.data.calib import read_calib
+        from prinet.geometry.se3 import check_pose
+
+        where = f"{self.root}/{MANIFEST}"
+        if "rect_from_lidar" in self.manifest:
+            return check_pose(
+                np.asarray(self.manifest["rect_from_lidar"], np.float64), f"{where}: rect_from_lidar"
+            )
+        calib = Path(self.manifest.get("source", "")) / "calib.yaml"
+        if not calib.is_file():
+            raise ValueError(f"{where}: no rect_from_lidar, and the source calibration {calib} is missing "
+                             "(rebuild the cache with this version)")  # fmt: skip
+        return read_calib(calib).left.rect_from_lidar
 
     @property
     def config(self) -> dict:
@@ -266,9 +284,10 @@ class Cache:
         return np.concatenate(parts) if parts else np.zeros((0, *shape), dtype)
 
 
-def cache_manifest(config: CacheConfig, rectified_left: PinholeCamera, shards: list[dict], counts: dict,
-                   source: str, versions: dict) -> dict:  # fmt: skip
-    """The manifest.json payload of a finished cache."""
+def cache_manifest(config: CacheConfig, rectified_left: PinholeCamera, rect_from_lidar: np.ndarray,
+                   shards: list[dict], counts: dict, source: str, versions: dict) -> dict:  # fmt: skip
+    """The manifest.json payload of a finished cache (``rect_from_lidar``: the rectified left camera's pose,
+    which takes the cached rect-frame points back to the LiDAR frame)."""
     fields = fields_of(config.sample)
     return {
         "format": FORMAT,
@@ -277,6 +296,7 @@ def cache_manifest(config: CacheConfig, rectified_left: PinholeCamera, shards: l
         "config_hash": config_hash(config),
         "source": source,
         "rectified_left": rectified_left.to_dict(),
+        "rect_from_lidar": np.asarray(rect_from_lidar, np.float64).tolist(),
         "channels": list(config.sample.geo.channels),
         "fields": {k: {"shape": list(s), "dtype": d} for k, (s, d) in fields.items()},
         "counts": counts,

@@ -6,8 +6,8 @@ and converted once: uint8 crops -> float in [0, 1], float16 geometric tensors ->
 
 Evaluation-time interference (paper Sec. V-D, Table II), seeded per sample so every run sees the same noise:
 ``mask_size_px`` occludes the image crops with a random square (side defined at 224-px crops, scaled to the
-crop size); ``mask_ratio`` drops each LiDAR point of the depth view with that probability and re-splats the
-geometric tensor from the points that are left.
+crop size); ``mask_ratio`` drops each LiDAR point of the depth view with that probability, re-splats the
+geometric tensor from the points that are left and keeps only those in ``points`` / ``n_points``.
 """
 
 from __future__ import annotations
@@ -95,13 +95,16 @@ class CacheDataset(Dataset):
                     img[:, mask] = 0
             if noise.mask_ratio > 0:
                 n = int(fields["n_points"][row])
-                pts = fields["points"][row, :n]
-                keep = rng.random(n) >= noise.mask_ratio
+                kept = fields["points"][row, :n][rng.random(n) >= noise.mask_ratio]  # (M, 3)
                 cam_v = depth_camera(
                     self.cache.rectified_left, fields["view_px"][row].astype(np.float64), cfg.depth_hw
                 )
-                geo = geometric_tensor(pts[keep], cam_v, cfg.geo, full_camera=self.cache.rectified_left)
+                geo = geometric_tensor(kept, cam_v, cfg.geo, full_camera=self.cache.rectified_left)
                 fields["geo"][row] = geo.tensor.astype(np.float16)
+                # the point-cloud branch and the LiDAR baseline lose the same points
+                fields["points"][row] = 0.0
+                fields["points"][row, : len(kept)] = kept
+                fields["n_points"][row] = len(kept)
 
 
 def _image(arr: np.ndarray) -> torch.Tensor:

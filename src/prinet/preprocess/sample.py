@@ -37,7 +37,9 @@ class SampleConfig:
     - ``lidars``: cloud folders merged into one cloud (in the LiDAR frame L).
     - ``max_points``: ROI-frustum points kept (nearest-first spread over depth), for the point-cloud baseline
       and for depth signal loss at evaluation.
-    - ``require_points``: skip a sample whose cloud has no point in the depth view (counted).
+    - ``require_points``: skip a sample whose cloud has no point in the depth view (counted as
+      ``no_points_in_roi``); ``False`` keeps it with an empty depth view and ``n_points = 0`` (its flag), the
+      case where only the image can localise (``prinet preprocess --keep-no-points``).
     """
 
     roi: RoiConfig = RoiConfig()

@@ -22,6 +22,7 @@ from torch import Tensor
 
 from prinet.config import from_dict
 from prinet.models import LocalizationModel, ModelConfig, build_model
+from prinet.train.targets import TargetSpace
 
 FORMAT = "prinet-checkpoint"
 VERSION = 1
@@ -119,21 +120,28 @@ def model_state(ckpt: dict) -> dict[str, Tensor]:
 
 @dataclasses.dataclass(frozen=True)
 class LoadedModel:
-    """A model restored from a checkpoint, in eval mode, with the target normalisation it predicts in.
+    """A model restored from a checkpoint, in eval mode, with the target space it predicts in.
 
-    Shapes: target_mean, target_std (3,) metres.
+    Shapes: target_mean, target_std (3,) metres, in the target space's coordinates.
     """
 
     model: LocalizationModel
     name: str
     config: ModelConfig
-    target_mean: Tensor
-    target_std: Tensor
+    target_space: TargetSpace
     meta: dict
 
+    @property
+    def target_mean(self) -> Tensor:
+        return torch.tensor(self.target_space.mean, dtype=torch.float32)
+
+    @property
+    def target_std(self) -> Tensor:
+        return torch.tensor(self.target_space.std, dtype=torch.float32)
+
     def predict_m(self, batch) -> Tensor:
-        """Predicted positions in metres for a :class:`prinet.models.Batch`. Shapes: -> (B, 3)."""
-        return self.model(batch) * self.target_std + self.target_mean
+        """Predicted positions in metres (LiDAR frame) for a :class:`prinet.models.Batch`. Shapes: -> (B, 3)."""
+        return self.target_space.decode(self.model(batch), batch.require("bbox", "the target space"))
 
 
 def load_model(path: str | Path) -> LoadedModel:
@@ -150,7 +158,14 @@ def load_model(path: str | Path) -> LoadedModel:
             f"{path}: weights do not fit model {meta['model']!r}: {str(exc).splitlines()[0]}"
         ) from None
     model.eval()
+    return LoadedModel(model, meta["model"], model.cfg, checkpoint_target_space(ckpt, path), meta)
+
+
+def checkpoint_target_space(ckpt: dict, path: str | Path) -> TargetSpace:
+    """The target space of a checkpoint; one written before target spaces existed regressed LiDAR-frame
+    positions standardised with its ``target_mean`` / ``target_std`` buffers."""
+    meta = ckpt["prinet"]
+    if "target_space" in meta:
+        return TargetSpace.from_dict(meta["target_space"], f"{path} (prinet.target_space)")
     state = ckpt["state_dict"]
-    return LoadedModel(
-        model, meta["model"], model.cfg, state["target_mean"].float(), state["target_std"].float(), meta
-    )
+    return TargetSpace("lidar", tuple(state["target_mean"].tolist()), tuple(state["target_std"].tolist()))

@@ -29,10 +29,18 @@ class TrainConfig:
     - ``num_workers``: DataLoader worker processes (0: load in the training process).
     - ``log_every_n_steps``: rows of ``metrics.csv``; ``deterministic``: ``torch.use_deterministic_algorithms``.
     - ``gradient_clip_norm``: clip the global gradient norm (``None``: off; the paper does not clip).
+    - ``target``: the coordinates the network regresses (:mod:`prinet.train.targets`): ``ray`` (the position in
+      the frame of the box centre's ray; default, see docs/training.md for the ablation) or ``lidar`` (the
+      paper's LiDAR-frame position).
+    - ``optimizer``: ``adamw`` (decoupled weight decay; default) or ``adam`` (L2 added to the gradient, which
+      Adam's scaling turns into a pull to zero of every weight with small gradients).
+    - ``schedule``: ``onecycle`` (linear warm-up over ``warmup_fraction`` of the planned steps from lr/25,
+      then cosine decay; default) or ``constant``. The planned steps are ``max_steps``, or ``max_epochs``
+      epochs when ``max_steps`` is -1.
     """
 
-    lr_new: float = 1e-4
-    lr_encoder: float = 1e-5
+    lr_new: float = 1e-3
+    lr_encoder: float = 1e-4
     weight_decay: float = 5e-4
     batch_size: int = 32
     max_epochs: int = 100
@@ -53,6 +61,10 @@ class TrainConfig:
     log_every_n_steps: int = 10
     deterministic: bool = False
     gradient_clip_norm: float | None = None
+    target: Literal["ray", "lidar"] = "ray"
+    optimizer: Literal["adamw", "adam"] = "adamw"
+    schedule: Literal["onecycle", "constant"] = "onecycle"
+    warmup_fraction: float = 0.15
 
     def __post_init__(self) -> None:
         positive = {"lr_new": self.lr_new, "lr_encoder": self.lr_encoder, "batch_size": self.batch_size,
@@ -70,6 +82,16 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name}: expected >= 0, found {value}")
         if self.max_steps == 0 or self.max_steps < -1:
             raise ValueError(f"TrainConfig.max_steps: expected -1 (no limit) or >= 1, found {self.max_steps}")
+        for name, allowed in (("target", ("ray", "lidar")), ("optimizer", ("adamw", "adam")),
+                              ("schedule", ("onecycle", "constant"))):  # fmt: skip
+            if getattr(self, name) not in allowed:
+                raise ValueError(
+                    f"TrainConfig.{name}: expected one of {list(allowed)}, found {getattr(self, name)!r}"
+                )
+        if not 0.0 < self.warmup_fraction < 1.0:
+            raise ValueError(
+                f"TrainConfig.warmup_fraction: expected a value in (0, 1), found {self.warmup_fraction}"
+            )
         if self.loss not in ("mse", "smooth_l1"):
             raise ValueError(f"TrainConfig.loss: expected 'mse' or 'smooth_l1', found {self.loss!r}")
         if not 0.0 < self.test_fraction < 1.0:

@@ -3,7 +3,8 @@
 The test part is the run's stored split (``config.json``), never recomputed, so an evaluation sees exactly
 the sequences its training never saw. Optional test-time interference (``NoiseConfig``: image occlusion
 squares and LiDAR signal loss, paper section V-D) is seeded per sample. Next to the model's metrics the
-result carries those of the predict-the-training-mean baseline on the same samples.
+result carries those of the predict-the-training-mean baseline (the ceiling) and of the geometric baselines
+(the floor the inputs allow, :mod:`prinet.train.baselines`) on the same samples, under the same interference.
 For a cross-validation run every fold's model is evaluated too (mean ± std over folds).
 """
 
@@ -21,6 +22,7 @@ from tqdm import tqdm
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
 from prinet.train import run as rundir
+from prinet.train.baselines import BASELINES, evaluate_baselines
 from prinet.train.checkpoint import LoadedModel, load_model
 from prinet.train.data import NO_NOISE, RunSplit, split_indices
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics, mean_std
@@ -33,14 +35,14 @@ def predict_m(loaded: LoadedModel, cache: Cache, indices: np.ndarray, noise: Noi
               batch_size: int = 64, device: str = "cpu", progress: bool = False) -> np.ndarray:  # fmt: skip
     """Positions predicted for cache samples ``indices`` (eval mode: no dropout, VIB z = μ). Shapes: -> (N, 3) m."""
     model = loaded.model.to(device).eval()
-    mean, std = loaded.target_mean.to(device), loaded.target_std.to(device)
     loader = DataLoader(
         CacheDataset(cache, indices, noise=noise), batch_size=batch_size, collate_fn=collate_batches
     )
     out = []
     with torch.inference_mode():
         for batch in tqdm(loader, desc=f"evaluate {loaded.name}", disable=not progress, leave=False):
-            out.append((model(batch.to(device)) * std + mean).cpu().numpy())
+            batch = batch.to(device)
+            out.append(loaded.target_space.decode(model(batch), batch.bbox).cpu().numpy())
     return np.concatenate(out).astype(np.float64) if out else np.zeros((0, 3))
 
 
@@ -63,7 +65,10 @@ def evaluate_run(run: str | Path, cache: str | Path | None = None, noise: NoiseC
 
     ``cache`` defaults to the cache the run was trained on. Returns a JSON-ready dict: ``metrics``
     (per-axis RMSE, mean, 3D RMSE, median/p95 error, range bins, count), ``baseline_train_mean`` (the
-    same for predicting the training mean), ``noise``, and for a CV run ``folds`` and ``folds_summary``.
+    same for predicting the training mean), ``baselines`` (the geometric floor: ``lidar_cluster`` with its
+    fallback counts, ``box_fit``; :mod:`prinet.train.baselines`), ``rmse_mean_vs_floor`` (the model's mean RMSE
+    over ``lidar_cluster``'s), ``no_points`` (all of it on the samples left without a LiDAR point), ``noise``,
+    and for a CV run ``folds`` and ``folds_summary``.
     """
     run = Path(run)
     cfg = rundir.read_run_config(run)
@@ -77,14 +82,24 @@ def evaluate_run(run: str | Path, cache: str | Path | None = None, noise: NoiseC
     if len(indices) == 0:
         raise ValueError(f"{cache_root}: the run's {split} sequences hold no labelled samples")
     target = cache_obj.target[indices].astype(np.float64)
+    train_indices = split_indices(cache_obj, run_split, "train")
+    train_mean = cache_obj.target[train_indices].astype(np.float64).mean(axis=0)
+    baseline = localization_metrics(np.broadcast_to(train_mean, target.shape), target, edges_m)
+    geometric, geometric_pred = evaluate_baselines(cache_obj, train_indices, indices, noise, edges_m)
 
-    def one(ckpt: Path) -> tuple[dict, dict]:
-        loaded = load_model(ckpt)
-        pred = predict_m(loaded, cache_obj, indices, noise, batch_size, device, progress)
-        baseline = np.broadcast_to(loaded.target_mean.double().numpy(), target.shape)
-        return localization_metrics(pred, target, edges_m), localization_metrics(baseline, target, edges_m)
+    def one(ckpt: Path) -> tuple[dict, np.ndarray]:
+        pred = predict_m(load_model(ckpt), cache_obj, indices, noise, batch_size, device, progress)
+        return localization_metrics(pred, target, edges_m), pred
 
-    metrics, baseline = one(run / "best.ckpt")
+    metrics, pred = one(run / "best.ckpt")
+    # Where fusion should pay off: samples whose depth view holds no LiDAR point (kept by a cache built with
+    # require_points: false, or emptied by --mask-ratio); lidar_cluster falls back to box_fit on all of them.
+    empty = geometric_pred["n_points"] == 0
+    no_points = {"count": int(empty.sum())}
+    if empty.any():
+        no_points["model"] = localization_metrics(pred[empty], target[empty], edges_m)
+        for name in BASELINES:
+            no_points[name] = localization_metrics(geometric_pred[name][empty], target[empty], edges_m)
     result = {
         "format": EVAL_FORMAT, "version": 1, "run": str(run.resolve()), "model": cfg["model"]["name"],
         "checkpoint": str((run / "best.ckpt").resolve()), "cache": str(cache_root.resolve()),
@@ -92,6 +107,9 @@ def evaluate_run(run: str | Path, cache: str | Path | None = None, noise: NoiseC
         "sequences": list(run_split.sequences(split)), "noise": asdict(noise), "metrics": metrics,
         "baseline_train_mean": baseline,
         "rmse_mean_vs_baseline": metrics["rmse_mean_m"] / baseline["rmse_mean_m"],
+        "baselines": geometric,
+        "rmse_mean_vs_floor": metrics["rmse_mean_m"] / geometric["lidar_cluster"]["metrics"]["rmse_mean_m"],
+        "no_points": no_points,
     }  # fmt: skip
     cv = cfg.get("cv")
     if cv:

@@ -31,8 +31,9 @@ from prinet.preprocess.cache import Cache
 from prinet.train import run as rundir
 from prinet.train.checkpoint import LAST, RunCheckpoint, model_state, read_checkpoint
 from prinet.train.config import DEFAULT_HARDWARE, DEFAULT_TRAIN, HardwareConfig, TrainConfig
-from prinet.train.data import PARTS, CacheDataModule, RunSplit, plan_split, split_indices, target_statistics
+from prinet.train.data import PARTS, CacheDataModule, RunSplit, plan_split, split_indices
 from prinet.train.module import LocalizationModule, describe_groups, optimizer_groups
+from prinet.train.targets import TargetSpace
 
 log = logging.getLogger(__name__)
 
@@ -206,9 +207,11 @@ def train_run(out: str | Path, cache: str | Path, model: str, model_config: Mode
     for part in ("train", "val"):
         if len(indices[part]) == 0:
             raise ValueError(f"{cache_obj.root}: the {part} part of fold {fold} has no labelled samples")
-    mean, std = target_statistics(cache_obj.target[indices["train"]])
+    train_idx = indices["train"]
+    space = TargetSpace.fit(train.target, cache_obj.target[train_idx], cache_obj.column("bbox")[train_idx],
+                            cache_obj.rectified_left, cache_obj.rect_from_lidar)  # fmt: skip
     torch.manual_seed(train.seed)  # initial weights
-    module = LocalizationModule(model, model_config, train, mean.tolist(), std.tolist(), pretrained_keys)
+    module = LocalizationModule(model, model_config, train, space, pretrained_keys)
     init_record: dict = {}
     if state == "fresh" and init_from:
         pretrained_keys, init_record = copy_stage1(module, stage1)
@@ -226,12 +229,14 @@ def train_run(out: str | Path, cache: str | Path, model: str, model_config: Mode
                      "counts": {p: int(len(indices[p])) for p in PARTS}},
             "split": split.to_dict(),
             "init": {"sources": init_record, "copied_keys": list(pretrained_keys)},
-            "optimizer": {"name": "Adam", "weight_decay": train.weight_decay, "groups": groups},
+            "optimizer": {"name": "AdamW" if train.optimizer == "adamw" else "Adam",
+                          "weight_decay": train.weight_decay, "schedule": train.schedule, "groups": groups},
             "hardware": to_dict(hardware), "seed": train.seed, **rundir.provenance(),
         }  # fmt: skip
         rundir.write_json(out / rundir.CONFIG, config)
-        rundir.write_json(out / rundir.NORMALISATION, {"mean_m": mean.tolist(), "std_m": std.tolist(),
-                                                       "samples": int(len(indices["train"]))})  # fmt: skip
+        rundir.write_json(out / rundir.NORMALISATION, {"mean_m": list(space.mean), "std_m": list(space.std),
+                                                       "samples": int(len(train_idx)),
+                                                       "target_space": space.to_dict()})  # fmt: skip
     log.info("%s: training %s on %d samples (val %d, test %d); optimizer groups %s", out, model,
              len(indices["train"]), len(indices["val"]), len(indices["test"]), groups)  # fmt: skip
     data = CacheDataModule(cache_obj.root, indices, train.batch_size, train.num_workers, train.seed)

@@ -1,8 +1,10 @@
 """``LocalizationModule``: the LightningModule that trains any registered variant (paper section V-A).
 
-It standardises targets with the training statistics it holds as buffers (so they travel in every
-checkpoint), computes the objective of :mod:`prinet.train.losses`, and builds Adam with two learning rates:
-encoder parameters copied from stage-1 runs (``pretrained_keys``) at ``lr_encoder``, all others at ``lr_new``.
+It regresses targets in its :class:`~prinet.train.targets.TargetSpace` (``ray`` or ``lidar``, standardised with
+training statistics; the space travels in every checkpoint), computes the objective of :mod:`prinet.train.losses`,
+and builds Adam(W) with two learning rates: encoder parameters copied from stage-1 runs (``pretrained_keys``) at
+``lr_encoder``, all others at ``lr_new``, under the configured schedule (one-cycle: warm-up, then cosine decay over
+the planned steps; or constant).
 
 Randomness: the global torch generator (dropout, VIB ε) is reseeded at every epoch start from
 ``(seed, epoch, rank)``, so a run resumed from ``last.ckpt`` continues exactly as an uninterrupted one.
@@ -21,8 +23,9 @@ from prinet.config import to_dict
 from prinet.models import Batch, LocalizationModel, ModelConfig, build_model
 from prinet.train import checkpoint
 from prinet.train.config import TrainConfig
-from prinet.train.losses import destandardise, localization_loss, standardise
+from prinet.train.losses import localization_loss
 from prinet.train.metrics import AXES
+from prinet.train.targets import TargetSpace
 
 
 def epoch_seed(seed: int, epoch: int, rank: int) -> int:
@@ -56,30 +59,30 @@ def describe_groups(groups: list[dict]) -> dict:
 
 
 class LocalizationModule(pl.LightningModule):
-    """Trains variant ``model_name`` on standardised targets. Shapes: target_mean, target_std (3,) metres."""
+    """Trains variant ``model_name`` on targets standardised in ``target_space``.
+
+    ``target_mean``, ``target_std`` (3,) are buffers of the space's statistics (kept in the state dict, so a
+    checkpoint's normalisation can be compared without its metadata).
+    """
 
     def __init__(self, model_name: str, model_config: ModelConfig, train_config: TrainConfig,
-                 target_mean: Sequence[float], target_std: Sequence[float],
-                 pretrained_keys: Sequence[str] = ()) -> None:  # fmt: skip
+                 target_space: TargetSpace, pretrained_keys: Sequence[str] = ()) -> None:  # fmt: skip
         super().__init__()
-        self.model_name, self.train_config = model_name, train_config
+        self.model_name, self.train_config, self.target_space = model_name, train_config, target_space
         self.model: LocalizationModel = build_model(model_name, model_config)
-        self.register_buffer("target_mean", torch.tensor(list(target_mean), dtype=torch.float32))
-        self.register_buffer("target_std", torch.tensor(list(target_std), dtype=torch.float32))
-        if self.target_mean.shape != (3,) or self.target_std.shape != (3,) or not (self.target_std > 0).all():
-            raise ValueError(f"target normalisation: expected 3 means and 3 positive stds, found "
-                             f"{target_mean}, {target_std}")  # fmt: skip
+        self.register_buffer("target_mean", torch.tensor(target_space.mean, dtype=torch.float32))
+        self.register_buffer("target_std", torch.tensor(target_space.std, dtype=torch.float32))
         self.pretrained_keys = tuple(pretrained_keys)
         self._val: dict[str, Tensor] = {}
 
     def forward(self, batch: Batch) -> Tensor:
-        """Predicted positions in metres. Shapes: -> (B, 3)."""
-        return destandardise(self.model(batch), self.target_mean, self.target_std)
+        """Predicted positions in metres (LiDAR frame). Shapes: -> (B, 3)."""
+        return self.target_space.decode(self.model(batch), batch.require("bbox", "the target space"))
 
     def _step(self, batch: Batch):
         if batch.target is None:
             raise ValueError("training batch has no target")
-        target = standardise(batch.target, self.target_mean, self.target_std)  # (B, 3)
+        target = self.target_space.encode(batch.target, batch.require("bbox", "the target space"))  # (B, 3)
         latent = self.model.encode(batch)
         pred = self.model.regress(latent)  # (B, 3), standardised
         return localization_loss(self.model, latent, pred, target, self.train_config), pred
@@ -100,7 +103,7 @@ class LocalizationModule(pl.LightningModule):
     def validation_step(self, batch: Batch, batch_idx: int) -> None:
         terms, pred = self._step(batch)
         n = batch.batch_size
-        err_m = destandardise(pred, self.target_mean, self.target_std) - batch.target  # (B, 3) metres
+        err_m = self.target_space.decode(pred, batch.bbox) - batch.target  # (B, 3) metres, LiDAR frame
         sums = {f"val_{k}": v.detach() * n for k, v in terms.as_dict().items()}
         sums["sq_err_m"] = (err_m.detach() ** 2).sum(dim=0)
         sums["n"] = torch.tensor(float(n), device=pred.device)
@@ -123,10 +126,21 @@ class LocalizationModule(pl.LightningModule):
         self.log("val_loss", logged.pop("val_loss"), prog_bar=True, sync_dist=True)
         self.log_dict(logged, sync_dist=True)
 
-    def configure_optimizers(self) -> torch.optim.Optimizer:
-        groups = optimizer_groups(self.model, self.pretrained_keys, self.train_config)
+    def configure_optimizers(self):
+        cfg = self.train_config
+        groups = optimizer_groups(self.model, self.pretrained_keys, cfg)
         # foreach: one fused kernel per op over all tensors (~1.6x faster than the per-tensor loop on CPU)
-        return torch.optim.Adam(groups, weight_decay=self.train_config.weight_decay, foreach=True)
+        adam = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
+        optimizer = adam(groups, weight_decay=cfg.weight_decay, foreach=True)
+        if cfg.schedule == "constant":
+            return optimizer
+        scheduler = torch.optim.lr_scheduler.OneCycleLR(
+            optimizer,
+            max_lr=[g["lr"] for g in groups],
+            total_steps=max(int(self.trainer.estimated_stepping_batches), 1),
+            pct_start=cfg.warmup_fraction,
+        )  # warm-up from lr/25, then cosine decay to lr/2.5e5 at the planned last step
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
 
     def on_save_checkpoint(self, ckpt: dict) -> None:
         ckpt["prinet"] = {
@@ -137,5 +151,6 @@ class LocalizationModule(pl.LightningModule):
             "train_config": to_dict(self.train_config),
             "target_mean": self.target_mean.tolist(),
             "target_std": self.target_std.tolist(),
+            "target_space": self.target_space.to_dict(),
             "pretrained_keys": list(self.pretrained_keys),
         }

@@ -1,0 +1,168 @@
+"""Accuracy against the floor: Image Only, Depth Only and PRI-Net (two-stage) trained with the default recipe
+on a simulated quick dataset, beside the geometric baselines, under LiDAR signal loss and on the samples
+whose depth view holds no LiDAR point.
+
+Steps (each reused when a rerun finds it finished, like ``prinet demo``): simulate ``--sequences`` quick
+flights, preprocess them twice (the default cache, and one that keeps the no-point samples), train the three
+models for every seed with ``TrainConfig(seed=s, max_steps=--max-steps)`` (``train_stages``: Image Only and
+Depth Only first, then PRI-Net from their encoders), evaluate each run with ``mask_ratio`` 0 / 0.5 / 0.9 and on
+the keep-no-points cache. Writes ``bench/results/accuracy.json`` (every number, training wall times),
+``accuracy_curves.png`` (validation RMSE against step, baselines as horizontal lines) and
+``accuracy_noise.png`` (mean RMSE against ``mask_ratio``), and prints the table.
+
+Run: .venv/bin/python bench/accuracy.py [--seeds 3] [--sequences 48] [--max-steps 600] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import logging
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.timing import RESULTS, write_results  # noqa: E402
+from prinet.commands.demo import preprocess_step, simulate_step  # noqa: E402
+from prinet.plots import plot_curves, plot_series  # noqa: E402
+from prinet.preprocess.dataset import NoiseConfig  # noqa: E402
+from prinet.train import TrainConfig, evaluate_run, train_stages  # noqa: E402
+from prinet.train.fit import quiet_lightning_logs  # noqa: E402
+from prinet.train.run import read_json, write_json  # noqa: E402
+
+MODELS = (("Image Only", "stage1/image_only"), ("Depth Only", "stage1/depth_only"), ("PRI-Net", "."))
+MASK_RATIOS = (0.0, 0.5, 0.9)
+log = logging.getLogger("bench.accuracy")
+
+
+def evaluation(run: Path, cache: Path, noise: NoiseConfig, name: str) -> dict:
+    """``evaluate_run`` once, stored under ``run/eval/<name>.json`` and reused."""
+    path = run / "eval" / f"{name}.json"
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, evaluate_run(run, cache, noise))
+    return read_json(path)
+
+
+def val_curve(run: Path) -> list[tuple[int, float]]:
+    """(step, validation mean RMSE in metres) of every validation in ``metrics.csv``."""
+    with open(run / "metrics.csv", newline="") as f:
+        return [
+            (int(r["step"]), float(r["val_rmse_mean_m"]))
+            for r in csv.DictReader(f)
+            if r.get("val_rmse_mean_m")
+        ]
+
+
+def spread(values: list[float]) -> dict:
+    return {"mean": statistics.fmean(values), "std": statistics.stdev(values) if len(values) > 1 else 0.0,
+            "values": values}  # fmt: skip
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument(
+        "--out", default=str(RESULTS / "accuracy-work"), help="working folder (data, caches, runs)"
+    )
+    p.add_argument("--sequences", type=int, default=48, help="simulated flights (default 48)")
+    p.add_argument("--duration", type=float, default=8.0, help="seconds per flight (default 8)")
+    p.add_argument("--seeds", type=int, default=1, help="training seeds 0..N-1 (default 1)")
+    p.add_argument("--max-steps", type=int, default=TrainConfig().max_steps, help="steps per training stage")
+    p.add_argument("--workers", type=int, default=2)
+    args = p.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    quiet_lightning_logs()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = simulate_step(out, args.sequences, args.duration, 0, args.workers, progress=True)
+    cache = preprocess_step(data, out, args.workers, progress=True)
+    cache_all = preprocess_step(data, out, args.workers, progress=True, keep_no_points=True)
+
+    runs, walls = {}, {}
+    for seed in range(args.seeds):
+        root = out / "runs" / f"seed{seed}"
+        t0 = time.perf_counter()
+        train_stages(
+            root, cache, "prinet", train=TrainConfig(seed=seed, max_steps=args.max_steps), resume=True
+        )
+        runs[seed] = root
+        walls[seed] = {name: read_json(root / sub / "summary.json")["wall_s"] for name, sub in MODELS}
+        walls[seed]["two_stage_total_s"] = sum(walls[seed].values())
+        log.info("seed %d trained in %.0f s (this call)", seed, time.perf_counter() - t0)
+
+    results: dict = {"models": {}, "baselines": {}, "args": vars(args), "wall_s": walls}
+    curves = {}
+    for name, sub in MODELS:
+        per_seed = []
+        for seed, root in runs.items():
+            run = root / sub
+            evals = {f"mask_ratio_{r:g}": evaluation(run, cache, NoiseConfig(mask_ratio=r, seed=1), f"test_ratio{r:g}")
+                     for r in MASK_RATIOS}  # fmt: skip
+            evals["keep_no_points"] = evaluation(run, cache_all, NoiseConfig(), "test_keep_no_points")
+            per_seed.append(evals)
+            if seed == 0:
+                curves[name] = val_curve(run)
+        first = per_seed[0]
+        results["models"][name] = {
+            key: {"rmse_mean_m": spread([e[key]["metrics"]["rmse_mean_m"] for e in per_seed]),
+                  "rmse_z_m": spread([e[key]["metrics"]["rmse_m"]["z"] for e in per_seed]),
+                  "rmse_m": first[key]["metrics"]["rmse_m"],
+                  "no_points_rmse_mean_m": (first[key]["no_points"].get("model") or {}).get("rmse_mean_m")}
+            for key in first
+        }  # fmt: skip
+        for key, e in first.items():  # baselines do not depend on the seed or the model
+            results["baselines"].setdefault(key, {
+                "lidar_cluster": e["baselines"]["lidar_cluster"]["metrics"]["rmse_mean_m"],
+                "lidar_cluster_fallbacks": e["baselines"]["lidar_cluster"]["fallback_total"],
+                "box_fit": e["baselines"]["box_fit"]["metrics"]["rmse_mean_m"],
+                "train_mean": e["baseline_train_mean"]["rmse_mean_m"], "count": e["metrics"]["count"],
+                "no_points_count": e["no_points"]["count"],
+                "no_points_lidar_cluster": (e["no_points"].get("lidar_cluster") or {}).get("rmse_mean_m"),
+                "no_points_box_fit": (e["no_points"].get("box_fit") or {}).get("rmse_mean_m"),
+            })  # fmt: skip
+    floor = results["baselines"]["mask_ratio_0"]
+    results["ratio_to_lidar_cluster"] = {
+        name: r["mask_ratio_0"]["rmse_mean_m"]["mean"] / floor["lidar_cluster"]
+        for name, r in results["models"].items()
+    }
+    results["curves"] = curves
+    path = write_results("accuracy", results)
+
+    lines = {k: floor[k] for k in ("lidar_cluster", "box_fit", "train_mean")}
+    plot_curves(curves, lines, RESULTS / "accuracy_curves.png", "validation RMSE during training (seed 0)")
+    series = {name: [r[f"mask_ratio_{m:g}"]["rmse_mean_m"]["mean"] for m in MASK_RATIOS]
+              for name, r in results["models"].items()}  # fmt: skip
+    for b in ("lidar_cluster", "box_fit"):
+        series[b] = [results["baselines"][f"mask_ratio_{m:g}"][b] for m in MASK_RATIOS]
+    plot_series(list(MASK_RATIOS), series, RESULTS / "accuracy_noise.png", "LiDAR signal loss (mask_ratio)",
+                "test mean per-axis RMSE [m]", "accuracy under LiDAR signal loss")  # fmt: skip
+
+    print(f"\ntest mean per-axis RMSE [m], {floor['count']} test samples, {args.seeds} seed(s) (mean ± std)")
+    header = ["model", *(f"ratio {m:g}" for m in MASK_RATIOS), "no-point", "x floor", "train s (seed 0)"]
+    print(" | ".join(header))
+    for name, r in results["models"].items():
+        cells = [f"{r[f'mask_ratio_{m:g}']['rmse_mean_m']['mean']:.3f} ± {r[f'mask_ratio_{m:g}']['rmse_mean_m']['std']:.3f}"
+                 for m in MASK_RATIOS]  # fmt: skip
+        nop = r["keep_no_points"]["no_points_rmse_mean_m"]
+        cells += [f"{nop:.3f}" if nop is not None else "-", f"{results['ratio_to_lidar_cluster'][name]:.2f}",
+                  f"{walls[0][name]:.0f}"]  # fmt: skip
+        print(" | ".join([name, *cells]))
+    for b in ("lidar_cluster", "box_fit", "train_mean"):
+        cells = [f"{results['baselines'][f'mask_ratio_{m:g}'][b]:.3f}" for m in MASK_RATIOS]
+        nop = results["baselines"]["keep_no_points"].get(f"no_points_{b}")
+        print(" | ".join([b, *cells, f"{nop:.3f}" if nop is not None else "-", "", ""]))
+    fb = [results["baselines"][f"mask_ratio_{m:g}"]["lidar_cluster_fallbacks"] for m in MASK_RATIOS]
+    print(
+        f"lidar_cluster fallbacks to box_fit per mask_ratio: {fb}; no-point test samples (keep-no-points "
+        f"cache): {results['baselines']['keep_no_points']['no_points_count']}"
+    )
+    print(f"PRI-Net two-stage wall time (seed 0): {walls[0]['two_stage_total_s'] / 60:.1f} min;  {path}")
+    return 0 if all(math.isfinite(v) for v in results["ratio_to_lidar_cluster"].values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
