@@ -43,6 +43,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                      ("lr-new", float), ("lr-encoder", float), ("beta", float), ("seed", int),
                      ("num-workers", int)):  # fmt: skip
         p.add_argument(f"--{name}", type=tp, help=f"TrainConfig.{name.replace('-', '_')}")
+    p.add_argument(
+        "--target", choices=["ray", "lidar"], help="TrainConfig.target (default ray; lidar: the paper's)"
+    )
+    p.add_argument("--optimizer", choices=["adamw", "adam"], help="TrainConfig.optimizer (default adamw)")
+    p.add_argument(
+        "--schedule", choices=["onecycle", "constant"], help="TrainConfig.schedule (default onecycle)"
+    )
     p.add_argument("--pretrained", help="ResNet18 weights: imagenet or a state-dict path (default none)")
     p.add_argument("--accelerator", default="cpu", help="Lightning accelerator (cpu, gpu, auto; default cpu)")
     p.add_argument("--devices", default="1", help="Lightning devices: a count, 'auto', or ids '0,1'")
@@ -79,6 +86,9 @@ def train_config_from(args: argparse.Namespace):
         "beta",
         "seed",
         "num_workers",
+        "target",
+        "optimizer",
+        "schedule",
     )
     changes = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
     if args.cv is not None:

@@ -1,6 +1,7 @@
 """``ModelConfig``: what a model variant is built from, and the ``paper`` / ``quick`` profiles.
 
-The profiles change input sizes only; every module (and so every parameter count) is the same in both.
+The profiles change input sizes (and quick drops the depth dropout); every module (and so every parameter count)
+is the same in both.
 Training options (learning rates, loss weights, beta) belong to the training config, not here.
 """
 
@@ -60,8 +61,11 @@ class ModelConfig:
 PROFILES: dict[str, ModelConfig] = {
     # Table I exactly: 224x224 crops and depth tensors (AvgPool 7->1 after layer4), k = 32.
     "paper": ModelConfig(latent_dim=32, crop_hw=(224, 224), depth_hw=(224, 224), max_points=512),
-    # Same modules and k at 64x64 (layer4 is 2x2), for 2-core CPU runs.
-    "quick": ModelConfig(latent_dim=32, crop_hw=(64, 64), depth_hw=(64, 64), max_points=128),
+    # Same modules and k at 64x64 (layer4 is 2x2), for 2-core CPU runs; no dropout before the depth head
+    # (docs/accuracy.md: it biases the eval-mode depth by ~0.25 m within a CPU step budget).
+    "quick": ModelConfig(
+        latent_dim=32, crop_hw=(64, 64), depth_hw=(64, 64), max_points=128, depth_dropout=0.0
+    ),
 }
 
 

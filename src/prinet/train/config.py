@@ -19,7 +19,8 @@ class TrainConfig:
       (Image Only / Depth Only) runs; an encoder that was not copied trains at ``lr_new``.
     - ``weight_decay``: Adam's (L2) weight decay, 5e-4. ``batch_size``: 32.
     - ``max_epochs``, ``max_steps`` (-1: no limit), ``patience``: early stopping on ``val_loss`` (epochs
-      without an improvement of at least ``min_delta``).
+      without an improvement of at least ``min_delta``). The default 400 steps per stage is the CPU budget of
+      the ``quick`` profile (docs/accuracy.md); on a GPU and MMAUD-sized data raise it or set -1 (epochs).
     - ``lambda_fusion``, ``lambda_img``, ``lambda_depth``: λ1..λ3 of eq. (12); ``beta``: β of eq. (15) on the
       batch mean of the per-sample KL. ``loss``: ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee),
       on standardised targets, averaged over the three axes.
@@ -44,13 +45,13 @@ class TrainConfig:
     weight_decay: float = 5e-4
     batch_size: int = 32
     max_epochs: int = 100
-    max_steps: int = -1
+    max_steps: int = 400
     patience: int = 10
     min_delta: float = 0.0
     lambda_fusion: float = 1.0
     lambda_img: float = 0.5
     lambda_depth: float = 0.5
-    beta: float = 1e-3
+    beta: float = 1e-5
     loss: Literal["mse", "smooth_l1"] = "mse"
     smooth_l1_beta: float = 1.0
     test_fraction: float = 0.2
