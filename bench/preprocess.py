@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.timing import RESULTS, print_table, write_results  # noqa: E402
 from prinet.data.mmaud import open_dataset  # noqa: E402
-from prinet.data.simulator import load_scenario, simulate  # noqa: E402
+from prinet.data.sim.simulator import load_scenario, simulate  # noqa: E402
 from prinet.geometry.se3 import transform_points  # noqa: E402
 from prinet.preprocess.build import build_cache  # noqa: E402
 from prinet.preprocess.cache import cache_profile  # noqa: E402

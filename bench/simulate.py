@@ -23,13 +23,13 @@ import time
 from pathlib import Path
 
 from prinet.data.mmaud import open_dataset
-from prinet.data.simulator import load_scenario, simulate
+from prinet.data.sim.simulator import load_scenario, simulate
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
 _MEM_SNIPPET = """
 import dataclasses, resource, sys, tempfile
-from prinet.data.simulator import load_scenario, simulate_sequence
+from prinet.data.sim.simulator import load_scenario, simulate_sequence
 cfg = dataclasses.replace(load_scenario(sys.argv[1]), duration_s=float(sys.argv[2]))
 with tempfile.TemporaryDirectory() as d:
     simulate_sequence(cfg, 0, 0, d)

@@ -1,11 +1,11 @@
 """Slow, obviously correct ray casting: march along each ray in small steps with an exact inside test,
-then bisect the first outside -> inside step. Only for checking prinet.data.raycast."""
+then bisect the first outside -> inside step. Only for checking prinet.data.sim.raycast."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from prinet.data.raycast import BOX, CYLINDER, ELLIPSOID
+from prinet.data.sim.raycast import BOX, CYLINDER, ELLIPSOID
 
 
 def inside(kind: int, q: np.ndarray, size: np.ndarray) -> np.ndarray:

@@ -3,8 +3,9 @@ import pytest
 
 from prinet.data import files
 from prinet.data.files import DataFileError
-from prinet.data.mmaud import ResultRow, open_dataset, read_results_csv, write_results_csv
+from prinet.data.mmaud import open_dataset
 from prinet.data.pairing import PairingConfig
+from prinet.data.results import ResultRow, read_results_csv, write_results_csv
 from tests.data.conftest import write_sequence
 
 

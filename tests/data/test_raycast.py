@@ -2,8 +2,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from prinet.data import raycast
-from prinet.data.raycast import BOX, CYLINDER, ELLIPSOID
+from prinet.data.sim import raycast
+from prinet.data.sim.raycast import BOX, CYLINDER, ELLIPSOID
 from tests.data.reference_raycast import first_hit
 
 

@@ -6,13 +6,13 @@ import cv2
 import numpy as np
 import pytest
 
-from prinet.data import raycast
-from prinet.data.render import CameraSim, ImageConfig
-from prinet.data.scene import Scene, SceneConfig
-from prinet.data.sensors import DRONE, SCENE, LidarConfig, LidarSim
-from prinet.data.simulator import RigConfig, _mid360
-from prinet.data.trajectory import Trajectory, TrajectoryConfig
-from prinet.data.uav import DRONE_TYPES, build_drone
+from prinet.data.sim import raycast
+from prinet.data.sim.render import CameraSim, ImageConfig
+from prinet.data.sim.scene import Scene, SceneConfig
+from prinet.data.sim.sensors import DRONE, SCENE, LidarConfig, LidarSim
+from prinet.data.sim.simulator import RigConfig, _mid360
+from prinet.data.sim.trajectory import Trajectory, TrajectoryConfig
+from prinet.data.sim.uav import DRONE_TYPES, build_drone
 
 T0 = 1706255000.0
 EMPTY = SceneConfig(

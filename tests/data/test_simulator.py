@@ -13,8 +13,8 @@ from prinet.config import ConfigError
 from prinet.data import files
 from prinet.data.calib import read_calib
 from prinet.data.mmaud import open_dataset
-from prinet.data.simulator import RigConfig, load_scenario, simulate, stream_times
-from prinet.data.trajectory import TrajectoryConfig
+from prinet.data.sim.simulator import RigConfig, load_scenario, simulate, stream_times
+from prinet.data.sim.trajectory import TrajectoryConfig
 
 
 def tiny(**kw):
@@ -188,7 +188,7 @@ def test_simulate_cli(tmp_path, capsys):
 def test_memory_does_not_grow_with_sequence_length(tmp_path):
     import tracemalloc
 
-    from prinet.data.simulator import simulate_sequence
+    from prinet.data.sim.simulator import simulate_sequence
 
     peaks = []
     for k, duration in enumerate((0.5, 2.0)):
@@ -200,7 +200,7 @@ def test_memory_does_not_grow_with_sequence_length(tmp_path):
 
 
 def test_withheld_labels_go_to_the_official_csv(tmp_path):
-    from prinet.data.mmaud import read_results_csv
+    from prinet.data.results import read_results_csv
 
     run = simulate(
         tiny(duration_s=1.0, split="val", withhold_labels=True, naming="seq1"), tmp_path, sequences=1

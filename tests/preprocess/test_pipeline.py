@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from prinet.data.mmaud import open_dataset
-from prinet.data.simulator import load_scenario, simulate
+from prinet.data.sim.simulator import load_scenario, simulate
 from prinet.geometry.camera import crop_affine
 from prinet.geometry.se3 import transform_points
 from prinet.preprocess import build

@@ -57,7 +57,7 @@ def simulate_step(
     from tqdm import tqdm
 
     from prinet.config import to_dict
-    from prinet.data.simulator import frames_per_sequence, load_scenario, simulate
+    from prinet.data.sim.simulator import frames_per_sequence, load_scenario, simulate
 
     quick = load_scenario("quick")
     clocks = dataclasses.replace(quick.clocks, camera_hz=CAMERA_HZ, label_hz=LABEL_HZ)

@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from prinet.data.simulator import frames_per_sequence, load_scenario, sequence_name, simulate
+    from prinet.data.sim.simulator import frames_per_sequence, load_scenario, sequence_name, simulate
 
     cfg = load_scenario(args.scenario)
     n = cfg.sequences if args.sequences is None else args.sequences

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from prinet.data import raycast
-from prinet.data.raycast import BOX, CYLINDER, ELLIPSOID, Primitives
+from prinet.data.sim import raycast
+from prinet.data.sim.raycast import BOX, CYLINDER, ELLIPSOID, Primitives
 
 GROUND = -2  # part index of the ground plane in hits (-1: nothing)
 

@@ -21,10 +21,10 @@ from typing import Literal
 
 import numpy as np
 
-from prinet.data import raycast
-from prinet.data.scene import Scene
-from prinet.data.trajectory import Trajectory
-from prinet.data.uav import DroneModel
+from prinet.data.sim import raycast
+from prinet.data.sim.scene import Scene
+from prinet.data.sim.trajectory import Trajectory
+from prinet.data.sim.uav import DroneModel
 from prinet.geometry import lidar as lidar_geom
 from prinet.geometry.se3 import pose_from_rotvec
 

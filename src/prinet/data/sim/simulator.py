@@ -5,9 +5,9 @@ plus ``calib.yaml``, ``bbox/<ts>.npy`` (drone boxes in rectified pixels, only fo
 is inside both rectified views and not hidden by the scene) and ``simulation.yaml`` (the scenario, the seed
 and what each sequence holds). The reader (:mod:`prinet.data.mmaud`) reads it like real data.
 
-Physics: the drone (:mod:`~prinet.data.uav`) flies a smooth random trajectory
-(:mod:`~prinet.data.trajectory`); cameras render it through ``MeiCamera`` (:mod:`~prinet.data.render`);
-LiDARs cast their scan patterns' beams against it and the scene (:mod:`~prinet.data.sensors`); every
+Physics: the drone (:mod:`~prinet.data.sim.uav`) flies a smooth random trajectory
+(:mod:`~prinet.data.sim.trajectory`); cameras render it through ``MeiCamera`` (:mod:`~prinet.data.sim.render`);
+LiDARs cast their scan patterns' beams against it and the scene (:mod:`~prinet.data.sim.sensors`); every
 stream has its own clock (nominal rate, jitter, dropped frames). Each sequence draws from its own
 ``SeedSequence([seed, index])``, so output is bit-for-bit reproducible for a seed, whatever the number of
 worker processes, and sequence k is the same whether 3 or 30 sequences are written. A sequence streams to
@@ -30,12 +30,12 @@ from prinet import config as config_mod
 from prinet.data import files
 from prinet.data.calib import Calib, CameraCalib, default_rectified, write_calib
 from prinet.data.frames import BBOX, CLASS, IMAGE, LABEL
-from prinet.data.mmaud import ResultRow, write_results_csv
-from prinet.data.render import CameraSim, ImageConfig
-from prinet.data.scene import Scene, SceneConfig
-from prinet.data.sensors import LidarConfig, LidarSim, RadarConfig, radar_frame
-from prinet.data.trajectory import Trajectory, TrajectoryConfig
-from prinet.data.uav import DRONE_TYPES, build_drone
+from prinet.data.results import ResultRow, write_results_csv
+from prinet.data.sim.render import CameraSim, ImageConfig
+from prinet.data.sim.scene import Scene, SceneConfig
+from prinet.data.sim.sensors import LidarConfig, LidarSim, RadarConfig, radar_frame
+from prinet.data.sim.trajectory import Trajectory, TrajectoryConfig
+from prinet.data.sim.uav import DRONE_TYPES, build_drone
 from prinet.geometry.camera import MeiCamera
 from prinet.geometry.se3 import invert, pose_from_rotvec
 

@@ -17,10 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from prinet.data import raycast
 from prinet.data.calib import CameraCalib
-from prinet.data.scene import Scene
-from prinet.data.uav import DroneModel
+from prinet.data.sim import raycast
+from prinet.data.sim.scene import Scene
+from prinet.data.sim.uav import DroneModel
 from prinet.geometry.se3 import invert
 
 _CHUNK = 65536
