@@ -49,7 +49,7 @@ def test_avia_mounting_looks_up():
             "cameras.right.cam_from_lidar: expected a 4x4",
         ),
         (lambda d: d["cameras"]["left"].update(bogus=2.0), "unknown key 'bogus'"),
-        (lambda d: d.update(format="other"), "format: expected 'prinet-calib-1'"),
+        (lambda d: d.update(format="other"), "expected format 'prinet-calib-1'"),
         (lambda d: d["lidars"].update(x={"pose": 1}), "lidars.x: expected exactly"),
     ],
 )

@@ -32,6 +32,7 @@ import yaml
 from prinet.data.files import write_text
 from prinet.geometry.camera import MeiCamera, PinholeCamera
 from prinet.geometry.se3 import check_pose, invert, pose_from_matrix, pose_from_rotvec
+from prinet.storage import check_format
 
 FORMAT = "prinet-calib-1"
 #: Default horizontal field of view of the rectified (pinhole) views.
@@ -154,8 +155,7 @@ def calib_from_dict(data, source: str = "calib") -> Calib:
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(f"{source}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
-    if data.get("format") != FORMAT:
-        raise ValueError(f"{source}: format: expected {FORMAT!r}, found {data.get('format')!r}")
+    check_format(data, FORMAT, None, source)  # the version is part of the format name
     cams = data.get("cameras")
     if not isinstance(cams, dict) or set(cams) != {"left", "right"}:
         raise ValueError(f"{source}: cameras: expected entries 'left' and 'right', found {cams!r:.80}")

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from prinet.storage import atomic_write
+
 _STAMP = re.compile(r"^\d+(\.\d*)?$")
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PNG_TRAILER = b"IEND\xaeB`\x82"
@@ -174,22 +176,11 @@ def check_png(path: str | Path) -> tuple[int, int]:
     return int(height), int(width)
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def write_npy(path: str | Path, arr: np.ndarray) -> None:
     """Write one array as ``.npy`` atomically (temporary file + rename)."""
     buf = io.BytesIO()
     np.save(buf, np.asarray(arr), allow_pickle=False)
-    _write_atomic(Path(path), buf.getvalue())
+    atomic_write(Path(path), buf.getvalue())
 
 
 def write_image_pair(path: str | Path, left: np.ndarray, right: np.ndarray, compression: int = 1) -> None:
@@ -216,9 +207,9 @@ def write_image_pair(path: str | Path, left: np.ndarray, right: np.ndarray, comp
     ok, buf = cv2.imencode(".png", bgr, params)
     if not ok:
         raise OSError(f"{path}: PNG encoding failed")
-    _write_atomic(Path(path), buf.tobytes())
+    atomic_write(Path(path), buf.tobytes())
 
 
 def write_text(path: str | Path, text: str) -> None:
     """Write a text file atomically."""
-    _write_atomic(Path(path), text.encode())
+    atomic_write(Path(path), text.encode())
