@@ -23,7 +23,8 @@ from torch.utils.flop_counter import FlopCounterMode
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.timing import print_table, write_results  # noqa: E402
-from prinet.models import Batch, Latent, build_model, example_batch, list_models, model_profile  # noqa: E402
+from prinet.models import Batch, Latent, build_model, example_batch, list_models  # noqa: E402
+from prinet.profiles import model_profile  # noqa: E402
 
 BATCH = {"quick": 16, "paper": 2}
 REPEATS = {"quick": 5, "paper": 3}

@@ -22,10 +22,10 @@ from prinet.data.mmaud import open_dataset  # noqa: E402
 from prinet.data.sim.simulator import load_scenario, simulate  # noqa: E402
 from prinet.geometry.se3 import transform_points  # noqa: E402
 from prinet.preprocess.build import build_cache  # noqa: E402
-from prinet.preprocess.cache import cache_profile  # noqa: E402
 from prinet.preprocess.roi import crop_box  # noqa: E402
 from prinet.preprocess.sample import SampleProcessor, depth_camera  # noqa: E402
 from prinet.preprocess.splat import geometric_tensor  # noqa: E402
+from prinet.profiles import cache_profile  # noqa: E402
 
 
 def stage_times(data: Path, profile: str, n: int = 40) -> dict[str, float]:

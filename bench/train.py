@@ -30,7 +30,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.timing import print_table, write_results  # noqa: E402
-from prinet.models import build_model, example_batch, model_profile  # noqa: E402
+from prinet.models import build_model, example_batch  # noqa: E402
+from prinet.profiles import model_profile  # noqa: E402
 from prinet.train import TrainConfig, train_run  # noqa: E402
 from prinet.train.losses import localization_loss  # noqa: E402
 from tests.fixtures.synthetic_cache import make_synthetic_cache  # noqa: E402

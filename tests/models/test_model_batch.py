@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from prinet.config import ConfigError, from_dict, load_yaml, to_dict
-from prinet.models import Batch, ModelConfig, build_model, example_batch, model_profile
+from prinet.models import Batch, ModelConfig, build_model, example_batch
+from prinet.profiles import model_profile
 
 CFG = model_profile("quick")
 
@@ -15,13 +16,13 @@ def test_example_batch_is_seeded_and_consistent():
     a, b, c = example_batch(CFG, 3, seed=0), example_batch(CFG, 3, seed=0), example_batch(CFG, 3, seed=1)
     assert all(torch.equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
     assert not torch.equal(a.left, c.left)
-    assert a.left.shape == (3, 3, 64, 64) and a.geo.shape == (3, 5, 64, 64) and a.points.shape == (3, 128, 3)
+    assert a.left.shape == (3, 3, 64, 64) and a.geo.shape == (3, 5, 64, 64) and a.points.shape == (3, 256, 3)
     assert a.batch_size == 3
     top_left, bottom_right, center, wh = a.bbox.split(2, dim=1)  # eq. (6) layout
     torch.testing.assert_close(center, (top_left + bottom_right) / 2)
     torch.testing.assert_close(wh, bottom_right - top_left)
     assert (wh >= 0).all() and (a.bbox >= 0).all() and (a.bbox <= 1).all()
-    assert ((a.n_points >= 1) & (a.n_points <= 128)).all()
+    assert ((a.n_points >= 1) & (a.n_points <= 256)).all()
     for i, n in enumerate(a.n_points.tolist()):
         assert (a.points[i, n:] == 0).all() and (a.points[i, :n, 2] >= 5).all()
     assert example_batch(CFG, 2, with_target=False).target is None

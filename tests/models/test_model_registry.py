@@ -6,8 +6,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from prinet.models import build_model, describe_model, example_batch, list_models, model_profile, register
+from prinet.models import build_model, describe_model, example_batch, list_models, register
 from prinet.models.network import ImageOnly, LocalizationModel, PRINet
+from prinet.profiles import model_profile
 
 CFG = model_profile("quick")
 

@@ -5,7 +5,8 @@ import dataclasses
 import pytest
 import torch
 
-from prinet.models import Batch, Latent, build_model, example_batch, kl_divergence, list_models, model_profile
+from prinet.models import Batch, Latent, build_model, example_batch, kl_divergence, list_models
+from prinet.profiles import model_profile
 
 # The quick profile at smaller, non-square sizes (H != W, crops != depth) so an axis swap would show.
 CFG = model_profile("quick", crop_hw=(32, 48), depth_hw=(48, 32))

@@ -6,8 +6,9 @@ import pytest
 import torch
 from torchvision.models import resnet18
 
-from prinet.models import build_model, model_profile
+from prinet.models import build_model
 from prinet.models.backbone import imagenet_cache_file, resnet18_backbone
+from prinet.profiles import model_profile
 
 IMAGENET_FILE = "resnet18-f37072fd.pth"
 

@@ -3,9 +3,10 @@
 import pytest
 from torch import nn
 
-from prinet.models import build_model, model_profile
+from prinet.models import build_model
 from prinet.models.backbone import resnet18_backbone
 from prinet.models.encoders import DepthStem
+from prinet.profiles import model_profile
 
 
 def linear(n_in: int, n_out: int) -> int:

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from prinet.preprocess.cache import Cache, cache_profile, check_compatible, write_shard
+from prinet.preprocess.cache import Cache, check_compatible, write_shard
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
+from prinet.profiles import cache_profile
 from tests.fixtures.synthetic_cache import make_synthetic_cache, synthetic_records
 
 

@@ -14,13 +14,13 @@ import torch
 from prinet.config import ConfigError, from_dict
 from prinet.preprocess.detect import (
     Detections,
+    DetectorChoice,
     DetectorConfig,
     Letterbox,
     OnnxYolo,
     TruthDetector,
     TruthDetectorConfig,
     best_box,
-    build_detector,
     decode_yolo_output,
 )
 
@@ -352,38 +352,43 @@ class Key:
 
 
 TRUE_BOX = np.array([400.0, 200.0, 500.0, 250.0])  # 100 x 50 px
-FRAME = np.zeros((480, 960, 3), np.uint8)  # TruthDetector only reads its size
+FRAME_HW = (480, 960)  # TruthDetector sees the image size only
 
 
 def lookup(key):
     return None if key.t < 0 else TRUE_BOX
 
 
+def truth(det: TruthDetector, key, box_of=lookup) -> Detections:
+    """What the pipeline does: the frame's true box and image size, keyed by the frame."""
+    return det.detect(box_of(key), FRAME_HW, key=key)
+
+
 def test_truth_detector_is_deterministic_and_order_free():
     cfg = TruthDetectorConfig(jitter=0.1, miss_prob=0.3, seed=0)
     keys = [Key("s1", 0.1 * i) for i in range(50)]
-    a = [best_box(TruthDetector(lookup, cfg).detect(FRAME, key=k)) for k in keys]
-    det = TruthDetector(lookup, cfg)
-    b = {k: best_box(det.detect(FRAME, key=k)) for k in reversed(keys)}
+    a = [best_box(truth(TruthDetector(cfg), k)) for k in keys]
+    det = TruthDetector(cfg)
+    b = {k: best_box(truth(det, k)) for k in reversed(keys)}
     for k, box in zip(keys, a):
         assert (box is None and b[k] is None) or np.array_equal(box, b[k])
     assert 25 < len({tuple(x) for x in a if x is not None}) == sum(x is not None for x in a)  # keys differ
-    seed0, seed1 = (TruthDetector(lookup, TruthDetectorConfig(jitter=0.1, seed=s)) for s in (0, 1))
+    seed0, seed1 = (TruthDetector(TruthDetectorConfig(jitter=0.1, seed=s)) for s in (0, 1))
     assert not any(
-        np.array_equal(seed0.detect(FRAME, key=k).boxes, seed1.detect(FRAME, key=k).boxes) for k in keys
+        np.array_equal(truth(seed0, k).boxes, truth(seed1, k).boxes) for k in keys
     )
 
 
 def test_truth_detector_miss_rate_and_jitter_statistics():
     n, p, j = 4000, 0.2, 0.05
     keys = [Key("seq", i / 10) for i in range(n)]
-    missing = TruthDetector(lookup, TruthDetectorConfig(jitter=j, miss_prob=p))
-    boxes = [best_box(missing.detect(FRAME, key=k)) for k in keys]
+    missing = TruthDetector(TruthDetectorConfig(jitter=j, miss_prob=p))
+    boxes = [best_box(truth(missing, k)) for k in keys]
     misses = sum(b is None for b in boxes)
     assert abs(misses - n * p) < 4.5 * np.sqrt(n * p * (1 - p))  # binomial bound
     # Jitter does not depend on miss_prob: a box that survives equals the miss_prob = 0 one.
-    full = TruthDetector(lookup, TruthDetectorConfig(jitter=j, miss_prob=0.0))
-    all_boxes = np.array([best_box(full.detect(FRAME, key=k)) for k in keys])
+    full = TruthDetector(TruthDetectorConfig(jitter=j, miss_prob=0.0))
+    all_boxes = np.array([best_box(truth(full, k)) for k in keys])
     kept = np.array([b is not None for b in boxes])
     np.testing.assert_array_equal(np.array([b for b in boxes if b is not None]), all_boxes[kept])
     w, h = all_boxes[:, 2] - all_boxes[:, 0], all_boxes[:, 3] - all_boxes[:, 1]
@@ -396,41 +401,41 @@ def test_truth_detector_miss_rate_and_jitter_statistics():
 
 
 def test_truth_detector_edge_cases():
-    exact = TruthDetector(lookup, TruthDetectorConfig(jitter=0.0, score=0.8, class_id=3))
-    d = exact.detect(FRAME, key=Key("a", 1.0))
+    exact = TruthDetector(TruthDetectorConfig(jitter=0.0, score=0.8, class_id=3))
+    d = truth(exact, Key("a", 1.0))
     assert (
         d.boxes.tolist() == [TRUE_BOX.tolist()] and d.scores.tolist() == [0.8] and d.class_ids.tolist() == [3]
     )
-    assert len(exact.detect(FRAME, key=Key("a", -1.0))) == 0  # no true box -> no detection
+    assert len(truth(exact, Key("a", -1.0))) == 0  # no true box -> no detection
     assert all(
-        len(TruthDetector(lookup, TruthDetectorConfig(miss_prob=1.0)).detect(FRAME, key=Key("a", t))) == 0
+        len(truth(TruthDetector(TruthDetectorConfig(miss_prob=1.0)), Key("a", t))) == 0
         for t in range(20)
     )
-    clipped = TruthDetector(lambda k: np.array([900.0, 450, 1000, 500]), TruthDetectorConfig(jitter=0.0))
-    assert clipped.detect(FRAME, key=1).boxes.tolist() == [[900.0, 450, 959.5, 479.5]]
-    tiny = TruthDetector(
-        lambda k: np.array([10.0, 10, 11.5, 20]), TruthDetectorConfig(jitter=0.0, min_box_px=2.0)
-    )
-    assert len(tiny.detect(FRAME, key=1)) == 0
-    outside = TruthDetector(
-        lambda k: np.array([1000.0, 10, 1010, 20]), TruthDetectorConfig(jitter=0.0, min_box_px=0.0)
-    )
-    assert len(outside.detect(FRAME, key=1)) == 0
+    flat = TruthDetector(TruthDetectorConfig(jitter=0.0))
+    assert flat.detect(np.array([900.0, 450, 1000, 500]), FRAME_HW, key=1).boxes.tolist() == [[900.0, 450, 959.5, 479.5]]
+    tiny = TruthDetector(TruthDetectorConfig(jitter=0.0, min_box_px=2.0))
+    assert len(tiny.detect(np.array([10.0, 10, 11.5, 20]), FRAME_HW, key=1)) == 0
+    outside = TruthDetector(TruthDetectorConfig(jitter=0.0, min_box_px=0.0))
+    assert len(outside.detect(np.array([1000.0, 10, 1010, 20]), FRAME_HW, key=1)) == 0
     with pytest.raises(ValueError, match="stable repr"):
-        exact.detect(FRAME, key=object())
+        exact.detect(TRUE_BOX, FRAME_HW, key=object())
     with pytest.raises(ValueError, match="TruthDetector needs the frame's key"):
-        exact.detect(FRAME)
-    with pytest.raises(ValueError, match=r"boxes_lookup\(5\): expected a finite \(4,\) box"):
-        TruthDetector(lambda k: np.array([5.0, 5, 1, 1])).detect(FRAME, key=5)
+        exact.detect(TRUE_BOX, FRAME_HW, key=None)
+    with pytest.raises(ValueError, match=r"true box of 5: expected a finite \(4,\) box"):
+        TruthDetector().detect(np.array([5.0, 5, 1, 1]), FRAME_HW, key=5)
 
 
-def test_build_detector(tmp_path):
-    assert isinstance(build_detector("truth", boxes_lookup=lookup), TruthDetector)
+def test_detector_choice(tmp_path):
+    assert DetectorChoice().is_truth and DetectorChoice().parse("truth") == DetectorChoice()
     path = export(FixedOutput(nms_rows([[1.0, 1, 9, 9]], [0], [0.9])), tmp_path / "m.onnx")
-    det = build_detector(f"onnx:{path}", config=DetectorConfig(conf_threshold=0.5))
+    choice = DetectorChoice(onnx=DetectorConfig(conf_threshold=0.5)).parse(f"onnx:{path}")
+    assert choice.kind == "onnx" and choice.path == str(path)
+    det = choice.build_onnx()
     assert isinstance(det, OnnxYolo) and det.config.conf_threshold == 0.5
-    with pytest.raises(ValueError, match="needs a boxes_lookup"):
-        build_detector("truth")
+    with pytest.raises(ValueError, match="the choice is the truth detector"):
+        DetectorChoice().build_onnx()
+    with pytest.raises(ValueError, match="an onnx detector needs the model path"):
+        DetectorChoice(kind="onnx")
     for bad in ("yolo", "onnx:", "Truth"):
         with pytest.raises(ValueError, match=r"--detector: expected 'truth' or 'onnx:PATH'"):
-            build_detector(bad)
+            DetectorChoice().parse(bad)

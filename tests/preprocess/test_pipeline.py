@@ -13,10 +13,11 @@ from prinet.data.sim.simulator import load_scenario, simulate
 from prinet.geometry.camera import crop_affine
 from prinet.geometry.se3 import transform_points
 from prinet.preprocess import build
-from prinet.preprocess.cache import Cache, cache_profile
+from prinet.preprocess.cache import Cache
 from prinet.preprocess.detect import TruthDetectorConfig
 from prinet.preprocess.roi import box_vector
 from prinet.preprocess.sample import SampleProcessor
+from prinet.profiles import cache_profile
 
 SHARD = 24
 
@@ -25,7 +26,8 @@ def exact_config(**sample_overrides):
     cfg = cache_profile("quick")
     truth = TruthDetectorConfig(jitter=0.0, min_box_px=0.5)
     sample = dataclasses.replace(cfg.sample, **sample_overrides)
-    return dataclasses.replace(cfg, truth=truth, shard_size=SHARD, sample=sample)
+    detector = dataclasses.replace(cfg.detector, truth=truth)
+    return dataclasses.replace(cfg, detector=detector, shard_size=SHARD, sample=sample)
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +118,7 @@ def _right_view(rec):
 def test_full_depth_view(sim_data, tmp_path):
     cfg = exact_config(depth_view="full")
     ds = open_dataset(sim_data)
-    proc = SampleProcessor(ds.calib, cfg.sample, truth_config=cfg.truth)
+    proc = SampleProcessor(ds.calib, cfg.sample, cfg.detector)
     rec = next(r for s in ds.sequences()[0].samples()[:40] if not hasattr(r := proc.process(s), "reason"))
     rect = ds.calib.left.rectified
     np.testing.assert_allclose(rec.view_px, [-0.5, -0.5, rect.width - 0.5, rect.height - 0.5])
@@ -197,7 +199,8 @@ def test_parallel_equals_serial_and_other_configs_are_refused(sim_data, cache, t
 
 
 def test_missed_detections_are_skipped_and_counted(sim_data, tmp_path):
-    cfg = dataclasses.replace(exact_config(), truth=TruthDetectorConfig(miss_prob=1.0))
+    base = exact_config()
+    cfg = dataclasses.replace(base, detector=dataclasses.replace(base.detector, truth=TruthDetectorConfig(miss_prob=1.0)))
     with pytest.raises(ValueError, match="no_detection_left"):
         build.build_cache(sim_data, tmp_path / "strict", cfg, workers=1, strict=True, progress=False)
     manifest = build.build_cache(sim_data, tmp_path / "c", cfg, workers=1, progress=False)

@@ -6,8 +6,8 @@ import pytest
 
 from prinet.cli import main
 from prinet.geometry.camera import PinholeCamera
-from prinet.models import model_profile
-from prinet.preprocess.cache import cache_manifest, cache_profile, write_manifest
+from prinet.preprocess.cache import cache_manifest, write_manifest
+from prinet.profiles import cache_profile, model_profile
 from prinet.train import TrainConfig, evaluate_run, train_run
 
 TINY = TrainConfig(n_folds=2, batch_size=4, max_epochs=1)

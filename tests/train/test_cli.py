@@ -5,7 +5,10 @@ import json
 import pytest
 
 from prinet.cli import main
-from prinet.commands.demo import plot_rmse, rmse_table
+from prinet.commands.demo import rmse_table
+from prinet.plots import plot_rmse
+from prinet.preprocess.dataset import NoiseConfig
+from prinet.train.records import EvalResult
 
 
 def test_train_then_evaluate_with_noise(tiny_cache, tmp_path, capsys):
@@ -53,8 +56,9 @@ def test_bad_init_from_syntax_is_one_line(tiny_cache, tmp_path, capsys):
 
 def _result(x, y, z, count=10):
     m = {"rmse_m": {"x": x, "y": y, "z": z}, "rmse_mean_m": (x + y + z) / 3, "count": count}
-    return {"metrics": m, "baseline_train_mean": {"rmse_m": {"x": 4.0, "y": 4.0, "z": 8.0}, "rmse_mean_m": 16 / 3},
-            "sequences": ["a", "b"]}  # fmt: skip
+    baseline = {"rmse_m": {"x": 4.0, "y": 4.0, "z": 8.0}, "rmse_mean_m": 16 / 3}
+    return EvalResult("run", "m", "best.ckpt", "cache", None, "test", ("a", "b"), NoiseConfig(), m, baseline,
+                      m["rmse_mean_m"] / baseline["rmse_mean_m"])  # fmt: skip
 
 
 def test_demo_table_reports_the_z_change_and_plots(tmp_path):

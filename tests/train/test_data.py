@@ -5,9 +5,11 @@ import json
 import numpy as np
 import pytest
 
+from prinet.config import from_dict, to_dict
+from prinet.data.splits import RunSplit
 from prinet.preprocess.cache import Cache
 from prinet.train.config import TrainConfig
-from prinet.train.data import EpochBatchSampler, RunSplit, plan_split, split_indices, target_statistics
+from prinet.train.data import EpochBatchSampler, part_indices, plan_split, target_statistics
 from tests.fixtures.synthetic_cache import make_synthetic_cache
 
 
@@ -24,12 +26,12 @@ def test_split_is_by_sequence_and_folds_partition_the_training_part(small_cache)
         assert set(s.train) | set(s.val) | test == set(np.unique(cache.sequences))
     vals = [set(s.val) for s in splits]
     assert sum(len(v) for v in vals) == 8 and set().union(*vals) == set(splits[0].train) | set(splits[0].val)
-    idx = {p: split_indices(cache, splits[1], p) for p in ("train", "val", "test")}
+    idx = {p: part_indices(cache, splits[1], p) for p in ("train", "val", "test")}
     assert sum(len(v) for v in idx.values()) == len(cache)
     for part, i in idx.items():  # samples follow their sequence
         assert set(cache.sequences[i]) == set(splits[1].sequences(part))
     assert plan_split(cache, cfg, fold=1) == splits[1]  # deterministic
-    assert RunSplit.from_dict(json.loads(json.dumps(splits[1].to_dict()))) == splits[1]
+    assert from_dict(RunSplit, json.loads(json.dumps(to_dict(splits[1])))) == splits[1]
     assert plan_split(cache, TrainConfig(n_folds=5, split_seed=3), 1).test != splits[1].test
 
 
@@ -40,7 +42,7 @@ def test_unlabelled_samples_never_enter_a_split(tmp_path):
     np.save(root / "shards" / "train__seq0002__00000" / "target.npy", target)
     cache = Cache(root)
     split = plan_split(cache, TrainConfig(n_folds=2))
-    every = np.concatenate([split_indices(cache, split, p) for p in ("train", "val", "test")])
+    every = np.concatenate([part_indices(cache, split, p) for p in ("train", "val", "test")])
     assert len(every) == 18 and np.isfinite(cache.target[every]).all()
 
 
@@ -53,7 +55,7 @@ def test_split_errors_name_the_problem(tmp_path, small_cache):
     other = make_synthetic_cache(tmp_path / "other", n_sequences=3, per_sequence=2)
     split = plan_split(cache, TrainConfig(n_folds=5))
     with pytest.raises(ValueError, match="not in this cache"):
-        split_indices(Cache(other), split, "test")
+        part_indices(Cache(other), split, "test")
 
 
 def test_sampler_order_depends_on_seed_and_epoch_only():

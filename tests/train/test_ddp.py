@@ -8,8 +8,10 @@ from pathlib import Path
 
 import pytest
 
+from prinet.config import from_dict
+from prinet.data.splits import RunSplit
 from prinet.preprocess.cache import Cache
-from prinet.train.data import RunSplit, split_indices
+from prinet.train.data import part_indices
 
 SCRIPT = Path(__file__).with_name("ddp_script.py")
 ROOT = Path(__file__).resolve().parents[2]
@@ -28,7 +30,7 @@ def test_two_ranks_see_disjoint_data_and_agree(tiny_cache, tmp_path):
     assert [r["world"] for r in ranks] == [2, 2]
     cache = Cache(tiny_cache)
     config = json.loads((run / "config.json").read_text())
-    train_idx = split_indices(cache, RunSplit.from_dict(config["split"]), "train")
+    train_idx = part_indices(cache, from_dict(RunSplit, config["split"]), "train")
     every = {tuple(round(v, 4) for v in t) for t in cache.target[train_idx].tolist()}
     for epoch in ("0", "1"):
         a, b = ({tuple(round(v, 4) for v in t) for t in r["seen"][epoch]} for r in ranks)

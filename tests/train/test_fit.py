@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 import torch
 
+from prinet.config import from_dict
+from prinet.data.splits import RunSplit
 from prinet.preprocess.cache import Cache
 from prinet.train import TrainConfig, read_checkpoint, train_run
 from prinet.train.checkpoint import load_model
-from prinet.train.data import RunSplit, split_indices
+from prinet.train.data import part_indices
 
 TINY = TrainConfig(n_folds=2, batch_size=4, max_epochs=1, log_every_n_steps=1)
 
@@ -41,7 +43,7 @@ def test_run_directory_holds_config_checkpoints_metrics_and_normalisation(tiny_c
     assert set(cfg["versions"]) >= {"torch", "lightning", "prinet", "python"} and "git" in cfg
     # normalisation = statistics of exactly the training sequences' targets
     cache = Cache(tiny_cache)
-    train_idx = split_indices(cache, RunSplit.from_dict(cfg["split"]), "train")
+    train_idx = part_indices(cache, from_dict(RunSplit, cfg["split"]), "train")
     norm = json.loads((run / "normalisation.json").read_text())
     np.testing.assert_allclose(norm["mean_m"], cache.target[train_idx].mean(axis=0), rtol=1e-6)
     np.testing.assert_allclose(norm["std_m"], cache.target[train_idx].std(axis=0), rtol=1e-5)

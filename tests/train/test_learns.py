@@ -19,10 +19,10 @@ def test_prinet_halves_the_train_mean_baseline_in_bounded_steps(small_cache, tmp
     summary = train_run(tmp_path / "run", small_cache, "prinet", train=cfg, progress=False)
     assert summary["global_step"] <= STEPS_BOUND
     result = evaluate_run(tmp_path / "run")
-    model, baseline = result["metrics"]["rmse_mean_m"], result["baseline_train_mean"]["rmse_mean_m"]
-    assert result["metrics"]["count"] == 48  # two held-out sequences of 24
+    model, baseline = result.metrics["rmse_mean_m"], result.baseline_train_mean["rmse_mean_m"]
+    assert result.metrics["count"] == 48  # two held-out sequences of 24
     assert model <= 0.5 * baseline, f"test mean RMSE {model:.3f} m vs baseline {baseline:.3f} m"
-    assert result["rmse_mean_vs_baseline"] == model / baseline
+    assert result.rmse_mean_vs_baseline == model / baseline
 
 
 @pytest.mark.slow
@@ -35,4 +35,4 @@ def test_prinet_two_stage_on_simulated_flights(tmp_path):
     cache = preprocess_step(data, tmp_path, workers=2, progress=False)
     train_stages(tmp_path / "prinet", cache, "prinet", train=demo_train_config(6, 0), progress=False)
     result = evaluate_run(tmp_path / "prinet")
-    assert result["rmse_mean_vs_baseline"] <= 0.5, result["metrics"]["rmse_m"]
+    assert result.rmse_mean_vs_baseline <= 0.5, result.metrics["rmse_m"]

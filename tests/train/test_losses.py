@@ -4,7 +4,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from prinet.models import Latent, build_model, model_profile
+from prinet.models import Latent, build_model
+from prinet.profiles import model_profile
 from prinet.train.config import TrainConfig
 from prinet.train.losses import auxiliary_terms, destandardise, localization_loss, standardise
 
@@ -39,8 +40,9 @@ def test_prinet_gets_every_term_with_its_weight(models):
 
 
 def test_single_modality_variants_train_on_their_output_only(models):
-    assert auxiliary_terms(models["image_only"]) == (False, True)
-    assert auxiliary_terms(models["depth_only"]) == (True, False)
+    assert auxiliary_terms(models["image_only"]) == (False, False)  # declared at registration: none
+    assert auxiliary_terms(models["depth_only"]) == (False, False)
+    assert auxiliary_terms(models["prinet"]) == auxiliary_terms(models["simple_concat"]) == (True, True)
     pred, target = torch.randn(4, 3), torch.randn(4, 3)
     cfg = TrainConfig(lambda_fusion=1.0)
     img_latent = Latent(z=torch.randn(4, 128), y_img=pred)  # Image Only: y^c is the output

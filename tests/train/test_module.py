@@ -5,10 +5,11 @@ import pytest
 import torch
 from torch.utils.data import DataLoader, TensorDataset
 
-from prinet.models import model_profile
+from prinet.models import STAGE1_ROLES
+from prinet.profiles import model_profile
 from prinet.train.checkpoint import read_checkpoint
 from prinet.train.config import TrainConfig
-from prinet.train.fit import INIT_PREFIXES, quiet_lightning, run_callbacks
+from prinet.train.fit import quiet_lightning, run_callbacks
 from prinet.train.module import LocalizationModule, epoch_seed, optimizer_groups
 
 CFG = model_profile("quick")
@@ -18,7 +19,7 @@ def test_copied_encoders_train_at_lr_encoder_and_the_rest_at_lr_new():
     torch.manual_seed(0)
     module = LocalizationModule("prinet", CFG, TrainConfig(), [0, 0, 0], [1, 1, 1])
     state = module.model.state_dict()
-    image_keys = [k for k in state if k.startswith(INIT_PREFIXES["image"])]
+    image_keys = [k for k in state if k.startswith(STAGE1_ROLES["image"].prefixes)]
     groups = optimizer_groups(module.model, image_keys, TrainConfig(lr_new=1e-4, lr_encoder=1e-5))
     by_name = {g["name"]: g for g in groups}
     assert [g["name"] for g in groups] == ["encoder", "new"]

@@ -71,9 +71,9 @@ def test_cross_validation_trains_every_fold_and_picks_the_best(tiny_cache, tmp_p
     chosen = run / "folds" / str(summary["selected_fold"]) / "best.ckpt"
     assert (run / "best.ckpt").read_bytes() == chosen.read_bytes()
     result = evaluate_run(run)
-    per_fold = [evaluate_run(run / "folds" / str(i))["metrics"]["rmse_mean_m"] for i in range(2)]
-    assert result["folds_summary"]["rmse_mean_m"]["mean"] == pytest.approx(sum(per_fold) / 2)
-    assert result["metrics"]["rmse_mean_m"] == pytest.approx(per_fold[summary["selected_fold"]])
+    per_fold = [evaluate_run(run / "folds" / str(i)).metrics["rmse_mean_m"] for i in range(2)]
+    assert result.folds_summary["rmse_mean_m"]["mean"] == pytest.approx(sum(per_fold) / 2)
+    assert result.metrics["rmse_mean_m"] == pytest.approx(per_fold[summary["selected_fold"]])
     assert (
         train_cv(run, tiny_cache, "depth_only", train=TINY, resume=True, progress=False)["selected_fold"]
         == (summary["selected_fold"])

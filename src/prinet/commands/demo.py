@@ -12,7 +12,6 @@ and ``DIR/demo.json`` the numbers (and the wall time of each step).
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 import time
@@ -80,7 +79,8 @@ def simulate_step(
 def preprocess_step(data: Path, out: Path, workers: int, progress: bool) -> Path:
     from prinet.config import config_hash
     from prinet.preprocess.build import build_cache
-    from prinet.preprocess.cache import Cache, cache_profile
+    from prinet.preprocess.cache import Cache
+    from prinet.profiles import cache_profile
 
     cache, config = out / "cache", cache_profile("quick")
     if (cache / "manifest.json").is_file() and Cache(cache).manifest.get("config_hash") == config_hash(
@@ -93,20 +93,19 @@ def preprocess_step(data: Path, out: Path, workers: int, progress: bool) -> Path
     return cache
 
 
-def rmse_table(results: dict[str, dict]) -> tuple[str, dict]:
-    """The printed table and its numbers: per-axis / mean RMSE per model, the train-mean baseline, and
-    PRI-Net's Z-axis change against Image Only (paper: -26.3 %)."""
-    rows = {
-        name: r["metrics"]["rmse_m"] | {"mean": r["metrics"]["rmse_mean_m"]} for name, r in results.items()
-    }
+def rmse_table(results: dict) -> tuple[str, dict]:
+    """The printed table and its numbers from each model's :class:`~prinet.train.records.EvalResult`:
+    per-axis / mean RMSE per model, the train-mean baseline, and PRI-Net's Z-axis change against Image Only
+    (paper: -26.3 %)."""
+    rows = {name: r.metrics["rmse_m"] | {"mean": r.metrics["rmse_mean_m"]} for name, r in results.items()}
     first = next(iter(results.values()))
-    rows["train mean (baseline)"] = first["baseline_train_mean"]["rmse_m"] | {
-        "mean": first["baseline_train_mean"]["rmse_mean_m"]
+    rows["train mean (baseline)"] = first.baseline_train_mean["rmse_m"] | {
+        "mean": first.baseline_train_mean["rmse_mean_m"]
     }
     z_change = None
     if "PRI-Net" in rows and "Image Only" in rows:
         z_change = 100.0 * (rows["PRI-Net"]["z"] - rows["Image Only"]["z"]) / rows["Image Only"]["z"]
-    lines = [f"test RMSE [m] on {first['metrics']['count']} samples of {len(first['sequences'])} held-out flights",
+    lines = [f"test RMSE [m] on {first.metrics['count']} samples of {len(first.sequences)} held-out flights",
              f"{'model':<22s} {'x':>8s} {'y':>8s} {'z':>8s} {'mean':>8s}"]  # fmt: skip
     for name, r in rows.items():
         lines.append(f"{name:<22s} {r['x']:8.3f} {r['y']:8.3f} {r['z']:8.3f} {r['mean']:8.3f}")
@@ -115,40 +114,15 @@ def rmse_table(results: dict[str, dict]) -> tuple[str, dict]:
     return "\n".join(lines), {"rmse_m": rows, "z_change_vs_image_only_pct": z_change}
 
 
-def plot_rmse(rows: dict[str, dict], path: Path) -> None:
-    """Grouped bar chart of per-axis RMSE per model (written atomically)."""
-    import os
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    names, axes = list(rows), ("x", "y", "z", "mean")
-    width = 0.8 / len(names)
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
-    for i, name in enumerate(names):
-        ax.bar(np.arange(len(axes)) + (i - (len(names) - 1) / 2) * width, [rows[name][a] for a in axes], width,
-               label=name)  # fmt: skip
-    ax.set_xticks(np.arange(len(axes)), ["X", "Y", "Z", "mean"])
-    ax.set_ylabel("test RMSE [m]")
-    ax.set_title("prinet demo: per-axis test RMSE")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
-
-
 def run(args: argparse.Namespace) -> int:
     from prinet.train.fit import quiet_lightning_logs
 
     quiet_lightning_logs(getattr(args, "debug", False))
+    from prinet.plots import plot_rmse
     from prinet.preprocess.dataset import NoiseConfig
+    from prinet.storage import write_json
     from prinet.train import evaluate_run, train_stages
-    from prinet.train.run import write_json
+    from prinet.train.records import read_eval, write_eval
 
     out, progress = Path(args.out), not args.no_progress
     out.mkdir(parents=True, exist_ok=True)
@@ -174,8 +148,8 @@ def run(args: argparse.Namespace) -> int:
         path = runs / sub / "eval" / "test.json"
         if not path.is_file():
             path.parent.mkdir(parents=True, exist_ok=True)
-            write_json(path, evaluate_run(runs / sub, cache, NoiseConfig(), progress=progress))
-        results[name] = json.loads(path.read_text())
+            write_eval(path, evaluate_run(runs / sub, cache, NoiseConfig(), progress=progress))
+        results[name] = read_eval(path)
     walls["evaluate_s"] = time.perf_counter() - t
     table, numbers = rmse_table(results)
     plot_rmse(numbers["rmse_m"], out / "rmse.png")

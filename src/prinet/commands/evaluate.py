@@ -46,16 +46,18 @@ def parse_edges(text: str | None) -> tuple[float, ...] | None:
         raise ValueError(f"--range-edges: expected comma-separated numbers, found {text!r}") from None
 
 
-def format_table(result: dict) -> str:
-    """The human-readable lines of an evaluation result."""
-    m, b = result["metrics"], result["baseline_train_mean"]
-    lines = [f"{result['model']} on {result['split']} ({m['count']} samples, noise {result['noise']})",
+def format_table(result) -> str:
+    """The human-readable lines of an :class:`~prinet.train.records.EvalResult`."""
+    from dataclasses import asdict
+
+    m, b = result.metrics, result.baseline_train_mean
+    lines = [f"{result.model} on {result.split} ({m['count']} samples, noise {asdict(result.noise)})",
              f"{'':>22s} {'x':>8s} {'y':>8s} {'z':>8s} {'mean':>8s} {'3D':>8s} {'median':>8s} {'p95':>8s}"]  # fmt: skip
     for name, r in (("RMSE / error [m]", m), ("train-mean baseline", b)):
         axes = " ".join(f"{r['rmse_m'][a]:8.4f}" for a in "xyz")
         lines.append(f"{name:>22s} {axes} {r['rmse_mean_m']:8.4f} {r['rmse_3d_m']:8.4f} "
                      f"{r['error_median_m']:8.4f} {r['error_p95_m']:8.4f}")  # fmt: skip
-    for key, s in result.get("folds_summary", {}).items():
+    for key, s in (result.folds_summary or {}).items():
         lines.append(f"{'folds ' + key:>22s} {s['mean']:.4f} ± {s['std']:.4f} (n={s['n']})")
     return "\n".join(lines)
 
@@ -65,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     from prinet.train import evaluate_run
     from prinet.train.evaluate import eval_tag
     from prinet.train.metrics import DEFAULT_RANGE_EDGES_M
-    from prinet.train.run import write_json
+    from prinet.train.records import write_eval
 
     noise = NoiseConfig(args.mask_size, args.n_masks, args.mask_ratio, args.noise_seed)
     out = Path(args.out) if args.out else Path(args.run) / "eval" / f"{eval_tag(args.split, noise)}.json"
@@ -74,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     result = evaluate_run(args.run, args.cache, noise, args.split, parse_edges(args.range_edges) or DEFAULT_RANGE_EDGES_M,
                           args.batch_size, args.device, progress=not args.no_progress)  # fmt: skip
     out.parent.mkdir(parents=True, exist_ok=True)
-    write_json(out, result)
+    write_eval(out, result)
     print(format_table(result))
-    print(json.dumps({"out": str(out), "rmse_mean_m": result["metrics"]["rmse_mean_m"]}))
+    print(json.dumps({"out": str(out), "rmse_mean_m": result.metrics["rmse_mean_m"]}))
     return 0

@@ -84,9 +84,10 @@ def run(args: argparse.Namespace) -> int:
 
     from prinet.data.inventory import InventoryConfig, inventory
     from prinet.data.mmaud import open_dataset
+    from prinet.data.pairing import PairingConfig
 
     cfg = InventoryConfig(
-        gate_ms=args.gate_ms,
+        pairing=PairingConfig(gate_ms=args.gate_ms),
         content=not args.no_content,
         decode_images=args.decode_images,
         skip_bad=args.skip_bad,

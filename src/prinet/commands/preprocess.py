@@ -32,7 +32,8 @@ def run(args: argparse.Namespace) -> int:
 
     from prinet.config import load_yaml
     from prinet.preprocess.build import build_cache
-    from prinet.preprocess.cache import CacheConfig, cache_profile
+    from prinet.preprocess.cache import CacheConfig
+    from prinet.profiles import cache_profile
 
     config = load_yaml(CacheConfig, args.config) if args.config else cache_profile(args.profile)
     if args.detector:

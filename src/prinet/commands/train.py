@@ -23,7 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--out", required=True, help="run directory (refused if it holds a run, see --resume/--force)"
     )
     p.add_argument(
-        "--profile", choices=["quick", "paper"], help="model input sizes (default: match the cache)"
+        "--profile", choices=["quick", "paper"],
+        help="the profile's model config (input sizes always come from the cache; default: the defaults)",
     )
     p.add_argument("--latent-dim", type=int, help="k, the bottleneck width (default 32)")
     p.add_argument("--model-config", help="ModelConfig YAML (strict keys) instead of --profile")
@@ -91,42 +92,36 @@ def train_config_from(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from prinet.config import load_yaml
     from prinet.models import ModelConfig
-    from prinet.preprocess.cache import Cache
-    from prinet.train import HardwareConfig, train_cv, train_run, train_stages
-    from prinet.train.fit import quiet_lightning_logs, resolve_model_config
+    from prinet.profiles import model_profile
+    from prinet.train import HardwareConfig, RunRequest, fit_cv, fit_run, fit_stages
+    from prinet.train.fit import quiet_lightning_logs
 
     quiet_lightning_logs(getattr(args, "debug", False))
 
-    train = train_config_from(args)
     overrides = {
         k: v for k, v in (("latent_dim", args.latent_dim), ("pretrained", args.pretrained)) if v is not None
     }
-    base = load_yaml(ModelConfig, args.model_config) if args.model_config else None
-    model_config = resolve_model_config(Cache(args.cache), base, args.profile, **overrides)
-    hardware = HardwareConfig(
-        args.accelerator, str(args.devices), args.num_nodes, args.strategy, args.precision
-    )
+    if args.model_config:
+        base = load_yaml(ModelConfig, args.model_config)
+    else:
+        base = model_profile(args.profile) if args.profile else None
     init_from = parse_init_from(args.init_from)
     if init_from and args.stages == "auto":
         raise ValueError("--init-from and --stages auto both choose the stage-1 encoders; give one")
-    common = {
-        "hardware": hardware,
-        "resume": args.resume,
-        "force": args.force,
-        "progress": not args.no_progress,
-    }
+    hardware = HardwareConfig(args.accelerator, str(args.devices), args.num_nodes, args.strategy, args.precision)
+    request = RunRequest(
+        args.cache, args.model, base, overrides, train_config_from(args), fold=args.fold or 0,
+        init_from=init_from, hardware=hardware, resume=args.resume, force=args.force,
+        progress=not args.no_progress,
+    )  # fmt: skip
     if args.cv is not None:
-        summary = train_cv(args.out, args.cache, args.model, model_config, train, stages=args.stages == "auto",
-                           init_from=init_from, **common)  # fmt: skip
+        summary = fit_cv(args.out, request, stages=args.stages == "auto")
         for key, s in summary["val_summary"].items():
             print(f"{key:>18s}  {s['mean']:.4f} ± {s['std']:.4f}  (n={s['n']})")
     elif args.stages == "auto":
-        summary = train_stages(
-            args.out, args.cache, args.model, model_config, train, fold=args.fold or 0, **common
-        )
+        summary = fit_stages(args.out, request)
     else:
-        summary = train_run(args.out, args.cache, args.model, model_config, train, fold=args.fold or 0,
-                            init_from=init_from, **common)  # fmt: skip
+        summary = fit_run(args.out, request)
     brief = {
         k: summary[k] for k in ("model", "best_epoch", "best_val_loss", "epochs", "global_step", "wall_s")
     }

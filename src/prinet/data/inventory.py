@@ -27,10 +27,10 @@ MMAUD_SENSORS = (IMAGE, "livox_avia", "lidar_360", "radar_enhance_pcl")
 
 @dataclass(frozen=True)
 class InventoryConfig:
-    """``content``: open every file (clouds, labels, classes, boxes fully; PNGs by header unless
+    """``pairing``: how samples are formed (the gate); ``content``: open every file (clouds, labels, classes, boxes fully; PNGs by header unless
     ``decode_images``); ``skip_bad``: name and count bad files instead of stopping at the first."""
 
-    gate_ms: float = 50.0
+    pairing: PairingConfig = PairingConfig()
     content: bool = True
     decode_images: bool = False
     skip_bad: bool = False
@@ -138,7 +138,7 @@ def inspect_sequence(
         m: (points[m] / read_ok[m] if read_ok[m] and config.content else None) for m in points
     }
     pairing = None
-    cfg = PairingConfig(gate_ms=config.gate_ms)
+    cfg = config.pairing
     if all(m in frames for m in cfg.required) and (LABEL in frames or "livox_avia" in frames):
         p = seq.pair(cfg)
         pairing = p.summary()
@@ -191,7 +191,7 @@ def inventory(ds: Dataset, config: InventoryConfig, progress_factory=None) -> di
     return {
         "root": str(ds.root),
         "calib": str(ds.calib_path) if ds.calib_path else None,
-        "gate_ms": config.gate_ms,
+        "gate_ms": config.pairing.gate_ms,
         "splits": list(ds.splits),
         "expected_modalities": list(expected),
         "totals": totals,

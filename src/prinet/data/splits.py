@@ -31,6 +31,27 @@ class SplitConfig:
             raise ValueError(f"SplitConfig.n_folds: expected at least 2 folds, found {self.n_folds}")
 
 
+PARTS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class RunSplit:
+    """The sequences of one run: ``test`` (held out), ``val`` (fold ``fold`` of ``n_folds``), ``train``."""
+
+    train: tuple[str, ...]
+    val: tuple[str, ...]
+    test: tuple[str, ...]
+    fold: int
+    n_folds: int
+    test_fraction: float
+    seed: int
+
+    def sequences(self, part: str) -> tuple[str, ...]:
+        if part not in PARTS:
+            raise ValueError(f"split part: expected one of {list(PARTS)}, found {part!r}")
+        return getattr(self, part)
+
+
 @dataclass(frozen=True)
 class SequenceSplit:
     """Two disjoint sets of sequence keys (``test`` is the validation fold in cross-validation)."""

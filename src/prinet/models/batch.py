@@ -1,4 +1,8 @@
-"""``Batch``: the typed model input the data loader yields, and a random one for tests and benchmarks."""
+"""``Batch``: the typed model input the data loader yields, and a random one for tests and benchmarks.
+
+Its fields, their shapes and dtypes are the model-facing rows of the cache field table
+(:data:`prinet.fields.BATCH_FIELDS`).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +12,11 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from prinet.models.profiles import ModelConfig
+from prinet.fields import BATCH_FIELDS, field_shapes
+from prinet.models.config import ModelConfig
+
+#: Per field: the trailing shape after B (``None``: any size) and whether the dtype is an integer one.
+_CHECKS = {f.name: (tuple(None if isinstance(d, str) else d for d in f.shape), f.batch == "int") for f in BATCH_FIELDS}
 
 
 @dataclass(frozen=True)
@@ -40,10 +48,8 @@ class Batch:
     target: Tensor | None = None
 
     def __post_init__(self) -> None:
-        trailing = {"left": (3, None, None), "right": (3, None, None), "full_left": (3, None, None),
-                    "bbox": (8,), "geo": (None, None, None), "points": (None, 3), "n_points": (), "target": (3,)}  # fmt: skip
         sizes = {}
-        for name, tail in trailing.items():
+        for name, (tail, integer) in _CHECKS.items():
             value = getattr(self, name)
             if value is None:
                 continue
@@ -54,8 +60,8 @@ class Batch:
                 t is not None and t != s for t, s in zip(tail, value.shape[1:])
             ):
                 raise ValueError(f"Batch.{name}: expected shape {expected}, found {tuple(value.shape)}")
-            if (name == "n_points") == value.is_floating_point():
-                kind = "an integer" if name == "n_points" else "a floating-point"
+            if integer == value.is_floating_point():
+                kind = "an integer" if integer else "a floating-point"
                 raise ValueError(f"Batch.{name}: expected {kind} dtype, found {value.dtype}")
             sizes[name] = int(value.shape[0])
         if len(set(sizes.values())) > 1:
@@ -101,7 +107,8 @@ def example_batch(cfg: ModelConfig, batch_size: int = 2, seed: int = 0, with_tar
     of the camera, 1..P real points per sample, the rest zero padding); they carry no scene.
     """
     g = torch.Generator().manual_seed(seed)
-    B, (hc, wc), (hd, wd), P = batch_size, cfg.crop_hw, cfg.depth_hw, cfg.max_points
+    B, P = batch_size, cfg.max_points
+    shapes = {name: shape for name, (shape, _) in field_shapes(cfg.input_sizes).items()}
     corners = torch.rand(B, 2, 2, generator=g).sort(dim=1).values  # (B, [top-left, bottom-right], (u, v))
     top_left, bottom_right = corners[:, 0], corners[:, 1]  # (B, 2)
     bbox = torch.cat([top_left, bottom_right, (top_left + bottom_right) / 2, bottom_right - top_left], dim=1)
@@ -109,13 +116,12 @@ def example_batch(cfg: ModelConfig, batch_size: int = 2, seed: int = 0, with_tar
     lateral_m = depth_m * (torch.rand(B, P, 2, generator=g) - 0.5) * 0.2  # (B, P, 2)
     n_points = torch.randint(1, P + 1, (B,), generator=g)
     real = (torch.arange(P)[None, :] < n_points[:, None])[:, :, None]  # (B, P, 1)
+    images = {f.name: torch.rand(B, *shapes[f.name], generator=g) for f in BATCH_FIELDS if f.batch == "image"}
     return Batch(
-        left=torch.rand(B, 3, hc, wc, generator=g),
-        right=torch.rand(B, 3, hc, wc, generator=g),
-        full_left=torch.rand(B, 3, hc, wc, generator=g),
+        **images,  # (B, 3, Hc, Wc) each
         bbox=bbox,  # (B, 8)
-        geo=torch.rand(B, cfg.geo_channels, hd, wd, generator=g),
+        geo=torch.rand(B, *shapes["geo"], generator=g),  # (B, C, Hd, Wd)
         points=torch.cat([lateral_m, depth_m], dim=2) * real,  # (B, P, 3), zero padding
         n_points=n_points,
-        target=torch.randn(B, 3, generator=g) if with_target else None,
+        target=torch.randn(B, *shapes["target"], generator=g) if with_target else None,
     )

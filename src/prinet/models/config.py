@@ -1,6 +1,7 @@
-"""``ModelConfig``: what a model variant is built from, and the ``paper`` / ``quick`` profiles.
+"""``ModelConfig``: what a model variant is built from.
 
-The profiles change input sizes only; every module (and so every parameter count) is the same in both.
+Its input sizes (``crop_hw``, ``depth_hw``, ``geo_channels``, ``max_points``) are those of the cache it
+trains on (:meth:`ModelConfig.at_sizes`); the ``quick`` / ``paper`` profiles live in :mod:`prinet.profiles`.
 Training options (learning rates, loss weights, beta) belong to the training config, not here.
 """
 
@@ -8,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+
+from prinet.fields import InputSizes
 
 
 @dataclass(frozen=True)
@@ -56,23 +59,11 @@ class ModelConfig:
             if not 0.0 <= p < 1.0:
                 raise ValueError(f"ModelConfig.{name}: expected a probability in [0, 1), found {p}")
 
+    @property
+    def input_sizes(self) -> InputSizes:
+        return InputSizes(tuple(self.crop_hw), tuple(self.depth_hw), self.geo_channels, self.max_points)
 
-PROFILES: dict[str, ModelConfig] = {
-    # Table I exactly: 224x224 crops and depth tensors (AvgPool 7->1 after layer4), k = 32.
-    "paper": ModelConfig(latent_dim=32, crop_hw=(224, 224), depth_hw=(224, 224), max_points=512),
-    # Same modules and k at 64x64 (layer4 is 2x2), for 2-core CPU runs.
-    "quick": ModelConfig(latent_dim=32, crop_hw=(64, 64), depth_hw=(64, 64), max_points=128),
-}
-
-
-def model_profile(name: str, **overrides: object) -> ModelConfig:
-    """The ``paper`` or ``quick`` :class:`ModelConfig`, with optional field overrides (``latent_dim=8``)."""
-    if name not in PROFILES:
-        raise ValueError(f"model profile: unknown {name!r} (known: {', '.join(PROFILES)})")
-    fields = {f.name for f in dataclasses.fields(ModelConfig)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise ValueError(
-            f"model profile override: unknown key {unknown[0]!r} (known: {', '.join(sorted(fields))})"
-        )
-    return dataclasses.replace(PROFILES[name], **overrides)
+    def at_sizes(self, sizes: InputSizes) -> ModelConfig:
+        """This config with the input sizes of a cache (see :class:`prinet.fields.InputSizes`)."""
+        return dataclasses.replace(self, crop_hw=sizes.crop_hw, depth_hw=sizes.depth_hw,
+                                   geo_channels=sizes.geo_channels, max_points=sizes.max_points)

@@ -16,13 +16,38 @@ from torch import Tensor, nn
 
 from prinet.models.batch import Batch
 from prinet.models.bottleneck import DeterministicBottleneck, VariationalBottleneck, kl_divergence
+from prinet.models.config import ModelConfig
 from prinet.models.encoders import D_FEATURE, DepthEncoder, ImageEncoder
 from prinet.models.fusion import ResidualAttentionFusion
 from prinet.models.heads import ImageHead, MLPHead, ResidualRegressor
 from prinet.models.pointnet import PointNetEncoder
-from prinet.models.profiles import ModelConfig
 
 ImageStrategy = Literal["roi_bbox", "roi", "masked_full"]
+
+
+@dataclass(frozen=True)
+class Stage1Role:
+    """A branch a fusion model can take from a single-modality run (section V-A's two-stage training).
+
+    ``variant`` is the registered variant that trains it alone; ``prefixes`` the state-dict keys copied
+    (its encoder and head); ``encoder`` the prefix of the part that fine-tunes at ``lr_encoder``.
+    """
+
+    variant: str
+    prefixes: tuple[str, ...]
+
+    @property
+    def encoder(self) -> str:
+        return self.prefixes[0]
+
+
+#: The stage-1 roles, by name. A variant names the roles it takes at registration (``register(stage1=...)``).
+STAGE1_ROLES = {
+    "image": Stage1Role("image_only", ("image_encoder.", "image_head.")),
+    "depth": Stage1Role("depth_only", ("depth_encoder.", "depth_head.")),
+}
+#: The Latent estimates that can carry an auxiliary loss (eq. (12)): ``img`` is y^c, ``depth`` is y^l.
+AUXILIARY_LOSSES = ("img", "depth")
 
 
 @dataclass
@@ -51,10 +76,15 @@ class LocalizationModel(nn.Module):
     """Common interface: ``encode``, ``regress``, ``forward = regress . encode``, parameter groups.
 
     ``input_fields`` names the ``Batch`` fields the variant reads (a loader may skip the rest).
+    ``stage1_roles`` (keys of :data:`STAGE1_ROLES`) and ``auxiliary_losses`` (of :data:`AUXILIARY_LOSSES`) are
+    what its registration declares; :func:`prinet.models.build_model` sets them, and training reads them
+    instead of the model's type or parameter names.
     """
 
-    ENCODER_PREFIXES = ("image_encoder.", "depth_encoder.")
+    ENCODER_PREFIXES = tuple(role.encoder for role in STAGE1_ROLES.values())
     input_fields: tuple[str, ...] = ()
+    stage1_roles: tuple[str, ...] = ()
+    auxiliary_losses: tuple[str, ...] = ()
     latent_dim: int
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -81,6 +111,13 @@ class LocalizationModel(nn.Module):
         for name, param in self.named_parameters():
             groups["encoder" if name.startswith(self.ENCODER_PREFIXES) else "new"].append(param)
         return groups
+
+    def load_stage1(self, role: str, state: Mapping[str, Tensor]) -> list[str]:
+        """Copy stage-1 role ``role``'s encoder and head from the state dict of its single-modality run;
+        returns the copied keys (see :meth:`load_submodules`)."""
+        if role not in STAGE1_ROLES:
+            raise ValueError(f"stage-1 role {role!r}: unknown (known: {', '.join(STAGE1_ROLES)})")
+        return self.load_submodules(state, STAGE1_ROLES[role].prefixes)
 
     def load_submodules(self, state: Mapping[str, Tensor], prefixes: tuple[str, ...]) -> list[str]:
         """Copy every parameter/buffer under ``prefixes`` (e.g. ``("image_encoder.", "image_head.")``) from a

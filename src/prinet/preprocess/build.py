@@ -20,7 +20,6 @@ import numpy as np
 import prinet
 from prinet.config import config_hash
 from prinet.data.mmaud import Dataset, open_dataset
-from prinet.data.pairing import PairingConfig
 from prinet.preprocess.cache import (
     CacheConfig,
     cache_manifest,
@@ -52,8 +51,8 @@ def plan_jobs(ds: Dataset, config: CacheConfig) -> tuple[list[Job], dict]:
     """Pair every sequence and cut it into jobs; also return the pairing counts per sequence."""
     jobs, pairing = [], {}
     for seq in ds.sequences():
-        paired = seq.pair(PairingConfig(gate_ms=config.gate_ms))
-        n = paired.n_paired  # = len(seq.samples(gate_ms)), which the workers build
+        paired = seq.pair(config.pairing)
+        n = paired.n_paired  # = len(seq.samples(config=config.pairing)), which the workers build
         pairing[seq.key] = paired.summary()
         for k, start in enumerate(range(0, n, config.shard_size)):
             jobs.append(Job(seq.split, seq.key, k, start, min(start + config.shard_size, n)))
@@ -69,14 +68,14 @@ def _init_worker(data_root: str, out: str, config: CacheConfig, strict: bool, sk
     ds = open_dataset(data_root, skip_bad=skip_bad)
     _WORKER.update(
         ds=ds, out=Path(out), config=config, strict=strict, paired={},
-        processor=SampleProcessor(ds.calib, config.sample, config.detector, config.detection, config.truth),
+        processor=SampleProcessor(ds.calib, config.sample, config.detector),
     )  # fmt: skip
 
 
 def _run_job(job: Job) -> tuple[str, dict]:
     ds, config, paired = _WORKER["ds"], _WORKER["config"], _WORKER["paired"]
     if job.sequence not in paired:  # pair each sequence once per worker, not once per shard
-        paired[job.sequence] = ds.sequence(job.sequence).samples(gate_ms=config.gate_ms)
+        paired[job.sequence] = ds.sequence(job.sequence).samples(config=config.pairing)
     samples = paired[job.sequence][job.start : job.stop]
     records: list[Record] = []
     skipped: Counter = Counter()

@@ -13,7 +13,6 @@ refused with a message naming both hashes. ``prinet.preprocess.build`` writes ca
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 from dataclasses import dataclass
@@ -22,11 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from prinet.config import config_hash, to_dict
+from prinet.data.pairing import PairingConfig
+from prinet.fields import FIELD_NAMES, InputSizes, field_shapes
 from prinet.geometry.camera import PinholeCamera
-from prinet.preprocess.detect import DetectorConfig, TruthDetectorConfig
-from prinet.preprocess.roi import RoiConfig
+from prinet.preprocess.detect import DetectorChoice
 from prinet.preprocess.sample import Record, SampleConfig
-from prinet.preprocess.splat import GeoConfig
+from prinet.storage import FormatError, read_json, read_versioned_json, write_json
 
 FORMAT = "prinet-cache"
 VERSION = 1
@@ -35,75 +35,32 @@ SHARDS = "shards"
 
 
 def fields_of(config: SampleConfig) -> dict[str, tuple[tuple[int, ...], str]]:
-    """Per-sample shape and dtype of every cache field under ``config``."""
-    hc, wc = config.roi.crop_hw
-    hd, wd = config.depth_hw
-    c = len(config.geo.channels)
-    return {
-        "left": ((3, hc, wc), "uint8"),
-        "right": ((3, hc, wc), "uint8"),
-        "full_left": ((3, hc, wc), "uint8"),
-        "bbox": ((8,), "float32"),
-        "box_px": ((2, 4), "float32"),
-        "view_px": ((4,), "float32"),
-        "geo": ((c, hd, wd), "float16"),
-        "points": ((config.max_points, 3), "float32"),
-        "n_points": ((), "int32"),
-        "target": ((3,), "float32"),
-        "class_id": ((), "int16"),
-        "t": ((), "float64"),
-    }
+    """Per-sample shape and dtype of every cache field under ``config`` (the table in ``prinet.fields``)."""
+    return field_shapes(input_sizes(config))
+
+
+def input_sizes(config: SampleConfig) -> InputSizes:
+    """The sizes ``config`` writes its fields at, which the model trained on the cache takes as input."""
+    return InputSizes(tuple(config.roi.crop_hw), tuple(config.depth_hw), len(config.geo.channels), config.max_points)
 
 
 @dataclass(frozen=True)
 class CacheConfig:
     """Everything that determines a cache's content (its hash names the cache).
 
-    ``detector`` is ``truth`` or ``onnx:PATH`` (``detection`` configures the latter, ``truth`` the former);
-    ``gate_ms`` the pairing gate; ``shard_size`` the samples per
-    shard (also the unit of resumption and of parallel work).
+    ``sample``: per-sample preprocessing; ``detector``: which detector finds the boxes (and its settings);
+    ``pairing``: how frames are paired into samples (the gate); ``shard_size``: samples per shard (also the
+    unit of resumption and of parallel work). The ``quick`` / ``paper`` caches are in :mod:`prinet.profiles`.
     """
 
     sample: SampleConfig = SampleConfig()
-    detector: str = "truth"
-    detection: DetectorConfig = DetectorConfig()
-    truth: TruthDetectorConfig = TruthDetectorConfig()
-    gate_ms: float = 50.0
+    detector: DetectorChoice = DetectorChoice()
+    pairing: PairingConfig = PairingConfig()
     shard_size: int = 256
 
     def __post_init__(self) -> None:
         if self.shard_size < 1:
             raise ValueError(f"CacheConfig.shard_size: expected >= 1, found {self.shard_size}")
-
-
-def cache_profile(name: str) -> CacheConfig:
-    """The ``quick`` (64-px crops and depth views, for the ``quick`` scenario on a CPU) or ``paper``
-    (Table I's 224 x 224) cache config."""
-    profiles = {
-        "quick": CacheConfig(
-            sample=SampleConfig(
-                roi=RoiConfig(crop_hw=(64, 64), context=2.0, min_size_px=16.0),
-                geo=GeoConfig(radius=2),
-                depth_hw=(64, 64),
-                max_points=256,
-            ),
-            # The quick scenario images at 1/4 of MMAUD's resolution: a detector that finds 2-px drones
-            # at full resolution finds 0.5-px ones here.
-            truth=TruthDetectorConfig(min_box_px=0.5),
-            shard_size=128,
-        ),
-        "paper": CacheConfig(
-            sample=SampleConfig(
-                roi=RoiConfig(crop_hw=(224, 224), context=2.0, min_size_px=32.0),
-                geo=GeoConfig(radius=3),
-                depth_hw=(224, 224),
-                max_points=1024,
-            )
-        ),
-    }
-    if name not in profiles:
-        raise ValueError(f"cache profile: unknown {name!r} (known: {', '.join(profiles)})")
-    return profiles[name]
 
 
 def write_shard(root: Path, name: str, records: list[Record], meta: dict, config: SampleConfig) -> None:
@@ -120,7 +77,7 @@ def write_shard(root: Path, name: str, records: list[Record], meta: dict, config
         for i, rec in enumerate(records):
             data[i] = getattr(rec, field_name)
         np.save(tmp / f"{field_name}.npy", data)
-    (tmp / "meta.json").write_text(json.dumps({**meta, "n": len(records)}, indent=1))
+    write_json(tmp / "meta.json", {**meta, "n": len(records)})
     if final.exists():  # an incomplete leftover of an older run (no meta.json): replace it
         shutil.rmtree(final)
     os.replace(tmp, final)
@@ -132,15 +89,13 @@ def shard_meta(root: Path, name: str) -> dict | None:
     if not path.is_file():
         return None
     try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+        return read_json(path)
+    except FormatError:
         return None
 
 
 def write_manifest(root: Path, manifest: dict) -> None:
-    tmp = root / f".{MANIFEST}.tmp"
-    tmp.write_text(json.dumps(manifest, indent=1))
-    os.replace(tmp, root / MANIFEST)
+    write_json(root / MANIFEST, manifest)
 
 
 def check_compatible(root: Path, config: CacheConfig) -> None:
@@ -163,21 +118,9 @@ def check_compatible(root: Path, config: CacheConfig) -> None:
 
 
 def _read_manifest(root: Path) -> dict:
-    path = root / MANIFEST
-    try:
-        manifest = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(
-            f"{root}: not a prinet cache (no {MANIFEST}; run `prinet preprocess` first)"
-        ) from None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: unreadable manifest ({exc})") from None
-    if manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
-        raise ValueError(
-            f"{path}: expected format {FORMAT!r} version {VERSION}, found "
-            f"{manifest.get('format')!r} version {manifest.get('version')!r}"
-        )
-    return manifest
+    if not (root / MANIFEST).is_file():
+        raise FormatError(f"{root}: not a prinet cache (no {MANIFEST}; run `prinet preprocess` first)")
+    return read_versioned_json(root / MANIFEST, FORMAT, VERSION)
 
 
 class Cache:
@@ -196,6 +139,11 @@ class Cache:
                 f"{expect_hash}"
             )
         self.fields = {k: (tuple(v["shape"]), v["dtype"]) for k, v in self.manifest["fields"].items()}
+        if tuple(self.fields) != FIELD_NAMES:
+            raise FormatError(
+                f"{self.root}/{MANIFEST}: fields {list(self.fields)} are not those of this prinet's field table "
+                f"{list(FIELD_NAMES)} (a cache of another version; preprocess it again)"
+            )
         self.channels = tuple(self.manifest["channels"])
         self.rectified_left = PinholeCamera.from_dict(
             self.manifest["rectified_left"], f"{self.root}/{MANIFEST}"

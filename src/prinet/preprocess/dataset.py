@@ -1,7 +1,8 @@
 """``CacheDataset``: a torch Dataset over a :class:`~prinet.preprocess.cache.Cache` that yields ``Batch``es.
 
 Batches are read whole (``__getitems__``: one fancy-indexed read per shard and field, not one per sample)
-and converted once: uint8 crops -> float in [0, 1], float16 geometric tensors -> float32. Use it with
+and converted once, as the field table says (:data:`prinet.fields.FIELDS`): uint8 crops -> float in [0, 1],
+float16 geometric tensors -> float32, counts -> int64. Use it with
 ``torch.utils.data.DataLoader(ds, batch_size=..., collate_fn=collate_batches)``.
 
 Evaluation-time interference (paper Sec. V-D, Table II), seeded per sample so every run sees the same noise:
@@ -19,13 +20,12 @@ import torch
 from torch.utils.data import Dataset
 
 from prinet.config import from_dict
+from prinet.fields import BATCH_FIELDS
 from prinet.models.batch import Batch
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.roi import occlusion_squares
 from prinet.preprocess.sample import SampleConfig, depth_camera
 from prinet.preprocess.splat import geometric_tensor
-
-_IMAGE_FIELDS = ("left", "right", "full_left")
 
 
 @dataclass(frozen=True)
@@ -73,16 +73,7 @@ class CacheDataset(Dataset):
         fields = self.cache.read(idx)
         if self.noise.active:
             self._apply_noise(idx, fields)
-        return Batch(
-            left=_image(fields["left"]),
-            right=_image(fields["right"]),
-            full_left=_image(fields["full_left"]),
-            bbox=torch.from_numpy(fields["bbox"]),
-            geo=torch.from_numpy(fields["geo"].astype(np.float32)),
-            points=torch.from_numpy(fields["points"]),
-            n_points=torch.from_numpy(fields["n_points"].astype(np.int64)),
-            target=torch.from_numpy(fields["target"]),
-        )
+        return Batch(**{f.name: _to_batch(f.batch, fields[f.name]) for f in BATCH_FIELDS})
 
     def _apply_noise(self, idx: np.ndarray, fields: dict[str, np.ndarray]) -> None:
         noise, cfg = self.noise, self.sample_config
@@ -104,8 +95,13 @@ class CacheDataset(Dataset):
                 fields["geo"][row] = geo.tensor.astype(np.float16)
 
 
-def _image(arr: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(arr).float().div_(255.0)  # (B, 3, H, W) in [0, 1]
+def _to_batch(kind: str, arr: np.ndarray) -> torch.Tensor:
+    """A cache field as the Batch holds it (``kind`` from the field table)."""
+    if kind == "image":
+        return torch.from_numpy(arr).float().div_(255.0)  # (B, 3, H, W) in [0, 1]
+    if kind == "int":
+        return torch.from_numpy(arr.astype(np.int64))
+    return torch.from_numpy(arr if arr.dtype == np.float32 else arr.astype(np.float32))
 
 
 def collate_batches(batches: list[Batch] | Batch) -> Batch:

@@ -7,7 +7,10 @@ Two implementations behind the :class:`Detector` protocol:
   NMS-included ``(N, 7)`` of ``--end2end``), thresholds, class filter, class-aware torchvision NMS, and
   boxes mapped back to the original image.
 - :class:`TruthDetector` stands in for YOLO on simulator data: the true box plus seeded jitter and misses,
-  deterministic per frame key, so the "no detection" path of the pipeline is exercised.
+  deterministic per frame key, so the "no detection" path of the pipeline is exercised. It takes the true
+  box and the image size, not an image.
+
+:class:`DetectorChoice` (part of the cache config) says which of the two preprocessing runs.
 
 Boxes are ``[u0, v0, u1, v1]`` in the image's pixel coordinates (pixel centres at integers, OpenCV; the
 image covers ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``, see docs/conventions.md). YOLO itself works in pixel-edge
@@ -19,10 +22,9 @@ from __future__ import annotations
 
 import hashlib
 import logging
-from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Literal, Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -66,13 +68,9 @@ class Detections:
 
 @runtime_checkable
 class Detector(Protocol):
-    """Anything that finds scored boxes in an RGB image.
+    """Anything that finds scored boxes in an RGB image (the truth detector sees no image; see below)."""
 
-    ``key`` identifies the frame (a sample or timestamp with a stable ``repr``); the truth detector uses it
-    to look the frame up, real detectors ignore it.
-    """
-
-    def detect(self, image: np.ndarray, *, key: object = None) -> Detections:
+    def detect(self, image: np.ndarray) -> Detections:
         """Shapes: image (H, W, 3) uint8 RGB -> Detections with N boxes."""
         ...
 
@@ -255,7 +253,7 @@ class OnnxYolo:
         target = self._fixed_hw or (size, size)
         return Letterbox.fit(image_hw, target, self.config.stride, auto=self._fixed_hw is None)
 
-    def detect(self, image: np.ndarray, *, key: object = None) -> Detections:
+    def detect(self, image: np.ndarray) -> Detections:
         """Shapes: image (H, W, 3) uint8 RGB -> Detections (boxes in ``image`` pixels, clipped to it).
 
         Boxes left with no area after clipping (they lay in the letterbox padding) are dropped.
@@ -370,30 +368,26 @@ class TruthDetectorConfig:
 class TruthDetector:
     """Simulator boxes with seeded jitter and misses; the same key always gives the same answer.
 
-    ``boxes_lookup(key)`` returns the frame's true box (4,) in the image's pixel coordinates, or None when the
-    UAV is not in view. Randomness comes from ``(seed, sha256(repr(key)))``, so results do not depend on
-    call order or process; a key whose ``repr`` holds a memory address is refused.
+    It sees no image: :meth:`detect` takes the frame's true box and the image size. Randomness comes from
+    ``(seed, sha256(repr(key)))``, so results do not depend on call order or process; a key whose ``repr``
+    holds a memory address is refused.
     """
 
-    def __init__(
-        self, boxes_lookup: Callable[[object], np.ndarray | None], config: TruthDetectorConfig | None = None
-    ) -> None:
-        self.boxes_lookup = boxes_lookup
+    def __init__(self, config: TruthDetectorConfig | None = None) -> None:
         self.config = config or TruthDetectorConfig()
 
-    def detect(self, image: np.ndarray, *, key: object = None) -> Detections:
-        """Shapes: image (H, W, 3) uint8 RGB -> Detections with 0 or 1 box (clipped to the image)."""
-        image_hw = check_image(image)
+    def detect(self, true_box: np.ndarray | None, image_hw: tuple[int, int], *, key: object) -> Detections:
+        """The detection of one frame: ``true_box`` (4,) in the image's pixel coordinates, or ``None`` when
+        the UAV is not in view; ``image_hw`` the image's (H, W). -> Detections with 0 or 1 box (clipped)."""
         if key is None:
             raise ValueError("key: TruthDetector needs the frame's key (sample or timestamp), found None")
         rng = frame_rng(self.config.seed, key)
-        found = self.boxes_lookup(key)
-        if found is None:
+        if true_box is None:
             return Detections.empty()
-        box = np.asarray(found, dtype=np.float64)
+        box = np.asarray(true_box, dtype=np.float64)
         if box.shape != (4,) or not np.isfinite(box).all() or box[2] <= box[0] or box[3] <= box[1]:
             raise ValueError(
-                f"boxes_lookup({key!r}): expected a finite (4,) box u0<u1, v0<v1, found {found!r}"
+                f"true box of {key!r}: expected a finite (4,) box u0<u1, v0<v1, found {true_box!r}"
             )
         miss, noise = rng.random(), rng.standard_normal(4)  # always both: jitter does not depend on miss_prob
         if miss < self.config.miss_prob:
@@ -420,21 +414,45 @@ def frame_rng(seed: int, key: object) -> np.random.Generator:
     return np.random.default_rng([seed, int.from_bytes(digest[:8], "little")])
 
 
-# --------------------------------------------------------------------------------------- CLI spec
+# ------------------------------------------------------------------------------------ the choice
 
 
-def build_detector(
-    spec: str,
-    *,
-    config: DetectorConfig | None = None,
-    truth_config: TruthDetectorConfig | None = None,
-    boxes_lookup: Callable[[object], np.ndarray | None] | None = None,
-) -> Detector:
-    """The detector named by the CLI's ``--detector``: ``truth`` or ``onnx:PATH``."""
-    if spec == "truth":
-        if boxes_lookup is None:
-            raise ValueError("--detector truth: needs a boxes_lookup (simulator bbox/<ts>.npy files)")
-        return TruthDetector(boxes_lookup, truth_config)
-    if spec.startswith("onnx:") and len(spec) > len("onnx:"):
-        return OnnxYolo(spec[len("onnx:") :], config)
-    raise ValueError(f"--detector: expected 'truth' or 'onnx:PATH', found {spec!r}")
+@dataclass(frozen=True)
+class DetectorChoice:
+    """Which detector preprocessing runs, and its settings (part of ``CacheConfig``).
+
+    ``kind``: ``truth`` (the simulator's ``bbox/`` files through :class:`TruthDetector`, configured by
+    ``truth``) or ``onnx`` (a YOLOv7 export at ``path`` through :class:`OnnxYolo`, configured by ``onnx``).
+    """
+
+    kind: Literal["truth", "onnx"] = "truth"
+    path: str | None = None
+    onnx: DetectorConfig = DetectorConfig()
+    truth: TruthDetectorConfig = TruthDetectorConfig()
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("truth", "onnx"):
+            raise ValueError(f"DetectorChoice.kind: expected 'truth' or 'onnx', found {self.kind!r}")
+        if (self.kind == "onnx") != bool(self.path):
+            raise ValueError(
+                f"DetectorChoice.path: an onnx detector needs the model path, truth takes none, found "
+                f"kind {self.kind!r} path {self.path!r}"
+            )
+
+    @property
+    def is_truth(self) -> bool:
+        return self.kind == "truth"
+
+    def parse(self, spec: str) -> DetectorChoice:
+        """This choice with the CLI's ``--detector`` (``truth`` or ``onnx:PATH``) applied; settings are kept."""
+        if spec == "truth":
+            return replace(self, kind="truth", path=None)
+        if spec.startswith("onnx:") and len(spec) > len("onnx:"):
+            return replace(self, kind="onnx", path=spec[len("onnx:") :])
+        raise ValueError(f"--detector: expected 'truth' or 'onnx:PATH', found {spec!r}")
+
+    def build_onnx(self) -> OnnxYolo:
+        """The ONNX detector of an ``onnx`` choice (the truth detector is built by its user, see above)."""
+        if self.is_truth:
+            raise ValueError("DetectorChoice.build_onnx: the choice is the truth detector")
+        return OnnxYolo(self.path, self.onnx)

@@ -18,7 +18,7 @@ from prinet.data.files import DataFileError
 from prinet.data.frames import Sample
 from prinet.geometry.camera import PinholeCamera
 from prinet.geometry.se3 import transform_points
-from prinet.preprocess.detect import DetectorConfig, TruthDetectorConfig, best_box, build_detector
+from prinet.preprocess.detect import DetectorChoice, TruthDetector, best_box
 from prinet.preprocess.rectify import Rectifier
 from prinet.preprocess.roi import RoiConfig, box_vector, crop_box, mask_outside_box
 from prinet.preprocess.splat import DROP_REASONS, GeoConfig, geometric_tensor
@@ -51,7 +51,8 @@ class SampleConfig:
 
 @dataclass
 class Record:
-    """The cache fields of one sample (shapes per sample; see ``prinet.preprocess.cache.FIELDS``)."""
+    """The cache fields of one sample, one attribute per row of :data:`prinet.fields.FIELDS` (shapes and
+    dtypes there), plus the points dropped while splatting (counted in the shard's meta, not stored)."""
 
     left: np.ndarray  # (3, Hc, Wc) uint8
     right: np.ndarray  # (3, Hc, Wc) uint8
@@ -91,25 +92,16 @@ def _chw(image: np.ndarray) -> np.ndarray:
 class SampleProcessor:
     """Turns samples of one dataset into records; build once per worker (maps and detector are reused).
 
-    ``detector`` is ``truth`` (the simulator's ``bbox/`` files through :class:`TruthDetector`, keyed by
-    ``(sequence, t, side)`` so its jitter does not depend on where the data lives) or ``onnx:PATH``.
+    ``detector`` is the truth detector (the simulator's ``bbox/`` files through :class:`TruthDetector`, keyed
+    by ``(sequence, t, side)`` so its jitter does not depend on where the data lives) or an ONNX YOLOv7.
     """
 
-    def __init__(
-        self,
-        calib: Calib,
-        config: SampleConfig,
-        detector: str = "truth",
-        detector_config: DetectorConfig | None = None,
-        truth_config: TruthDetectorConfig | None = None,
-    ):
+    def __init__(self, calib: Calib, config: SampleConfig, detector: DetectorChoice | None = None):
+        detector = detector or DetectorChoice()
         self.calib = calib
         self.config = config
-        self.is_truth = detector == "truth"
-        self.detector = build_detector(
-            detector, config=detector_config, truth_config=truth_config, boxes_lookup=self._truth_box
-        )
-        self._truth_boxes: np.ndarray | None = None  # (2, 4) of the sample being processed
+        self.is_truth = detector.is_truth
+        self.detector = TruthDetector(detector.truth) if self.is_truth else detector.build_onnx()
         self.rectifiers = {
             side: Rectifier(c.camera, c.rectified, c.rect_from_cam)
             for side, c in (("left", calib.left), ("right", calib.right))
@@ -130,16 +122,18 @@ class SampleProcessor:
         rect_left = None if self.is_truth else self.rectifiers["left"].full(raw_left)
         if self.is_truth:
             try:
-                self._truth_boxes = sample.load_bbox()
+                true_boxes = sample.load_bbox()  # (2, 4) left, right, or None
             except DataFileError as exc:
                 return Skip("bad_file", str(exc))
         boxes = {}
-        for side, raw in (("left", raw_left), ("right", raw_right)):
+        for i, (side, raw) in enumerate((("left", raw_left), ("right", raw_right))):
+            key = (sample.sequence, round(sample.t, 6), side)
             if self.is_truth:
-                image = np.broadcast_to(np.zeros((1, 1, 3), np.uint8), (*self.rectified_hw(side), 3))
+                true_box = None if true_boxes is None else true_boxes[i]
+                found = self.detector.detect(true_box, self.rectified_hw(side), key=key)
             else:
-                image = rect_left if side == "left" else self.rectifiers[side].full(raw)
-            box = best_box(self.detector.detect(image, key=(sample.sequence, round(sample.t, 6), side)))
+                found = self.detector.detect(rect_left if side == "left" else self.rectifiers[side].full(raw))
+            box = best_box(found)
             if box is None:
                 return Skip(f"no_detection_{side}")
             boxes[side] = np.asarray(box, np.float64)
@@ -184,11 +178,6 @@ class SampleProcessor:
     def rectified_hw(self, side: str) -> tuple[int, int]:
         cam = self.rectifiers[side].rectified
         return (cam.height, cam.width)
-
-    def _truth_box(self, key: tuple) -> np.ndarray | None:
-        _, _, side = key
-        boxes = self._truth_boxes
-        return None if boxes is None else boxes[0 if side == "left" else 1]
 
     def _frustum_points(self, pts_v: np.ndarray, cam_v: PinholeCamera) -> tuple[np.ndarray, int]:
         """Points imaged by the depth view, at most ``max_points`` spread evenly over depth (deterministic)."""

@@ -1,17 +1,17 @@
 """Checkpoints of a run: atomic ``best.ckpt`` / ``last.ckpt`` writing, and safe reading (``weights_only=True``).
 
 A checkpoint is Lightning's dict (``state_dict``, optimizer and loop states, callback states) plus a
-``"prinet"`` entry of plain data (model name and config, training config, target normalisation), so it
-needs no pickled classes and loads with ``torch.load(..., weights_only=True)``. Every write goes to a
-temporary file in the same folder, is flushed to disk, and is renamed over the old file: a process killed
-mid-write leaves the previous checkpoint intact.
+``"prinet"`` entry of plain data (:class:`~prinet.train.records.CheckpointMeta`: model name and config,
+training config, target normalisation), so it needs no pickled classes and loads with
+``torch.load(..., weights_only=True)``. Every write goes to a temporary file in the same folder, is flushed
+to disk, and is renamed over the old file (:mod:`prinet.storage`): a process killed mid-write leaves the
+previous checkpoint intact.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import pickle
 import zipfile
 from pathlib import Path
@@ -20,18 +20,12 @@ import lightning.pytorch as pl
 import torch
 from torch import Tensor
 
-from prinet.config import from_dict
 from prinet.models import LocalizationModel, ModelConfig, build_model
+from prinet.storage import FormatError, commit, temporary_path
+from prinet.train.records import CheckpointMeta, checkpoint_meta
 
-FORMAT = "prinet-checkpoint"
-VERSION = 1
 MONITOR = "val_loss"
 BEST, LAST = "best.ckpt", "last.ckpt"
-
-
-def _fsync(path: Path) -> None:
-    with open(path, "rb+") as f:
-        os.fsync(f.fileno())
 
 
 class RunCheckpoint(pl.Callback):
@@ -71,11 +65,10 @@ class RunCheckpoint(pl.Callback):
     def save(self, trainer: pl.Trainer, name: str, weights_only: bool = False) -> None:
         """``trainer.save_checkpoint`` into a temporary file, then rename (rank 0 writes; all ranks call)."""
         final = self.run_dir / name
-        tmp = self.run_dir / f".{name}.tmp"
+        tmp = temporary_path(final)
         trainer.save_checkpoint(tmp, weights_only=weights_only)
         if trainer.is_global_zero:
-            _fsync(tmp)
-            os.replace(tmp, final)
+            commit(tmp, final, fsync=True)
         trainer.strategy.barrier("RunCheckpoint.save")
         if name == LAST:
             self._saved_step = trainer.global_step
@@ -92,7 +85,7 @@ class RunCheckpoint(pl.Callback):
 
 def read_checkpoint(path: str | Path) -> dict:
     """A prinet checkpoint as a dict (``weights_only=True``); a missing, truncated or foreign file is a
-    ``ValueError`` naming it."""
+    ``ValueError`` naming it. Its metadata is checked here; read it typed with :func:`read_meta`."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: no such checkpoint file")
@@ -102,14 +95,14 @@ def read_checkpoint(path: str | Path) -> dict:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ValueError(f"{path}: unreadable checkpoint, truncated or corrupt ({first})") from None
     if not isinstance(ckpt, dict) or not isinstance(ckpt.get("prinet"), dict) or "state_dict" not in ckpt:
-        raise ValueError(f"{path}: not a prinet checkpoint (no 'prinet' metadata / state_dict)")
-    meta = ckpt["prinet"]
-    if meta.get("format") != FORMAT or meta.get("version") != VERSION:
-        raise ValueError(
-            f"{path}: expected checkpoint format {FORMAT!r} version {VERSION}, found "
-            f"{meta.get('format')!r} version {meta.get('version')!r}"
-        )
+        raise FormatError(f"{path}: not a prinet checkpoint (no 'prinet' metadata / state_dict)")
+    checkpoint_meta(ckpt["prinet"], path)
     return ckpt
+
+
+def read_meta(ckpt: dict, path: str | Path) -> CheckpointMeta:
+    """The typed ``"prinet"`` metadata of a checkpoint read by :func:`read_checkpoint` from ``path``."""
+    return checkpoint_meta(ckpt["prinet"], path)
 
 
 def model_state(ckpt: dict) -> dict[str, Tensor]:
@@ -129,7 +122,7 @@ class LoadedModel:
     config: ModelConfig
     target_mean: Tensor
     target_std: Tensor
-    meta: dict
+    meta: CheckpointMeta
 
     def predict_m(self, batch) -> Tensor:
         """Predicted positions in metres for a :class:`prinet.models.Batch`. Shapes: -> (B, 3)."""
@@ -139,18 +132,17 @@ class LoadedModel:
 def load_model(path: str | Path) -> LoadedModel:
     """Rebuild the model of a checkpoint (weights from the file; ``pretrained`` is not re-fetched)."""
     ckpt = read_checkpoint(path)
-    meta = ckpt["prinet"]
-    cfg = from_dict(ModelConfig, meta["model_config"], f"{path} (prinet.model_config)")
-    cfg = dataclasses.replace(cfg, pretrained=None, variant=None)
-    model = build_model(meta["model"], cfg)
+    meta = read_meta(ckpt, path)
+    cfg = dataclasses.replace(meta.model_config, pretrained=None, variant=None)
+    model = build_model(meta.model, cfg)
     try:
         model.load_state_dict(model_state(ckpt))
     except RuntimeError as exc:
         raise ValueError(
-            f"{path}: weights do not fit model {meta['model']!r}: {str(exc).splitlines()[0]}"
+            f"{path}: weights do not fit model {meta.model!r}: {str(exc).splitlines()[0]}"
         ) from None
     model.eval()
     state = ckpt["state_dict"]
     return LoadedModel(
-        model, meta["model"], model.cfg, state["target_mean"].float(), state["target_std"].float(), meta
+        model, meta.model, model.cfg, state["target_mean"].float(), state["target_std"].float(), meta
     )

@@ -12,45 +12,18 @@ same batches as an uninterrupted one, and under DDP each rank takes a disjoint, 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import lightning.pytorch as pl
 import numpy as np
 from torch.utils.data import DataLoader, Sampler
 
-from prinet.data.splits import kfold, train_test_split
+from prinet.data.splits import RunSplit, kfold, train_test_split
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
 from prinet.train.config import TrainConfig
 
-PARTS = ("train", "val", "test")
 NO_NOISE = NoiseConfig()
-
-
-@dataclass(frozen=True)
-class RunSplit:
-    """The sequences of one run: ``test`` (held out), ``val`` (fold ``fold`` of ``n_folds``), ``train``."""
-
-    train: tuple[str, ...]
-    val: tuple[str, ...]
-    test: tuple[str, ...]
-    fold: int
-    n_folds: int
-    test_fraction: float
-    seed: int
-
-    def to_dict(self) -> dict:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, data: dict) -> RunSplit:
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
-
-    def sequences(self, part: str) -> tuple[str, ...]:
-        if part not in PARTS:
-            raise ValueError(f"split part: expected one of {list(PARTS)}, found {part!r}")
-        return getattr(self, part)
 
 
 def labelled_mask(cache: Cache) -> np.ndarray:
@@ -86,7 +59,7 @@ def plan_split(cache: Cache, cfg: TrainConfig, fold: int = 0) -> RunSplit:
     return RunSplit(inner.train, inner.test, outer.test, fold, cfg.n_folds, cfg.test_fraction, cfg.split_seed)
 
 
-def split_indices(cache: Cache, split: RunSplit, part: str) -> np.ndarray:
+def part_indices(cache: Cache, split: RunSplit, part: str) -> np.ndarray:
     """Labelled sample indices of ``part`` (train/val/test); a sequence missing from the cache is an error."""
     wanted = split.sequences(part)
     present = set(np.unique(cache.sequences.astype(str)).tolist())

@@ -1,6 +1,6 @@
 """Evaluation of a run on its own held-out sequences: predictions in metres -> the metrics of ``prinet evaluate``.
 
-The test part is the run's stored split (``config.json``), never recomputed, so an evaluation sees exactly
+The test part is the run's stored split (its :class:`~prinet.train.records.RunRecord`), never recomputed, so an evaluation sees exactly
 the sequences its training never saw. Optional test-time interference (``NoiseConfig``: image occlusion
 squares and LiDAR signal loss, paper section V-D) is seeded per sample. Next to the model's metrics the
 result carries those of the predict-the-training-mean baseline on the same samples.
@@ -10,7 +10,7 @@ For a cross-validation run every fold's model is evaluated too (mean ± std over
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,13 +20,12 @@ from tqdm import tqdm
 
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
-from prinet.train import run as rundir
 from prinet.train.checkpoint import LoadedModel, load_model
-from prinet.train.data import NO_NOISE, RunSplit, split_indices
+from prinet.train.data import NO_NOISE, part_indices
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics, mean_std
+from prinet.train.records import EvalResult, read_run_record
 
 log = logging.getLogger(__name__)
-EVAL_FORMAT = "prinet-eval"
 
 
 def predict_m(loaded: LoadedModel, cache: Cache, indices: np.ndarray, noise: NoiseConfig = NO_NOISE,
@@ -58,22 +57,22 @@ def eval_tag(split: str, noise: NoiseConfig) -> str:
 
 def evaluate_run(run: str | Path, cache: str | Path | None = None, noise: NoiseConfig = NO_NOISE,
                  split: str = "test", edges_m: tuple[float, ...] = DEFAULT_RANGE_EDGES_M, batch_size: int = 64,
-                 device: str = "cpu", progress: bool = False) -> dict:  # fmt: skip
+                 device: str = "cpu", progress: bool = False) -> EvalResult:  # fmt: skip
     """Evaluate ``run``'s ``best.ckpt`` on the ``split`` part (``test``/``val``/``train``) of its stored split.
 
-    ``cache`` defaults to the cache the run was trained on. Returns a JSON-ready dict: ``metrics``
+    ``cache`` defaults to the cache the run was trained on. Returns an :class:`EvalResult`: ``metrics``
     (per-axis RMSE, mean, 3D RMSE, median/p95 error, range bins, count), ``baseline_train_mean`` (the
     same for predicting the training mean), ``noise``, and for a CV run ``folds`` and ``folds_summary``.
     """
     run = Path(run)
-    cfg = rundir.read_run_config(run)
-    cache_root = Path(cache) if cache is not None else Path(cfg["data"]["cache"])
+    record = read_run_record(run)
+    cache_root = Path(cache) if cache is not None else Path(record.data.cache)
     cache_obj = Cache(cache_root)
-    if cache_obj.manifest.get("config_hash") != cfg["data"]["cache_hash"]:
+    if cache_obj.manifest.get("config_hash") != record.data.cache_hash:
         log.warning("%s: cache hash %s differs from the run's training cache %s", cache_root,
-                    cache_obj.manifest.get("config_hash"), cfg["data"]["cache_hash"])  # fmt: skip
-    run_split = RunSplit.from_dict(cfg["split"])
-    indices = split_indices(cache_obj, run_split, split)
+                    cache_obj.manifest.get("config_hash"), record.data.cache_hash)  # fmt: skip
+    run_split = record.split
+    indices = part_indices(cache_obj, run_split, split)
     if len(indices) == 0:
         raise ValueError(f"{cache_root}: the run's {split} sequences hold no labelled samples")
     target = cache_obj.target[indices].astype(np.float64)
@@ -85,22 +84,19 @@ def evaluate_run(run: str | Path, cache: str | Path | None = None, noise: NoiseC
         return localization_metrics(pred, target, edges_m), localization_metrics(baseline, target, edges_m)
 
     metrics, baseline = one(run / "best.ckpt")
-    result = {
-        "format": EVAL_FORMAT, "version": 1, "run": str(run.resolve()), "model": cfg["model"]["name"],
-        "checkpoint": str((run / "best.ckpt").resolve()), "cache": str(cache_root.resolve()),
-        "cache_hash": cache_obj.manifest.get("config_hash"), "split": split,
-        "sequences": list(run_split.sequences(split)), "noise": asdict(noise), "metrics": metrics,
-        "baseline_train_mean": baseline,
-        "rmse_mean_vs_baseline": metrics["rmse_mean_m"] / baseline["rmse_mean_m"],
-    }  # fmt: skip
-    cv = cfg.get("cv")
+    result = EvalResult(
+        run=str(run.resolve()), model=record.model.name, checkpoint=str((run / "best.ckpt").resolve()),
+        cache=str(cache_root.resolve()), cache_hash=cache_obj.manifest.get("config_hash"), split=split,
+        sequences=tuple(run_split.sequences(split)), noise=noise, metrics=metrics, baseline_train_mean=baseline,
+        rmse_mean_vs_baseline=metrics["rmse_mean_m"] / baseline["rmse_mean_m"],
+    )  # fmt: skip
+    cv = record.cv
     if cv:
-        folds = [one(run / "folds" / str(i) / "best.ckpt")[0] for i in range(cv["n_folds"])]
+        folds = [one(run / "folds" / str(i) / "best.ckpt")[0] for i in range(cv.n_folds)]
         keys = {"rmse_x_m": lambda m: m["rmse_m"]["x"], "rmse_y_m": lambda m: m["rmse_m"]["y"],
                 "rmse_z_m": lambda m: m["rmse_m"]["z"], "rmse_mean_m": lambda m: m["rmse_mean_m"],
                 "rmse_3d_m": lambda m: m["rmse_3d_m"], "error_median_m": lambda m: m["error_median_m"],
                 "error_p95_m": lambda m: m["error_p95_m"]}  # fmt: skip
-        result["folds"] = folds
-        result["folds_summary"] = {k: mean_std([f(m) for m in folds]) for k, f in keys.items()}
-        result["selected_fold"] = cv["selected"]
+        summary = {k: mean_std([f(m) for m in folds]) for k, f in keys.items()}
+        result = replace(result, folds=tuple(folds), folds_summary=summary, selected_fold=cv.selected)
     return result

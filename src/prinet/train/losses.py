@@ -5,7 +5,8 @@ branch's estimate against the standardised target, averaged over batch and axes.
 the variant: ``L_fusion`` is always the loss of the model output ``ŷ = regress(encode(x))``; ``L_img`` and
 ``L_depth`` are added only when the image estimate ``y^c`` / depth estimate ``y^l`` is a separate head, not
 the output itself (Image Only's output *is* ``y^c``, Depth Only's *is* ``y^l``, so they train on ``L_fusion``
-alone and are not double-counted); the KL only for the variational bottleneck.
+alone and are not double-counted); each variant declares its terms where it is registered
+(``prinet.models.register(auxiliary_losses=...)``). The KL exists only for the variational bottleneck.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 import torch.nn.functional as F
 from torch import Tensor
 
-from prinet.models.network import DepthOnly, ImageOnly, Latent, LocalizationModel
+from prinet.models.network import Latent, LocalizationModel
 from prinet.train.config import TrainConfig
 
 
@@ -43,8 +44,8 @@ def regression_loss(pred: Tensor, target: Tensor, cfg: TrainConfig) -> Tensor:
 
 
 def auxiliary_terms(model: LocalizationModel) -> tuple[bool, bool]:
-    """Whether ``model`` gets the ``L_img`` and ``L_depth`` terms (a head separate from its output)."""
-    return not isinstance(model, ImageOnly), not isinstance(model, DepthOnly)
+    """Whether ``model`` gets the ``L_img`` and ``L_depth`` terms (its registration declares them)."""
+    return "img" in model.auxiliary_losses, "depth" in model.auxiliary_losses
 
 
 def localization_loss(

@@ -19,10 +19,10 @@ from torch import Tensor
 
 from prinet.config import to_dict
 from prinet.models import Batch, LocalizationModel, ModelConfig, build_model
-from prinet.train import checkpoint
 from prinet.train.config import TrainConfig
 from prinet.train.losses import destandardise, localization_loss, standardise
 from prinet.train.metrics import AXES
+from prinet.train.records import CheckpointMeta
 
 
 def epoch_seed(seed: int, epoch: int, rank: int) -> int:
@@ -129,13 +129,12 @@ class LocalizationModule(pl.LightningModule):
         return torch.optim.Adam(groups, weight_decay=self.train_config.weight_decay, foreach=True)
 
     def on_save_checkpoint(self, ckpt: dict) -> None:
-        ckpt["prinet"] = {
-            "format": checkpoint.FORMAT,
-            "version": checkpoint.VERSION,
-            "model": self.model_name,
-            "model_config": to_dict(self.model.cfg),
-            "train_config": to_dict(self.train_config),
-            "target_mean": self.target_mean.tolist(),
-            "target_std": self.target_std.tolist(),
-            "pretrained_keys": list(self.pretrained_keys),
-        }
+        meta = CheckpointMeta(
+            model=self.model_name,
+            model_config=self.model.cfg,
+            train_config=self.train_config,
+            target_mean=tuple(self.target_mean.tolist()),
+            target_std=tuple(self.target_std.tolist()),
+            pretrained_keys=tuple(self.pretrained_keys),
+        )
+        ckpt["prinet"] = to_dict(meta)

@@ -2,9 +2,9 @@
 
 ::
 
-    config.json          model (name + ModelConfig), train (TrainConfig), data (cache path + hash), split
-                         (sequence lists), init (stage-1 sources, copied keys), optimizer groups, hardware,
-                         seed, git revision, package versions
+    config.json          the RunRecord (prinet.train.records): model (name + ModelConfig), train (TrainConfig),
+                         data (cache path + hash), split (sequence lists), init (stage-1 sources, copied
+                         keys), optimizer groups, hardware, seed, git revision, package versions
     normalisation.json   mean / std of the training targets (metres, per axis)
     best.ckpt, last.ckpt Lightning checkpoints (+ "prinet" metadata), written atomically
     metrics.csv          Lightning's CSV log (per-step train losses, per-epoch validation metrics)
@@ -17,21 +17,25 @@ Nothing that exists is replaced unless the caller asked for ``resume`` (continue
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import platform
 import shutil
 import subprocess
 import time
+from dataclasses import replace
 from importlib import metadata
 from pathlib import Path
 
+from prinet.config import to_dict
+from prinet.models.config import ModelConfig
+from prinet.storage import read_json
+from prinet.train.config import TrainConfig
+from prinet.train.records import CONFIG, GitRecord, RunRecord
+
 log = logging.getLogger(__name__)
 
-RUN_FORMAT = "prinet-run"
-RUN_VERSION = 1
-CONFIG, NORMALISATION, SUMMARY, METRICS = "config.json", "normalisation.json", "summary.json", "metrics.csv"
+NORMALISATION, SUMMARY, METRICS = "normalisation.json", "summary.json", "metrics.csv"
 ARTEFACT_FILES = (CONFIG, NORMALISATION, SUMMARY, METRICS, "hparams.yaml", "best.ckpt", "last.ckpt",
                   "cv.json", ".best.ckpt.tmp", ".last.ckpt.tmp")  # fmt: skip
 ARTEFACT_DIRS = ("stage1", "folds", "eval")
@@ -43,36 +47,6 @@ def is_rank_zero() -> bool:
     if "RANK" in os.environ:
         return int(os.environ["RANK"]) == 0
     return int(os.environ.get("LOCAL_RANK", 0)) == 0 and int(os.environ.get("NODE_RANK", 0)) == 0
-
-
-def write_json(path: str | Path, data: object) -> None:
-    """Write JSON atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
-    os.replace(tmp, path)
-
-
-def read_json(path: str | Path) -> dict:
-    path = Path(path)
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: missing") from None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: unreadable JSON ({exc})") from None
-
-
-def read_run_config(run: str | Path) -> dict:
-    """``config.json`` of a run directory, checked to be one."""
-    run = Path(run)
-    if not (run / CONFIG).is_file():
-        raise ValueError(f"{run}: not a prinet run directory (no {CONFIG}; train one with `prinet train`)")
-    cfg = read_json(run / CONFIG)
-    if cfg.get("format") != RUN_FORMAT or cfg.get("version") != RUN_VERSION:
-        raise ValueError(f"{run / CONFIG}: expected format {RUN_FORMAT!r} version {RUN_VERSION}, found "
-                         f"{cfg.get('format')!r} version {cfg.get('version')!r}")  # fmt: skip
-    return cfg
 
 
 def existing_artefacts(run: Path) -> list[str]:
@@ -138,8 +112,8 @@ def prepare_run_dir(
     return state
 
 
-def git_revision() -> dict | None:
-    """``{"revision", "dirty"}`` of the source tree prinet is imported from, or ``None`` outside git."""
+def git_revision() -> GitRecord | None:
+    """Revision and dirtiness of the source tree prinet is imported from, or ``None`` outside git."""
     here = Path(__file__).resolve().parent
     try:
         rev = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
@@ -148,7 +122,7 @@ def git_revision() -> dict | None:
                                 capture_output=True, text=True, timeout=10, check=True).stdout  # fmt: skip
     except (OSError, subprocess.SubprocessError):
         return None
-    return {"revision": rev, "dirty": bool(status.strip())}
+    return GitRecord(rev, bool(status.strip()))
 
 
 def package_versions() -> dict[str, str | None]:
@@ -162,7 +136,7 @@ def package_versions() -> dict[str, str | None]:
 
 
 def provenance() -> dict:
-    """Where and with what a run was made (recorded in ``config.json``)."""
+    """Where and with what a run was made: the provenance fields of :class:`RunRecord`."""
     return {"git": git_revision(), "versions": package_versions(), "platform": platform.platform(),
             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}  # fmt: skip
 
@@ -171,18 +145,25 @@ def provenance() -> dict:
 RESUMABLE_CHANGES = ("max_epochs", "max_steps", "patience", "num_workers", "log_every_n_steps")
 
 
-def check_resumable(stored: dict, requested: dict, run: Path) -> None:
-    """Refuse to resume ``run`` with a different model, data, split or training config."""
+def check_resumable(stored: RunRecord, model: str, model_config: ModelConfig | None, train: TrainConfig,
+                    data_hash: str | None, fold: int, run: Path) -> None:  # fmt: skip
+    """Refuse to resume ``run`` with a different model, data, split or training config than ``stored``.
+
+    The model config is compared only when the caller gave one (``None``: the stored one is used).
+    """
     diffs = []
-    for key in ("model", "data_hash", "fold"):
-        if stored.get(key) != requested.get(key):
-            diffs.append(f"{key}: stored {stored.get(key)!r}, requested {requested.get(key)!r}")
-    if requested.get("model_config") is not None and stored["model_config"] != requested["model_config"]:
-        keys = [
-            k for k in stored["model_config"] if stored["model_config"][k] != requested["model_config"].get(k)
-        ]
-        diffs.append(f"model config keys {keys}")
-    train_s, train_r = stored["train"], requested["train"]
+    pairs = {"model": (stored.model.name, model), "data_hash": (stored.data.cache_hash, data_hash),
+             "fold": (stored.split.fold, fold)}  # fmt: skip
+    for key, (found, asked) in pairs.items():
+        if found != asked:
+            diffs.append(f"{key}: stored {found!r}, requested {asked!r}")
+    if model_config is not None:
+        cfg_s = to_dict(replace(stored.model.config, variant=None))
+        cfg_r = to_dict(replace(model_config, variant=None))
+        keys = [k for k in cfg_s if cfg_s[k] != cfg_r.get(k)]
+        if keys:
+            diffs.append(f"model config keys {keys}")
+    train_s, train_r = to_dict(stored.train), to_dict(train)
     keys = [k for k in train_s if k not in RESUMABLE_CHANGES and train_s[k] != train_r.get(k)]
     if keys:
         diffs.append(f"train config keys {keys}")

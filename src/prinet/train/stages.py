@@ -1,59 +1,57 @@
 """Two-stage training (paper section V-A): Image Only and Depth Only first, then the fusion model from their encoders.
 
-``train_stages(out, ...)`` trains ``out/stage1/image_only`` and ``out/stage1/depth_only`` (reused when
+``fit_stages(out, request)`` trains ``out/stage1/image_only`` and ``out/stage1/depth_only`` (reused when
 finished, continued when killed), then the fusion model into ``out`` with ``init_from`` pointing at them:
 the copied encoders fine-tune at ``lr_encoder`` (1e-5), everything new trains at ``lr_new`` (1e-4).
-A single-modality variant has one stage and trains directly.
+Which stage-1 runs a variant needs is what it declared at registration (:func:`prinet.models.variant`);
+a single-modality variant has one stage and trains directly.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
-import lightning.pytorch as pl
-import torch
-
-from prinet.models import ModelConfig, build_model, model_profile
+from prinet.models import STAGE1_ROLES, ModelConfig, variant
 from prinet.preprocess.cache import Cache
 from prinet.train import run as rundir
-from prinet.train.config import DEFAULT_HARDWARE, DEFAULT_TRAIN, HardwareConfig, TrainConfig
-from prinet.train.fit import INIT_PREFIXES, STAGE1_VARIANTS, resolve_model_config, train_run
+from prinet.train.config import DEFAULT_TRAIN, TrainConfig
+from prinet.train.fit import RunRequest, fit_run, resolve_model_config
 
 
 def stage1_roles(model: str) -> tuple[str, ...]:
     """The stage-1 roles a fusion variant takes encoders from: ``("image", "depth")``, ``("image",)`` for the
-    point-cloud variant, ``()`` for a single-modality variant."""
-    with torch.device("meta"):  # structure only, no weights allocated
-        keys = build_model(model, model_profile("quick")).state_dict().keys()
-    has = {role: any(k.startswith(prefixes[0]) for k in keys) for role, prefixes in INIT_PREFIXES.items()}
-    fusion = has["image"] and (has["depth"] or any(k.startswith("point_encoder.") for k in keys))
-    return tuple(role for role in INIT_PREFIXES if has[role]) if fusion else ()
+    point-cloud variant, ``()`` for a single-modality variant (as registered)."""
+    return variant(model).stage1
 
 
 def train_stages(out: str | Path, cache: str | Path, model: str, model_config: ModelConfig | None = None,
-                 train: TrainConfig = DEFAULT_TRAIN, *, fold: int = 0, hardware: HardwareConfig = DEFAULT_HARDWARE,
-                 resume: bool = False, force: bool = False, progress: bool = True,
-                 callbacks: Sequence[pl.Callback] = ()) -> dict:  # fmt: skip
-    """Stage 1 (the needed single-modality runs under ``out/stage1/``), then ``model`` into ``out``."""
+                 train: TrainConfig = DEFAULT_TRAIN, **options: Any) -> dict:  # fmt: skip
+    """:func:`fit_stages` with a :class:`RunRequest` of these arguments (``options``: its other fields)."""
+    return fit_stages(out, RunRequest(cache, model, model_config, train=train, **options))
+
+
+def fit_stages(out: str | Path, request: RunRequest) -> dict:
+    """Stage 1 (the needed single-modality runs under ``out/stage1/``), then ``request.model`` into ``out``."""
     out = Path(out)
-    roles = stage1_roles(model)
-    common = {"fold": fold, "hardware": hardware, "progress": progress, "callbacks": callbacks}
+    roles = stage1_roles(request.model)
     if not roles:
-        return train_run(out, cache, model, model_config, train, resume=resume, force=force, **common)
+        return fit_run(out, request)
     zero = rundir.is_rank_zero()
-    state = rundir.prepare_run_dir(out, resume, force, write=zero, rank_zero=zero)
+    state = rundir.prepare_run_dir(out, request.resume, request.force, write=zero, rank_zero=zero)
     if state == "finished":
-        return train_run(out, cache, model, model_config, train, resume=True, **common)
-    model_config = resolve_model_config(Cache(cache), model_config)
+        return fit_run(out, dataclasses.replace(request, resume=True, force=False))
+    model_config = resolve_model_config(Cache(request.cache), request.model_config, **request.model_overrides)
     stage1_config = dataclasses.replace(model_config, variant=None)
     init = {}
     for role in roles:
-        variant = STAGE1_VARIANTS[role]
-        sub = out / "stage1" / variant
-        train_run(sub, cache, variant, stage1_config, train, resume=True, **common)
+        name = STAGE1_ROLES[role].variant
+        sub = out / "stage1" / name
+        stage1 = dataclasses.replace(request, model=name, model_config=stage1_config, model_overrides={},
+                                     init_from={}, resume=True, force=False)  # fmt: skip
+        fit_run(sub, stage1)
         init[role] = sub
-    return train_run(
-        out, cache, model, model_config, train, init_from=init, resume=state == "resume", **common
-    )
+    fusion = dataclasses.replace(request, model_config=model_config, model_overrides={}, init_from=init,
+                                 resume=state == "resume", force=False)  # fmt: skip
+    return fit_run(out, fusion)

@@ -1,0 +1,237 @@
+"""The records a training run leaves, as frozen dataclasses loaded strictly: every reader goes through here.
+
+- :class:`RunRecord`: a run directory's ``config.json`` (model, training config, data, split, stage-1 init,
+  optimizer groups, hardware, provenance; ``cv`` for a cross-validation run).
+- :class:`CheckpointMeta`: the ``"prinet"`` entry of every ``best.ckpt`` / ``last.ckpt``.
+- :class:`EvalResult`: what ``prinet evaluate`` writes (``RUN/eval/<tag>.json``).
+
+Each carries a format name and version. Reading checks them first (another kind of file, or a run written
+by an older prinet, is refused with one line naming the file and both versions), then fills the dataclass
+with :func:`prinet.config.from_dict`: an unknown or missing key is an error naming the file and the key.
+Nothing outside this module reads these files by string key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from prinet.config import ConfigError, from_dict, to_dict
+from prinet.data.splits import RunSplit
+from prinet.models.config import ModelConfig
+from prinet.preprocess.dataset import NoiseConfig
+from prinet.storage import FormatError, check_format, read_versioned_json, write_json
+from prinet.train.config import HardwareConfig, TrainConfig
+
+RUN_FORMAT, RUN_VERSION = "prinet-run", 1
+CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 1
+EVAL_FORMAT, EVAL_VERSION = "prinet-eval", 1
+CONFIG = "config.json"
+
+
+@dataclass(frozen=True)
+class ModelRecord:
+    """The trained variant: registry ``name``, its full ``config`` and its parameter count."""
+
+    name: str
+    config: ModelConfig
+    parameters: int
+
+
+@dataclass(frozen=True)
+class DataRecord:
+    """The cache a run trained on: path, config hash, geometric channels, samples, samples per split part."""
+
+    cache: str
+    cache_hash: str | None
+    channels: tuple[str, ...]
+    samples: int
+    counts: dict[str, int]
+
+
+@dataclass(frozen=True)
+class Stage1Source:
+    """One stage-1 checkpoint a fusion run copied encoder weights from."""
+
+    checkpoint: str
+    model: str
+    keys: int
+
+
+@dataclass(frozen=True)
+class InitRecord:
+    """Where the initial weights came from: ``sources`` per stage-1 role, and the copied state-dict keys."""
+
+    sources: dict[str, Stage1Source]
+    copied_keys: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class GroupRecord:
+    """One optimizer parameter group: its learning rate, tensor count and parameter count."""
+
+    lr: float
+    tensors: int
+    parameters: int
+
+
+@dataclass(frozen=True)
+class OptimizerRecord:
+    name: str
+    weight_decay: float
+    groups: dict[str, GroupRecord]
+
+
+@dataclass(frozen=True)
+class GitRecord:
+    revision: str
+    dirty: bool
+
+
+@dataclass(frozen=True)
+class CVRecord:
+    """A cross-validation parent run: fold count, the picked fold, its fold runs and the folds' validation
+    summary (``{metric: {"mean", "std", "n"}}``)."""
+
+    n_folds: int
+    selected: int
+    stages: bool
+    fold_runs: tuple[str, ...]
+    val_summary: dict[str, dict[str, Any]]
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """A run directory's ``config.json``: everything that fixed the run's result, and where it came from."""
+
+    model: ModelRecord
+    train: TrainConfig
+    data: DataRecord
+    split: RunSplit
+    init: InitRecord
+    optimizer: OptimizerRecord
+    hardware: HardwareConfig
+    seed: int
+    git: GitRecord | None
+    versions: dict[str, str | None]
+    platform: str
+    created_utc: str
+    cv: CVRecord | None = None
+    format: str = RUN_FORMAT
+    version: int = RUN_VERSION
+
+
+@dataclass(frozen=True)
+class CheckpointMeta:
+    """The ``"prinet"`` entry of a checkpoint: enough to rebuild its model without pickled classes.
+
+    Shapes: target_mean, target_std (3,) metres.
+    """
+
+    model: str
+    model_config: ModelConfig
+    train_config: TrainConfig
+    target_mean: tuple[float, float, float]
+    target_std: tuple[float, float, float]
+    pretrained_keys: tuple[str, ...]
+    format: str = CHECKPOINT_FORMAT
+    version: int = CHECKPOINT_VERSION
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """One evaluation of a run's ``best.ckpt`` on a part of its stored split.
+
+    ``metrics`` and ``baseline_train_mean`` are :func:`prinet.train.metrics.localization_metrics` results;
+    a cross-validation run adds every fold's ``folds``, their ``folds_summary`` and the ``selected_fold``.
+    """
+
+    run: str
+    model: str
+    checkpoint: str
+    cache: str
+    cache_hash: str | None
+    split: str
+    sequences: tuple[str, ...]
+    noise: NoiseConfig
+    metrics: dict[str, Any]
+    baseline_train_mean: dict[str, Any]
+    rmse_mean_vs_baseline: float
+    folds: tuple[dict[str, Any], ...] | None = None
+    folds_summary: dict[str, dict[str, Any]] | None = None
+    selected_fold: int | None = None
+    format: str = EVAL_FORMAT
+    version: int = EVAL_VERSION
+
+
+def record_from_dict(cls: type, data: object, fmt: str, version: int, source: str):
+    """``cls`` from plain data: format and version first, then every key strictly (see the module docstring)."""
+    check_format(data, fmt, version, source)
+    try:
+        return from_dict(cls, data, source)
+    except ConfigError as exc:
+        raise FormatError(str(exc)) from None
+
+
+def read_run_record(run: str | Path) -> RunRecord:
+    """The :class:`RunRecord` of run directory ``run``."""
+    run = Path(run)
+    if not (run / CONFIG).is_file():
+        raise FormatError(f"{run}: not a prinet run directory (no {CONFIG}; train one with `prinet train`)")
+    data = read_versioned_json(run / CONFIG, RUN_FORMAT, RUN_VERSION)
+    return record_from_dict(RunRecord, data, RUN_FORMAT, RUN_VERSION, str(run / CONFIG))
+
+
+def write_run_record(run: str | Path, record: RunRecord) -> None:
+    write_json(Path(run) / CONFIG, to_dict(record))
+
+
+def checkpoint_meta(data: object, source: str | Path) -> CheckpointMeta:
+    """The :class:`CheckpointMeta` of a loaded checkpoint's ``"prinet"`` entry (``source`` names the file)."""
+    where = f"{source} (prinet metadata)"
+    return record_from_dict(CheckpointMeta, data, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, where)
+
+
+def read_eval(path: str | Path) -> EvalResult:
+    """An :class:`EvalResult` written by :func:`write_eval`."""
+    data = read_versioned_json(path, EVAL_FORMAT, EVAL_VERSION)
+    return record_from_dict(EvalResult, data, EVAL_FORMAT, EVAL_VERSION, str(path))
+
+
+def write_eval(path: str | Path, result: EvalResult) -> None:
+    write_json(path, to_dict(result))
+
+
+def with_cv(record: RunRecord, cv: CVRecord) -> RunRecord:
+    """``record`` of the picked fold, as the cross-validation parent run's record."""
+    return replace(record, cv=cv)
+
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CHECKPOINT_VERSION",
+    "CONFIG",
+    "EVAL_FORMAT",
+    "EVAL_VERSION",
+    "RUN_FORMAT",
+    "RUN_VERSION",
+    "CVRecord",
+    "CheckpointMeta",
+    "DataRecord",
+    "EvalResult",
+    "GitRecord",
+    "GroupRecord",
+    "InitRecord",
+    "ModelRecord",
+    "OptimizerRecord",
+    "RunRecord",
+    "Stage1Source",
+    "checkpoint_meta",
+    "read_eval",
+    "read_run_record",
+    "record_from_dict",
+    "with_cv",
+    "write_eval",
+    "write_run_record",
+]
