@@ -1,0 +1,96 @@
+"""The typed run records load strictly: an unknown key, a missing key or another version is one clear error."""
+
+import json
+import shutil
+
+import pytest
+
+from prinet.config import to_dict
+from prinet.preprocess.dataset import NoiseConfig
+from prinet.storage import FormatError
+from prinet.train import evaluate_run, read_checkpoint, read_meta, read_run_record
+from prinet.train.records import (
+    CheckpointMeta,
+    EvalResult,
+    RunRecord,
+    checkpoint_meta,
+    read_eval,
+    write_eval,
+)
+
+
+@pytest.fixture
+def run(tiny_run, tmp_path):
+    copy = tmp_path / "run"
+    shutil.copytree(tiny_run, copy)
+    return copy
+
+
+def _edit(path, change):
+    data = json.loads(path.read_text())
+    change(data)
+    path.write_text(json.dumps(data))
+
+
+def test_a_run_record_round_trips_and_reads_typed(run):
+    record = read_run_record(run)
+    assert isinstance(record, RunRecord) and record.model.name == "depth_only"
+    assert record.split.fold == 0 and record.train.n_folds == 2 and record.cv is None
+    assert record.model.config.variant == "depth_only" and record.data.channels == tuple(record.data.channels)
+    assert to_dict(record) == {**json.loads((run / "config.json").read_text()), "cv": None}
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda d: d.update(colour="red"), r"config.json: .*unknown key 'colour' for RunRecord"),
+        (lambda d: d["model"].update(size=3), r"config.json: model: unknown key 'size' for ModelRecord"),
+        (lambda d: d.pop("seed"), r"config.json: missing required key 'seed' for RunRecord"),
+        (lambda d: d["data"].pop("cache_hash"), r"config.json: missing required key 'data.cache_hash'"),
+        (lambda d: d["train"].update(lr_new="fast"), r"config.json: train.lr_new: expected a number"),
+        (lambda d: d.update(version=2), r"config.json: expected format 'prinet-run' version 1, found format 'prinet-run' version 2"),
+        (lambda d: d.update(format="prinet-eval"), r"config.json: expected format 'prinet-run' version 1, found format 'prinet-eval'"),
+    ],
+)
+def test_run_record_errors_name_file_and_key(run, change, message):
+    _edit(run / "config.json", change)
+    with pytest.raises(FormatError, match=message) as info:
+        read_run_record(run)
+    assert len(str(info.value).splitlines()) == 1
+
+
+def test_a_run_of_another_version_is_refused_by_every_reader(run, tiny_cache):
+    _edit(run / "config.json", lambda d: d.update(version=0))
+    with pytest.raises(ValueError, match="version 1, found format 'prinet-run' version 0"):
+        evaluate_run(run, tiny_cache)
+    with pytest.raises(FormatError, match="not a prinet run directory"):
+        read_run_record(run / "nothing")
+
+
+def test_checkpoint_metadata_is_typed_and_strict(run):
+    ckpt = read_checkpoint(run / "best.ckpt")
+    meta = read_meta(ckpt, run / "best.ckpt")
+    assert isinstance(meta, CheckpointMeta) and meta.model == "depth_only" and len(meta.target_mean) == 3
+    assert checkpoint_meta(to_dict(meta), "x.ckpt") == meta
+    with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): .*unknown key 'extra'"):
+        checkpoint_meta({**to_dict(meta), "extra": 1}, "x.ckpt")
+    with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): missing required key 'target_std'"):
+        checkpoint_meta({k: v for k, v in to_dict(meta).items() if k != "target_std"}, "x.ckpt")
+    with pytest.raises(FormatError, match="expected format 'prinet-checkpoint' version 1, found .* version 7"):
+        checkpoint_meta({**to_dict(meta), "version": 7}, "x.ckpt")
+
+
+def test_eval_result_round_trips_and_is_strict(tmp_path):
+    metrics = {"rmse_m": {"x": 1.0, "y": 2.0, "z": 3.0}, "rmse_mean_m": 2.0, "count": 4}
+    result = EvalResult("run", "prinet", "best.ckpt", "cache", "abc", "test", ("s1",), NoiseConfig(0.0, 1, 0.5, 3),
+                        metrics, metrics, 1.0, folds=(metrics,), folds_summary={"rmse_mean_m": {"mean": 2.0, "std": 0.0, "n": 1}},
+                        selected_fold=0)  # fmt: skip
+    path = tmp_path / "eval.json"
+    write_eval(path, result)
+    assert read_eval(path) == result
+    _edit(path, lambda d: d["noise"].update(sigma=1))
+    with pytest.raises(FormatError, match=r"eval.json: noise: unknown key 'sigma' for NoiseConfig"):
+        read_eval(path)
+    _edit(path, lambda d: d.update(version=9))
+    with pytest.raises(FormatError, match="eval.json: expected format 'prinet-eval' version 1, found .* version 9"):
+        read_eval(path)
