@@ -72,7 +72,7 @@ def memory_steps(name: str, steps: int, warmup: int, optimizer: bool) -> float:
         t0 = time.perf_counter()
         model.zero_grad(set_to_none=True)
         latent = model.encode(batch)
-        localization_loss(model, latent, model.regress(latent), batch.target, train).total.backward()
+        localization_loss(model, latent, model.regress(latent), batch.target, train.objective).total.backward()
         if optimizer:
             opt.step()
         if i >= warmup:

@@ -16,7 +16,7 @@ from tests.fixtures.synthetic_cache import make_synthetic_cache
 def test_split_is_by_sequence_and_folds_partition_the_training_part(small_cache):
     cache = Cache(small_cache)
     cfg = TrainConfig(n_folds=5)
-    splits = [plan_split(cache, cfg, fold=i) for i in range(5)]
+    splits = [plan_split(cache, cfg.split, fold=i) for i in range(5)]
     test = set(splits[0].test)
     assert len(test) == 2  # 20% of 10 equal-sized sequences
     for s in splits:
@@ -30,9 +30,9 @@ def test_split_is_by_sequence_and_folds_partition_the_training_part(small_cache)
     assert sum(len(v) for v in idx.values()) == len(cache)
     for part, i in idx.items():  # samples follow their sequence
         assert set(cache.sequences[i]) == set(splits[1].sequences(part))
-    assert plan_split(cache, cfg, fold=1) == splits[1]  # deterministic
+    assert plan_split(cache, cfg.split, fold=1) == splits[1]  # deterministic
     assert from_dict(RunSplit, json.loads(json.dumps(to_dict(splits[1])))) == splits[1]
-    assert plan_split(cache, TrainConfig(n_folds=5, split_seed=3), 1).test != splits[1].test
+    assert plan_split(cache, TrainConfig(n_folds=5, split_seed=3).split, 1).test != splits[1].test
 
 
 def test_unlabelled_samples_never_enter_a_split(tmp_path):
@@ -41,7 +41,7 @@ def test_unlabelled_samples_never_enter_a_split(tmp_path):
     target[[1, 3]] = np.nan
     np.save(root / "shards" / "train__seq0002__00000" / "target.npy", target)
     cache = Cache(root)
-    split = plan_split(cache, TrainConfig(n_folds=2))
+    split = plan_split(cache, TrainConfig(n_folds=2).split)
     every = np.concatenate([part_indices(cache, split, p) for p in ("train", "val", "test")])
     assert len(every) == 18 and np.isfinite(cache.target[every]).all()
 
@@ -49,11 +49,11 @@ def test_unlabelled_samples_never_enter_a_split(tmp_path):
 def test_split_errors_name_the_problem(tmp_path, small_cache):
     cache = Cache(small_cache)
     with pytest.raises(ValueError, match="at least 11"):
-        plan_split(cache, TrainConfig(n_folds=10))
+        plan_split(cache, TrainConfig(n_folds=10).split)
     with pytest.raises(ValueError, match="fold: expected 0..4"):
-        plan_split(cache, TrainConfig(n_folds=5), fold=5)
+        plan_split(cache, TrainConfig(n_folds=5).split, fold=5)
     other = make_synthetic_cache(tmp_path / "other", n_sequences=3, per_sequence=2)
-    split = plan_split(cache, TrainConfig(n_folds=5))
+    split = plan_split(cache, TrainConfig(n_folds=5).split)
     with pytest.raises(ValueError, match="not in this cache"):
         part_indices(Cache(other), split, "test")
 

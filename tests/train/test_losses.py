@@ -31,7 +31,7 @@ def models():
 def test_prinet_gets_every_term_with_its_weight(models):
     latent, pred, target = _latent(), torch.randn(4, 3), torch.randn(4, 3)
     cfg = TrainConfig(lambda_fusion=0.7, lambda_img=0.2, lambda_depth=0.3, beta=0.01)
-    terms = localization_loss(models["prinet"], latent, pred, target, cfg)
+    terms = localization_loss(models["prinet"], latent, pred, target, cfg.objective)
     fusion, img = F.mse_loss(pred, target), F.mse_loss(latent.y_img, target)
     depth, kl = F.mse_loss(latent.y_depth, target), latent.kl.mean()
     torch.testing.assert_close(terms.total, 0.7 * fusion + 0.2 * img + 0.3 * depth + 0.01 * kl)
@@ -46,18 +46,18 @@ def test_single_modality_variants_train_on_their_output_only(models):
     pred, target = torch.randn(4, 3), torch.randn(4, 3)
     cfg = TrainConfig(lambda_fusion=1.0)
     img_latent = Latent(z=torch.randn(4, 128), y_img=pred)  # Image Only: y^c is the output
-    terms = localization_loss(models["image_only"], img_latent, pred, target, cfg)
+    terms = localization_loss(models["image_only"], img_latent, pred, target, cfg.objective)
     torch.testing.assert_close(terms.total, F.mse_loss(pred, target))
     assert terms.img is None and terms.depth is None and terms.kl is None
     depth_latent = Latent(z=torch.randn(4, 128), y_img=None, y_depth=pred)
-    terms = localization_loss(models["depth_only"], depth_latent, pred, target, cfg)
+    terms = localization_loss(models["depth_only"], depth_latent, pred, target, cfg.objective)
     torch.testing.assert_close(terms.total, F.mse_loss(pred, target))
 
 
 def test_deterministic_bottleneck_has_no_kl_and_smooth_l1_is_used(models):
     latent, pred, target = _latent(kl=False), 3 * torch.randn(4, 3), torch.randn(4, 3)
     cfg = TrainConfig(loss="smooth_l1", smooth_l1_beta=0.5, lambda_img=0.0, lambda_depth=0.0, beta=1.0)
-    terms = localization_loss(models["prinet_mlp"], latent, pred, target, cfg)
+    terms = localization_loss(models["prinet_mlp"], latent, pred, target, cfg.objective)
     assert terms.kl is None
     torch.testing.assert_close(terms.total, F.smooth_l1_loss(pred, target, beta=0.5))
     assert not torch.allclose(terms.total, F.mse_loss(pred, target))

@@ -10,6 +10,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from prinet.data.splits import SplitConfig
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """The objective of eq. (12) + (15): λ1..λ3, β, and ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee).
+
+    :class:`TrainConfig` holds these fields flat (its YAML and every recorded run keep that layout) and hands
+    them out as one config with :attr:`TrainConfig.objective`.
+    """
+
+    lambda_fusion: float = 1.0
+    lambda_img: float = 0.5
+    lambda_depth: float = 0.5
+    beta: float = 1e-3
+    loss: Literal["mse", "smooth_l1"] = "mse"
+    smooth_l1_beta: float = 1.0
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -24,7 +42,9 @@ class TrainConfig:
       batch mean of the per-sample KL. ``loss``: ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee),
       on standardised targets, averaged over the three axes.
     - ``test_fraction``, ``n_folds``, ``split_seed``: the 8:2 sequence split and the grouped folds of its
-      training part (one fold validates: early stopping and checkpoint selection).
+      training part (one fold validates: early stopping and checkpoint selection); :attr:`split` hands them
+      out as the :class:`~prinet.data.splits.SplitConfig` the splitter takes, :attr:`objective` the loss
+      fields as a :class:`LossConfig`.
     - ``seed``: model initialisation, data order, dropout and VIB noise (0 is a valid seed).
     - ``num_workers``: DataLoader worker processes (0: load in the training process).
     - ``log_every_n_steps``: rows of ``metrics.csv``; ``deterministic``: ``torch.use_deterministic_algorithms``.
@@ -54,6 +74,17 @@ class TrainConfig:
     deterministic: bool = False
     gradient_clip_norm: float | None = None
 
+    @property
+    def split(self) -> SplitConfig:
+        """The sequence-split part (``test_fraction``, ``n_folds``, ``split_seed``) as the splitter takes it."""
+        return SplitConfig(self.test_fraction, self.n_folds, self.split_seed)
+
+    @property
+    def objective(self) -> LossConfig:
+        """The loss part (eq. (12) weights, β, the regression loss) as :mod:`prinet.train.losses` takes it."""
+        return LossConfig(self.lambda_fusion, self.lambda_img, self.lambda_depth, self.beta, self.loss,
+                          self.smooth_l1_beta)  # fmt: skip
+
     def __post_init__(self) -> None:
         positive = {"lr_new": self.lr_new, "lr_encoder": self.lr_encoder, "batch_size": self.batch_size,
                     "max_epochs": self.max_epochs, "patience": self.patience,
@@ -72,12 +103,7 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.max_steps: expected -1 (no limit) or >= 1, found {self.max_steps}")
         if self.loss not in ("mse", "smooth_l1"):
             raise ValueError(f"TrainConfig.loss: expected 'mse' or 'smooth_l1', found {self.loss!r}")
-        if not 0.0 < self.test_fraction < 1.0:
-            raise ValueError(
-                f"TrainConfig.test_fraction: expected a value in (0, 1), found {self.test_fraction}"
-            )
-        if self.n_folds < 2:
-            raise ValueError(f"TrainConfig.n_folds: expected >= 2, found {self.n_folds}")
+        _ = self.split  # SplitConfig checks test_fraction and n_folds
         if self.gradient_clip_norm is not None and self.gradient_clip_norm <= 0:
             raise ValueError(
                 f"TrainConfig.gradient_clip_norm: expected > 0 or None, found {self.gradient_clip_norm}"

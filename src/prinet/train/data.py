@@ -18,10 +18,9 @@ import lightning.pytorch as pl
 import numpy as np
 from torch.utils.data import DataLoader, Sampler
 
-from prinet.data.splits import RunSplit, kfold, train_test_split
+from prinet.data.splits import RunSplit, SplitConfig, kfold, train_test_split
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
-from prinet.train.config import TrainConfig
 
 NO_NOISE = NoiseConfig()
 
@@ -31,7 +30,7 @@ def labelled_mask(cache: Cache) -> np.ndarray:
     return np.isfinite(cache.target).all(axis=1)
 
 
-def plan_split(cache: Cache, cfg: TrainConfig, fold: int = 0) -> RunSplit:
+def plan_split(cache: Cache, cfg: SplitConfig, fold: int = 0) -> RunSplit:
     """The split of a run on ``cache``: test by sequence, then fold ``fold`` of the training part validates."""
     if len(cache) == 0:
         raise ValueError(f"{cache.root}: the cache holds no samples (empty manifest); nothing to train on")
@@ -50,13 +49,13 @@ def plan_split(cache: Cache, cfg: TrainConfig, fold: int = 0) -> RunSplit:
             f"{cache.root}: {len(seqs)} labelled sequences; a test split plus {cfg.n_folds} folds needs at "
             f"least {need} (use fewer folds, e.g. --folds 2, or a cache with more sequences)"
         )
-    outer = train_test_split(list(seqs), cfg.test_fraction, cfg.split_seed, sizes=sizes)
+    outer = train_test_split(list(seqs), cfg.test_fraction, cfg.seed, sizes=sizes)
     if len(outer.train) < cfg.n_folds:
         raise ValueError(
             f"{cache.root}: the training part has {len(outer.train)} sequences, fewer than n_folds={cfg.n_folds}"
         )
-    inner = kfold(list(outer.train), cfg.n_folds, cfg.split_seed, sizes=sizes)[fold]
-    return RunSplit(inner.train, inner.test, outer.test, fold, cfg.n_folds, cfg.test_fraction, cfg.split_seed)
+    inner = kfold(list(outer.train), cfg.n_folds, cfg.seed, sizes=sizes)[fold]
+    return RunSplit(inner.train, inner.test, outer.test, fold, cfg.n_folds, cfg.test_fraction, cfg.seed)
 
 
 def part_indices(cache: Cache, split: RunSplit, part: str) -> np.ndarray:

@@ -214,7 +214,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         pretrained_keys = list(stored.init.copied_keys)
     else:
         model_config = resolve_model_config(cache_obj, req.model_config, **req.model_overrides)
-        split = plan_split(cache_obj, train, req.fold)
+        split = plan_split(cache_obj, train.split, req.fold)
         pretrained_keys = []
         stage1 = read_stage1(req.init_from)
     indices = {part: part_indices(cache_obj, split, part) for part in PARTS}

@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from prinet.models.network import Latent, LocalizationModel
-from prinet.train.config import TrainConfig
+from prinet.train.config import LossConfig
 
 
 @dataclass(frozen=True)
@@ -36,7 +36,7 @@ class LossTerms:
         return {k: v for k, v in parts.items() if v is not None}
 
 
-def regression_loss(pred: Tensor, target: Tensor, cfg: TrainConfig) -> Tensor:
+def regression_loss(pred: Tensor, target: Tensor, cfg: LossConfig) -> Tensor:
     """Mean over batch and axes of the MSE or Smooth L1 between ``pred`` and ``target``. Shapes: (B, 3) -> ()."""
     if cfg.loss == "mse":
         return F.mse_loss(pred, target)
@@ -49,7 +49,7 @@ def auxiliary_terms(model: LocalizationModel) -> tuple[bool, bool]:
 
 
 def localization_loss(
-    model: LocalizationModel, latent: Latent, pred: Tensor, target: Tensor, cfg: TrainConfig
+    model: LocalizationModel, latent: Latent, pred: Tensor, target: Tensor, cfg: LossConfig
 ) -> LossTerms:
     """The objective for one batch. Shapes: pred, target (B, 3) standardised; latent as produced by ``encode``."""
     use_img, use_depth = auxiliary_terms(model)

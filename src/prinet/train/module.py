@@ -82,7 +82,7 @@ class LocalizationModule(pl.LightningModule):
         target = standardise(batch.target, self.target_mean, self.target_std)  # (B, 3)
         latent = self.model.encode(batch)
         pred = self.model.regress(latent)  # (B, 3), standardised
-        return localization_loss(self.model, latent, pred, target, self.train_config), pred
+        return localization_loss(self.model, latent, pred, target, self.train_config.objective), pred
 
     def training_step(self, batch: Batch, batch_idx: int) -> Tensor:
         terms, _ = self._step(batch)
