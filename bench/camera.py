@@ -32,20 +32,44 @@ def main() -> None:
         uv, valid = cam.project(pts)
         ref, _ = cv2.omnidir.projectPoints(pts_cv, zeros, zeros, cam.K, cam.xi, cam.D)
         max_diff = float(np.abs(uv - ref.reshape(-1, 2))[valid].max())
-        t = time_interleaved({
-            "prinet": lambda cam=cam: cam.project(pts),
-            "opencv": lambda cam=cam, p=pts_cv, z=zeros: cv2.omnidir.projectPoints(p, z, z, cam.K, cam.xi, cam.D),
-        }, min_time_s=2.0)  # fmt: skip
-        rows.append({"camera": name, "points": args.points, "prinet_ms": t["prinet"] * 1e3,
-                     "opencv_ms": t["opencv"] * 1e3, "prinet_Mpts_s": args.points / t["prinet"] / 1e6,
-                     "opencv_Mpts_s": args.points / t["opencv"] / 1e6, "x_vs_opencv": t["opencv"] / t["prinet"],
-                     "max_diff_px": max_diff})  # fmt: skip
+        t = time_interleaved(
+            {
+                "prinet": lambda cam=cam: cam.project(pts),
+                "opencv": lambda cam=cam, p=pts_cv, z=zeros: cv2.omnidir.projectPoints(
+                    p, z, z, cam.K, cam.xi, cam.D
+                ),
+            },
+            min_time_s=2.0,
+        )
+        rows.append(
+            {
+                "camera": name,
+                "points": args.points,
+                "prinet_ms": t["prinet"] * 1e3,
+                "opencv_ms": t["opencv"] * 1e3,
+                "prinet_Mpts_s": args.points / t["prinet"] / 1e6,
+                "opencv_Mpts_s": args.points / t["opencv"] / 1e6,
+                "x_vs_opencv": t["opencv"] / t["prinet"],
+                "max_diff_px": max_diff,
+            }
+        )
     target = PinholeCamera.from_fov(120.0, 1280, 960)
     t_maps = time_interleaved(
         {"rectify_maps": lambda: MeiCamera.mmaud_left().rectify_maps(target)}, min_time_s=1.0
     )
-    print_table(rows, ["camera", "points", "prinet_ms", "opencv_ms", "prinet_Mpts_s", "opencv_Mpts_s",
-                       "x_vs_opencv", "max_diff_px"])  # fmt: skip
+    print_table(
+        rows,
+        [
+            "camera",
+            "points",
+            "prinet_ms",
+            "opencv_ms",
+            "prinet_Mpts_s",
+            "opencv_Mpts_s",
+            "x_vs_opencv",
+            "max_diff_px",
+        ],
+    )
     print(f"rectify_maps 1280x960: {t_maps['rectify_maps'] * 1e3:.1f} ms (once per camera)")
     write_results("camera", {"rows": rows, "rectify_maps_1280x960_ms": t_maps["rectify_maps"] * 1e3})
 

@@ -84,8 +84,13 @@ def bench_profile(
             best[key] = min(best[key], timed(fn, device))
     rows = []
     for name, model in models.items():
-        row = {"profile": profile, "variant": name, "batch": batch_size,
-               "params": sum(p.numel() for p in model.parameters()), "latent_dim": model.latent_dim}  # fmt: skip
+        row = {
+            "profile": profile,
+            "variant": name,
+            "batch": batch_size,
+            "params": sum(p.numel() for p in model.parameters()),
+            "latent_dim": model.latent_dim,
+        }
         for mode in ("fwd", "train"):
             row[f"{mode}_gflop"] = flops[name, mode] / 1e9
             row[f"{mode}_samples_s"] = batch_size / best[name, mode]
@@ -119,8 +124,20 @@ def main() -> None:
     for profile in args.profiles:
         rows += bench_profile(names, profile, batches[profile], REPEATS[profile], device)
         print(f"  {profile} done ({time.perf_counter() - start:.0f} s)", file=sys.stderr)
-    columns = ["profile", "variant", "batch", "params", "latent_dim", "fwd_gflop", "fwd_samples_s", "fwd_gflop_s",
-               "train_gflop", "train_samples_s", "train_gflop_s", "fwd_time_vs_image_only"]  # fmt: skip
+    columns = [
+        "profile",
+        "variant",
+        "batch",
+        "params",
+        "latent_dim",
+        "fwd_gflop",
+        "fwd_samples_s",
+        "fwd_gflop_s",
+        "train_gflop",
+        "train_samples_s",
+        "train_gflop_s",
+        "fwd_time_vs_image_only",
+    ]
     print_table(rows, columns)
     load_after = os.getloadavg()[0]
     print(f"1-min load average (other work on this CPU): {load_before:.2f} before, {load_after:.2f} after")

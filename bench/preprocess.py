@@ -88,9 +88,16 @@ def main() -> None:
         frames = manifest["counts"]["paired_frames"]
         stages[label] = stage_times(data, profile)
         per_sample_s = stages[label]["whole process() per sample"] / 1e3
-        rows.append({"data": label, "paired_frames": frames, "samples": manifest["counts"]["samples"],
-                     "wall_s": wall, "frames_per_s": frames / wall,
-                     "steady_2_workers_fps": 2 / per_sample_s})  # fmt: skip
+        rows.append(
+            {
+                "data": label,
+                "paired_frames": frames,
+                "samples": manifest["counts"]["samples"],
+                "wall_s": wall,
+                "frames_per_s": frames / wall,
+                "steady_2_workers_fps": 2 / per_sample_s,
+            }
+        )
     print_table(rows, ["data", "paired_frames", "samples", "wall_s", "frames_per_s", "steady_2_workers_fps"])
     print(
         "(wall includes starting 2 worker processes and pairing; steady = 2 / per-sample time of one process)"

@@ -111,12 +111,16 @@ def main() -> int:
         "ratio_to_bar": par["paired_per_min"] / 1000,
         "peak_rss_mb_by_duration": mem,
     }
-    print(f"scenario {cfg.name}: {cfg.duration_s:g} s sequences, views {result['image_hw'][1]}x{result['image_hw'][0]}, "
-          f"{os.cpu_count()} cores, load {load:.2f}")  # fmt: skip
+    print(
+        f"scenario {cfg.name}: {cfg.duration_s:g} s sequences, views {result['image_hw'][1]}x{result['image_hw'][0]}, "
+        f"{os.cpu_count()} cores, load {load:.2f}"
+    )
     print(f"{'run':<22}{'seqs':>5}{'wall s':>9}{'paired':>8}{'paired/min':>12}{'MB/frame':>10}")
     for name, r in (("baseline (1 worker)", base), (f"{args.workers} workers", par)):
-        print(f"{name:<22}{r['sequences']:>5}{r['wall_s']:>9.1f}{r['paired_frames']:>8}{r['paired_per_min']:>12.0f}"
-              f"{r['bytes_per_paired_frame'] / 1e6:>10.3f}")  # fmt: skip
+        print(
+            f"{name:<22}{r['sequences']:>5}{r['wall_s']:>9.1f}{r['paired_frames']:>8}{r['paired_per_min']:>12.0f}"
+            f"{r['bytes_per_paired_frame'] / 1e6:>10.3f}"
+        )
     print(
         f"speedup {result['speedup_vs_baseline']:.2f}x; vs the 1000 frames/min bar: {result['ratio_to_bar']:.2f}x"
     )

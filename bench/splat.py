@@ -69,23 +69,45 @@ def main() -> None:
             out = splat_depth(pts, cam, radius)
             depth_plain, _ = splat_plain(pts, cam, radius)
             assert np.array_equal(out.depth, depth_plain), "plain version disagrees"
-            t = time_interleaved({
-                "prinet": lambda pts=pts, cam=cam, r=radius: splat_depth(pts, cam, r),
-                "plain": lambda pts=pts, cam=cam, r=radius: splat_plain(pts, cam, r),
-            })  # fmt: skip
+            t = time_interleaved(
+                {
+                    "prinet": lambda pts=pts, cam=cam, r=radius: splat_depth(pts, cam, r),
+                    "plain": lambda pts=pts, cam=cam, r=radius: splat_plain(pts, cam, r),
+                }
+            )
             t_fast, t_plain = t["prinet"], t["plain"]
-            row = {"scene": scene, "R": radius, "points_in_view": out.n_kept, "prinet_ms": t_fast * 1e3,
-                   "plain_ms": t_plain * 1e3, "x_vs_plain": t_plain / t_fast}  # fmt: skip
+            row = {
+                "scene": scene,
+                "R": radius,
+                "points_in_view": out.n_kept,
+                "prinet_ms": t_fast * 1e3,
+                "plain_ms": t_plain * 1e3,
+                "x_vs_plain": t_plain / t_fast,
+            }
             if radius == 3 or not args.quick:
                 t_ref = time_call(
-                    lambda pts=pts, cam=cam, r=radius: splat_loop(pts, cam.fx, cam.fy, cam.cx, cam.cy, cam.width,
-                                                                  cam.height, r), min_time_s=0.0, max_calls=1,
-                )  # fmt: skip
+                    lambda pts=pts, cam=cam, r=radius: splat_loop(
+                        pts, cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, r
+                    ),
+                    min_time_s=0.0,
+                    max_calls=1,
+                )
                 row.update(reference_ms=t_ref * 1e3, x_vs_reference=t_ref / t_fast)
             rows.append(row)
             print(f"  {scene} R={radius}: {t_fast * 1e3:.3f} ms", file=sys.stderr)
-    print_table(rows, ["scene", "R", "points_in_view", "prinet_ms", "plain_ms", "x_vs_plain", "reference_ms",
-                       "x_vs_reference"])  # fmt: skip
+    print_table(
+        rows,
+        [
+            "scene",
+            "R",
+            "points_in_view",
+            "prinet_ms",
+            "plain_ms",
+            "x_vs_plain",
+            "reference_ms",
+            "x_vs_reference",
+        ],
+    )
     write_results("splat", {"points": 24000, "rows": rows})
 
 

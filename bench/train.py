@@ -72,7 +72,9 @@ def memory_steps(name: str, steps: int, warmup: int, optimizer: bool) -> float:
         t0 = time.perf_counter()
         model.zero_grad(set_to_none=True)
         latent = model.encode(batch)
-        localization_loss(model, latent, model.regress(latent), batch.target, train.objective).total.backward()
+        localization_loss(
+            model, latent, model.regress(latent), batch.target, train.objective
+        ).total.backward()
         if optimizer:
             opt.step()
         if i >= warmup:
@@ -118,15 +120,33 @@ def main() -> None:
             ratios = [t / f for t, f in zip(runs["train_run (cache)"], runs["fwd+bwd (memory)"])]
             base = statistics.median(runs["fwd+bwd (memory)"])
             for contender, values in runs.items():
-                rows.append({"model": name, "contender": contender, "batch": BATCH,
-                             "samples_s": statistics.median(values), "samples_s_rounds": values,
-                             "vs_fwd_bwd": statistics.median(values) / base})  # fmt: skip
+                rows.append(
+                    {
+                        "model": name,
+                        "contender": contender,
+                        "batch": BATCH,
+                        "samples_s": statistics.median(values),
+                        "samples_s_rounds": values,
+                        "vs_fwd_bwd": statistics.median(values) / base,
+                    }
+                )
             rows[-1]["vs_fwd_bwd_per_round"] = ratios
             rows[-1]["vs_fwd_bwd"] = statistics.median(ratios)
     print_table(rows, ["model", "contender", "batch", "samples_s", "vs_fwd_bwd"])
-    write_results("train", {"profile": "quick", "device": "cpu", "threads": torch.get_num_threads(),
-                            "torch": torch.__version__, "rounds": args.rounds, "steps": args.steps,
-                            "warmup": args.warmup, "wall_s": time.perf_counter() - t_start, "rows": rows})  # fmt: skip
+    write_results(
+        "train",
+        {
+            "profile": "quick",
+            "device": "cpu",
+            "threads": torch.get_num_threads(),
+            "torch": torch.__version__,
+            "rounds": args.rounds,
+            "steps": args.steps,
+            "warmup": args.warmup,
+            "wall_s": time.perf_counter() - t_start,
+            "rows": rows,
+        },
+    )
 
 
 if __name__ == "__main__":

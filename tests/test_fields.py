@@ -72,5 +72,7 @@ def test_a_cache_with_other_fields_is_refused(tmp_path):
     manifest = read_json(root / "manifest.json")
     manifest["fields"]["speed"] = {"shape": [3], "dtype": "float32"}
     write_json(root / "manifest.json", manifest)
-    with pytest.raises(FormatError, match=r"manifest.json: fields .*'speed'.* are not those of this prinet's field table"):
+    with pytest.raises(
+        FormatError, match=r"manifest.json: fields .*'speed'.* are not those of this prinet's field table"
+    ):
         Cache(root)

@@ -46,7 +46,10 @@ def test_each_variant_declares_roles_that_its_modules_have():
         for role in spec.stage1:
             assert all(any(k.startswith(p) for k in keys) for p in STAGE1_ROLES[role].prefixes), (name, role)
     assert variant("prinet").stage1 == ("image", "depth") and variant("prinet_pointnet").stage1 == ("image",)
-    assert variant("image_only").auxiliary_losses == () and variant("prinet").auxiliary_losses == ("img", "depth")
+    assert variant("image_only").auxiliary_losses == () and variant("prinet").auxiliary_losses == (
+        "img",
+        "depth",
+    )
     with pytest.raises(ValueError, match="unknown stage-1 role or auxiliary loss 'lidar'"):
         register("new_variant", stage1=("lidar",))
     assert "new_variant" not in list_models()

@@ -55,7 +55,10 @@ def test_versioned_reads_name_the_file_and_both_versions(tmp_path):
     path = tmp_path / "thing.json"
     write_json(path, {"format": "prinet-thing", "version": 2, "x": 1})
     assert read_versioned_json(path, "prinet-thing", 2)["x"] == 1
-    with pytest.raises(FormatError, match=r"thing.json: expected format 'prinet-thing' version 3, found format 'prinet-thing' version 2"):
+    with pytest.raises(
+        FormatError,
+        match=r"thing.json: expected format 'prinet-thing' version 3, found format 'prinet-thing' version 2",
+    ):
         read_versioned_json(path, "prinet-thing", 3)
     with pytest.raises(FormatError, match=r"where: expected format 'a', found format None"):
         check_format([1, 2], "a", None, "where")

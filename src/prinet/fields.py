@@ -40,7 +40,9 @@ FIELDS: tuple[Field, ...] = (
     Field("box_px", (2, 4), "float32", None, "detector boxes left/right, rectified pixels"),
     Field("view_px", (4,), "float32", None, "window the depth view covers, rectified left pixels"),
     Field("geo", ("C", "Hd", "Wd"), "float16", "float", "geometric tensor (3DPCS depth + channels)"),
-    Field("points", ("P", 3), "float32", "float", "depth-view frustum points, virtual camera frame, zero padded"),
+    Field(
+        "points", ("P", 3), "float32", "float", "depth-view frustum points, virtual camera frame, zero padded"
+    ),
     Field("n_points", (), "int32", "int", "how many of the P points are real"),
     Field("target", (3,), "float32", "float", "UAV position in metres, NaN when unlabelled"),
     Field("class_id", (), "int16", None, "UAV class, -1 when unknown"),

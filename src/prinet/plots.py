@@ -30,15 +30,21 @@ def save_figure(fig, path: str | Path) -> None:
     plt.close(fig)
 
 
-def plot_rmse(rows: dict[str, dict], path: str | Path, title: str = "prinet demo: per-axis test RMSE") -> None:
+def plot_rmse(
+    rows: dict[str, dict], path: str | Path, title: str = "prinet demo: per-axis test RMSE"
+) -> None:
     """Grouped bar chart of per-axis RMSE per model (``rows``: ``{model: {"x", "y", "z", "mean"}}`` metres)."""
     names, axes = list(rows), ("x", "y", "z", "mean")
     width = 0.8 / len(names)
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
     for i, name in enumerate(names):
-        ax.bar(np.arange(len(axes)) + (i - (len(names) - 1) / 2) * width, [rows[name][a] for a in axes], width,
-               label=name)  # fmt: skip
+        ax.bar(
+            np.arange(len(axes)) + (i - (len(names) - 1) / 2) * width,
+            [rows[name][a] for a in axes],
+            width,
+            label=name,
+        )
     ax.set_xticks(np.arange(len(axes)), ["X", "Y", "Z", "mean"])
     ax.set_ylabel("test RMSE [m]")
     ax.set_title(title)

@@ -80,7 +80,9 @@ def check_format(data: object, fmt: str, version: int | None, where: str | Path)
     if found.get("format") == fmt and (version is None or found.get("version") == version):
         return
     want = f"format {fmt!r}" + ("" if version is None else f" version {version}")
-    got = f"format {found.get('format')!r}" + ("" if version is None else f" version {found.get('version')!r}")
+    got = f"format {found.get('format')!r}" + (
+        "" if version is None else f" version {found.get('version')!r}"
+    )
     raise FormatError(f"{where}: expected {want}, found {got}")
 
 

@@ -48,8 +48,12 @@ def test_pairing_counts_drops_by_modality():
     image = np.array([0.01, 0.06, 0.11, 0.16, 0.21])  # none near 0.40
     avia = np.array([0.00, 0.10, 0.20])  # 0.05, 0.15 (50 ms away) and 0.40 lie outside a 49 ms gate
     radar = np.array([0.39])
-    p = pair_timestamps({"ground_truth": gt, "Image": image, "livox_avia": avia, "radar": radar},
-                        "ground_truth", ("Image", "livox_avia"), gate_ms=49.0)  # fmt: skip
+    p = pair_timestamps(
+        {"ground_truth": gt, "Image": image, "livox_avia": avia, "radar": radar},
+        "ground_truth",
+        ("Image", "livox_avia"),
+        gate_ms=49.0,
+    )
     assert p.keep.tolist() == [True, False, True, False, True, False]
     assert p.dropped == {"Image": 1, "livox_avia": 3}
     assert (p.n_reference, p.n_paired, p.n_dropped) == (6, 3, 3)

@@ -37,8 +37,14 @@ def _rectified_darkening(cam, drone, pos, rot):
     return np.clip((without - with_drone).mean(axis=2) / np.maximum(without.mean(axis=2), 1e-6), 0, None)
 
 
-@pytest.mark.parametrize("name, pos, yaw", [("m300", (1.0, 0.5, 5.0), 0.3), ("mavic3", (-3.0, 2.0, 9.0), 2.0),
-                                            ("phantom4", (6.0, -4.0, 12.0), -1.0)])  # fmt: skip
+@pytest.mark.parametrize(
+    "name, pos, yaw",
+    [
+        ("m300", (1.0, 0.5, 5.0), 0.3),
+        ("mavic3", (-3.0, 2.0, 9.0), 2.0),
+        ("phantom4", (6.0, -4.0, 12.0), -1.0),
+    ],
+)
 def test_rendered_drone_lies_inside_its_rectified_box(rig, name, pos, yaw):
     _, left, right = rig
     drone = build_drone(DRONE_TYPES[name])

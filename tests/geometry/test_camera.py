@@ -19,11 +19,19 @@ def random_cameras(n: int, seed: int) -> list[MeiCamera]:
         f = rng.uniform(300, 2500) * (1 + xi) / 2
         cams.append(
             MeiCamera(
-                xi=float(xi), fx=f, fy=f * rng.uniform(0.9, 1.1), cx=w / 2 + rng.uniform(-40, 40),
-                cy=h / 2 + rng.uniform(-40, 40), k1=rng.uniform(-0.4, 0.4), k2=rng.uniform(-0.3, 0.4),
-                p1=rng.uniform(-1e-3, 1e-3), p2=rng.uniform(-1e-3, 1e-3), width=w, height=h,
+                xi=float(xi),
+                fx=f,
+                fy=f * rng.uniform(0.9, 1.1),
+                cx=w / 2 + rng.uniform(-40, 40),
+                cy=h / 2 + rng.uniform(-40, 40),
+                k1=rng.uniform(-0.4, 0.4),
+                k2=rng.uniform(-0.3, 0.4),
+                p1=rng.uniform(-1e-3, 1e-3),
+                p2=rng.uniform(-1e-3, 1e-3),
+                width=w,
+                height=h,
             )
-        )  # fmt: skip
+        )
     return cams
 
 

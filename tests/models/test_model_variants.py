@@ -51,7 +51,7 @@ def test_registry_lists_all_paper_variants():
             "image_only_masked_full",
             "depth_only",
             "simple_concat",
-        ]  # fmt: skip
+        ]
     )
 
 

@@ -101,9 +101,15 @@ def export(module: torch.nn.Module, path, input_hw=None) -> str:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         torch.onnx.export(
-            module, torch.zeros(1, 3, *(input_hw or (64, 64))), str(path), opset_version=17, dynamo=False,
-            input_names=["images"], output_names=["output"], dynamic_axes=dynamic,
-        )  # fmt: skip
+            module,
+            torch.zeros(1, 3, *(input_hw or (64, 64))),
+            str(path),
+            opset_version=17,
+            dynamo=False,
+            input_names=["images"],
+            output_names=["output"],
+            dynamic_axes=dynamic,
+        )
     return str(path)
 
 
@@ -374,9 +380,7 @@ def test_truth_detector_is_deterministic_and_order_free():
         assert (box is None and b[k] is None) or np.array_equal(box, b[k])
     assert 25 < len({tuple(x) for x in a if x is not None}) == sum(x is not None for x in a)  # keys differ
     seed0, seed1 = (TruthDetector(TruthDetectorConfig(jitter=0.1, seed=s)) for s in (0, 1))
-    assert not any(
-        np.array_equal(truth(seed0, k).boxes, truth(seed1, k).boxes) for k in keys
-    )
+    assert not any(np.array_equal(truth(seed0, k).boxes, truth(seed1, k).boxes) for k in keys)
 
 
 def test_truth_detector_miss_rate_and_jitter_statistics():
@@ -408,11 +412,12 @@ def test_truth_detector_edge_cases():
     )
     assert len(truth(exact, Key("a", -1.0))) == 0  # no true box -> no detection
     assert all(
-        len(truth(TruthDetector(TruthDetectorConfig(miss_prob=1.0)), Key("a", t))) == 0
-        for t in range(20)
+        len(truth(TruthDetector(TruthDetectorConfig(miss_prob=1.0)), Key("a", t))) == 0 for t in range(20)
     )
     flat = TruthDetector(TruthDetectorConfig(jitter=0.0))
-    assert flat.detect(np.array([900.0, 450, 1000, 500]), FRAME_HW, key=1).boxes.tolist() == [[900.0, 450, 959.5, 479.5]]
+    assert flat.detect(np.array([900.0, 450, 1000, 500]), FRAME_HW, key=1).boxes.tolist() == [
+        [900.0, 450, 959.5, 479.5]
+    ]
     tiny = TruthDetector(TruthDetectorConfig(jitter=0.0, min_box_px=2.0))
     assert len(tiny.detect(np.array([10.0, 10, 11.5, 20]), FRAME_HW, key=1)) == 0
     outside = TruthDetector(TruthDetectorConfig(jitter=0.0, min_box_px=0.0))

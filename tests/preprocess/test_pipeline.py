@@ -200,7 +200,9 @@ def test_parallel_equals_serial_and_other_configs_are_refused(sim_data, cache, t
 
 def test_missed_detections_are_skipped_and_counted(sim_data, tmp_path):
     base = exact_config()
-    cfg = dataclasses.replace(base, detector=dataclasses.replace(base.detector, truth=TruthDetectorConfig(miss_prob=1.0)))
+    cfg = dataclasses.replace(
+        base, detector=dataclasses.replace(base.detector, truth=TruthDetectorConfig(miss_prob=1.0))
+    )
     with pytest.raises(ValueError, match="no_detection_left"):
         build.build_cache(sim_data, tmp_path / "strict", cfg, workers=1, strict=True, progress=False)
     manifest = build.build_cache(sim_data, tmp_path / "c", cfg, workers=1, progress=False)

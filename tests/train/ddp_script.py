@@ -27,8 +27,13 @@ class RankRecorder(pl.Callback):
 
     def on_train_end(self, trainer, pl_module):
         flat = torch.cat([p.detach().flatten() for p in pl_module.model.parameters()]).numpy().tobytes()
-        record = {"rank": trainer.global_rank, "world": trainer.world_size, "seen": self.seen,
-                  "params_sha": hashlib.sha256(flat).hexdigest(), "val_loss": float(trainer.callback_metrics["val_loss"])}  # fmt: skip
+        record = {
+            "rank": trainer.global_rank,
+            "world": trainer.world_size,
+            "seen": self.seen,
+            "params_sha": hashlib.sha256(flat).hexdigest(),
+            "val_loss": float(trainer.callback_metrics["val_loss"]),
+        }
         (self.out / f"rank{trainer.global_rank}.json").write_text(json.dumps(record))
 
 
@@ -37,5 +42,12 @@ if __name__ == "__main__":
     record_dir = run.parent
     hardware = HardwareConfig(accelerator="cpu", devices="2", strategy="ddp")
     train = TrainConfig(n_folds=2, batch_size=4, max_epochs=2)
-    train_run(run, cache, "depth_only", train=train, hardware=hardware, progress=False,
-              callbacks=[RankRecorder(record_dir)])  # fmt: skip
+    train_run(
+        run,
+        cache,
+        "depth_only",
+        train=train,
+        hardware=hardware,
+        progress=False,
+        callbacks=[RankRecorder(record_dir)],
+    )

@@ -13,8 +13,24 @@ from prinet.train.records import EvalResult
 
 def test_train_then_evaluate_with_noise(tiny_cache, tmp_path, capsys):
     run = tmp_path / "run"
-    args = ["train", "--cache", str(tiny_cache), "--model", "depth_only", "--out", str(run), "--folds", "2",
-            "--batch-size", "4", "--max-epochs", "1", "--seed", "0", "--no-progress"]  # fmt: skip
+    args = [
+        "train",
+        "--cache",
+        str(tiny_cache),
+        "--model",
+        "depth_only",
+        "--out",
+        str(run),
+        "--folds",
+        "2",
+        "--batch-size",
+        "4",
+        "--max-epochs",
+        "1",
+        "--seed",
+        "0",
+        "--no-progress",
+    ]
     assert main(args) == 0
     line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert line["model"] == "depth_only" and line["global_step"] == 2
@@ -48,8 +64,19 @@ def test_train_then_evaluate_with_noise(tiny_cache, tmp_path, capsys):
 
 
 def test_bad_init_from_syntax_is_one_line(tiny_cache, tmp_path, capsys):
-    code = main(["train", "--cache", str(tiny_cache), "--model", "prinet", "--out", str(tmp_path / "r"),
-                 "--init-from", "image:runs/x"])  # fmt: skip
+    code = main(
+        [
+            "train",
+            "--cache",
+            str(tiny_cache),
+            "--model",
+            "prinet",
+            "--out",
+            str(tmp_path / "r"),
+            "--init-from",
+            "image:runs/x",
+        ]
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 1 and len(err) == 1 and "expected ROLE=RUN" in err[0]
 
@@ -57,13 +84,27 @@ def test_bad_init_from_syntax_is_one_line(tiny_cache, tmp_path, capsys):
 def _result(x, y, z, count=10):
     m = {"rmse_m": {"x": x, "y": y, "z": z}, "rmse_mean_m": (x + y + z) / 3, "count": count}
     baseline = {"rmse_m": {"x": 4.0, "y": 4.0, "z": 8.0}, "rmse_mean_m": 16 / 3}
-    return EvalResult("run", "m", "best.ckpt", "cache", None, "test", ("a", "b"), NoiseConfig(), m, baseline,
-                      m["rmse_mean_m"] / baseline["rmse_mean_m"])  # fmt: skip
+    return EvalResult(
+        "run",
+        "m",
+        "best.ckpt",
+        "cache",
+        None,
+        "test",
+        ("a", "b"),
+        NoiseConfig(),
+        m,
+        baseline,
+        m["rmse_mean_m"] / baseline["rmse_mean_m"],
+    )
 
 
 def test_demo_table_reports_the_z_change_and_plots(tmp_path):
-    results = {"Image Only": _result(1.0, 1.0, 2.0), "Depth Only": _result(2.0, 2.0, 1.0),
-               "PRI-Net": _result(0.9, 0.9, 1.5)}  # fmt: skip
+    results = {
+        "Image Only": _result(1.0, 1.0, 2.0),
+        "Depth Only": _result(2.0, 2.0, 1.0),
+        "PRI-Net": _result(0.9, 0.9, 1.5),
+    }
     text, numbers = rmse_table(results)
     assert numbers["z_change_vs_image_only_pct"] == pytest.approx(-25.0)
     assert "-25.0 %" in text and "train mean (baseline)" in text

@@ -66,11 +66,23 @@ def test_existing_run_is_not_overwritten_without_force(tiny_cache, tmp_path):
     assert again == json.loads((run / "summary.json").read_text())
     assert {p.name: _sha(p) for p in run.iterdir() if p.is_file()} == before
     with pytest.raises(ValueError, match="cannot resume.*train config keys \\['lr_new'\\]"):
-        train_run(run, tiny_cache, "depth_only", train=TrainConfig(**{**TINY.__dict__, "lr_new": 1e-3}),
-                  resume=True, progress=False)  # fmt: skip
+        train_run(
+            run,
+            tiny_cache,
+            "depth_only",
+            train=TrainConfig(**{**TINY.__dict__, "lr_new": 1e-3}),
+            resume=True,
+            progress=False,
+        )
     (run / "notes.txt").write_text("mine")
-    train_run(run, tiny_cache, "depth_only", train=TrainConfig(**{**TINY.__dict__, "seed": 3}), force=True,
-              progress=False)  # fmt: skip
+    train_run(
+        run,
+        tiny_cache,
+        "depth_only",
+        train=TrainConfig(**{**TINY.__dict__, "seed": 3}),
+        force=True,
+        progress=False,
+    )
     assert json.loads((run / "config.json").read_text())["seed"] == 3
     assert (run / "notes.txt").read_text() == "mine"  # --force deletes run artefacts only
 

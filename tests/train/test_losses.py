@@ -15,8 +15,14 @@ CFG = model_profile("quick")
 def _latent(kl: bool = True, y_img: bool = True) -> Latent:
     g = torch.Generator().manual_seed(0)
     r = lambda *s: torch.randn(*s, generator=g)  # noqa: E731
-    return Latent(z=r(4, 8), y_img=r(4, 3) if y_img else None, mu=r(4, 8), logvar=r(4, 8), y_depth=r(4, 3),
-                  kl=r(4).abs() if kl else None)  # fmt: skip
+    return Latent(
+        z=r(4, 8),
+        y_img=r(4, 3) if y_img else None,
+        mu=r(4, 8),
+        logvar=r(4, 8),
+        y_depth=r(4, 3),
+        kl=r(4).abs() if kl else None,
+    )
 
 
 @pytest.fixture(scope="module")

@@ -63,8 +63,15 @@ def test_early_stopping_and_best_checkpoint_follow_the_scripted_loss(tmp_path):
     losses = [5.0, 4.0, 4.5, 3.0, 3.2, 3.1, 3.05, 2.0, 1.0]
     stopper, saver = run_callbacks(TrainConfig(patience=3), tmp_path)
     data = DataLoader(TensorDataset(torch.ones(4, 1)), batch_size=2)
-    trainer = pl.Trainer(max_epochs=len(losses), callbacks=[stopper, saver], logger=False, enable_checkpointing=False,
-                         enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0)  # fmt: skip
+    trainer = pl.Trainer(
+        max_epochs=len(losses),
+        callbacks=[stopper, saver],
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+    )
     with quiet_lightning():
         trainer.fit(Scripted(losses), data, data)
     assert trainer.current_epoch == 7  # epochs 0..6 ran: 3 without improvement after epoch 3

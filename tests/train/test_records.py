@@ -48,8 +48,14 @@ def test_a_run_record_round_trips_and_reads_typed(run):
         (lambda d: d.pop("seed"), r"config.json: missing required key 'seed' for RunRecord"),
         (lambda d: d["data"].pop("cache_hash"), r"config.json: missing required key 'data.cache_hash'"),
         (lambda d: d["train"].update(lr_new="fast"), r"config.json: train.lr_new: expected a number"),
-        (lambda d: d.update(version=2), r"config.json: expected format 'prinet-run' version 1, found format 'prinet-run' version 2"),
-        (lambda d: d.update(format="prinet-eval"), r"config.json: expected format 'prinet-run' version 1, found format 'prinet-eval'"),
+        (
+            lambda d: d.update(version=2),
+            r"config.json: expected format 'prinet-run' version 1, found format 'prinet-run' version 2",
+        ),
+        (
+            lambda d: d.update(format="prinet-eval"),
+            r"config.json: expected format 'prinet-run' version 1, found format 'prinet-eval'",
+        ),
     ],
 )
 def test_run_record_errors_name_file_and_key(run, change, message):
@@ -76,15 +82,30 @@ def test_checkpoint_metadata_is_typed_and_strict(run):
         checkpoint_meta({**to_dict(meta), "extra": 1}, "x.ckpt")
     with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): missing required key 'target_std'"):
         checkpoint_meta({k: v for k, v in to_dict(meta).items() if k != "target_std"}, "x.ckpt")
-    with pytest.raises(FormatError, match="expected format 'prinet-checkpoint' version 1, found .* version 7"):
+    with pytest.raises(
+        FormatError, match="expected format 'prinet-checkpoint' version 1, found .* version 7"
+    ):
         checkpoint_meta({**to_dict(meta), "version": 7}, "x.ckpt")
 
 
 def test_eval_result_round_trips_and_is_strict(tmp_path):
     metrics = {"rmse_m": {"x": 1.0, "y": 2.0, "z": 3.0}, "rmse_mean_m": 2.0, "count": 4}
-    result = EvalResult("run", "prinet", "best.ckpt", "cache", "abc", "test", ("s1",), NoiseConfig(0.0, 1, 0.5, 3),
-                        metrics, metrics, 1.0, folds=(metrics,), folds_summary={"rmse_mean_m": {"mean": 2.0, "std": 0.0, "n": 1}},
-                        selected_fold=0)  # fmt: skip
+    result = EvalResult(
+        "run",
+        "prinet",
+        "best.ckpt",
+        "cache",
+        "abc",
+        "test",
+        ("s1",),
+        NoiseConfig(0.0, 1, 0.5, 3),
+        metrics,
+        metrics,
+        1.0,
+        folds=(metrics,),
+        folds_summary={"rmse_mean_m": {"mean": 2.0, "std": 0.0, "n": 1}},
+        selected_fold=0,
+    )
     path = tmp_path / "eval.json"
     write_eval(path, result)
     assert read_eval(path) == result
@@ -92,5 +113,7 @@ def test_eval_result_round_trips_and_is_strict(tmp_path):
     with pytest.raises(FormatError, match=r"eval.json: noise: unknown key 'sigma' for NoiseConfig"):
         read_eval(path)
     _edit(path, lambda d: d.update(version=9))
-    with pytest.raises(FormatError, match="eval.json: expected format 'prinet-eval' version 1, found .* version 9"):
+    with pytest.raises(
+        FormatError, match="eval.json: expected format 'prinet-eval' version 1, found .* version 9"
+    ):
         read_eval(path)

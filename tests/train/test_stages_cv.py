@@ -46,8 +46,12 @@ def test_two_stage_copies_encoders_and_fine_tunes_them_slowly(tiny_cache, tmp_pa
     image = load_model(run / "stage1" / "image_only" / "best.ckpt").model.state_dict()
     depth = load_model(run / "stage1" / "depth_only" / "best.ckpt").model.state_dict()
     params = dict(fused.named_parameters())
-    enc_shift = max((params[k] - v).abs().max().item() for src in (image, depth) for k, v in src.items()
-                    if k in params and k.startswith(("image_encoder.", "depth_encoder.")))  # fmt: skip
+    enc_shift = max(
+        (params[k] - v).abs().max().item()
+        for src in (image, depth)
+        for k, v in src.items()
+        if k in params and k.startswith(("image_encoder.", "depth_encoder."))
+    )
     head_shift = max(
         (params[k] - v).abs().max().item() for k, v in image.items() if k.startswith("image_head.")
     )

@@ -43,8 +43,15 @@ def demo_train_config(max_epochs: int, seed: int):
     ~6 validate, ~26 train)."""
     from prinet.train import TrainConfig
 
-    return TrainConfig(lr_new=1e-3, lr_encoder=1e-4, max_epochs=max_epochs, patience=max_epochs, n_folds=5,
-                       seed=seed, log_every_n_steps=5)  # fmt: skip
+    return TrainConfig(
+        lr_new=1e-3,
+        lr_encoder=1e-4,
+        max_epochs=max_epochs,
+        patience=max_epochs,
+        n_folds=5,
+        seed=seed,
+        log_every_n_steps=5,
+    )
 
 
 def simulate_step(
@@ -105,8 +112,10 @@ def rmse_table(results: dict) -> tuple[str, dict]:
     z_change = None
     if "PRI-Net" in rows and "Image Only" in rows:
         z_change = 100.0 * (rows["PRI-Net"]["z"] - rows["Image Only"]["z"]) / rows["Image Only"]["z"]
-    lines = [f"test RMSE [m] on {first.metrics['count']} samples of {len(first.sequences)} held-out flights",
-             f"{'model':<22s} {'x':>8s} {'y':>8s} {'z':>8s} {'mean':>8s}"]  # fmt: skip
+    lines = [
+        f"test RMSE [m] on {first.metrics['count']} samples of {len(first.sequences)} held-out flights",
+        f"{'model':<22s} {'x':>8s} {'y':>8s} {'z':>8s} {'mean':>8s}",
+    ]
     for name, r in rows.items():
         lines.append(f"{name:<22s} {r['x']:8.3f} {r['y']:8.3f} {r['z']:8.3f} {r['mean']:8.3f}")
     if z_change is not None:
@@ -138,8 +147,14 @@ def run(args: argparse.Namespace) -> int:
         "[3/5] train: Image Only, Depth Only (stage 1), then PRI-Net from their encoders -> %s", out / "runs"
     )
     runs = out / "runs" / "prinet"
-    train_stages(runs, cache, "prinet", train=demo_train_config(args.max_epochs, args.seed), resume=True,
-                 progress=progress)  # fmt: skip
+    train_stages(
+        runs,
+        cache,
+        "prinet",
+        train=demo_train_config(args.max_epochs, args.seed),
+        resume=True,
+        progress=progress,
+    )
     walls["train_s"] = time.perf_counter() - t
     t = time.perf_counter()
     log.info("[4/5] evaluate on the held-out test flights")
@@ -155,8 +170,10 @@ def run(args: argparse.Namespace) -> int:
     plot_rmse(numbers["rmse_m"], out / "rmse.png")
     walls["total_s"] = time.perf_counter() - t0
     log.info("[5/5] table, chart %s", out / "rmse.png")
-    write_json(out / "demo.json", {**numbers, "wall": walls, "args": {k: v for k, v in vars(args).items()
-                                                                       if not k.startswith("_")}})  # fmt: skip
+    write_json(
+        out / "demo.json",
+        {**numbers, "wall": walls, "args": {k: v for k, v in vars(args).items() if not k.startswith("_")}},
+    )
     print(table)
     print(
         f"chart: {out / 'rmse.png'}   numbers: {out / 'demo.json'}   this run: {walls['total_s'] / 60:.1f} min"

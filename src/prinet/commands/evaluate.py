@@ -51,12 +51,16 @@ def format_table(result) -> str:
     from dataclasses import asdict
 
     m, b = result.metrics, result.baseline_train_mean
-    lines = [f"{result.model} on {result.split} ({m['count']} samples, noise {asdict(result.noise)})",
-             f"{'':>22s} {'x':>8s} {'y':>8s} {'z':>8s} {'mean':>8s} {'3D':>8s} {'median':>8s} {'p95':>8s}"]  # fmt: skip
+    lines = [
+        f"{result.model} on {result.split} ({m['count']} samples, noise {asdict(result.noise)})",
+        f"{'':>22s} {'x':>8s} {'y':>8s} {'z':>8s} {'mean':>8s} {'3D':>8s} {'median':>8s} {'p95':>8s}",
+    ]
     for name, r in (("RMSE / error [m]", m), ("train-mean baseline", b)):
         axes = " ".join(f"{r['rmse_m'][a]:8.4f}" for a in "xyz")
-        lines.append(f"{name:>22s} {axes} {r['rmse_mean_m']:8.4f} {r['rmse_3d_m']:8.4f} "
-                     f"{r['error_median_m']:8.4f} {r['error_p95_m']:8.4f}")  # fmt: skip
+        lines.append(
+            f"{name:>22s} {axes} {r['rmse_mean_m']:8.4f} {r['rmse_3d_m']:8.4f} "
+            f"{r['error_median_m']:8.4f} {r['error_p95_m']:8.4f}"
+        )
     for key, s in (result.folds_summary or {}).items():
         lines.append(f"{'folds ' + key:>22s} {s['mean']:.4f} ± {s['std']:.4f} (n={s['n']})")
     return "\n".join(lines)
@@ -73,8 +77,16 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path(args.run) / "eval" / f"{eval_tag(args.split, noise)}.json"
     if out.exists() and not args.force:
         raise ValueError(f"--out {out}: exists; pass --force to overwrite it")
-    result = evaluate_run(args.run, args.cache, noise, args.split, parse_edges(args.range_edges) or DEFAULT_RANGE_EDGES_M,
-                          args.batch_size, args.device, progress=not args.no_progress)  # fmt: skip
+    result = evaluate_run(
+        args.run,
+        args.cache,
+        noise,
+        args.split,
+        parse_edges(args.range_edges) or DEFAULT_RANGE_EDGES_M,
+        args.batch_size,
+        args.device,
+        progress=not args.no_progress,
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     write_eval(out, result)
     print(format_table(result))

@@ -51,8 +51,15 @@ def _fmt(v, spec: str = ".1f") -> str:
 
 
 def _print_report(rep: dict, out) -> None:
-    short = {"Image": "image", "livox_avia": "avia", "lidar_360": "mid360", "radar_enhance_pcl": "radar",
-             "ground_truth": "gt", "class": "class", "bbox": "bbox"}  # fmt: skip
+    short = {
+        "Image": "image",
+        "livox_avia": "avia",
+        "lidar_360": "mid360",
+        "radar_enhance_pcl": "radar",
+        "ground_truth": "gt",
+        "class": "class",
+        "bbox": "bbox",
+    }
     mods = [m for m in short if m in rep["totals"]["frames"]]
     print(f"dataset {rep['root']}   calib: {rep['calib'] or 'none'}   gate: {rep['gate_ms']:g} ms", file=out)
     head = f"{'sequence':<20}" + "".join(f"{short[m]:>8}" for m in mods)

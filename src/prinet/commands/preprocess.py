@@ -39,10 +39,24 @@ def run(args: argparse.Namespace) -> int:
     if args.detector:
         config = dataclasses.replace(config, detector=args.detector)
     manifest = build_cache(
-        args.data, args.out, config, workers=args.workers, strict=args.strict, skip_bad=args.skip_bad,
+        args.data,
+        args.out,
+        config,
+        workers=args.workers,
+        strict=args.strict,
+        skip_bad=args.skip_bad,
         progress=not args.no_progress,
-    )  # fmt: skip
+    )
     counts = manifest["counts"]
-    print(json.dumps({"cache": args.out, "samples": counts["samples"], "paired_frames": counts["paired_frames"],
-                      "skipped": counts["skipped"], "config_hash": manifest["config_hash"]}))  # fmt: skip
+    print(
+        json.dumps(
+            {
+                "cache": args.out,
+                "samples": counts["samples"],
+                "paired_frames": counts["paired_frames"],
+                "skipped": counts["skipped"],
+                "config_hash": manifest["config_hash"],
+            }
+        )
+    )
     return 0

@@ -23,15 +23,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--out", required=True, help="run directory (refused if it holds a run, see --resume/--force)"
     )
     p.add_argument(
-        "--profile", choices=["quick", "paper"],
+        "--profile",
+        choices=["quick", "paper"],
         help="the profile's model config (input sizes always come from the cache; default: the defaults)",
     )
     p.add_argument("--latent-dim", type=int, help="k, the bottleneck width (default 32)")
     p.add_argument("--model-config", help="ModelConfig YAML (strict keys) instead of --profile")
     p.add_argument("--config", help="TrainConfig YAML (strict keys); the options below override it")
     p.add_argument("--init-from", nargs="+", metavar="ROLE=RUN", help="stage-1 encoders: image=RUN depth=RUN")
-    p.add_argument("--stages", choices=["auto", "one"], default="one",
-                   help="auto: train the Image Only / Depth Only stage first for fusion models (default one)")  # fmt: skip
+    p.add_argument(
+        "--stages",
+        choices=["auto", "one"],
+        default="one",
+        help="auto: train the Image Only / Depth Only stage first for fusion models (default one)",
+    )
     group = p.add_mutually_exclusive_group()
     group.add_argument(
         "--cv", type=int, metavar="K", help="train all K folds, report mean ± std, pick the best"
@@ -40,9 +45,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--folds", type=int, metavar="K", help="number of folds of the training part (default 5)")
     p.add_argument("--resume", action="store_true", help="continue a killed run from last.ckpt")
     p.add_argument("--force", action="store_true", help="delete an existing run in --out first")
-    for name, tp in (("max-epochs", int), ("max-steps", int), ("patience", int), ("batch-size", int),
-                     ("lr-new", float), ("lr-encoder", float), ("beta", float), ("seed", int),
-                     ("num-workers", int)):  # fmt: skip
+    for name, tp in (
+        ("max-epochs", int),
+        ("max-steps", int),
+        ("patience", int),
+        ("batch-size", int),
+        ("lr-new", float),
+        ("lr-encoder", float),
+        ("beta", float),
+        ("seed", int),
+        ("num-workers", int),
+    ):
         p.add_argument(f"--{name}", type=tp, help=f"TrainConfig.{name.replace('-', '_')}")
     p.add_argument("--pretrained", help="ResNet18 weights: imagenet or a state-dict path (default none)")
     p.add_argument("--accelerator", default="cpu", help="Lightning accelerator (cpu, gpu, auto; default cpu)")
@@ -108,12 +121,22 @@ def run(args: argparse.Namespace) -> int:
     init_from = parse_init_from(args.init_from)
     if init_from and args.stages == "auto":
         raise ValueError("--init-from and --stages auto both choose the stage-1 encoders; give one")
-    hardware = HardwareConfig(args.accelerator, str(args.devices), args.num_nodes, args.strategy, args.precision)
+    hardware = HardwareConfig(
+        args.accelerator, str(args.devices), args.num_nodes, args.strategy, args.precision
+    )
     request = RunRequest(
-        args.cache, args.model, base, overrides, train_config_from(args), fold=args.fold or 0,
-        init_from=init_from, hardware=hardware, resume=args.resume, force=args.force,
+        args.cache,
+        args.model,
+        base,
+        overrides,
+        train_config_from(args),
+        fold=args.fold or 0,
+        init_from=init_from,
+        hardware=hardware,
+        resume=args.resume,
+        force=args.force,
         progress=not args.no_progress,
-    )  # fmt: skip
+    )
     if args.cv is not None:
         summary = fit_cv(args.out, request, stages=args.stages == "auto")
         for key, s in summary["val_summary"].items():

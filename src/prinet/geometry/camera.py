@@ -362,14 +362,36 @@ class MeiCamera:
     @classmethod
     def mmaud_left(cls) -> MeiCamera:
         """MMAUD's left fisheye (Kalibr omni-radtan, 1280x960), from MMAUD.md."""
-        return cls(2.94142475, 1844.98646, 1845.58033, 615.02487, 507.23461,
-                   -0.358286, 0.343045, -7.97e-5, -6.03e-4, 1280, 960)  # fmt: skip
+        return cls(
+            2.94142475,
+            1844.98646,
+            1845.58033,
+            615.02487,
+            507.23461,
+            -0.358286,
+            0.343045,
+            -7.97e-5,
+            -6.03e-4,
+            1280,
+            960,
+        )
 
     @classmethod
     def mmaud_right(cls) -> MeiCamera:
         """MMAUD's right fisheye (Kalibr omni-radtan, 1280x960), from MMAUD.md."""
-        return cls(3.43649419, 2106.85398, 2106.85268, 665.83488, 509.76882,
-                   -0.187858, 1.072678, -1.19e-4, -2.19e-4, 1280, 960)  # fmt: skip
+        return cls(
+            3.43649419,
+            2106.85398,
+            2106.85268,
+            665.83488,
+            509.76882,
+            -0.187858,
+            1.072678,
+            -1.19e-4,
+            -2.19e-4,
+            1280,
+            960,
+        )
 
 
 MMAUD_PRESETS = {"mmaud_left": MeiCamera.mmaud_left, "mmaud_right": MeiCamera.mmaud_right}

@@ -16,7 +16,10 @@ from prinet.fields import BATCH_FIELDS, field_shapes
 from prinet.models.config import ModelConfig
 
 #: Per field: the trailing shape after B (``None``: any size) and whether the dtype is an integer one.
-_CHECKS = {f.name: (tuple(None if isinstance(d, str) else d for d in f.shape), f.batch == "int") for f in BATCH_FIELDS}
+_CHECKS = {
+    f.name: (tuple(None if isinstance(d, str) else d for d in f.shape), f.batch == "int")
+    for f in BATCH_FIELDS
+}
 
 
 @dataclass(frozen=True)

@@ -65,5 +65,10 @@ class ModelConfig:
 
     def at_sizes(self, sizes: InputSizes) -> ModelConfig:
         """This config with the input sizes of a cache (see :class:`prinet.fields.InputSizes`)."""
-        return dataclasses.replace(self, crop_hw=sizes.crop_hw, depth_hw=sizes.depth_hw,
-                                   geo_channels=sizes.geo_channels, max_points=sizes.max_points)
+        return dataclasses.replace(
+            self,
+            crop_hw=sizes.crop_hw,
+            depth_hw=sizes.depth_hw,
+            geo_channels=sizes.geo_channels,
+            max_points=sizes.max_points,
+        )

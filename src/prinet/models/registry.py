@@ -48,7 +48,9 @@ def register(
     name: str, *, stage1: tuple[str, ...] = (), auxiliary_losses: tuple[str, ...] = ()
 ) -> Callable[[Builder], Builder]:
     """Decorator adding a builder under ``name`` with its declarations; a name can be registered once."""
-    unknown = [r for r in stage1 if r not in STAGE1_ROLES] + [a for a in auxiliary_losses if a not in AUXILIARY_LOSSES]
+    unknown = [r for r in stage1 if r not in STAGE1_ROLES] + [
+        a for a in auxiliary_losses if a not in AUXILIARY_LOSSES
+    ]
     if unknown:
         raise ValueError(
             f"register {name!r}: unknown stage-1 role or auxiliary loss {unknown[0]!r} "

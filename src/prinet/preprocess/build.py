@@ -67,9 +67,13 @@ def _init_worker(data_root: str, out: str, config: CacheConfig, strict: bool, sk
     cv2.setNumThreads(1)  # one process per core already
     ds = open_dataset(data_root, skip_bad=skip_bad)
     _WORKER.update(
-        ds=ds, out=Path(out), config=config, strict=strict, paired={},
+        ds=ds,
+        out=Path(out),
+        config=config,
+        strict=strict,
+        paired={},
         processor=SampleProcessor(ds.calib, config.sample, config.detector),
-    )  # fmt: skip
+    )
 
 
 def _run_job(job: Job) -> tuple[str, dict]:
@@ -92,9 +96,13 @@ def _run_job(job: Job) -> tuple[str, dict]:
         dropped.update(out.dropped_points)
         records.append(out)
     meta = {
-        "sequence": job.sequence, "split": job.split, "frames": len(samples), "config_hash": config_hash(config),
-        "skipped": {r: skipped[r] for r in SKIP_REASONS}, "points_dropped": {r: dropped[r] for r in DROP_REASONS},
-    }  # fmt: skip
+        "sequence": job.sequence,
+        "split": job.split,
+        "frames": len(samples),
+        "config_hash": config_hash(config),
+        "skipped": {r: skipped[r] for r in SKIP_REASONS},
+        "points_dropped": {r: dropped[r] for r in DROP_REASONS},
+    }
     write_shard(_WORKER["out"], job.name, records, meta, config.sample)
     return job.name, {**meta, "n": len(records)}
 
@@ -149,8 +157,12 @@ def build_cache(
     ]
     counts = _counts([metas[j.name] for j in jobs], pairing)
     rectified = ds.calib.left.rectified
-    versions = {"prinet": prinet.__version__, "numpy": np.__version__, "opencv": cv2.__version__,
-                "python": platform.python_version()}  # fmt: skip
+    versions = {
+        "prinet": prinet.__version__,
+        "numpy": np.__version__,
+        "opencv": cv2.__version__,
+        "python": platform.python_version(),
+    }
     manifest = cache_manifest(config, rectified, shards, counts, str(data_root.resolve()), versions)
     write_manifest(out, manifest)
     return manifest

@@ -41,7 +41,9 @@ def fields_of(config: SampleConfig) -> dict[str, tuple[tuple[int, ...], str]]:
 
 def input_sizes(config: SampleConfig) -> InputSizes:
     """The sizes ``config`` writes its fields at, which the model trained on the cache takes as input."""
-    return InputSizes(tuple(config.roi.crop_hw), tuple(config.depth_hw), len(config.geo.channels), config.max_points)
+    return InputSizes(
+        tuple(config.roi.crop_hw), tuple(config.depth_hw), len(config.geo.channels), config.max_points
+    )
 
 
 @dataclass(frozen=True)
@@ -214,8 +216,14 @@ class Cache:
         return np.concatenate(parts) if parts else np.zeros((0, *shape), dtype)
 
 
-def cache_manifest(config: CacheConfig, rectified_left: PinholeCamera, shards: list[dict], counts: dict,
-                   source: str, versions: dict) -> dict:  # fmt: skip
+def cache_manifest(
+    config: CacheConfig,
+    rectified_left: PinholeCamera,
+    shards: list[dict],
+    counts: dict,
+    source: str,
+    versions: dict,
+) -> dict:
     """The manifest.json payload of a finished cache."""
     fields = fields_of(config.sample)
     return {

@@ -183,9 +183,14 @@ class Letterbox:
         if (new_h, new_w) != self.image_hw:
             image = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
         return cv2.copyMakeBorder(
-            image, top, in_h - new_h - top, left, in_w - new_w - left, cv2.BORDER_CONSTANT,
+            image,
+            top,
+            in_h - new_h - top,
+            left,
+            in_w - new_w - left,
+            cv2.BORDER_CONSTANT,
             value=(pad_value,) * 3,
-        )  # fmt: skip
+        )
 
     def to_network(self, boxes_img: np.ndarray) -> np.ndarray:
         """Image boxes (centres at integers) -> network-input boxes (edges at integers). Shapes: (N, 4)."""

@@ -59,9 +59,13 @@ class Rectifier:
         out = np.zeros((*self.rectified.hw, 3), np.uint8)
         if rows.stop > rows.start and cols.stop > cols.start:
             out[rows, cols] = cv2.remap(
-                raw, map_u[rows, cols], map_v[rows, cols], cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT, borderValue=0,
-            )  # fmt: skip
+                raw,
+                map_u[rows, cols],
+                map_v[rows, cols],
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=0,
+            )
         return out
 
     def _maps(self) -> tuple[np.ndarray, np.ndarray]:

@@ -74,8 +74,12 @@ class RunCheckpoint(pl.Callback):
             self._saved_step = trainer.global_step
 
     def state_dict(self) -> dict:
-        return {"best_score": self.best_score, "best_epoch": self.best_epoch, "best_step": self.best_step,
-                "best_metrics": dict(self.best_metrics)}  # fmt: skip
+        return {
+            "best_score": self.best_score,
+            "best_epoch": self.best_epoch,
+            "best_step": self.best_step,
+            "best_metrics": dict(self.best_metrics),
+        }
 
     def load_state_dict(self, state_dict: dict) -> None:
         self.best_score = float(state_dict["best_score"])

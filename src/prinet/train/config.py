@@ -82,20 +82,34 @@ class TrainConfig:
     @property
     def objective(self) -> LossConfig:
         """The loss part (eq. (12) weights, β, the regression loss) as :mod:`prinet.train.losses` takes it."""
-        return LossConfig(self.lambda_fusion, self.lambda_img, self.lambda_depth, self.beta, self.loss,
-                          self.smooth_l1_beta)  # fmt: skip
+        return LossConfig(
+            self.lambda_fusion, self.lambda_img, self.lambda_depth, self.beta, self.loss, self.smooth_l1_beta
+        )
 
     def __post_init__(self) -> None:
-        positive = {"lr_new": self.lr_new, "lr_encoder": self.lr_encoder, "batch_size": self.batch_size,
-                    "max_epochs": self.max_epochs, "patience": self.patience,
-                    "log_every_n_steps": self.log_every_n_steps, "smooth_l1_beta": self.smooth_l1_beta}  # fmt: skip
+        positive = {
+            "lr_new": self.lr_new,
+            "lr_encoder": self.lr_encoder,
+            "batch_size": self.batch_size,
+            "max_epochs": self.max_epochs,
+            "patience": self.patience,
+            "log_every_n_steps": self.log_every_n_steps,
+            "smooth_l1_beta": self.smooth_l1_beta,
+        }
         for name, value in positive.items():
             if not value > 0:
                 raise ValueError(f"TrainConfig.{name}: expected > 0, found {value}")
-        non_negative = {"weight_decay": self.weight_decay, "min_delta": self.min_delta, "beta": self.beta,
-                        "lambda_fusion": self.lambda_fusion, "lambda_img": self.lambda_img,
-                        "lambda_depth": self.lambda_depth, "num_workers": self.num_workers,
-                        "seed": self.seed, "split_seed": self.split_seed}  # fmt: skip
+        non_negative = {
+            "weight_decay": self.weight_decay,
+            "min_delta": self.min_delta,
+            "beta": self.beta,
+            "lambda_fusion": self.lambda_fusion,
+            "lambda_img": self.lambda_img,
+            "lambda_depth": self.lambda_depth,
+            "num_workers": self.num_workers,
+            "seed": self.seed,
+            "split_seed": self.split_seed,
+        }
         for name, value in non_negative.items():
             if value < 0:
                 raise ValueError(f"TrainConfig.{name}: expected >= 0, found {value}")

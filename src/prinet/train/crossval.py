@@ -36,13 +36,25 @@ def fold_source(source: str | Path, fold: int) -> Path:
     per_fold = source / "folds" / str(fold)
     if (per_fold / "best.ckpt").is_file():
         return per_fold
-    log.warning("--init-from %s is not a CV run: fold %d starts from a model that may have trained on its "
-                "validation sequences", source, fold)  # fmt: skip
+    log.warning(
+        "--init-from %s is not a CV run: fold %d starts from a model that may have trained on its "
+        "validation sequences",
+        source,
+        fold,
+    )
     return source
 
 
-def train_cv(out: str | Path, cache: str | Path, model: str, model_config: ModelConfig | None = None,
-             train: TrainConfig = DEFAULT_TRAIN, *, stages: bool = False, **options: Any) -> dict:  # fmt: skip
+def train_cv(
+    out: str | Path,
+    cache: str | Path,
+    model: str,
+    model_config: ModelConfig | None = None,
+    train: TrainConfig = DEFAULT_TRAIN,
+    *,
+    stages: bool = False,
+    **options: Any,
+) -> dict:
     """:func:`fit_cv` with a :class:`RunRequest` of these arguments (``options``: its other fields)."""
     return fit_cv(out, RunRequest(cache, model, model_config, train=train, **options), stages=stages)
 
@@ -65,8 +77,14 @@ def fit_cv(out: str | Path, request: RunRequest, stages: bool = False) -> dict:
     selected = int(np.argmin([f["best_val_loss"] for f in folds]))
     metric_keys = sorted(folds[selected]["best_val_metrics"])
     val_summary = {k: mean_std([f["best_val_metrics"][k] for f in folds]) for k in metric_keys}
-    summary = {**folds[selected], "cv": True, "n_folds": n_folds, "selected_fold": selected,
-               "folds": folds, "val_summary": val_summary}  # fmt: skip
+    summary = {
+        **folds[selected],
+        "cv": True,
+        "n_folds": n_folds,
+        "selected_fold": selected,
+        "folds": folds,
+        "val_summary": val_summary,
+    }
     if zero:
         src = out / "folds" / str(selected)
         with atomic_path(out / "best.ckpt") as tmp:
@@ -76,7 +94,12 @@ def fit_cv(out: str | Path, request: RunRequest, stages: bool = False) -> dict:
         cv = CVRecord(n_folds, selected, stages, fold_runs, val_summary)
         write_run_record(out, replace(read_run_record(src), cv=cv))
         write_json(out / rundir.SUMMARY, summary)
-    log.info("%s: %d folds, val_rmse_mean_m %.4f ± %.4f; picked fold %d", out, n_folds,
-             val_summary.get("val_rmse_mean_m", {}).get("mean", float("nan")),
-             val_summary.get("val_rmse_mean_m", {}).get("std", float("nan")), selected)  # fmt: skip
+    log.info(
+        "%s: %d folds, val_rmse_mean_m %.4f ± %.4f; picked fold %d",
+        out,
+        n_folds,
+        val_summary.get("val_rmse_mean_m", {}).get("mean", float("nan")),
+        val_summary.get("val_rmse_mean_m", {}).get("std", float("nan")),
+        selected,
+    )
     return summary

@@ -89,8 +89,16 @@ class EpochBatchSampler(Sampler[list[int]]):
     every rank runs the same number of steps and no sample is seen twice in an epoch.
     """
 
-    def __init__(self, n: int, batch_size: int, seed: int = 0, shuffle: bool = True, rank: int = 0,
-                 world_size: int = 1, even: bool = True) -> None:  # fmt: skip
+    def __init__(
+        self,
+        n: int,
+        batch_size: int,
+        seed: int = 0,
+        shuffle: bool = True,
+        rank: int = 0,
+        world_size: int = 1,
+        even: bool = True,
+    ) -> None:
         if n < 1 or batch_size < 1 or not 0 <= rank < world_size:
             raise ValueError(
                 f"EpochBatchSampler: bad n={n}, batch_size={batch_size}, rank={rank}/{world_size}"
@@ -130,8 +138,15 @@ class CacheDataModule(pl.LightningDataModule):
     (the LightningModule standardises them). ``noise`` applies to val/test only.
     """
 
-    def __init__(self, cache_root: str | Path, indices: dict[str, np.ndarray], batch_size: int = 32,
-                 num_workers: int = 0, seed: int = 0, noise: NoiseConfig = NO_NOISE) -> None:  # fmt: skip
+    def __init__(
+        self,
+        cache_root: str | Path,
+        indices: dict[str, np.ndarray],
+        batch_size: int = 32,
+        num_workers: int = 0,
+        seed: int = 0,
+        noise: NoiseConfig = NO_NOISE,
+    ) -> None:
         super().__init__()
         self.cache_root, self.indices = (
             str(cache_root),
@@ -158,13 +173,18 @@ class CacheDataModule(pl.LightningDataModule):
         train = part == "train"
         noise = NoiseConfig() if train else self.noise
         rank, world = self._rank()
-        sampler = EpochBatchSampler(len(idx), self.batch_size, self.seed, shuffle=train, rank=rank,
-                                    world_size=world, even=train)  # fmt: skip
+        sampler = EpochBatchSampler(
+            len(idx), self.batch_size, self.seed, shuffle=train, rank=rank, world_size=world, even=train
+        )
         self.samplers[part] = sampler
         workers = self.num_workers
-        return DataLoader(CacheDataset(self.cache, idx, noise=noise), batch_sampler=sampler,
-                          collate_fn=collate_batches, num_workers=workers,
-                          persistent_workers=workers > 0 and train)  # fmt: skip
+        return DataLoader(
+            CacheDataset(self.cache, idx, noise=noise),
+            batch_sampler=sampler,
+            collate_fn=collate_batches,
+            num_workers=workers,
+            persistent_workers=workers > 0 and train,
+        )
 
     def train_dataloader(self) -> DataLoader:
         return self.loader("train")

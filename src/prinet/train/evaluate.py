@@ -28,8 +28,15 @@ from prinet.train.records import EvalResult, read_run_record
 log = logging.getLogger(__name__)
 
 
-def predict_m(loaded: LoadedModel, cache: Cache, indices: np.ndarray, noise: NoiseConfig = NO_NOISE,
-              batch_size: int = 64, device: str = "cpu", progress: bool = False) -> np.ndarray:  # fmt: skip
+def predict_m(
+    loaded: LoadedModel,
+    cache: Cache,
+    indices: np.ndarray,
+    noise: NoiseConfig = NO_NOISE,
+    batch_size: int = 64,
+    device: str = "cpu",
+    progress: bool = False,
+) -> np.ndarray:
     """Positions predicted for cache samples ``indices`` (eval mode: no dropout, VIB z = μ). Shapes: -> (N, 3) m."""
     model = loaded.model.to(device).eval()
     mean, std = loaded.target_mean.to(device), loaded.target_std.to(device)
@@ -55,9 +62,16 @@ def eval_tag(split: str, noise: NoiseConfig) -> str:
     )
 
 
-def evaluate_run(run: str | Path, cache: str | Path | None = None, noise: NoiseConfig = NO_NOISE,
-                 split: str = "test", edges_m: tuple[float, ...] = DEFAULT_RANGE_EDGES_M, batch_size: int = 64,
-                 device: str = "cpu", progress: bool = False) -> EvalResult:  # fmt: skip
+def evaluate_run(
+    run: str | Path,
+    cache: str | Path | None = None,
+    noise: NoiseConfig = NO_NOISE,
+    split: str = "test",
+    edges_m: tuple[float, ...] = DEFAULT_RANGE_EDGES_M,
+    batch_size: int = 64,
+    device: str = "cpu",
+    progress: bool = False,
+) -> EvalResult:
     """Evaluate ``run``'s ``best.ckpt`` on the ``split`` part (``test``/``val``/``train``) of its stored split.
 
     ``cache`` defaults to the cache the run was trained on. Returns an :class:`EvalResult`: ``metrics``
@@ -69,8 +83,12 @@ def evaluate_run(run: str | Path, cache: str | Path | None = None, noise: NoiseC
     cache_root = Path(cache) if cache is not None else Path(record.data.cache)
     cache_obj = Cache(cache_root)
     if cache_obj.manifest.get("config_hash") != record.data.cache_hash:
-        log.warning("%s: cache hash %s differs from the run's training cache %s", cache_root,
-                    cache_obj.manifest.get("config_hash"), record.data.cache_hash)  # fmt: skip
+        log.warning(
+            "%s: cache hash %s differs from the run's training cache %s",
+            cache_root,
+            cache_obj.manifest.get("config_hash"),
+            record.data.cache_hash,
+        )
     run_split = record.split
     indices = part_indices(cache_obj, run_split, split)
     if len(indices) == 0:
@@ -85,18 +103,30 @@ def evaluate_run(run: str | Path, cache: str | Path | None = None, noise: NoiseC
 
     metrics, baseline = one(run / "best.ckpt")
     result = EvalResult(
-        run=str(run.resolve()), model=record.model.name, checkpoint=str((run / "best.ckpt").resolve()),
-        cache=str(cache_root.resolve()), cache_hash=cache_obj.manifest.get("config_hash"), split=split,
-        sequences=tuple(run_split.sequences(split)), noise=noise, metrics=metrics, baseline_train_mean=baseline,
+        run=str(run.resolve()),
+        model=record.model.name,
+        checkpoint=str((run / "best.ckpt").resolve()),
+        cache=str(cache_root.resolve()),
+        cache_hash=cache_obj.manifest.get("config_hash"),
+        split=split,
+        sequences=tuple(run_split.sequences(split)),
+        noise=noise,
+        metrics=metrics,
+        baseline_train_mean=baseline,
         rmse_mean_vs_baseline=metrics["rmse_mean_m"] / baseline["rmse_mean_m"],
-    )  # fmt: skip
+    )
     cv = record.cv
     if cv:
         folds = [one(run / "folds" / str(i) / "best.ckpt")[0] for i in range(cv.n_folds)]
-        keys = {"rmse_x_m": lambda m: m["rmse_m"]["x"], "rmse_y_m": lambda m: m["rmse_m"]["y"],
-                "rmse_z_m": lambda m: m["rmse_m"]["z"], "rmse_mean_m": lambda m: m["rmse_mean_m"],
-                "rmse_3d_m": lambda m: m["rmse_3d_m"], "error_median_m": lambda m: m["error_median_m"],
-                "error_p95_m": lambda m: m["error_p95_m"]}  # fmt: skip
+        keys = {
+            "rmse_x_m": lambda m: m["rmse_m"]["x"],
+            "rmse_y_m": lambda m: m["rmse_m"]["y"],
+            "rmse_z_m": lambda m: m["rmse_m"]["z"],
+            "rmse_mean_m": lambda m: m["rmse_mean_m"],
+            "rmse_3d_m": lambda m: m["rmse_3d_m"],
+            "error_median_m": lambda m: m["error_median_m"],
+            "error_p95_m": lambda m: m["error_p95_m"],
+        }
         summary = {k: mean_std([f(m) for m in folds]) for k, f in keys.items()}
         result = replace(result, folds=tuple(folds), folds_summary=summary, selected_fold=cv.selected)
     return result

@@ -88,7 +88,9 @@ def cache_input_sizes(cache: Cache) -> InputSizes:
     return InputSizes.from_shapes({name: shape for name, (shape, _) in cache.fields.items()})
 
 
-def resolve_model_config(cache: Cache, model_config: ModelConfig | None = None, **overrides: object) -> ModelConfig:
+def resolve_model_config(
+    cache: Cache, model_config: ModelConfig | None = None, **overrides: object
+) -> ModelConfig:
     """The model config for ``cache``: ``model_config`` (or the defaults) with ``overrides``, at the cache's sizes.
 
     A given config whose crop size, depth size or geometric channel count differs from the cache is an error;
@@ -100,12 +102,16 @@ def resolve_model_config(cache: Cache, model_config: ModelConfig | None = None, 
     model_config = dataclasses.replace(model_config, **overrides)
     where = f"{cache.root}/manifest.json"
     if model_config.geo_channels != sizes.geo_channels:
-        raise ValueError(f"{where}: the cache has {sizes.geo_channels} geometric channels {list(cache.channels)}, "
-                         f"the model expects {model_config.geo_channels} (ModelConfig.geo_channels)")  # fmt: skip
+        raise ValueError(
+            f"{where}: the cache has {sizes.geo_channels} geometric channels {list(cache.channels)}, "
+            f"the model expects {model_config.geo_channels} (ModelConfig.geo_channels)"
+        )
     for key in ("crop_hw", "depth_hw"):
         if tuple(getattr(model_config, key)) != getattr(sizes, key):
-            raise ValueError(f"{where}: the cache holds {key} {getattr(sizes, key)}, the model expects "
-                             f"{tuple(getattr(model_config, key))} (ModelConfig.{key}; pick the matching --profile)")  # fmt: skip
+            raise ValueError(
+                f"{where}: the cache holds {key} {getattr(sizes, key)}, the model expects "
+                f"{tuple(getattr(model_config, key))} (ModelConfig.{key}; pick the matching --profile)"
+            )
     return model_config.at_sizes(sizes)
 
 
@@ -144,8 +150,13 @@ def copy_stage1(
             raise ValueError(f"--init-from {role}={path}: {exc}") from None
         src_mean = ckpt["state_dict"]["target_mean"]
         if not torch.allclose(src_mean, module.target_mean, rtol=1e-4, atol=1e-4):
-            log.warning("--init-from %s: its target normalisation %s differs from this run's %s (another "
-                        "split or cache?)", path, src_mean.tolist(), module.target_mean.tolist())  # fmt: skip
+            log.warning(
+                "--init-from %s: its target normalisation %s differs from this run's %s (another "
+                "split or cache?)",
+                path,
+                src_mean.tolist(),
+                module.target_mean.tolist(),
+            )
         keys += copied
         record[role] = Stage1Source(str(path.resolve()), read_meta(ckpt, path).model, len(copied))
     return keys, record
@@ -153,8 +164,12 @@ def copy_stage1(
 
 # Lightning warnings that do not apply here: the CSV logger appends (it does not delete), the 2-core default of
 # num_workers=0 is deliberate, tiny test runs have fewer batches than the logging interval.
-_HARMLESS = ("Experiment logs directory", "isinstance\\(treespec, LeafSpec\\)", "The number of training batches",
-             "does not have many workers")  # fmt: skip
+_HARMLESS = (
+    "Experiment logs directory",
+    "isinstance\\(treespec, LeafSpec\\)",
+    "The number of training batches",
+    "does not have many workers",
+)
 
 
 def quiet_lightning_logs(debug: bool = False) -> None:
@@ -185,8 +200,14 @@ def run_callbacks(train: TrainConfig, out: str | Path) -> tuple[EarlyStopping, R
     return stopper, RunCheckpoint(out)
 
 
-def train_run(out: str | Path, cache: str | Path, model: str, model_config: ModelConfig | None = None,
-              train: TrainConfig = DEFAULT_TRAIN, **options: Any) -> dict:  # fmt: skip
+def train_run(
+    out: str | Path,
+    cache: str | Path,
+    model: str,
+    model_config: ModelConfig | None = None,
+    train: TrainConfig = DEFAULT_TRAIN,
+    **options: Any,
+) -> dict:
     """Train ``model`` on ``cache`` into run directory ``out``: :func:`fit_run` with a :class:`RunRequest`
     of these arguments (``options``: its other fields); returns the run's ``summary.json`` content."""
     return fit_run(out, RunRequest(cache, model, model_config, train=train, **options))
@@ -203,7 +224,11 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     state = rundir.prepare_run_dir(out, req.resume, req.force, write=False, rank_zero=zero)
     if state in ("finished", "resume"):
         stored = read_run_record(out)
-        asked = resolve_model_config(cache_obj, req.model_config, **req.model_overrides) if req.asks_model_config else None
+        asked = (
+            resolve_model_config(cache_obj, req.model_config, **req.model_overrides)
+            if req.asks_model_config
+            else None
+        )
         rundir.check_resumable(stored, req.model, asked, train, data_hash, req.fold, out)
         if state == "finished":
             log.info("%s: already finished; reusing it", out)
@@ -232,32 +257,63 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     rundir.prepare_run_dir(out, req.resume, req.force, write=zero, rank_zero=zero)
     if zero and state == "fresh":
         record = RunRecord(
-            model=ModelRecord(req.model, module.model.cfg, int(sum(p.numel() for p in module.model.parameters()))),
+            model=ModelRecord(
+                req.model, module.model.cfg, int(sum(p.numel() for p in module.model.parameters()))
+            ),
             train=train,
-            data=DataRecord(str(Path(req.cache).resolve()), data_hash, tuple(cache_obj.channels), len(cache_obj),
-                            {p: int(len(indices[p])) for p in PARTS}),
+            data=DataRecord(
+                str(Path(req.cache).resolve()),
+                data_hash,
+                tuple(cache_obj.channels),
+                len(cache_obj),
+                {p: int(len(indices[p])) for p in PARTS},
+            ),
             split=split,
             init=InitRecord(sources, tuple(pretrained_keys)),
-            optimizer=OptimizerRecord("Adam", train.weight_decay, {k: GroupRecord(**g) for k, g in groups.items()}),
-            hardware=hardware, seed=train.seed, **rundir.provenance(),
-        )  # fmt: skip
+            optimizer=OptimizerRecord(
+                "Adam", train.weight_decay, {k: GroupRecord(**g) for k, g in groups.items()}
+            ),
+            hardware=hardware,
+            seed=train.seed,
+            **rundir.provenance(),
+        )
         write_run_record(out, record)
-        write_json(out / rundir.NORMALISATION, {"mean_m": mean.tolist(), "std_m": std.tolist(),
-                                                "samples": int(len(indices["train"]))})  # fmt: skip
-    log.info("%s: training %s on %d samples (val %d, test %d); optimizer groups %s", out, req.model,
-             len(indices["train"]), len(indices["val"]), len(indices["test"]), groups)  # fmt: skip
+        write_json(
+            out / rundir.NORMALISATION,
+            {"mean_m": mean.tolist(), "std_m": std.tolist(), "samples": int(len(indices["train"]))},
+        )
+    log.info(
+        "%s: training %s on %d samples (val %d, test %d); optimizer groups %s",
+        out,
+        req.model,
+        len(indices["train"]),
+        len(indices["val"]),
+        len(indices["test"]),
+        groups,
+    )
     data = CacheDataModule(cache_obj.root, indices, train.batch_size, train.num_workers, train.seed)
     data.cache = cache_obj
     stopper, saver = run_callbacks(train, out)
     trainer = pl.Trainer(
-        accelerator=hardware.accelerator, devices=hardware.trainer_devices(), num_nodes=hardware.num_nodes,
-        strategy=hardware.strategy, precision=hardware.precision, max_epochs=train.max_epochs,
-        max_steps=train.max_steps, callbacks=[stopper, saver, *req.callbacks],
-        logger=CSVLogger(out, name="", version=""), enable_checkpointing=False, enable_progress_bar=req.progress,
-        enable_model_summary=False, num_sanity_val_steps=0, log_every_n_steps=train.log_every_n_steps,
-        deterministic=train.deterministic, gradient_clip_val=train.gradient_clip_norm,
-        use_distributed_sampler=False, default_root_dir=out,
-    )  # fmt: skip
+        accelerator=hardware.accelerator,
+        devices=hardware.trainer_devices(),
+        num_nodes=hardware.num_nodes,
+        strategy=hardware.strategy,
+        precision=hardware.precision,
+        max_epochs=train.max_epochs,
+        max_steps=train.max_steps,
+        callbacks=[stopper, saver, *req.callbacks],
+        logger=CSVLogger(out, name="", version=""),
+        enable_checkpointing=False,
+        enable_progress_bar=req.progress,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+        log_every_n_steps=train.log_every_n_steps,
+        deterministic=train.deterministic,
+        gradient_clip_val=train.gradient_clip_norm,
+        use_distributed_sampler=False,
+        default_root_dir=out,
+    )
     t0 = time.perf_counter()
     with quiet_lightning():
         trainer.fit(
@@ -266,11 +322,19 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         if saver.best_epoch < 0:  # max_steps ended training before the first epoch-end validation
             trainer.validate(module, datamodule=data, verbose=False)
     summary = {
-        "finished": True, "model": req.model, "fold": req.fold, "best_epoch": saver.best_epoch,
-        "best_step": saver.best_step, "best_val_loss": saver.best_score, "best_val_metrics": saver.best_metrics,
-        "epochs": trainer.current_epoch, "global_step": trainer.global_step,
-        "stopped_early": bool(stopper.stopped_epoch), "wall_s": time.perf_counter() - t0, "resumed": state == "resume",
-    }  # fmt: skip
+        "finished": True,
+        "model": req.model,
+        "fold": req.fold,
+        "best_epoch": saver.best_epoch,
+        "best_step": saver.best_step,
+        "best_val_loss": saver.best_score,
+        "best_val_metrics": saver.best_metrics,
+        "epochs": trainer.current_epoch,
+        "global_step": trainer.global_step,
+        "stopped_early": bool(stopper.stopped_epoch),
+        "wall_s": time.perf_counter() - t0,
+        "resumed": state == "resume",
+    }
     if trainer.is_global_zero:
         write_json(out / rundir.SUMMARY, summary)
     return summary

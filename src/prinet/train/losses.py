@@ -31,8 +31,13 @@ class LossTerms:
     kl: Tensor | None = None
 
     def as_dict(self) -> dict[str, Tensor]:
-        parts = {"loss": self.total, "loss_fusion": self.fusion, "loss_img": self.img,
-                 "loss_depth": self.depth, "kl": self.kl}  # fmt: skip
+        parts = {
+            "loss": self.total,
+            "loss_fusion": self.fusion,
+            "loss_img": self.img,
+            "loss_depth": self.depth,
+            "kl": self.kl,
+        }
         return {k: v for k, v in parts.items() if v is not None}
 
 

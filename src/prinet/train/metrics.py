@@ -66,14 +66,16 @@ def range_bins(
         sel = (range_m >= lo) & (range_m < hi)
         per_axis = rmse_per_axis(pred[sel], target[sel])
         empty = not sel.any()
-        out.append({
-            "lo_m": float(lo),
-            "hi_m": None if math.isinf(hi) else float(hi),
-            "count": int(sel.sum()),
-            "rmse_m": None if empty else dict(zip(AXES, map(float, per_axis))),
-            "rmse_mean_m": None if empty else float(per_axis.mean()),
-            "rmse_3d_m": None if empty else rmse_3d(pred[sel], target[sel]),
-        })  # fmt: skip
+        out.append(
+            {
+                "lo_m": float(lo),
+                "hi_m": None if math.isinf(hi) else float(hi),
+                "count": int(sel.sum()),
+                "rmse_m": None if empty else dict(zip(AXES, map(float, per_axis))),
+                "rmse_mean_m": None if empty else float(per_axis.mean()),
+                "rmse_3d_m": None if empty else rmse_3d(pred[sel], target[sel]),
+            }
+        )
     return out
 
 

@@ -51,24 +51,38 @@ def optimizer_groups(
 
 def describe_groups(groups: list[dict]) -> dict:
     """``{name: {"lr", "tensors", "parameters"}}`` of optimizer groups, for ``config.json``."""
-    return {g["name"]: {"lr": g["lr"], "tensors": len(g["params"]),
-                        "parameters": int(sum(p.numel() for p in g["params"]))} for g in groups}  # fmt: skip
+    return {
+        g["name"]: {
+            "lr": g["lr"],
+            "tensors": len(g["params"]),
+            "parameters": int(sum(p.numel() for p in g["params"])),
+        }
+        for g in groups
+    }
 
 
 class LocalizationModule(pl.LightningModule):
     """Trains variant ``model_name`` on standardised targets. Shapes: target_mean, target_std (3,) metres."""
 
-    def __init__(self, model_name: str, model_config: ModelConfig, train_config: TrainConfig,
-                 target_mean: Sequence[float], target_std: Sequence[float],
-                 pretrained_keys: Sequence[str] = ()) -> None:  # fmt: skip
+    def __init__(
+        self,
+        model_name: str,
+        model_config: ModelConfig,
+        train_config: TrainConfig,
+        target_mean: Sequence[float],
+        target_std: Sequence[float],
+        pretrained_keys: Sequence[str] = (),
+    ) -> None:
         super().__init__()
         self.model_name, self.train_config = model_name, train_config
         self.model: LocalizationModel = build_model(model_name, model_config)
         self.register_buffer("target_mean", torch.tensor(list(target_mean), dtype=torch.float32))
         self.register_buffer("target_std", torch.tensor(list(target_std), dtype=torch.float32))
         if self.target_mean.shape != (3,) or self.target_std.shape != (3,) or not (self.target_std > 0).all():
-            raise ValueError(f"target normalisation: expected 3 means and 3 positive stds, found "
-                             f"{target_mean}, {target_std}")  # fmt: skip
+            raise ValueError(
+                f"target normalisation: expected 3 means and 3 positive stds, found "
+                f"{target_mean}, {target_std}"
+            )
         self.pretrained_keys = tuple(pretrained_keys)
         self._val: dict[str, Tensor] = {}
 

@@ -36,8 +36,18 @@ from prinet.train.records import CONFIG, GitRecord, RunRecord
 log = logging.getLogger(__name__)
 
 NORMALISATION, SUMMARY, METRICS = "normalisation.json", "summary.json", "metrics.csv"
-ARTEFACT_FILES = (CONFIG, NORMALISATION, SUMMARY, METRICS, "hparams.yaml", "best.ckpt", "last.ckpt",
-                  "cv.json", ".best.ckpt.tmp", ".last.ckpt.tmp")  # fmt: skip
+ARTEFACT_FILES = (
+    CONFIG,
+    NORMALISATION,
+    SUMMARY,
+    METRICS,
+    "hparams.yaml",
+    "best.ckpt",
+    "last.ckpt",
+    "cv.json",
+    ".best.ckpt.tmp",
+    ".last.ckpt.tmp",
+)
 ARTEFACT_DIRS = ("stage1", "folds", "eval")
 PACKAGES = ("prinet", "torch", "torchvision", "lightning", "numpy", "opencv-contrib-python-headless")
 
@@ -103,8 +113,10 @@ def prepare_run_dir(
                 (run / name).unlink(missing_ok=True)
         state = "fresh"
     elif blocking and rank_zero:
-        raise ValueError(f"--out {run}: already holds a training run ({', '.join(blocking)}); pass --resume "
-                         "to continue it or --force to delete it and start over")  # fmt: skip
+        raise ValueError(
+            f"--out {run}: already holds a training run ({', '.join(blocking)}); pass --resume "
+            "to continue it or --force to delete it and start over"
+        )
     else:
         state = "fresh"
     if write:
@@ -116,10 +128,20 @@ def git_revision() -> GitRecord | None:
     """Revision and dirtiness of the source tree prinet is imported from, or ``None`` outside git."""
     here = Path(__file__).resolve().parent
     try:
-        rev = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
-                             timeout=10, check=True).stdout.strip()  # fmt: skip
-        status = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
-                                capture_output=True, text=True, timeout=10, check=True).stdout  # fmt: skip
+        rev = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout
     except (OSError, subprocess.SubprocessError):
         return None
     return GitRecord(rev, bool(status.strip()))
@@ -137,23 +159,37 @@ def package_versions() -> dict[str, str | None]:
 
 def provenance() -> dict:
     """Where and with what a run was made: the provenance fields of :class:`RunRecord`."""
-    return {"git": git_revision(), "versions": package_versions(), "platform": platform.platform(),
-            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}  # fmt: skip
+    return {
+        "git": git_revision(),
+        "versions": package_versions(),
+        "platform": platform.platform(),
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
 
 
 # Keys of TrainConfig a resumed run may change (they do not alter what was already trained).
 RESUMABLE_CHANGES = ("max_epochs", "max_steps", "patience", "num_workers", "log_every_n_steps")
 
 
-def check_resumable(stored: RunRecord, model: str, model_config: ModelConfig | None, train: TrainConfig,
-                    data_hash: str | None, fold: int, run: Path) -> None:  # fmt: skip
+def check_resumable(
+    stored: RunRecord,
+    model: str,
+    model_config: ModelConfig | None,
+    train: TrainConfig,
+    data_hash: str | None,
+    fold: int,
+    run: Path,
+) -> None:
     """Refuse to resume ``run`` with a different model, data, split or training config than ``stored``.
 
     The model config is compared only when the caller gave one (``None``: the stored one is used).
     """
     diffs = []
-    pairs = {"model": (stored.model.name, model), "data_hash": (stored.data.cache_hash, data_hash),
-             "fold": (stored.split.fold, fold)}  # fmt: skip
+    pairs = {
+        "model": (stored.model.name, model),
+        "data_hash": (stored.data.cache_hash, data_hash),
+        "fold": (stored.split.fold, fold),
+    }
     for key, (found, asked) in pairs.items():
         if found != asked:
             diffs.append(f"{key}: stored {found!r}, requested {asked!r}")
@@ -168,5 +204,7 @@ def check_resumable(stored: RunRecord, model: str, model_config: ModelConfig | N
     if keys:
         diffs.append(f"train config keys {keys}")
     if diffs:
-        raise ValueError(f"{run}: cannot resume, the request differs from the stored run ({'; '.join(diffs)}); "
-                         "use the same options, or --force to start over")  # fmt: skip
+        raise ValueError(
+            f"{run}: cannot resume, the request differs from the stored run ({'; '.join(diffs)}); "
+            "use the same options, or --force to start over"
+        )

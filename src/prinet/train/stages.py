@@ -26,8 +26,14 @@ def stage1_roles(model: str) -> tuple[str, ...]:
     return variant(model).stage1
 
 
-def train_stages(out: str | Path, cache: str | Path, model: str, model_config: ModelConfig | None = None,
-                 train: TrainConfig = DEFAULT_TRAIN, **options: Any) -> dict:  # fmt: skip
+def train_stages(
+    out: str | Path,
+    cache: str | Path,
+    model: str,
+    model_config: ModelConfig | None = None,
+    train: TrainConfig = DEFAULT_TRAIN,
+    **options: Any,
+) -> dict:
     """:func:`fit_stages` with a :class:`RunRequest` of these arguments (``options``: its other fields)."""
     return fit_stages(out, RunRequest(cache, model, model_config, train=train, **options))
 
@@ -48,10 +54,23 @@ def fit_stages(out: str | Path, request: RunRequest) -> dict:
     for role in roles:
         name = STAGE1_ROLES[role].variant
         sub = out / "stage1" / name
-        stage1 = dataclasses.replace(request, model=name, model_config=stage1_config, model_overrides={},
-                                     init_from={}, resume=True, force=False)  # fmt: skip
+        stage1 = dataclasses.replace(
+            request,
+            model=name,
+            model_config=stage1_config,
+            model_overrides={},
+            init_from={},
+            resume=True,
+            force=False,
+        )
         fit_run(sub, stage1)
         init[role] = sub
-    fusion = dataclasses.replace(request, model_config=model_config, model_overrides={}, init_from=init,
-                                 resume=state == "resume", force=False)  # fmt: skip
+    fusion = dataclasses.replace(
+        request,
+        model_config=model_config,
+        model_overrides={},
+        init_from=init,
+        resume=state == "resume",
+        force=False,
+    )
     return fit_run(out, fusion)

@@ -216,8 +216,11 @@ class SensorCulling:
         a, b = np.meshgrid(g, g)
         a, b = a.ravel(), b.ravel()
         one = np.ones_like(a)
-        faces = np.concatenate([np.c_[s * one, a, b] for s in (-1, 1)] + [np.c_[a, s * one, b] for s in (-1, 1)]
-                               + [np.c_[a, b, s * one] for s in (-1, 1)])  # fmt: skip
+        faces = np.concatenate(
+            [np.c_[s * one, a, b] for s in (-1, 1)]
+            + [np.c_[a, s * one, b] for s in (-1, 1)]
+            + [np.c_[a, b, s * one] for s in (-1, 1)]
+        )
         n = len(prims)
         self.all_rays = np.zeros(n, bool)
         self.az_centre = np.zeros(n)

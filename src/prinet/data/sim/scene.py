@@ -154,8 +154,15 @@ class Scene:
                 )
             )
             crown = (crown_r, crown_r, (height - trunk_h) / 2 + 0.1)
-            parts.append(raycast.make(ELLIPSOID, (x, y, z0 + (height + trunk_h) / 2), crown,
-                                      np.array([0.07, 0.13, 0.05]) * rng.uniform(0.8, 1.3), 0.45))  # fmt: skip
+            parts.append(
+                raycast.make(
+                    ELLIPSOID,
+                    (x, y, z0 + (height + trunk_h) / 2),
+                    crown,
+                    np.array([0.07, 0.13, 0.05]) * rng.uniform(0.8, 1.3),
+                    0.45,
+                )
+            )
         self.prims: Primitives = raycast.concat(parts) if parts else _no_primitives()
 
     def culling(self, origin: np.ndarray) -> raycast.SensorCulling:

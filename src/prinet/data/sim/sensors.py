@@ -172,8 +172,9 @@ class RadarConfig:
     jitter_ms: float = 3.0
 
 
-def radar_frame(cfg: RadarConfig, scene: Scene, drone: DroneModel, position: np.ndarray,
-                rng: np.random.Generator) -> np.ndarray:  # fmt: skip
+def radar_frame(
+    cfg: RadarConfig, scene: Scene, drone: DroneModel, position: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
     """One radar frame: (N, 3) float64 points in L, or an empty ``(0,)`` array like the release's."""
     origin = np.asarray(cfg.translation_m, np.float64)
     to = position - origin

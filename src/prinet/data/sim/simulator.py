@@ -86,8 +86,16 @@ class ClockConfig:
 
 
 def _mid360() -> LidarConfig:
-    return LidarConfig(name="lidar_360", pattern="lidar_360", translation_m=(0.0, 0.0, -0.15), rotvec_rad=(0.0, 0.0, 0.0),
-                       min_range_m=0.1, max_range_m=200.0, half_return_range_m=100.0, beam_divergence_deg=0.2)  # fmt: skip
+    return LidarConfig(
+        name="lidar_360",
+        pattern="lidar_360",
+        translation_m=(0.0, 0.0, -0.15),
+        rotvec_rad=(0.0, 0.0, 0.0),
+        min_range_m=0.1,
+        max_range_m=200.0,
+        half_return_range_m=100.0,
+        beam_divergence_deg=0.2,
+    )
 
 
 @dataclass(frozen=True)
@@ -129,8 +137,10 @@ class ScenarioConfig:
     def calib(self) -> Calib:
         cams = self.rig.cameras()
         lidars = {lc.name: lc.lidar_from_sensor for lc in self.lidars}
-        note = (f"simulated rig (scenario {self.name!r}): MMAUD intrinsics x{self.rig.lens_scale:g}; "
-                "extrinsics are the scenario's nominal values, NOT official (none are published)")  # fmt: skip
+        note = (
+            f"simulated rig (scenario {self.name!r}): MMAUD intrinsics x{self.rig.lens_scale:g}; "
+            "extrinsics are the scenario's nominal values, NOT official (none are published)"
+        )
         return Calib(
             cams["left"], cams["right"], lidars, self.radar.name if self.radar.enabled else None, note
         )
@@ -154,8 +164,14 @@ def load_scenario(name_or_path: str | Path) -> ScenarioConfig:
     return config_mod.load_yaml(ScenarioConfig, SCENARIO_DIR / f"{name_or_path}.yaml")
 
 
-def stream_times(t_start: float, duration_s: float, rate_hz: float, jitter_ms: float, drop_p: float,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def stream_times(
+    t_start: float,
+    duration_s: float,
+    rate_hz: float,
+    jitter_ms: float,
+    drop_p: float,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
     """Frame stamps (integer microseconds, increasing) of one clock and their frame indices.
 
     Nominal period 1/rate_hz from a random phase, Gaussian jitter, frames dropped with ``drop_p``.
@@ -177,8 +193,13 @@ def sequence_name(cfg: ScenarioConfig, index: int) -> str:
     return f"seq{index + 1:04d}" if cfg.naming == "seq0001" else f"seq{index + 1}"
 
 
-def simulate_sequence(cfg: ScenarioConfig, index: int, seed: int, root: str | Path,
-                      progress: Callable[[int], None] | None = None) -> dict:  # fmt: skip
+def simulate_sequence(
+    cfg: ScenarioConfig,
+    index: int,
+    seed: int,
+    root: str | Path,
+    progress: Callable[[int], None] | None = None,
+) -> dict:
     """Write sequence ``index`` of a run with ``seed`` under ``root/<split>/``; returns its summary.
 
     The sequence is written into a hidden ``.<name>.partial`` folder (ignored by the reader) that replaces
@@ -305,8 +326,14 @@ def _run_one(args: tuple) -> dict:
     return simulate_sequence(*args)
 
 
-def simulate(cfg: ScenarioConfig, out: str | Path, sequences: int | None = None, seed: int = 0, workers: int = 1,
-             progress: Callable[[int], None] | None = None) -> dict:  # fmt: skip
+def simulate(
+    cfg: ScenarioConfig,
+    out: str | Path,
+    sequences: int | None = None,
+    seed: int = 0,
+    workers: int = 1,
+    progress: Callable[[int], None] | None = None,
+) -> dict:
     """Write ``sequences`` (default: the scenario's) sequences under ``out``; returns the run summary.
 
     ``workers`` > 1 simulates sequences in parallel processes (same output). ``progress(n)`` is called as
@@ -353,5 +380,13 @@ def _version() -> str:
     return __version__
 
 
-__all__ = ["ClockConfig", "RigConfig", "ScenarioConfig", "available_scenarios", "load_scenario", "simulate",
-           "simulate_sequence", "stream_times"]  # fmt: skip
+__all__ = [
+    "ClockConfig",
+    "RigConfig",
+    "ScenarioConfig",
+    "available_scenarios",
+    "load_scenario",
+    "simulate",
+    "simulate_sequence",
+    "stream_times",
+]

@@ -135,10 +135,16 @@ def build_drone(drone_type: DroneType) -> DroneModel:
     parts.append(raycast.make(ELLIPSOID, prism_body, (_PRISM_RADIUS_M,) * 3, (0.5, 0.5, 0.45), 0.9))
     rotor_z = arm_z + motor_h * 0.75 + 0.005
     rotors = [
-        raycast.make(CYLINDER, (sx * mx, sy * my, rotor_z), (drone_type.prop_radius_m, drone_type.prop_radius_m, 0.004),
-                     _ROTOR_ALBEDO, 0.1, coverage=_ROTOR_COVERAGE)
+        raycast.make(
+            CYLINDER,
+            (sx * mx, sy * my, rotor_z),
+            (drone_type.prop_radius_m, drone_type.prop_radius_m, 0.004),
+            _ROTOR_ALBEDO,
+            0.1,
+            coverage=_ROTOR_COVERAGE,
+        )
         for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1))
-    ]  # fmt: skip
+    ]
     solid = raycast.concat(parts)
     rotor_set = raycast.concat(rotors)
     hull = raycast.concat([solid, rotor_set]).corners()
