@@ -117,3 +117,18 @@ def test_eval_result_round_trips_and_is_strict(tmp_path):
         FormatError, match="eval.json: expected format 'prinet-eval' version 1, found .* version 9"
     ):
         read_eval(path)
+
+
+GOLDEN = __import__("pathlib").Path(__file__).parent / "golden"
+
+
+def test_records_written_before_the_typed_records_still_load(tmp_path):
+    """Files written by the dict-based code (format version 1) load unchanged: the layout did not move."""
+    shutil.copyfile(GOLDEN / "run_v1_config.json", tmp_path / "config.json")
+    record = read_run_record(tmp_path)
+    assert record.model.name == "depth_only" and record.split.n_folds == 2 and record.cv is None
+    assert record.model.config.max_points == 128  # what the old quick model profile said
+    meta = checkpoint_meta(json.loads((GOLDEN / "checkpoint_v1_meta.json").read_text()), "best.ckpt")
+    assert meta.model == "depth_only" and meta.train_config.n_folds == 2
+    cv = read_eval(GOLDEN / "eval_v1_cv.json")
+    assert cv.selected_fold == 0 and len(cv.folds) == 2 and cv.noise == NoiseConfig()
