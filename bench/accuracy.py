@@ -30,22 +30,23 @@ from bench.timing import RESULTS, write_results  # noqa: E402
 from prinet.commands.demo import preprocess_step, simulate_step  # noqa: E402
 from prinet.plots import plot_curves, plot_series  # noqa: E402
 from prinet.preprocess.dataset import NoiseConfig  # noqa: E402
+from prinet.storage import read_json  # noqa: E402
 from prinet.train import TrainConfig, evaluate_run, train_stages  # noqa: E402
 from prinet.train.fit import quiet_lightning_logs  # noqa: E402
-from prinet.train.run import read_json, write_json  # noqa: E402
+from prinet.train.records import EvalResult, read_eval, write_eval  # noqa: E402
 
 MODELS = (("Image Only", "stage1/image_only"), ("Depth Only", "stage1/depth_only"), ("PRI-Net", "."))
 MASK_RATIOS = (0.0, 0.5, 0.9)
 log = logging.getLogger("bench.accuracy")
 
 
-def evaluation(run: Path, cache: Path, noise: NoiseConfig, name: str) -> dict:
+def evaluation(run: Path, cache: Path, noise: NoiseConfig, name: str) -> EvalResult:
     """``evaluate_run`` once, stored under ``run/eval/<name>.json`` and reused."""
     path = run / "eval" / f"{name}.json"
     if not path.is_file():
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_json(path, evaluate_run(run, cache, noise))
-    return read_json(path)
+        write_eval(path, evaluate_run(run, cache, noise))
+    return read_eval(path)
 
 
 def val_curve(run: Path) -> list[tuple[int, float]]:
@@ -108,21 +109,21 @@ def main() -> int:
                 curves[name] = val_curve(run)
         first = per_seed[0]
         results["models"][name] = {
-            key: {"rmse_mean_m": spread([e[key]["metrics"]["rmse_mean_m"] for e in per_seed]),
-                  "rmse_z_m": spread([e[key]["metrics"]["rmse_m"]["z"] for e in per_seed]),
-                  "rmse_m": first[key]["metrics"]["rmse_m"],
-                  "no_points_rmse_mean_m": (first[key]["no_points"].get("model") or {}).get("rmse_mean_m")}
+            key: {"rmse_mean_m": spread([e[key].metrics["rmse_mean_m"] for e in per_seed]),
+                  "rmse_z_m": spread([e[key].metrics["rmse_m"]["z"] for e in per_seed]),
+                  "rmse_m": first[key].metrics["rmse_m"],
+                  "no_points_rmse_mean_m": (first[key].no_points.get("model") or {}).get("rmse_mean_m")}
             for key in first
         }  # fmt: skip
         for key, e in first.items():  # baselines do not depend on the seed or the model
             results["baselines"].setdefault(key, {
-                "lidar_cluster": e["baselines"]["lidar_cluster"]["metrics"]["rmse_mean_m"],
-                "lidar_cluster_fallbacks": e["baselines"]["lidar_cluster"]["fallback_total"],
-                "box_fit": e["baselines"]["box_fit"]["metrics"]["rmse_mean_m"],
-                "train_mean": e["baseline_train_mean"]["rmse_mean_m"], "count": e["metrics"]["count"],
-                "no_points_count": e["no_points"]["count"],
-                "no_points_lidar_cluster": (e["no_points"].get("lidar_cluster") or {}).get("rmse_mean_m"),
-                "no_points_box_fit": (e["no_points"].get("box_fit") or {}).get("rmse_mean_m"),
+                "lidar_cluster": e.baselines["lidar_cluster"]["metrics"]["rmse_mean_m"],
+                "lidar_cluster_fallbacks": e.baselines["lidar_cluster"]["fallback_total"],
+                "box_fit": e.baselines["box_fit"]["metrics"]["rmse_mean_m"],
+                "train_mean": e.baseline_train_mean["rmse_mean_m"], "count": e.metrics["count"],
+                "no_points_count": e.no_points["count"],
+                "no_points_lidar_cluster": (e.no_points.get("lidar_cluster") or {}).get("rmse_mean_m"),
+                "no_points_box_fit": (e.no_points.get("box_fit") or {}).get("rmse_mean_m"),
             })  # fmt: skip
     floor = results["baselines"]["mask_ratio_0"]
     results["ratio_to_lidar_cluster"] = {

@@ -19,13 +19,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.timing import RESULTS, print_table, write_results  # noqa: E402
 from prinet.data.mmaud import open_dataset  # noqa: E402
-from prinet.data.simulator import load_scenario, simulate  # noqa: E402
+from prinet.data.sim.simulator import load_scenario, simulate  # noqa: E402
 from prinet.geometry.se3 import transform_points  # noqa: E402
 from prinet.preprocess.build import build_cache  # noqa: E402
-from prinet.preprocess.cache import cache_profile  # noqa: E402
 from prinet.preprocess.roi import crop_box  # noqa: E402
 from prinet.preprocess.sample import SampleProcessor, depth_camera  # noqa: E402
 from prinet.preprocess.splat import geometric_tensor  # noqa: E402
+from prinet.profiles import cache_profile  # noqa: E402
 
 
 def stage_times(data: Path, profile: str, n: int = 40) -> dict[str, float]:
@@ -88,9 +88,16 @@ def main() -> None:
         frames = manifest["counts"]["paired_frames"]
         stages[label] = stage_times(data, profile)
         per_sample_s = stages[label]["whole process() per sample"] / 1e3
-        rows.append({"data": label, "paired_frames": frames, "samples": manifest["counts"]["samples"],
-                     "wall_s": wall, "frames_per_s": frames / wall,
-                     "steady_2_workers_fps": 2 / per_sample_s})  # fmt: skip
+        rows.append(
+            {
+                "data": label,
+                "paired_frames": frames,
+                "samples": manifest["counts"]["samples"],
+                "wall_s": wall,
+                "frames_per_s": frames / wall,
+                "steady_2_workers_fps": 2 / per_sample_s,
+            }
+        )
     print_table(rows, ["data", "paired_frames", "samples", "wall_s", "frames_per_s", "steady_2_workers_fps"])
     print(
         "(wall includes starting 2 worker processes and pairing; steady = 2 / per-sample time of one process)"

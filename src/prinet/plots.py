@@ -1,60 +1,69 @@
-"""Figures drawn only from result numbers (JSON-ready dicts), written atomically as PNG.
+"""Figures, drawn only from result numbers (never from models or caches): the demo's, the benchmarks' and the
+experiments'.
 
-Shared by ``prinet demo``, ``bench/accuracy.py`` and the experiments: per-axis RMSE bars with the geometric
-floor beside the models, learning curves with the baselines as horizontal lines, and one curve per estimator
-against a swept value.
+Per-axis RMSE bars with the geometric floor beside the models, learning curves with the baselines as horizontal
+lines, and one line per estimator against a swept value. Matplotlib runs headless (the Agg backend) and is
+imported on first use; every figure is written atomically as PNG (:mod:`prinet.storage`), so a reader never
+sees half a file.
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+
+import numpy as np
+
+from prinet.storage import atomic_path
 
 AXES = ("x", "y", "z", "mean")
 
 
-def _figure(size=(7, 4)):
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=size, dpi=120)
-    return plt, fig, ax
+    return plt
 
 
-def _save(plt, fig, path: Path) -> None:
-    path = Path(path)
+def save_figure(fig, path: str | Path) -> None:
+    """Write ``fig`` to ``path`` as PNG, atomically, and close it."""
+    plt = _pyplot()
     fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
     plt.close(fig)
-    os.replace(tmp, path)
 
 
-def plot_rmse_bars(rows: Mapping[str, Mapping[str, float]], path: Path, title: str) -> None:
-    """Grouped bars of per-axis and mean RMSE (``rows[name][axis]``, metres), one group per axis."""
-    import numpy as np
-
-    plt, fig, ax = _figure()
+def plot_rmse(
+    rows: Mapping[str, Mapping[str, float]], path: str | Path, title: str = "prinet demo: per-axis test RMSE"
+) -> None:
+    """Grouped bars of per-axis and mean RMSE (``rows``: ``{name: {"x", "y", "z", "mean"}}`` metres), log scale
+    so that the floor and the ceiling fit on one chart."""
     names = list(rows)
     width = 0.8 / len(names)
+    fig, ax = _pyplot().subplots(figsize=(7, 4), dpi=120)
     for i, name in enumerate(names):
         offset = (i - (len(names) - 1) / 2) * width
         ax.bar(np.arange(len(AXES)) + offset, [rows[name][a] for a in AXES], width, label=name)
     ax.set_xticks(np.arange(len(AXES)), ["X", "Y", "Z", "mean"])
-    ax.set_ylabel("test RMSE [m]")
+    ax.set_ylabel("test RMSE [m] (log scale)")
     ax.set_yscale("log")
     ax.set_title(title)
     ax.legend(fontsize=8)
-    _save(plt, fig, path)
+    save_figure(fig, path)
 
 
-def plot_curves(curves: Mapping[str, Sequence[tuple[int, float]]], lines: Mapping[str, float], path: Path,
-                title: str) -> None:  # fmt: skip
-    """Validation RMSE (metres) against training step per model, with constant ``lines`` (baselines)."""
-    plt, fig, ax = _figure()
+def plot_curves(
+    curves: Mapping[str, Sequence[tuple[int, float]]],
+    lines: Mapping[str, float],
+    path: str | Path,
+    title: str,
+) -> None:
+    """Validation RMSE (metres) against training step per model, with constant ``lines`` (the baselines)."""
+    fig, ax = _pyplot().subplots(figsize=(7, 4), dpi=120)
     for name, points in curves.items():
         if points:
             steps, values = zip(*points)
@@ -66,13 +75,19 @@ def plot_curves(curves: Mapping[str, Sequence[tuple[int, float]]], lines: Mappin
     ax.set_yscale("log")
     ax.set_title(title)
     ax.legend(fontsize=8)
-    _save(plt, fig, path)
+    save_figure(fig, path)
 
 
-def plot_series(x: Sequence[float], series: Mapping[str, Sequence[float]], path: Path, xlabel: str, ylabel: str,
-                title: str) -> None:  # fmt: skip
+def plot_series(
+    x: Sequence[float],
+    series: Mapping[str, Sequence[float]],
+    path: str | Path,
+    xlabel: str,
+    ylabel: str,
+    title: str,
+) -> None:
     """One line per estimator over the swept values ``x``."""
-    plt, fig, ax = _figure()
+    fig, ax = _pyplot().subplots(figsize=(7, 4), dpi=120)
     for name, values in series.items():
         ax.plot(x, values, marker="o", label=name)
     ax.set_xlabel(xlabel)
@@ -80,4 +95,7 @@ def plot_series(x: Sequence[float], series: Mapping[str, Sequence[float]], path:
     ax.set_yscale("log")
     ax.set_title(title)
     ax.legend(fontsize=8)
-    _save(plt, fig, path)
+    save_figure(fig, path)
+
+
+__all__ = ["plot_curves", "plot_rmse", "plot_series", "save_figure"]

@@ -6,13 +6,13 @@ import cv2
 import numpy as np
 import pytest
 
-from prinet.data import raycast
-from prinet.data.render import CameraSim, ImageConfig
-from prinet.data.scene import Scene, SceneConfig
-from prinet.data.sensors import DRONE, SCENE, LidarConfig, LidarSim
-from prinet.data.simulator import RigConfig, _mid360
-from prinet.data.trajectory import Trajectory, TrajectoryConfig
-from prinet.data.uav import DRONE_TYPES, build_drone
+from prinet.data.sim import raycast
+from prinet.data.sim.render import CameraSim, ImageConfig
+from prinet.data.sim.scene import Scene, SceneConfig
+from prinet.data.sim.sensors import DRONE, SCENE, LidarConfig, LidarSim
+from prinet.data.sim.simulator import RigConfig, _mid360
+from prinet.data.sim.trajectory import Trajectory, TrajectoryConfig
+from prinet.data.sim.uav import DRONE_TYPES, build_drone
 
 T0 = 1706255000.0
 EMPTY = SceneConfig(
@@ -37,8 +37,14 @@ def _rectified_darkening(cam, drone, pos, rot):
     return np.clip((without - with_drone).mean(axis=2) / np.maximum(without.mean(axis=2), 1e-6), 0, None)
 
 
-@pytest.mark.parametrize("name, pos, yaw", [("m300", (1.0, 0.5, 5.0), 0.3), ("mavic3", (-3.0, 2.0, 9.0), 2.0),
-                                            ("phantom4", (6.0, -4.0, 12.0), -1.0)])  # fmt: skip
+@pytest.mark.parametrize(
+    "name, pos, yaw",
+    [
+        ("m300", (1.0, 0.5, 5.0), 0.3),
+        ("mavic3", (-3.0, 2.0, 9.0), 2.0),
+        ("phantom4", (6.0, -4.0, 12.0), -1.0),
+    ],
+)
 def test_rendered_drone_lies_inside_its_rectified_box(rig, name, pos, yaw):
     _, left, right = rig
     drone = build_drone(DRONE_TYPES[name])

@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 import torch
 
+from prinet.config import from_dict
+from prinet.data.splits import RunSplit
 from prinet.preprocess.cache import Cache
 from prinet.train import TrainConfig, read_checkpoint, train_run
 from prinet.train.checkpoint import load_model
-from prinet.train.data import RunSplit, split_indices
+from prinet.train.data import part_indices
 
 TINY = TrainConfig(n_folds=2, batch_size=4, max_epochs=1, log_every_n_steps=1)
 
@@ -45,7 +47,7 @@ def test_run_directory_holds_config_checkpoints_metrics_and_normalisation(tiny_c
     # normalisation = statistics of exactly the training sequences' targets, in the ray space (default): the
     # synthetic boxes are centred on the UAV, so the offsets from the box ray are 0 and z is the depth
     cache = Cache(tiny_cache)
-    train_idx = split_indices(cache, RunSplit.from_dict(cfg["split"]), "train")
+    train_idx = part_indices(cache, from_dict(RunSplit, cfg["split"]), "train")
     norm = json.loads((run / "normalisation.json").read_text())
     depth_m = cache.target[train_idx, 2].astype(np.float64)  # the synthetic LiDAR frame is the rect frame
     assert norm["target_space"]["kind"] == "ray"
@@ -70,11 +72,23 @@ def test_existing_run_is_not_overwritten_without_force(tiny_cache, tmp_path):
     assert again == json.loads((run / "summary.json").read_text())
     assert {p.name: _sha(p) for p in run.iterdir() if p.is_file()} == before
     with pytest.raises(ValueError, match="cannot resume.*train config keys \\['lr_new'\\]"):
-        train_run(run, tiny_cache, "depth_only", train=TrainConfig(**{**TINY.__dict__, "lr_new": 3e-3}),
-                  resume=True, progress=False)  # fmt: skip
+        train_run(
+            run,
+            tiny_cache,
+            "depth_only",
+            train=TrainConfig(**{**TINY.__dict__, "lr_new": 3e-3}),
+            resume=True,
+            progress=False,
+        )
     (run / "notes.txt").write_text("mine")
-    train_run(run, tiny_cache, "depth_only", train=TrainConfig(**{**TINY.__dict__, "seed": 3}), force=True,
-              progress=False)  # fmt: skip
+    train_run(
+        run,
+        tiny_cache,
+        "depth_only",
+        train=TrainConfig(**{**TINY.__dict__, "seed": 3}),
+        force=True,
+        progress=False,
+    )
     assert json.loads((run / "config.json").read_text())["seed"] == 3
     assert (run / "notes.txt").read_text() == "mine"  # --force deletes run artefacts only
 

@@ -5,10 +5,11 @@ import pytest
 import torch
 from torch.utils.data import DataLoader, TensorDataset
 
-from prinet.models import model_profile
+from prinet.models import STAGE1_ROLES
+from prinet.profiles import model_profile
 from prinet.train.checkpoint import read_checkpoint
 from prinet.train.config import TrainConfig
-from prinet.train.fit import INIT_PREFIXES, quiet_lightning, run_callbacks
+from prinet.train.fit import quiet_lightning, run_callbacks
 from prinet.train.module import LocalizationModule, epoch_seed, optimizer_groups
 from prinet.train.targets import TargetSpace
 
@@ -19,7 +20,7 @@ def test_copied_encoders_train_at_lr_encoder_and_the_rest_at_lr_new():
     torch.manual_seed(0)
     module = LocalizationModule("prinet", CFG, TrainConfig(), TargetSpace("lidar", (0, 0, 0), (1, 1, 1)))
     state = module.model.state_dict()
-    image_keys = [k for k in state if k.startswith(INIT_PREFIXES["image"])]
+    image_keys = [k for k in state if k.startswith(STAGE1_ROLES["image"].prefixes)]
     groups = optimizer_groups(module.model, image_keys, TrainConfig(lr_new=1e-4, lr_encoder=1e-5))
     by_name = {g["name"]: g for g in groups}
     assert [g["name"] for g in groups] == ["encoder", "new"]
@@ -63,8 +64,15 @@ def test_early_stopping_and_best_checkpoint_follow_the_scripted_loss(tmp_path):
     losses = [5.0, 4.0, 4.5, 3.0, 3.2, 3.1, 3.05, 2.0, 1.0]
     stopper, saver = run_callbacks(TrainConfig(patience=3), tmp_path)
     data = DataLoader(TensorDataset(torch.ones(4, 1)), batch_size=2)
-    trainer = pl.Trainer(max_epochs=len(losses), callbacks=[stopper, saver], logger=False, enable_checkpointing=False,
-                         enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0)  # fmt: skip
+    trainer = pl.Trainer(
+        max_epochs=len(losses),
+        callbacks=[stopper, saver],
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+    )
     with quiet_lightning():
         trainer.fit(Scripted(losses), data, data)
     assert trainer.current_epoch == 7  # epochs 0..6 ran: 3 without improvement after epoch 3

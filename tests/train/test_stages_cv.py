@@ -46,8 +46,12 @@ def test_two_stage_copies_encoders_and_fine_tunes_them_slowly(tiny_cache, tmp_pa
     image = load_model(run / "stage1" / "image_only" / "best.ckpt").model.state_dict()
     depth = load_model(run / "stage1" / "depth_only" / "best.ckpt").model.state_dict()
     params = dict(fused.named_parameters())
-    enc_shift = max((params[k] - v).abs().max().item() for src in (image, depth) for k, v in src.items()
-                    if k in params and k.startswith(("image_encoder.", "depth_encoder.")))  # fmt: skip
+    enc_shift = max(
+        (params[k] - v).abs().max().item()
+        for src in (image, depth)
+        for k, v in src.items()
+        if k in params and k.startswith(("image_encoder.", "depth_encoder."))
+    )
     head_shift = max(
         (params[k] - v).abs().max().item() for k, v in image.items() if k.startswith("image_head.")
     )
@@ -71,9 +75,9 @@ def test_cross_validation_trains_every_fold_and_picks_the_best(tiny_cache, tmp_p
     chosen = run / "folds" / str(summary["selected_fold"]) / "best.ckpt"
     assert (run / "best.ckpt").read_bytes() == chosen.read_bytes()
     result = evaluate_run(run)
-    per_fold = [evaluate_run(run / "folds" / str(i))["metrics"]["rmse_mean_m"] for i in range(2)]
-    assert result["folds_summary"]["rmse_mean_m"]["mean"] == pytest.approx(sum(per_fold) / 2)
-    assert result["metrics"]["rmse_mean_m"] == pytest.approx(per_fold[summary["selected_fold"]])
+    per_fold = [evaluate_run(run / "folds" / str(i)).metrics["rmse_mean_m"] for i in range(2)]
+    assert result.folds_summary["rmse_mean_m"]["mean"] == pytest.approx(sum(per_fold) / 2)
+    assert result.metrics["rmse_mean_m"] == pytest.approx(per_fold[summary["selected_fold"]])
     assert (
         train_cv(run, tiny_cache, "depth_only", train=TINY, resume=True, progress=False)["selected_fold"]
         == (summary["selected_fold"])

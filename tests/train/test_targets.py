@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from prinet.config import from_dict, to_dict
 from prinet.geometry.camera import PinholeCamera
 from prinet.geometry.se3 import pose_from_rotvec, transform_points
 from prinet.preprocess.roi import box_vector
@@ -31,7 +32,7 @@ def test_encode_decode_round_trip(kind):
     torch.testing.assert_close(y.mean(0), torch.zeros(3, dtype=torch.float64), atol=1e-9, rtol=0)
     back = space.decode(y, torch.from_numpy(bbox))
     np.testing.assert_allclose(back.numpy(), pos_lidar, atol=1e-9)
-    assert TargetSpace.from_dict(space.to_dict()) == space
+    assert from_dict(TargetSpace, to_dict(space)) == space
 
 
 def test_ray_space_is_depth_and_offset_from_the_box_ray():
@@ -64,5 +65,5 @@ def test_bad_space_is_refused():
         TargetSpace("camera", (0, 0, 0), (1, 1, 1))
     with pytest.raises(ValueError, match="positive stds"):
         TargetSpace("ray", (0, 0, 0), (1, 0, 1))
-    with pytest.raises(ValueError, match="malformed"):
-        TargetSpace.from_dict({"kind": "ray"}, "run/best.ckpt")
+    with pytest.raises(ValueError, match="missing required key 'mean'"):
+        from_dict(TargetSpace, {"kind": "ray"}, "run/best.ckpt")

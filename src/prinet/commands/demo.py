@@ -13,7 +13,6 @@ ceiling, with PRI-Net's Z-axis change against Image Only; ``DIR/rmse.png`` is th
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 import time
@@ -58,7 +57,7 @@ def simulate_step(
     from tqdm import tqdm
 
     from prinet.config import to_dict
-    from prinet.data.simulator import frames_per_sequence, load_scenario, simulate
+    from prinet.data.sim.simulator import frames_per_sequence, load_scenario, simulate
 
     quick = load_scenario("quick")
     clocks = dataclasses.replace(quick.clocks, camera_hz=CAMERA_HZ, label_hz=LABEL_HZ)
@@ -87,7 +86,8 @@ def preprocess_step(
 
     from prinet.config import config_hash
     from prinet.preprocess.build import build_cache
-    from prinet.preprocess.cache import Cache, cache_profile
+    from prinet.preprocess.cache import Cache
+    from prinet.profiles import cache_profile
 
     cache, config = out / ("cache_all" if keep_no_points else "cache"), cache_profile("quick")
     if keep_no_points:
@@ -102,25 +102,28 @@ def preprocess_step(
     return cache
 
 
-def rmse_table(results: dict[str, dict]) -> tuple[str, dict]:
-    """The printed table and its numbers: per-axis / mean RMSE per model, the geometric floor (``lidar_cluster``,
-    ``box_fit``, when the results carry them), the train-mean ceiling, each row's ratio to ``lidar_cluster``,
-    and PRI-Net's Z-axis change against Image Only (paper: -26.3 %)."""
+def rmse_table(results: dict) -> tuple[str, dict]:
+    """The printed table and its numbers from each model's :class:`~prinet.train.records.EvalResult`:
+    per-axis / mean RMSE per model, the geometric floor (``lidar_cluster``, ``box_fit``, when the results carry
+    them), the train-mean ceiling, each row's ratio to ``lidar_cluster``, and PRI-Net's Z-axis change against
+    Image Only (paper: -26.3 %)."""
 
     def row(metrics: dict) -> dict:
         return metrics["rmse_m"] | {"mean": metrics["rmse_mean_m"]}
 
-    rows = {name: row(r["metrics"]) for name, r in results.items()}
+    rows = {name: row(r.metrics) for name, r in results.items()}
     first = next(iter(results.values()))
-    for name, entry in first.get("baselines", {}).items():
+    for name, entry in (first.baselines or {}).items():
         rows[f"{name} (floor)" if name == "lidar_cluster" else name] = row(entry["metrics"])
-    rows["train mean (ceiling)"] = row(first["baseline_train_mean"])
+    rows["train mean (ceiling)"] = row(first.baseline_train_mean)
     z_change = None
     if "PRI-Net" in rows and "Image Only" in rows:
         z_change = 100.0 * (rows["PRI-Net"]["z"] - rows["Image Only"]["z"]) / rows["Image Only"]["z"]
     floor = rows.get("lidar_cluster (floor)")
-    lines = [f"test RMSE [m] on {first['metrics']['count']} samples of {len(first['sequences'])} held-out flights",
-             f"{'estimator':<22s} {'x':>8s} {'y':>8s} {'z':>8s} {'mean':>8s} {'x floor':>8s}"]  # fmt: skip
+    lines = [
+        f"test RMSE [m] on {first.metrics['count']} samples of {len(first.sequences)} held-out flights",
+        f"{'estimator':<22s} {'x':>8s} {'y':>8s} {'z':>8s} {'mean':>8s} {'x floor':>8s}",
+    ]
     for name, r in rows.items():
         ratio = f"{r['mean'] / floor['mean']:8.2f}" if floor else f"{'':8s}"
         lines.append(f"{name:<22s} {r['x']:8.3f} {r['y']:8.3f} {r['z']:8.3f} {r['mean']:8.3f} {ratio}")
@@ -129,20 +132,15 @@ def rmse_table(results: dict[str, dict]) -> tuple[str, dict]:
     return "\n".join(lines), {"rmse_m": rows, "z_change_vs_image_only_pct": z_change}
 
 
-def plot_rmse(rows: dict[str, dict], path: Path) -> None:
-    """Grouped bar chart of per-axis RMSE per model and baseline (written atomically)."""
-    from prinet.plots import plot_rmse_bars
-
-    plot_rmse_bars(rows, path, "prinet demo: per-axis test RMSE (log scale)")
-
-
 def run(args: argparse.Namespace) -> int:
     from prinet.train.fit import quiet_lightning_logs
 
     quiet_lightning_logs(getattr(args, "debug", False))
+    from prinet.plots import plot_rmse
     from prinet.preprocess.dataset import NoiseConfig
+    from prinet.storage import write_json
     from prinet.train import evaluate_run, train_stages
-    from prinet.train.run import write_json
+    from prinet.train.records import read_eval, write_eval
 
     out, progress = Path(args.out), not args.no_progress
     out.mkdir(parents=True, exist_ok=True)
@@ -158,8 +156,14 @@ def run(args: argparse.Namespace) -> int:
         "[3/5] train: Image Only, Depth Only (stage 1), then PRI-Net from their encoders -> %s", out / "runs"
     )
     runs = out / "runs" / "prinet"
-    train_stages(runs, cache, "prinet", train=demo_train_config(args.max_steps, args.seed), resume=True,
-                 progress=progress)  # fmt: skip
+    train_stages(
+        runs,
+        cache,
+        "prinet",
+        train=demo_train_config(args.max_steps, args.seed),
+        resume=True,
+        progress=progress,
+    )
     walls["train_s"] = time.perf_counter() - t
     t = time.perf_counter()
     log.info("[4/5] evaluate on the held-out test flights")
@@ -168,15 +172,17 @@ def run(args: argparse.Namespace) -> int:
         path = runs / sub / "eval" / "test.json"
         if not path.is_file():
             path.parent.mkdir(parents=True, exist_ok=True)
-            write_json(path, evaluate_run(runs / sub, cache, NoiseConfig(), progress=progress))
-        results[name] = json.loads(path.read_text())
+            write_eval(path, evaluate_run(runs / sub, cache, NoiseConfig(), progress=progress))
+        results[name] = read_eval(path)
     walls["evaluate_s"] = time.perf_counter() - t
     table, numbers = rmse_table(results)
-    plot_rmse(numbers["rmse_m"], out / "rmse.png")
+    plot_rmse(numbers["rmse_m"], out / "rmse.png", "prinet demo: per-axis test RMSE (log scale)")
     walls["total_s"] = time.perf_counter() - t0
     log.info("[5/5] table, chart %s", out / "rmse.png")
-    write_json(out / "demo.json", {**numbers, "wall": walls, "args": {k: v for k, v in vars(args).items()
-                                                                       if not k.startswith("_")}})  # fmt: skip
+    write_json(
+        out / "demo.json",
+        {**numbers, "wall": walls, "args": {k: v for k, v in vars(args).items() if not k.startswith("_")}},
+    )
     print(table)
     print(
         f"chart: {out / 'rmse.png'}   numbers: {out / 'demo.json'}   this run: {walls['total_s'] / 60:.1f} min"

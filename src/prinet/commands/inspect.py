@@ -51,8 +51,15 @@ def _fmt(v, spec: str = ".1f") -> str:
 
 
 def _print_report(rep: dict, out) -> None:
-    short = {"Image": "image", "livox_avia": "avia", "lidar_360": "mid360", "radar_enhance_pcl": "radar",
-             "ground_truth": "gt", "class": "class", "bbox": "bbox"}  # fmt: skip
+    short = {
+        "Image": "image",
+        "livox_avia": "avia",
+        "lidar_360": "mid360",
+        "radar_enhance_pcl": "radar",
+        "ground_truth": "gt",
+        "class": "class",
+        "bbox": "bbox",
+    }
     mods = [m for m in short if m in rep["totals"]["frames"]]
     print(f"dataset {rep['root']}   calib: {rep['calib'] or 'none'}   gate: {rep['gate_ms']:g} ms", file=out)
     head = f"{'sequence':<20}" + "".join(f"{short[m]:>8}" for m in mods)
@@ -84,9 +91,10 @@ def run(args: argparse.Namespace) -> int:
 
     from prinet.data.inventory import InventoryConfig, inventory
     from prinet.data.mmaud import open_dataset
+    from prinet.data.pairing import PairingConfig
 
     cfg = InventoryConfig(
-        gate_ms=args.gate_ms,
+        pairing=PairingConfig(gate_ms=args.gate_ms),
         content=not args.no_content,
         decode_images=args.decode_images,
         skip_bad=args.skip_bad,

@@ -34,7 +34,8 @@ def run(args: argparse.Namespace) -> int:
 
     from prinet.config import load_yaml
     from prinet.preprocess.build import build_cache
-    from prinet.preprocess.cache import CacheConfig, cache_profile
+    from prinet.preprocess.cache import CacheConfig
+    from prinet.profiles import cache_profile
 
     config = load_yaml(CacheConfig, args.config) if args.config else cache_profile(args.profile)
     if args.detector:
@@ -42,10 +43,24 @@ def run(args: argparse.Namespace) -> int:
     if args.keep_no_points:
         config = dataclasses.replace(config, sample=dataclasses.replace(config.sample, require_points=False))
     manifest = build_cache(
-        args.data, args.out, config, workers=args.workers, strict=args.strict, skip_bad=args.skip_bad,
+        args.data,
+        args.out,
+        config,
+        workers=args.workers,
+        strict=args.strict,
+        skip_bad=args.skip_bad,
         progress=not args.no_progress,
-    )  # fmt: skip
+    )
     counts = manifest["counts"]
-    print(json.dumps({"cache": args.out, "samples": counts["samples"], "paired_frames": counts["paired_frames"],
-                      "skipped": counts["skipped"], "config_hash": manifest["config_hash"]}))  # fmt: skip
+    print(
+        json.dumps(
+            {
+                "cache": args.out,
+                "samples": counts["samples"],
+                "paired_frames": counts["paired_frames"],
+                "skipped": counts["skipped"],
+                "config_hash": manifest["config_hash"],
+            }
+        )
+    )
     return 0

@@ -10,6 +10,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from prinet.data.splits import SplitConfig
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """The objective of eq. (12) + (15): λ1..λ3, β, and ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee).
+
+    :class:`TrainConfig` holds these fields flat (its YAML and every recorded run keep that layout) and hands
+    them out as one config with :attr:`TrainConfig.objective`.
+    """
+
+    lambda_fusion: float = 1.0
+    lambda_img: float = 0.5
+    lambda_depth: float = 0.5
+    beta: float = 1e-5
+    loss: Literal["mse", "smooth_l1"] = "mse"
+    smooth_l1_beta: float = 1.0
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -25,7 +43,9 @@ class TrainConfig:
       batch mean of the per-sample KL. ``loss``: ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee),
       on standardised targets, averaged over the three axes.
     - ``test_fraction``, ``n_folds``, ``split_seed``: the 8:2 sequence split and the grouped folds of its
-      training part (one fold validates: early stopping and checkpoint selection).
+      training part (one fold validates: early stopping and checkpoint selection); :attr:`split` hands them
+      out as the :class:`~prinet.data.splits.SplitConfig` the splitter takes, :attr:`objective` the loss
+      fields as a :class:`LossConfig`.
     - ``seed``: model initialisation, data order, dropout and VIB noise (0 is a valid seed).
     - ``num_workers``: DataLoader worker processes (0: load in the training process).
     - ``log_every_n_steps``: rows of ``metrics.csv``; ``deterministic``: ``torch.use_deterministic_algorithms``.
@@ -67,17 +87,42 @@ class TrainConfig:
     schedule: Literal["onecycle", "constant"] = "onecycle"
     warmup_fraction: float = 0.15
 
+    @property
+    def split(self) -> SplitConfig:
+        """The sequence-split part (``test_fraction``, ``n_folds``, ``split_seed``) as the splitter takes it."""
+        return SplitConfig(self.test_fraction, self.n_folds, self.split_seed)
+
+    @property
+    def objective(self) -> LossConfig:
+        """The loss part (eq. (12) weights, β, the regression loss) as :mod:`prinet.train.losses` takes it."""
+        return LossConfig(
+            self.lambda_fusion, self.lambda_img, self.lambda_depth, self.beta, self.loss, self.smooth_l1_beta
+        )
+
     def __post_init__(self) -> None:
-        positive = {"lr_new": self.lr_new, "lr_encoder": self.lr_encoder, "batch_size": self.batch_size,
-                    "max_epochs": self.max_epochs, "patience": self.patience,
-                    "log_every_n_steps": self.log_every_n_steps, "smooth_l1_beta": self.smooth_l1_beta}  # fmt: skip
+        positive = {
+            "lr_new": self.lr_new,
+            "lr_encoder": self.lr_encoder,
+            "batch_size": self.batch_size,
+            "max_epochs": self.max_epochs,
+            "patience": self.patience,
+            "log_every_n_steps": self.log_every_n_steps,
+            "smooth_l1_beta": self.smooth_l1_beta,
+        }
         for name, value in positive.items():
             if not value > 0:
                 raise ValueError(f"TrainConfig.{name}: expected > 0, found {value}")
-        non_negative = {"weight_decay": self.weight_decay, "min_delta": self.min_delta, "beta": self.beta,
-                        "lambda_fusion": self.lambda_fusion, "lambda_img": self.lambda_img,
-                        "lambda_depth": self.lambda_depth, "num_workers": self.num_workers,
-                        "seed": self.seed, "split_seed": self.split_seed}  # fmt: skip
+        non_negative = {
+            "weight_decay": self.weight_decay,
+            "min_delta": self.min_delta,
+            "beta": self.beta,
+            "lambda_fusion": self.lambda_fusion,
+            "lambda_img": self.lambda_img,
+            "lambda_depth": self.lambda_depth,
+            "num_workers": self.num_workers,
+            "seed": self.seed,
+            "split_seed": self.split_seed,
+        }
         for name, value in non_negative.items():
             if value < 0:
                 raise ValueError(f"TrainConfig.{name}: expected >= 0, found {value}")
@@ -95,12 +140,7 @@ class TrainConfig:
             )
         if self.loss not in ("mse", "smooth_l1"):
             raise ValueError(f"TrainConfig.loss: expected 'mse' or 'smooth_l1', found {self.loss!r}")
-        if not 0.0 < self.test_fraction < 1.0:
-            raise ValueError(
-                f"TrainConfig.test_fraction: expected a value in (0, 1), found {self.test_fraction}"
-            )
-        if self.n_folds < 2:
-            raise ValueError(f"TrainConfig.n_folds: expected >= 2, found {self.n_folds}")
+        _ = self.split  # SplitConfig checks test_fraction and n_folds
         if self.gradient_clip_norm is not None and self.gradient_clip_norm <= 0:
             raise ValueError(
                 f"TrainConfig.gradient_clip_norm: expected > 0 or None, found {self.gradient_clip_norm}"

@@ -12,45 +12,17 @@ same batches as an uninterrupted one, and under DDP each rank takes a disjoint, 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import lightning.pytorch as pl
 import numpy as np
 from torch.utils.data import DataLoader, Sampler
 
-from prinet.data.splits import kfold, train_test_split
+from prinet.data.splits import RunSplit, SplitConfig, kfold, train_test_split
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
-from prinet.train.config import TrainConfig
 
-PARTS = ("train", "val", "test")
 NO_NOISE = NoiseConfig()
-
-
-@dataclass(frozen=True)
-class RunSplit:
-    """The sequences of one run: ``test`` (held out), ``val`` (fold ``fold`` of ``n_folds``), ``train``."""
-
-    train: tuple[str, ...]
-    val: tuple[str, ...]
-    test: tuple[str, ...]
-    fold: int
-    n_folds: int
-    test_fraction: float
-    seed: int
-
-    def to_dict(self) -> dict:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, data: dict) -> RunSplit:
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
-
-    def sequences(self, part: str) -> tuple[str, ...]:
-        if part not in PARTS:
-            raise ValueError(f"split part: expected one of {list(PARTS)}, found {part!r}")
-        return getattr(self, part)
 
 
 def labelled_mask(cache: Cache) -> np.ndarray:
@@ -58,7 +30,7 @@ def labelled_mask(cache: Cache) -> np.ndarray:
     return np.isfinite(cache.target).all(axis=1)
 
 
-def plan_split(cache: Cache, cfg: TrainConfig, fold: int = 0) -> RunSplit:
+def plan_split(cache: Cache, cfg: SplitConfig, fold: int = 0) -> RunSplit:
     """The split of a run on ``cache``: test by sequence, then fold ``fold`` of the training part validates."""
     if len(cache) == 0:
         raise ValueError(f"{cache.root}: the cache holds no samples (empty manifest); nothing to train on")
@@ -77,16 +49,16 @@ def plan_split(cache: Cache, cfg: TrainConfig, fold: int = 0) -> RunSplit:
             f"{cache.root}: {len(seqs)} labelled sequences; a test split plus {cfg.n_folds} folds needs at "
             f"least {need} (use fewer folds, e.g. --folds 2, or a cache with more sequences)"
         )
-    outer = train_test_split(list(seqs), cfg.test_fraction, cfg.split_seed, sizes=sizes)
+    outer = train_test_split(list(seqs), cfg.test_fraction, cfg.seed, sizes=sizes)
     if len(outer.train) < cfg.n_folds:
         raise ValueError(
             f"{cache.root}: the training part has {len(outer.train)} sequences, fewer than n_folds={cfg.n_folds}"
         )
-    inner = kfold(list(outer.train), cfg.n_folds, cfg.split_seed, sizes=sizes)[fold]
-    return RunSplit(inner.train, inner.test, outer.test, fold, cfg.n_folds, cfg.test_fraction, cfg.split_seed)
+    inner = kfold(list(outer.train), cfg.n_folds, cfg.seed, sizes=sizes)[fold]
+    return RunSplit(inner.train, inner.test, outer.test, fold, cfg.n_folds, cfg.test_fraction, cfg.seed)
 
 
-def split_indices(cache: Cache, split: RunSplit, part: str) -> np.ndarray:
+def part_indices(cache: Cache, split: RunSplit, part: str) -> np.ndarray:
     """Labelled sample indices of ``part`` (train/val/test); a sequence missing from the cache is an error."""
     wanted = split.sequences(part)
     present = set(np.unique(cache.sequences.astype(str)).tolist())
@@ -117,8 +89,16 @@ class EpochBatchSampler(Sampler[list[int]]):
     every rank runs the same number of steps and no sample is seen twice in an epoch.
     """
 
-    def __init__(self, n: int, batch_size: int, seed: int = 0, shuffle: bool = True, rank: int = 0,
-                 world_size: int = 1, even: bool = True) -> None:  # fmt: skip
+    def __init__(
+        self,
+        n: int,
+        batch_size: int,
+        seed: int = 0,
+        shuffle: bool = True,
+        rank: int = 0,
+        world_size: int = 1,
+        even: bool = True,
+    ) -> None:
         if n < 1 or batch_size < 1 or not 0 <= rank < world_size:
             raise ValueError(
                 f"EpochBatchSampler: bad n={n}, batch_size={batch_size}, rank={rank}/{world_size}"
@@ -158,8 +138,15 @@ class CacheDataModule(pl.LightningDataModule):
     (the LightningModule standardises them). ``noise`` applies to val/test only.
     """
 
-    def __init__(self, cache_root: str | Path, indices: dict[str, np.ndarray], batch_size: int = 32,
-                 num_workers: int = 0, seed: int = 0, noise: NoiseConfig = NO_NOISE) -> None:  # fmt: skip
+    def __init__(
+        self,
+        cache_root: str | Path,
+        indices: dict[str, np.ndarray],
+        batch_size: int = 32,
+        num_workers: int = 0,
+        seed: int = 0,
+        noise: NoiseConfig = NO_NOISE,
+    ) -> None:
         super().__init__()
         self.cache_root, self.indices = (
             str(cache_root),
@@ -186,13 +173,18 @@ class CacheDataModule(pl.LightningDataModule):
         train = part == "train"
         noise = NoiseConfig() if train else self.noise
         rank, world = self._rank()
-        sampler = EpochBatchSampler(len(idx), self.batch_size, self.seed, shuffle=train, rank=rank,
-                                    world_size=world, even=train)  # fmt: skip
+        sampler = EpochBatchSampler(
+            len(idx), self.batch_size, self.seed, shuffle=train, rank=rank, world_size=world, even=train
+        )
         self.samplers[part] = sampler
         workers = self.num_workers
-        return DataLoader(CacheDataset(self.cache, idx, noise=noise), batch_sampler=sampler,
-                          collate_fn=collate_batches, num_workers=workers,
-                          persistent_workers=workers > 0 and train)  # fmt: skip
+        return DataLoader(
+            CacheDataset(self.cache, idx, noise=noise),
+            batch_sampler=sampler,
+            collate_fn=collate_batches,
+            num_workers=workers,
+            persistent_workers=workers > 0 and train,
+        )
 
     def train_dataloader(self) -> DataLoader:
         return self.loader("train")

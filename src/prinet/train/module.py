@@ -21,10 +21,10 @@ from torch import Tensor
 
 from prinet.config import to_dict
 from prinet.models import Batch, LocalizationModel, ModelConfig, build_model
-from prinet.train import checkpoint
 from prinet.train.config import TrainConfig
 from prinet.train.losses import localization_loss
 from prinet.train.metrics import AXES
+from prinet.train.records import CheckpointMeta
 from prinet.train.targets import TargetSpace
 
 
@@ -54,8 +54,14 @@ def optimizer_groups(
 
 def describe_groups(groups: list[dict]) -> dict:
     """``{name: {"lr", "tensors", "parameters"}}`` of optimizer groups, for ``config.json``."""
-    return {g["name"]: {"lr": g["lr"], "tensors": len(g["params"]),
-                        "parameters": int(sum(p.numel() for p in g["params"]))} for g in groups}  # fmt: skip
+    return {
+        g["name"]: {
+            "lr": g["lr"],
+            "tensors": len(g["params"]),
+            "parameters": int(sum(p.numel() for p in g["params"])),
+        }
+        for g in groups
+    }
 
 
 class LocalizationModule(pl.LightningModule):
@@ -65,8 +71,14 @@ class LocalizationModule(pl.LightningModule):
     checkpoint's normalisation can be compared without its metadata).
     """
 
-    def __init__(self, model_name: str, model_config: ModelConfig, train_config: TrainConfig,
-                 target_space: TargetSpace, pretrained_keys: Sequence[str] = ()) -> None:  # fmt: skip
+    def __init__(
+        self,
+        model_name: str,
+        model_config: ModelConfig,
+        train_config: TrainConfig,
+        target_space: TargetSpace,
+        pretrained_keys: Sequence[str] = (),
+    ) -> None:
         super().__init__()
         self.model_name, self.train_config, self.target_space = model_name, train_config, target_space
         self.model: LocalizationModel = build_model(model_name, model_config)
@@ -85,7 +97,7 @@ class LocalizationModule(pl.LightningModule):
         target = self.target_space.encode(batch.target, batch.require("bbox", "the target space"))  # (B, 3)
         latent = self.model.encode(batch)
         pred = self.model.regress(latent)  # (B, 3), standardised
-        return localization_loss(self.model, latent, pred, target, self.train_config), pred
+        return localization_loss(self.model, latent, pred, target, self.train_config.objective), pred
 
     def training_step(self, batch: Batch, batch_idx: int) -> Tensor:
         terms, _ = self._step(batch)
@@ -143,14 +155,13 @@ class LocalizationModule(pl.LightningModule):
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
 
     def on_save_checkpoint(self, ckpt: dict) -> None:
-        ckpt["prinet"] = {
-            "format": checkpoint.FORMAT,
-            "version": checkpoint.VERSION,
-            "model": self.model_name,
-            "model_config": to_dict(self.model.cfg),
-            "train_config": to_dict(self.train_config),
-            "target_mean": self.target_mean.tolist(),
-            "target_std": self.target_std.tolist(),
-            "target_space": self.target_space.to_dict(),
-            "pretrained_keys": list(self.pretrained_keys),
-        }
+        meta = CheckpointMeta(
+            model=self.model_name,
+            model_config=self.model.cfg,
+            train_config=self.train_config,
+            target_mean=tuple(self.target_mean.tolist()),
+            target_std=tuple(self.target_std.tolist()),
+            pretrained_keys=tuple(self.pretrained_keys),
+            target_space=self.target_space,
+        )
+        ckpt["prinet"] = to_dict(meta)

@@ -114,15 +114,3 @@ class TargetSpace:
             pos_rect = torch.cat([pos[:, :2] + on_ray, pos[:, 2:]], dim=1)  # (B, 3)
             pos = (pos_rect - pose[:3, 3]) @ pose[:3, :3]  # R^T (p - t)
         return pos
-
-    def to_dict(self) -> dict:
-        return {"kind": self.kind, "mean": list(self.mean), "std": list(self.std),
-                "rect_from_lidar": list(self.rect_from_lidar), "camera": list(self.camera)}  # fmt: skip
-
-    @classmethod
-    def from_dict(cls, data: dict, where: str = "target space") -> TargetSpace:
-        try:
-            return cls(data["kind"], tuple(data["mean"]), tuple(data["std"]), tuple(data["rect_from_lidar"]),
-                       tuple(data["camera"]))  # fmt: skip
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"{where}: malformed target space ({exc!r})") from None

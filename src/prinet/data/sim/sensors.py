@@ -21,10 +21,10 @@ from typing import Literal
 
 import numpy as np
 
-from prinet.data import raycast
-from prinet.data.scene import Scene
-from prinet.data.trajectory import Trajectory
-from prinet.data.uav import DroneModel
+from prinet.data.sim import raycast
+from prinet.data.sim.scene import Scene
+from prinet.data.sim.trajectory import Trajectory
+from prinet.data.sim.uav import DroneModel
 from prinet.geometry import lidar as lidar_geom
 from prinet.geometry.se3 import pose_from_rotvec
 
@@ -172,8 +172,9 @@ class RadarConfig:
     jitter_ms: float = 3.0
 
 
-def radar_frame(cfg: RadarConfig, scene: Scene, drone: DroneModel, position: np.ndarray,
-                rng: np.random.Generator) -> np.ndarray:  # fmt: skip
+def radar_frame(
+    cfg: RadarConfig, scene: Scene, drone: DroneModel, position: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
     """One radar frame: (N, 3) float64 points in L, or an empty ``(0,)`` array like the release's."""
     origin = np.asarray(cfg.translation_m, np.float64)
     to = position - origin
