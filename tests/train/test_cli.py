@@ -96,6 +96,10 @@ def _result(x, y, z, count=10):
         m,
         baseline,
         m["rmse_mean_m"] / baseline["rmse_mean_m"],
+        baselines={
+            "lidar_cluster": {"metrics": {"rmse_m": {"x": 0.1, "y": 0.1, "z": 0.4}, "rmse_mean_m": 0.2}},
+            "box_fit": {"metrics": {"rmse_m": {"x": 1.0, "y": 1.0, "z": 4.0}, "rmse_mean_m": 2.0}},
+        },
     )
 
 
@@ -107,7 +111,11 @@ def test_demo_table_reports_the_z_change_and_plots(tmp_path):
     }
     text, numbers = rmse_table(results)
     assert numbers["z_change_vs_image_only_pct"] == pytest.approx(-25.0)
-    assert "-25.0 %" in text and "train mean (baseline)" in text
+    assert "-25.0 %" in text and "train mean (ceiling)" in text
     assert numbers["rmse_m"]["PRI-Net"]["mean"] == pytest.approx(3.3 / 3)
+    # the floor beside every model: its rows, and each row's ratio to lidar_cluster
+    assert numbers["rmse_m"]["lidar_cluster (floor)"]["mean"] == 0.2 and numbers["rmse_m"]["box_fit"]["z"] == 4.0
+    pri_line = next(line for line in text.splitlines() if line.startswith("PRI-Net "))
+    assert pri_line.split()[-1] == f"{(3.3 / 3) / 0.2:.2f}"
     plot_rmse(numbers["rmse_m"], tmp_path / "rmse.png")
     assert (tmp_path / "rmse.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -32,10 +32,12 @@ CONFIG = TrainConfig(
     lr_encoder=1e-4,
     seed=0,
     deterministic=True,
+    beta=1e-3,
     target="lidar",
     optimizer="adam",
     schedule="constant",
-)  # the recipe this curve was recorded with (the defaults changed since: ray target, AdamW, one-cycle)
+    max_steps=-1,
+)  # the recipe this curve was recorded with (the defaults changed since: ray target, AdamW, one-cycle, beta 1e-5)
 RTOL = 1e-5
 
 
