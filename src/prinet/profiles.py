@@ -1,8 +1,10 @@
 """The named profiles, ``quick`` and ``paper``: one place for the cache, model and training parts of each.
 
-- ``paper``: Table I exactly: 224 x 224 crops and depth views (ResNet18's AvgPool 7 -> 1 after layer4), k = 32.
+- ``paper``: Table I exactly: 224 x 224 crops and depth views (ResNet18's AvgPool 7 -> 1 after layer4), k = 32,
+  Drop(0.3) / Drop(0.2); trained by epochs with early stopping (``max_steps`` -1), meant for a GPU.
 - ``quick``: the same modules and k at 64 x 64 (layer4 is 2 x 2), for the ``quick`` scenario on 2 CPU cores,
-  without the depth encoder's dropout and with the default 400-step budget per stage (docs/accuracy.md).
+  with the default training recipe (400 steps per stage) and no dropout in the depth encoder
+  (docs/accuracy.md).
 
 Every value is written once, in the cache part: the model part takes its input sizes from it
 (:func:`prinet.preprocess.cache.input_sizes`), exactly as ``prinet train`` takes them from a cache's
@@ -54,9 +56,7 @@ PROFILES: dict[str, Profile] = {
             detector=DetectorChoice(truth=TruthDetectorConfig(min_box_px=0.5)),
             shard_size=128,
         ),
-        # No dropout before the depth head: within a CPU step budget it biases the eval-mode depth by about
-        # 0.25 m (docs/accuracy.md); the paper profile keeps Table I's Drop(0.2).
-        ModelConfig(latent_dim=32, depth_dropout=0.0),
+        ModelConfig(latent_dim=32),
         TrainConfig(),
     ),
     "paper": _profile(
@@ -69,7 +69,7 @@ PROFILES: dict[str, Profile] = {
                 max_points=1024,
             )
         ),
-        ModelConfig(latent_dim=32),
+        ModelConfig(latent_dim=32, depth_dropout=0.2),  # Table I's Drop(0.2) (the default is 0)
         TrainConfig(max_steps=-1),  # epochs with early stopping: MMAUD-sized data on a GPU
     ),
 }

@@ -83,14 +83,16 @@ def test_geo_channel_mismatch_is_reported():
     assert model3.eval()(batch).shape == (2, 3)
 
 
-def test_profiles_differ_only_in_input_sizes():
+def test_profiles_differ_only_in_input_sizes_and_depth_dropout():
     paper, quick = model_profile("paper"), model_profile("quick")
     assert paper.crop_hw == paper.depth_hw == (224, 224) and paper.latent_dim == 32
     assert quick.crop_hw == quick.depth_hw == (64, 64) and quick.latent_dim == 32
     diff = {
         f.name for f in dataclasses.fields(ModelConfig) if getattr(paper, f.name) != getattr(quick, f.name)
     }
-    assert diff == {"crop_hw", "depth_hw", "max_points"}
+    assert diff == {"crop_hw", "depth_hw", "max_points", "depth_dropout"}
+    assert (paper.image_dropout, paper.depth_dropout) == (0.3, 0.2)  # Table I
+    assert quick.depth_dropout == 0.0  # docs/accuracy.md
     assert model_profile("quick", latent_dim=8).latent_dim == 8
     with pytest.raises(ValueError, match="unknown 'fast'"):
         model_profile("fast")

@@ -20,6 +20,7 @@ import lightning.pytorch as pl
 import pytest
 import torch
 
+from prinet.models import ModelConfig
 from prinet.train import TrainConfig, train_run
 from tests.fixtures.synthetic_cache import make_synthetic_cache
 
@@ -60,7 +61,9 @@ def golden_curve(workdir: Path) -> dict:
     try:
         cache = make_synthetic_cache(workdir / "cache", n_sequences=3, per_sequence=8, seed=1)
         rec = Recorder()
-        train_run(workdir / "run", cache, "prinet", train=CONFIG, progress=False, callbacks=[rec])
+        # Table I's Drop(0.2) in the depth encoder, as recorded (the default is 0 since)
+        model = ModelConfig(crop_hw=(64, 64), depth_hw=(64, 64), depth_dropout=0.2)
+        train_run(workdir / "run", cache, "prinet", model, train=CONFIG, progress=False, callbacks=[rec])
     finally:
         torch.set_num_threads(threads)
     return {"config": {"model": "prinet", "cache": "synthetic 3x8 seed 1", **CONFIG.__dict__},

@@ -25,7 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--profile",
         choices=["quick", "paper"],
-        help="the profile's model config (input sizes always come from the cache; default: the defaults)",
+        help="the profile's model and training configs (input sizes always come from the cache; default: the "
+        "defaults, i.e. quick's)",
     )
     p.add_argument("--latent-dim", type=int, help="k, the bottleneck width (default 32)")
     p.add_argument("--model-config", help="ModelConfig YAML (strict keys) instead of --profile")
@@ -89,7 +90,12 @@ def train_config_from(args: argparse.Namespace):
     from prinet.config import load_yaml
     from prinet.train import TrainConfig
 
-    cfg = load_yaml(TrainConfig, args.config) if args.config else TrainConfig()
+    from prinet.profiles import profile
+
+    if args.config:
+        cfg = load_yaml(TrainConfig, args.config)
+    else:
+        cfg = profile(args.profile).train if args.profile else TrainConfig()
     names = (
         "max_epochs",
         "max_steps",

@@ -25,8 +25,10 @@ class ModelConfig:
     - ``crop_hw``: (H, W) of the image crops; ``depth_hw``: (H, W) of the geometric tensor.
     - ``max_points``: P, the padded number of ROI-frustum points (point-cloud baseline).
     - ``point_scale_m``: metres per unit of PointNet input (coordinates are divided by it).
-    - ``image_dropout`` / ``depth_dropout``: Table I's Drop(0.3) in the stereo encoder, Drop(0.2) in the
-      depth (or point) encoder.
+    - ``image_dropout`` / ``depth_dropout``: Table I's Drop(0.3) in the stereo encoder, and the dropout of
+      the depth (or point) encoder: Table I's Drop(0.2) in the ``paper`` profile, 0 by default, because
+      before the nonlinear depth head it biases the eval-mode depth by about 0.25 m within a CPU step budget
+      (docs/accuracy.md).
     """
 
     variant: str | None = None
@@ -39,7 +41,7 @@ class ModelConfig:
     max_points: int = 512
     point_scale_m: float = 10.0
     image_dropout: float = 0.3
-    depth_dropout: float = 0.2
+    depth_dropout: float = 0.0
 
     def __post_init__(self) -> None:
         if self.latent_dim < 1:
