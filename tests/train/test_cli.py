@@ -114,7 +114,9 @@ def test_demo_table_reports_the_z_change_and_plots(tmp_path):
     assert "-25.0 %" in text and "train mean (ceiling)" in text
     assert numbers["rmse_m"]["PRI-Net"]["mean"] == pytest.approx(3.3 / 3)
     # the floor beside every model: its rows, and each row's ratio to lidar_cluster
-    assert numbers["rmse_m"]["lidar_cluster (floor)"]["mean"] == 0.2 and numbers["rmse_m"]["box_fit"]["z"] == 4.0
+    assert (
+        numbers["rmse_m"]["lidar_cluster (floor)"]["mean"] == 0.2 and numbers["rmse_m"]["box_fit"]["z"] == 4.0
+    )
     pri_line = next(line for line in text.splitlines() if line.startswith("PRI-Net "))
     assert pri_line.split()[-1] == f"{(3.3 / 3) / 0.2:.2f}"
     plot_rmse(numbers["rmse_m"], tmp_path / "rmse.png")

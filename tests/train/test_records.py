@@ -49,12 +49,12 @@ def test_a_run_record_round_trips_and_reads_typed(run):
         (lambda d: d["data"].pop("cache_hash"), r"config.json: missing required key 'data.cache_hash'"),
         (lambda d: d["train"].update(lr_new="fast"), r"config.json: train.lr_new: expected a number"),
         (
-            lambda d: d.update(version=2),
-            r"config.json: expected format 'prinet-run' version 1, found format 'prinet-run' version 2",
+            lambda d: d.update(version=3),
+            r"config.json: expected format 'prinet-run' version 2, found format 'prinet-run' version 3",
         ),
         (
             lambda d: d.update(format="prinet-eval"),
-            r"config.json: expected format 'prinet-run' version 1, found format 'prinet-eval'",
+            r"config.json: expected format 'prinet-run' version 2, found format 'prinet-eval'",
         ),
     ],
 )
@@ -67,7 +67,7 @@ def test_run_record_errors_name_file_and_key(run, change, message):
 
 def test_a_run_of_another_version_is_refused_by_every_reader(run, tiny_cache):
     _edit(run / "config.json", lambda d: d.update(version=0))
-    with pytest.raises(ValueError, match="version 1, found format 'prinet-run' version 0"):
+    with pytest.raises(ValueError, match="version 2, found format 'prinet-run' version 0"):
         evaluate_run(run, tiny_cache)
     with pytest.raises(FormatError, match="not a prinet run directory"):
         read_run_record(run / "nothing")
@@ -83,7 +83,7 @@ def test_checkpoint_metadata_is_typed_and_strict(run):
     with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): missing required key 'target_std'"):
         checkpoint_meta({k: v for k, v in to_dict(meta).items() if k != "target_std"}, "x.ckpt")
     with pytest.raises(
-        FormatError, match="expected format 'prinet-checkpoint' version 1, found .* version 7"
+        FormatError, match="expected format 'prinet-checkpoint' version 2, found .* version 7"
     ):
         checkpoint_meta({**to_dict(meta), "version": 7}, "x.ckpt")
 
@@ -130,5 +130,9 @@ def test_records_written_before_the_typed_records_still_load(tmp_path):
     assert record.model.config.max_points == 128  # what the old quick model profile said
     meta = checkpoint_meta(json.loads((GOLDEN / "checkpoint_v1_meta.json").read_text()), "best.ckpt")
     assert meta.model == "depth_only" and meta.train_config.n_folds == 2
+    # version 1 predates target spaces, AdamW and schedules: read with the recipe it trained with, not today's
+    for train in (record.train, meta.train_config):
+        assert (train.target, train.optimizer, train.schedule) == ("lidar", "adam", "constant")
+    assert meta.target_space is None and record.optimizer.schedule == "constant"
     cv = read_eval(GOLDEN / "eval_v1_cv.json")
     assert cv.selected_fold == 0 and len(cv.folds) == 2 and cv.noise == NoiseConfig()

@@ -21,12 +21,15 @@ from prinet.config import ConfigError, from_dict, to_dict
 from prinet.data.splits import RunSplit
 from prinet.models.config import ModelConfig
 from prinet.preprocess.dataset import NoiseConfig
-from prinet.storage import FormatError, check_format, read_versioned_json, write_json
+from prinet.storage import FormatError, check_format, read_json, read_versioned_json, write_json
 from prinet.train.config import HardwareConfig, TrainConfig
 from prinet.train.targets import TargetSpace
 
-RUN_FORMAT, RUN_VERSION = "prinet-run", 1
-CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 1
+RUN_FORMAT, RUN_VERSION = "prinet-run", 2
+CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 2
+#: Version 1 runs and checkpoints predate target spaces, AdamW and schedules: they regressed LiDAR-frame
+#: positions with Adam at a constant rate. Reading one fills in exactly that (never today's defaults).
+V1_TRAIN = {"target": "lidar", "optimizer": "adam", "schedule": "constant"}
 EVAL_FORMAT, EVAL_VERSION = "prinet-eval", 1
 CONFIG = "config.json"
 
@@ -178,6 +181,15 @@ class EvalResult:
     version: int = EVAL_VERSION
 
 
+def upgrade_v1(data: object, fmt: str, train_key: str) -> object:
+    """Version 1 data of format ``fmt`` as version 2: its training config (under ``train_key``) gets the recipe
+    it was trained with (:data:`V1_TRAIN`). Anything else is returned unchanged (and checked by the caller)."""
+    if not (isinstance(data, dict) and data.get("format") == fmt and data.get("version") == 1):
+        return data
+    train = data.get(train_key)
+    return {**data, "version": 2, train_key: {**V1_TRAIN, **train} if isinstance(train, dict) else train}
+
+
 def record_from_dict(cls: type, data: object, fmt: str, version: int, source: str):
     """``cls`` from plain data: format and version first, then every key strictly (see the module docstring)."""
     check_format(data, fmt, version, source)
@@ -192,7 +204,7 @@ def read_run_record(run: str | Path) -> RunRecord:
     run = Path(run)
     if not (run / CONFIG).is_file():
         raise FormatError(f"{run}: not a prinet run directory (no {CONFIG}; train one with `prinet train`)")
-    data = read_versioned_json(run / CONFIG, RUN_FORMAT, RUN_VERSION)
+    data = upgrade_v1(read_json(run / CONFIG), RUN_FORMAT, "train")
     return record_from_dict(RunRecord, data, RUN_FORMAT, RUN_VERSION, str(run / CONFIG))
 
 
@@ -203,6 +215,7 @@ def write_run_record(run: str | Path, record: RunRecord) -> None:
 def checkpoint_meta(data: object, source: str | Path) -> CheckpointMeta:
     """The :class:`CheckpointMeta` of a loaded checkpoint's ``"prinet"`` entry (``source`` names the file)."""
     where = f"{source} (prinet metadata)"
+    data = upgrade_v1(data, CHECKPOINT_FORMAT, "train_config")
     return record_from_dict(CheckpointMeta, data, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, where)
 
 
