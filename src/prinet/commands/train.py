@@ -88,9 +88,8 @@ def train_config_from(args: argparse.Namespace):
     import dataclasses
 
     from prinet.config import load_yaml
-    from prinet.train import TrainConfig
-
     from prinet.profiles import profile
+    from prinet.train import TrainConfig
 
     if args.config:
         cfg = load_yaml(TrainConfig, args.config)
