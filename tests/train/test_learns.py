@@ -27,12 +27,12 @@ def test_prinet_halves_the_train_mean_baseline_in_bounded_steps(small_cache, tmp
 
 @pytest.mark.slow
 def test_prinet_two_stage_on_simulated_flights(tmp_path):
-    """The same bar on simulator data, with the demo's flights and training (7 min idle, ~19 min under load)."""
-    from prinet.commands.demo import demo_train_config, preprocess_step, simulate_step
+    """The same bar on simulator data: 40 of the demo's flights, the demo's training (about 10 min idle)."""
+    from prinet.commands.demo import DEMO_STEPS, demo_train_config, preprocess_step, simulate_step
     from prinet.train import train_stages
 
     data = simulate_step(tmp_path, sequences=40, duration_s=8.0, seed=0, workers=2, progress=False)
     cache = preprocess_step(data, tmp_path, workers=2, progress=False)
-    train_stages(tmp_path / "prinet", cache, "prinet", train=demo_train_config(6, 0), progress=False)
+    train_stages(tmp_path / "prinet", cache, "prinet", train=demo_train_config(DEMO_STEPS, 0), progress=False)
     result = evaluate_run(tmp_path / "prinet")
     assert result.rmse_mean_vs_baseline <= 0.5, result.metrics["rmse_m"]

@@ -31,8 +31,8 @@ DEMO_STEPS = 400
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="prinet-demo", help="working folder (default ./prinet-demo)")
-    p.add_argument("--sequences", type=int, default=40, help="simulated flights (default 40)")
-    p.add_argument("--duration", type=float, default=8.0, help="seconds per flight (default 8)")
+    p.add_argument("--sequences", type=int, default=120, help="simulated flights (default 120)")
+    p.add_argument("--duration", type=float, default=6.0, help="seconds per flight (default 6)")
     p.add_argument("--seed", type=int, default=0, help="simulation and training seed (default 0)")
     p.add_argument("--max-steps", type=int, default=DEMO_STEPS,
                    help=f"optimiser steps per training stage (default {DEMO_STEPS})")  # fmt: skip
@@ -42,7 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def demo_train_config(max_steps: int, seed: int):
     """The demo's TrainConfig: the default recipe (see docs/training.md) with ``max_steps`` per stage; 5 folds as
-    in the paper (40 flights: 8 test, ~6 validate, ~26 train)."""
+    in the paper (120 flights: 24 test, ~19 validate, ~77 train). The step budget, not the data size, sets the
+    training time; on 40 flights the image branch overfits and PRI-Net's residual inherits it (docs/accuracy.md)."""
     from prinet.train import TrainConfig
 
     return TrainConfig(max_steps=max_steps, seed=seed, log_every_n_steps=5)
