@@ -44,7 +44,7 @@ def plot_rmse(
     so that the floor and the ceiling fit on one chart."""
     names = list(rows)
     width = 0.8 / len(names)
-    fig, ax = _pyplot().subplots(figsize=(7, 4), dpi=120)
+    fig, ax = _pyplot().subplots(figsize=(8.5, 4), dpi=120)
     for i, name in enumerate(names):
         offset = (i - (len(names) - 1) / 2) * width
         ax.bar(np.arange(len(AXES)) + offset, [rows[name][a] for a in AXES], width, label=name)
@@ -52,7 +52,7 @@ def plot_rmse(
     ax.set_ylabel("test RMSE [m] (log scale)")
     ax.set_yscale("log")
     ax.set_title(title)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))  # beside the bars, never over them
     save_figure(fig, path)
 
 

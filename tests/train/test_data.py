@@ -9,7 +9,7 @@ from prinet.config import from_dict, to_dict
 from prinet.data.splits import RunSplit
 from prinet.preprocess.cache import Cache
 from prinet.train.config import TrainConfig
-from prinet.train.data import EpochBatchSampler, part_indices, plan_split, target_statistics
+from prinet.train.data import EpochBatchSampler, part_indices, plan_split
 from tests.fixtures.synthetic_cache import make_synthetic_cache
 
 
@@ -82,9 +82,3 @@ def test_sampler_shards_are_disjoint_and_even_across_ranks():
     assert sorted(sum((sum(list(s), []) for s in val), [])) == list(
         range(23)
     )  # evaluation: every sample once
-
-
-def test_target_statistics():
-    mean, std = target_statistics(np.array([[0.0, 1.0, 10.0], [2.0, 1.0, 30.0]]))
-    np.testing.assert_allclose(mean, [1.0, 1.0, 20.0])
-    np.testing.assert_allclose(std, [1.0, 1.0, 10.0])  # a constant axis gets std 1, not 0

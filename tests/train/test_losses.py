@@ -7,7 +7,7 @@ import torch.nn.functional as F
 from prinet.models import Latent, build_model
 from prinet.profiles import model_profile
 from prinet.train.config import TrainConfig
-from prinet.train.losses import auxiliary_terms, destandardise, localization_loss, standardise
+from prinet.train.losses import auxiliary_terms, localization_loss
 
 CFG = model_profile("quick")
 
@@ -67,10 +67,3 @@ def test_deterministic_bottleneck_has_no_kl_and_smooth_l1_is_used(models):
     assert terms.kl is None
     torch.testing.assert_close(terms.total, F.smooth_l1_loss(pred, target, beta=0.5))
     assert not torch.allclose(terms.total, F.mse_loss(pred, target))
-
-
-def test_standardise_round_trip():
-    mean, std = torch.tensor([1.0, -2.0, 20.0]), torch.tensor([2.0, 3.0, 5.0])
-    y = torch.tensor([[3.0, 1.0, 25.0]])
-    torch.testing.assert_close(standardise(y, mean, std), torch.tensor([[1.0, 1.0, 1.0]]))
-    torch.testing.assert_close(destandardise(standardise(y, mean, std), mean, std), y)

@@ -60,6 +60,13 @@ def test_lidar_space_is_the_per_axis_standardisation():
     np.testing.assert_allclose(y, (pos_lidar - pos_lidar.mean(0)) / pos_lidar.std(0), atol=1e-9)
 
 
+def test_a_constant_axis_gets_std_one():
+    bbox, pos_lidar, _ = boxes_and_positions()
+    pos_lidar[:, 1] = 2.5  # e.g. a fixed height
+    space = TargetSpace.fit("lidar", pos_lidar, bbox, CAMERA, RECT_FROM_LIDAR)
+    assert space.std[1] == 1.0 and space.mean[1] == pytest.approx(2.5)
+
+
 def test_bad_space_is_refused():
     with pytest.raises(ValueError, match="expected one of"):
         TargetSpace("camera", (0, 0, 0), (1, 1, 1))

@@ -17,16 +17,16 @@ from prinet.data.splits import SplitConfig
 class LossConfig:
     """The objective of eq. (12) + (15): λ1..λ3, β, and ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee).
 
-    :class:`TrainConfig` holds these fields flat (its YAML and every recorded run keep that layout) and hands
-    them out as one config with :attr:`TrainConfig.objective`.
+    :class:`TrainConfig` holds these fields flat (its YAML and every recorded run keep that layout), with their
+    defaults, and hands them out as one config with :attr:`TrainConfig.objective`.
     """
 
-    lambda_fusion: float = 1.0
-    lambda_img: float = 0.5
-    lambda_depth: float = 0.5
-    beta: float = 1e-5
-    loss: Literal["mse", "smooth_l1"] = "mse"
-    smooth_l1_beta: float = 1.0
+    lambda_fusion: float
+    lambda_img: float
+    lambda_depth: float
+    beta: float
+    loss: Literal["mse", "smooth_l1"]
+    smooth_l1_beta: float
 
 
 @dataclass(frozen=True)

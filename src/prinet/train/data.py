@@ -72,15 +72,6 @@ def part_indices(cache: Cache, split: RunSplit, part: str) -> np.ndarray:
     return np.flatnonzero(sel)
 
 
-def target_statistics(target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-axis mean and std (ddof 0) of training targets; a constant axis gets std 1. Shapes: (N, 3) -> (3,), (3,)."""
-    target = np.asarray(target, np.float64)
-    if len(target) == 0:
-        raise ValueError("target statistics: no training samples")
-    mean, std = target.mean(axis=0), target.std(axis=0)
-    return mean, np.where(std > 1e-6, std, 1.0)
-
-
 class EpochBatchSampler(Sampler[list[int]]):
     """Batches of positions ``0..n-1``; the order depends only on ``(seed, epoch)`` (Lightning calls ``set_epoch``).
 

@@ -71,13 +71,3 @@ def localization_loss(
         kl = latent.kl.mean()  # eq. (15): ½ Σ_j (μ² + σ² − log σ² − 1), per sample, then the batch mean
         total = total + cfg.beta * kl
     return LossTerms(total, fusion, img, depth, kl)
-
-
-def standardise(target: Tensor, mean: Tensor, std: Tensor) -> Tensor:
-    """Targets in units of the training statistics. Shapes: target (B, 3); mean, std (3,)."""
-    return (target - mean) / std
-
-
-def destandardise(pred: Tensor, mean: Tensor, std: Tensor) -> Tensor:
-    """Inverse of :func:`standardise`: standardised predictions back to metres."""
-    return pred * std + mean

@@ -78,7 +78,8 @@ class TargetSpace:
             torch.as_tensor(target_lidar, dtype=torch.float64), torch.as_tensor(bbox, dtype=torch.float64)
         )
         mean = y.mean(dim=0)
-        std = y.std(dim=0, unbiased=False).clamp_min(1e-6)
+        std = y.std(dim=0, unbiased=False)
+        std = torch.where(std > 1e-6, std, torch.ones_like(std))  # a constant axis gets std 1, not 0
         if kind == "ray":
             std = std[2].expand(3)  # one scale (the depth's): a metre weighs alike on every axis
         return cls(kind, tuple(mean.tolist()), tuple(std.tolist()), **geometry)
