@@ -60,8 +60,11 @@ def val_curve(run: Path) -> list[tuple[int, float]]:
 
 
 def spread(values: list[float]) -> dict:
-    return {"mean": statistics.fmean(values), "std": statistics.stdev(values) if len(values) > 1 else 0.0,
-            "values": values}  # fmt: skip
+    return {
+        "mean": statistics.fmean(values),
+        "std": statistics.stdev(values) if len(values) > 1 else 0.0,
+        "values": values,
+    }
 
 
 def main() -> int:
@@ -101,30 +104,40 @@ def main() -> int:
         per_seed = []
         for seed, root in runs.items():
             run = root / sub
-            evals = {f"mask_ratio_{r:g}": evaluation(run, cache, NoiseConfig(mask_ratio=r, seed=1), f"test_ratio{r:g}")
-                     for r in MASK_RATIOS}  # fmt: skip
+            evals = {
+                f"mask_ratio_{r:g}": evaluation(
+                    run, cache, NoiseConfig(mask_ratio=r, seed=1), f"test_ratio{r:g}"
+                )
+                for r in MASK_RATIOS
+            }
             evals["keep_no_points"] = evaluation(run, cache_all, NoiseConfig(), "test_keep_no_points")
             per_seed.append(evals)
             if seed == 0:
                 curves[name] = val_curve(run)
         first = per_seed[0]
         results["models"][name] = {
-            key: {"rmse_mean_m": spread([e[key].metrics["rmse_mean_m"] for e in per_seed]),
-                  "rmse_z_m": spread([e[key].metrics["rmse_m"]["z"] for e in per_seed]),
-                  "rmse_m": first[key].metrics["rmse_m"],
-                  "no_points_rmse_mean_m": (first[key].no_points.get("model") or {}).get("rmse_mean_m")}
+            key: {
+                "rmse_mean_m": spread([e[key].metrics["rmse_mean_m"] for e in per_seed]),
+                "rmse_z_m": spread([e[key].metrics["rmse_m"]["z"] for e in per_seed]),
+                "rmse_m": first[key].metrics["rmse_m"],
+                "no_points_rmse_mean_m": (first[key].no_points.get("model") or {}).get("rmse_mean_m"),
+            }
             for key in first
-        }  # fmt: skip
+        }
         for key, e in first.items():  # baselines do not depend on the seed or the model
-            results["baselines"].setdefault(key, {
-                "lidar_cluster": e.baselines["lidar_cluster"]["metrics"]["rmse_mean_m"],
-                "lidar_cluster_fallbacks": e.baselines["lidar_cluster"]["fallback_total"],
-                "box_fit": e.baselines["box_fit"]["metrics"]["rmse_mean_m"],
-                "train_mean": e.baseline_train_mean["rmse_mean_m"], "count": e.metrics["count"],
-                "no_points_count": e.no_points["count"],
-                "no_points_lidar_cluster": (e.no_points.get("lidar_cluster") or {}).get("rmse_mean_m"),
-                "no_points_box_fit": (e.no_points.get("box_fit") or {}).get("rmse_mean_m"),
-            })  # fmt: skip
+            results["baselines"].setdefault(
+                key,
+                {
+                    "lidar_cluster": e.baselines["lidar_cluster"]["metrics"]["rmse_mean_m"],
+                    "lidar_cluster_fallbacks": e.baselines["lidar_cluster"]["fallback_total"],
+                    "box_fit": e.baselines["box_fit"]["metrics"]["rmse_mean_m"],
+                    "train_mean": e.baseline_train_mean["rmse_mean_m"],
+                    "count": e.metrics["count"],
+                    "no_points_count": e.no_points["count"],
+                    "no_points_lidar_cluster": (e.no_points.get("lidar_cluster") or {}).get("rmse_mean_m"),
+                    "no_points_box_fit": (e.no_points.get("box_fit") or {}).get("rmse_mean_m"),
+                },
+            )
     floor = results["baselines"]["mask_ratio_0"]
     results["ratio_to_lidar_cluster"] = {
         name: r["mask_ratio_0"]["rmse_mean_m"]["mean"] / floor["lidar_cluster"]
@@ -135,22 +148,35 @@ def main() -> int:
 
     lines = {k: floor[k] for k in ("lidar_cluster", "box_fit", "train_mean")}
     plot_curves(curves, lines, RESULTS / "accuracy_curves.png", "validation RMSE during training (seed 0)")
-    series = {name: [r[f"mask_ratio_{m:g}"]["rmse_mean_m"]["mean"] for m in MASK_RATIOS]
-              for name, r in results["models"].items()}  # fmt: skip
+    series = {
+        name: [r[f"mask_ratio_{m:g}"]["rmse_mean_m"]["mean"] for m in MASK_RATIOS]
+        for name, r in results["models"].items()
+    }
     for b in ("lidar_cluster", "box_fit"):
         series[b] = [results["baselines"][f"mask_ratio_{m:g}"][b] for m in MASK_RATIOS]
-    plot_series(list(MASK_RATIOS), series, RESULTS / "accuracy_noise.png", "LiDAR signal loss (mask_ratio)",
-                "test mean per-axis RMSE [m]", "accuracy under LiDAR signal loss")  # fmt: skip
+    plot_series(
+        list(MASK_RATIOS),
+        series,
+        RESULTS / "accuracy_noise.png",
+        "LiDAR signal loss (mask_ratio)",
+        "test mean per-axis RMSE [m]",
+        "accuracy under LiDAR signal loss",
+    )
 
     print(f"\ntest mean per-axis RMSE [m], {floor['count']} test samples, {args.seeds} seed(s) (mean ± std)")
     header = ["model", *(f"ratio {m:g}" for m in MASK_RATIOS), "no-point", "x floor", "train s (seed 0)"]
     print(" | ".join(header))
     for name, r in results["models"].items():
-        cells = [f"{r[f'mask_ratio_{m:g}']['rmse_mean_m']['mean']:.3f} ± {r[f'mask_ratio_{m:g}']['rmse_mean_m']['std']:.3f}"
-                 for m in MASK_RATIOS]  # fmt: skip
+        cells = [
+            f"{r[f'mask_ratio_{m:g}']['rmse_mean_m']['mean']:.3f} ± {r[f'mask_ratio_{m:g}']['rmse_mean_m']['std']:.3f}"
+            for m in MASK_RATIOS
+        ]
         nop = r["keep_no_points"]["no_points_rmse_mean_m"]
-        cells += [f"{nop:.3f}" if nop is not None else "-", f"{results['ratio_to_lidar_cluster'][name]:.2f}",
-                  f"{walls[0][name]:.0f}"]  # fmt: skip
+        cells += [
+            f"{nop:.3f}" if nop is not None else "-",
+            f"{results['ratio_to_lidar_cluster'][name]:.2f}",
+            f"{walls[0][name]:.0f}",
+        ]
         print(" | ".join([name, *cells]))
     for b in ("lidar_cluster", "box_fit", "train_mean"):
         cells = [f"{results['baselines'][f'mask_ratio_{m:g}'][b]:.3f}" for m in MASK_RATIOS]

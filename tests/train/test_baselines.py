@@ -65,8 +65,10 @@ def test_nearer_of_two_drones():
 def fitted(rng):
     """lidar_cluster fitted on 40 drones at 5-40 m (with walls behind some of them)."""
     centres = np.stack([rng.uniform(-4, 4, 40), rng.uniform(-3, 3, 40), rng.uniform(5, 40, 40)], axis=1)
-    clouds = [np.concatenate([drone_points(c, rng), wall_points(c[2] + 10, rng)]) if i % 2 else drone_points(c, rng)
-              for i, c in enumerate(centres)]  # fmt: skip
+    clouds = [
+        np.concatenate([drone_points(c, rng), wall_points(c[2] + 10, rng)]) if i % 2 else drone_points(c, rng)
+        for i, c in enumerate(centres)
+    ]
     points, n = pad(clouds)
     bbox = np.stack([box_around(c) for c in centres])
     target = transform_points(invert(RECT_FROM_LIDAR), centres)

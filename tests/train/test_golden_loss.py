@@ -66,8 +66,11 @@ def golden_curve(workdir: Path) -> dict:
         train_run(workdir / "run", cache, "prinet", model, train=CONFIG, progress=False, callbacks=[rec])
     finally:
         torch.set_num_threads(threads)
-    return {"config": {"model": "prinet", "cache": "synthetic 3x8 seed 1", **CONFIG.__dict__},
-            "steps": rec.steps, "val_loss": rec.val}  # fmt: skip
+    return {
+        "config": {"model": "prinet", "cache": "synthetic 3x8 seed 1", **CONFIG.__dict__},
+        "steps": rec.steps,
+        "val_loss": rec.val,
+    }
 
 
 def test_loss_curve_matches_golden(tmp_path):

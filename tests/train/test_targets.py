@@ -37,8 +37,13 @@ def test_encode_decode_round_trip(kind):
 
 def test_ray_space_is_depth_and_offset_from_the_box_ray():
     bbox, pos_lidar, pos_rect = boxes_and_positions()
-    space = TargetSpace("ray", (0.0, 0.0, 0.0), (1.0, 1.0, 1.0),
-                        tuple(RECT_FROM_LIDAR.ravel()), (CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy, 320.0, 240.0))  # fmt: skip
+    space = TargetSpace(
+        "ray",
+        (0.0, 0.0, 0.0),
+        (1.0, 1.0, 1.0),
+        tuple(RECT_FROM_LIDAR.ravel()),
+        (CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy, 320.0, 240.0),
+    )
     y = space.encode(torch.from_numpy(pos_lidar), torch.from_numpy(bbox)).numpy()
     np.testing.assert_allclose(y[:, 2], pos_rect[:, 2], rtol=1e-9)  # the camera depth
     # the boxes were drawn around the points' projections: no offset from the ray (float32 box vectors)

@@ -34,8 +34,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sequences", type=int, default=120, help="simulated flights (default 120)")
     p.add_argument("--duration", type=float, default=6.0, help="seconds per flight (default 6)")
     p.add_argument("--seed", type=int, default=0, help="simulation and training seed (default 0)")
-    p.add_argument("--max-steps", type=int, default=DEMO_STEPS,
-                   help=f"optimiser steps per training stage (default {DEMO_STEPS})")  # fmt: skip
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        default=DEMO_STEPS,
+        help=f"optimiser steps per training stage (default {DEMO_STEPS})",
+    )
     p.add_argument("--workers", type=int, default=2, help="processes for simulate/preprocess (default 2)")
     p.add_argument("--no-progress", action="store_true")
 

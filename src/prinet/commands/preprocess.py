@@ -23,8 +23,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--detector", help="truth (simulator boxes) or onnx:PATH (a YOLOv7 export)")
     p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     p.add_argument("--strict", action="store_true", help="stop at the first sample that would be skipped")
-    p.add_argument("--keep-no-points", action="store_true",
-                   help="keep samples whose depth view holds no LiDAR point (empty depth view, n_points = 0)")  # fmt: skip
+    p.add_argument(
+        "--keep-no-points",
+        action="store_true",
+        help="keep samples whose depth view holds no LiDAR point (empty depth view, n_points = 0)",
+    )
     p.add_argument("--skip-bad", action="store_true", help="skip files whose names do not parse (counted)")
     p.add_argument("--no-progress", action="store_true")
 

@@ -182,8 +182,9 @@ def fit_baselines(cache: Cache, train_indices: np.ndarray) -> LidarCluster:
     return LidarCluster(box).fit(fields["points"], fields["n_points"], fields["bbox"], target)
 
 
-def predict_baselines(cluster: LidarCluster, cache: Cache, indices: np.ndarray, noise: NoiseConfig,
-                      batch_size: int = 256) -> dict[str, np.ndarray]:  # fmt: skip
+def predict_baselines(
+    cluster: LidarCluster, cache: Cache, indices: np.ndarray, noise: NoiseConfig, batch_size: int = 256
+) -> dict[str, np.ndarray]:
     """Both baselines' positions for samples ``indices`` read through :class:`CacheDataset` (so LiDAR signal
     loss drops the very points the networks lose). Returns ``lidar_cluster``, ``box_fit`` (N, 3), ``reason``
     (N,) fallback index and ``n_points`` (N,) points left per sample."""
@@ -193,26 +194,40 @@ def predict_baselines(cluster: LidarCluster, cache: Cache, indices: np.ndarray, 
         batch = data.__getitems__(list(range(start, min(start + batch_size, len(data)))))
         bbox, points, n_points = batch.bbox.numpy(), batch.points.numpy(), batch.n_points.numpy()
         pred, reason = cluster.predict(points, n_points, bbox)
-        for key, value in (("lidar_cluster", pred), ("box_fit", cluster.fallback.predict(bbox)),
-                           ("reason", reason), ("n_points", n_points)):  # fmt: skip
+        for key, value in (
+            ("lidar_cluster", pred),
+            ("box_fit", cluster.fallback.predict(bbox)),
+            ("reason", reason),
+            ("n_points", n_points),
+        ):
             parts[key].append(value)
     return {
         k: np.concatenate(v) if v else np.zeros((0, 3) if k in BASELINES else (0,)) for k, v in parts.items()
     }
 
 
-def evaluate_baselines(cache: Cache, train_indices: np.ndarray, indices: np.ndarray, noise: NoiseConfig,
-                       edges_m: tuple[float, ...]) -> tuple[dict, np.ndarray]:  # fmt: skip
+def evaluate_baselines(
+    cache: Cache,
+    train_indices: np.ndarray,
+    indices: np.ndarray,
+    noise: NoiseConfig,
+    edges_m: tuple[float, ...],
+) -> tuple[dict, np.ndarray]:
     """The ``baselines`` entry of an evaluation, and the points left per evaluated sample (N,)."""
     cluster = fit_baselines(cache, train_indices)
     pred = predict_baselines(cluster, cache, indices, noise)
     target = cache.target[indices].astype(np.float64)
     fallbacks = {r: int((pred["reason"] == i).sum()) for i, r in enumerate(FALLBACK_REASONS)}
     result = {
-        "lidar_cluster": {"metrics": localization_metrics(pred["lidar_cluster"], target, edges_m),
-                          "fallbacks": fallbacks, "fallback_total": int(sum(fallbacks.values())),
-                          "params": cluster.to_dict()},
-        "box_fit": {"metrics": localization_metrics(pred["box_fit"], target, edges_m),
-                    "params": cluster.fallback.to_dict()},
-    }  # fmt: skip
+        "lidar_cluster": {
+            "metrics": localization_metrics(pred["lidar_cluster"], target, edges_m),
+            "fallbacks": fallbacks,
+            "fallback_total": int(sum(fallbacks.values())),
+            "params": cluster.to_dict(),
+        },
+        "box_fit": {
+            "metrics": localization_metrics(pred["box_fit"], target, edges_m),
+            "params": cluster.fallback.to_dict(),
+        },
+    }
     return result, pred

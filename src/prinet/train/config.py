@@ -128,8 +128,11 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name}: expected >= 0, found {value}")
         if self.max_steps == 0 or self.max_steps < -1:
             raise ValueError(f"TrainConfig.max_steps: expected -1 (no limit) or >= 1, found {self.max_steps}")
-        for name, allowed in (("target", ("ray", "lidar")), ("optimizer", ("adamw", "adam")),
-                              ("schedule", ("onecycle", "constant"))):  # fmt: skip
+        for name, allowed in (
+            ("target", ("ray", "lidar")),
+            ("optimizer", ("adamw", "adam")),
+            ("schedule", ("onecycle", "constant")),
+        ):
             if getattr(self, name) not in allowed:
                 raise ValueError(
                     f"TrainConfig.{name}: expected one of {list(allowed)}, found {getattr(self, name)!r}"

@@ -66,8 +66,14 @@ class TargetSpace:
             raise ValueError("target space: rect_from_lidar needs 16 values and camera 6")
 
     @classmethod
-    def fit(cls, kind: TargetKind, target_lidar: np.ndarray, bbox: np.ndarray, camera: PinholeCamera,
-            rect_from_lidar: np.ndarray) -> TargetSpace:  # fmt: skip
+    def fit(
+        cls,
+        kind: TargetKind,
+        target_lidar: np.ndarray,
+        bbox: np.ndarray,
+        camera: PinholeCamera,
+        rect_from_lidar: np.ndarray,
+    ) -> TargetSpace:
         """The space of kind ``kind`` standardised with training targets ``target_lidar`` (N, 3) and boxes (N, 8)."""
         geometry = {
             "rect_from_lidar": tuple(float(x) for x in np.asarray(rect_from_lidar, np.float64).ravel()),
@@ -100,9 +106,8 @@ class TargetSpace:
         y = pos_lidar
         if self.kind == "ray":
             pos_rect = pos_lidar @ pose[:3, :3].T + pose[:3, 3]  # (B, 3)
-            on_ray = pos_rect[:, 2:] * box_slopes(
-                bbox.to(pos_lidar.dtype), camera
-            )  # (B, 2) the ray at depth z
+            slopes = box_slopes(bbox.to(pos_lidar.dtype), camera)  # (B, 2)
+            on_ray = pos_rect[:, 2:] * slopes  # the box ray at the UAV's depth
             y = torch.cat([pos_rect[:, :2] - on_ray, pos_rect[:, 2:]], dim=1)  # (offset x, offset y, z)
         return (y - mean) / std
 
