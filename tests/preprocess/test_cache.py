@@ -25,6 +25,15 @@ def test_round_trip_and_memory_map(tmp_path):
     )
     assert isinstance(cache._shards[0]["geo"], np.memmap)
     np.testing.assert_array_equal(rec["target"], cache.target[8])
+    # a subset of fields reads the same values as the whole record, across shards and in the asked order
+    idx = np.array([20, 3, 8])
+    some = cache.read(idx, ("points", "target"))
+    whole = cache.read(idx)
+    assert list(some) == ["points", "target"]
+    for name in some:
+        np.testing.assert_array_equal(some[name], whole[name])
+    with pytest.raises(ValueError, match="no field 'depth'"):
+        cache.read(idx, ("depth",))
 
 
 def test_dataset_yields_batches_in_order(tmp_path):

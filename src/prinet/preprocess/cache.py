@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -212,14 +213,19 @@ class Cache:
         shard = np.searchsorted(self._starts, idx, side="right") - 1
         return shard, idx - self._starts[shard]
 
-    def read(self, indices: np.ndarray) -> dict[str, np.ndarray]:
-        """Every field of the samples ``indices``, in that order: one fancy-indexed read per shard and field."""
+    def read(self, indices: np.ndarray, fields: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+        """The ``fields`` (default: every field) of the samples ``indices``, in that order: one fancy-indexed
+        read per shard and field."""
+        names = tuple(self.fields) if fields is None else tuple(fields)
+        unknown = [n for n in names if n not in self.fields]
+        if unknown:
+            raise ValueError(f"{self.root}: no field {unknown[0]!r} (fields: {', '.join(self.fields)})")
         shard, local = self.locate(indices)
-        out = {name: np.empty((len(shard), *shape), dtype) for name, (shape, dtype) in self.fields.items()}
+        out = {name: np.empty((len(shard), *self.fields[name][0]), self.fields[name][1]) for name in names}
         for k in np.unique(shard):
             rows = np.flatnonzero(shard == k)
-            for name, arr in self._shards[k].items():
-                out[name][rows] = arr[local[rows]]
+            for name in names:
+                out[name][rows] = self._shards[k][name][local[rows]]
         return out
 
     def record(self, index: int) -> dict[str, np.ndarray]:

@@ -176,7 +176,7 @@ class LidarCluster:
 
 def fit_baselines(cache: Cache, train_indices: np.ndarray) -> LidarCluster:
     """``lidar_cluster`` (holding its ``box_fit`` fallback) fitted on the training samples of ``cache``."""
-    fields = cache.read(train_indices)
+    fields = cache.read(train_indices, ("points", "n_points", "bbox", "target"))  # no images
     target = fields["target"].astype(np.float64)
     box = BoxFit(cache.rectified_left, cache.rect_from_lidar)
     return LidarCluster(box).fit(fields["points"], fields["n_points"], fields["bbox"], target)
