@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from prinet.preprocess.cache import Cache, check_compatible, write_shard
-from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
+from prinet.preprocess.dataset import CacheDataset, NoiseConfig, PointDropout, collate_batches
 from prinet.profiles import cache_profile
 from tests.fixtures.synthetic_cache import make_synthetic_cache, synthetic_records
 
@@ -73,6 +73,35 @@ def test_resplat_with_all_points_reproduces_cached_geo(tmp_path):
     torch.testing.assert_close(
         ds.__getitems__([0, 1, 2]).geo, CacheDataset(cache).__getitems__([0, 1, 2]).geo
     )
+
+
+def test_point_dropout_depends_on_seed_epoch_and_sample_only(tmp_path):
+    """Training-time signal loss: thinned views differ per epoch, are reproducible, and drop points for good."""
+    make_synthetic_cache(tmp_path, n_sequences=2, per_sequence=10)
+    cache = Cache(tmp_path)
+    clean = CacheDataset(cache).__getitems__(list(range(20)))
+    ds = CacheDataset(cache, dropout=PointDropout(fraction=1.0, seed=5))
+    e0 = ds.__getitems__([(i, 0) for i in range(20)])
+    again = CacheDataset(cache, dropout=PointDropout(fraction=1.0, seed=5)).__getitems__(
+        [(i, 0) for i in reversed(range(20))]
+    )
+    torch.testing.assert_close(e0.geo, again.geo.flip(0))  # per sample, not per call order
+    e1 = ds.__getitems__([(i, 1) for i in range(20)])
+    assert not torch.equal(e0.n_points, e1.n_points)  # a fresh draw each epoch
+    assert (e0.n_points <= clean.n_points).all() and (e0.n_points < clean.n_points).any()
+    empty = e0.n_points == 0
+    assert empty.any(), "a fifth of the thinned samples lose every point"
+    assert (e0.geo[empty][:, [0, 3, 4]] == 0).all() and (e0.points[empty] == 0).all()  # depth, hit, sparse
+    # the kept points are a subset of the cached ones
+    partial = (e0.n_points > 0) & (e0.n_points < clean.n_points)
+    assert partial.any()
+    row = int(torch.argmax(partial.int()))
+    kept = e0.points[row, : e0.n_points[row]]
+    assert (kept[:, None] == clean.points[row, : clean.n_points[row]][None]).all(-1).any(1).all()
+    none = CacheDataset(cache, dropout=PointDropout(fraction=0.0)).__getitems__([(i, 3) for i in range(20)])
+    torch.testing.assert_close(none.geo, clean.geo)
+    with pytest.raises(ValueError, match="PointDropout.fraction"):
+        PointDropout(fraction=1.5)
 
 
 def test_refuses_foreign_or_broken_caches(tmp_path):

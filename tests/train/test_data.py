@@ -71,6 +71,13 @@ def test_sampler_order_depends_on_seed_and_epoch_only():
     assert list(b) == first
 
 
+def test_sampler_with_epoch_pairs_each_position_with_the_epoch():
+    plain, paired = EpochBatchSampler(11, 4, seed=2), EpochBatchSampler(11, 4, seed=2, with_epoch=True)
+    for s in (plain, paired):
+        s.set_epoch(3)
+    assert [[(p, 3) for p in b] for b in plain] == list(paired)
+
+
 def test_sampler_shards_are_disjoint_and_even_across_ranks():
     shards = [EpochBatchSampler(23, 4, seed=0, rank=r, world_size=3) for r in range(3)]
     for s in shards:

@@ -56,6 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         ("beta", float),
         ("seed", int),
         ("num-workers", int),
+        ("point-dropout", float),
     ):
         p.add_argument(f"--{name}", type=tp, help=f"TrainConfig.{name.replace('-', '_')}")
     p.add_argument(
@@ -105,6 +106,7 @@ def train_config_from(args: argparse.Namespace):
         "beta",
         "seed",
         "num_workers",
+        "point_dropout",
         "target",
         "optimizer",
         "schedule",

@@ -9,6 +9,11 @@ Evaluation-time interference (paper Sec. V-D, Table II), seeded per sample so ev
 ``mask_size_px`` occludes the image crops with a random square (side defined at 224-px crops, scaled to the
 crop size); ``mask_ratio`` drops each LiDAR point of the depth view with that probability, re-splats the
 geometric tensor from the points that are left and keeps only those in ``points`` / ``n_points``.
+
+Training-time LiDAR signal loss (:class:`PointDropout`): a fraction of the samples lose their depth-view points
+at a ratio drawn per sample and epoch, so a model sees thinned and empty depth views while it learns. Its
+batches are lists of ``(position, epoch)`` pairs (:class:`~prinet.train.data.EpochBatchSampler` with
+``with_epoch``), so the draw is a function of ``(seed, epoch, sample)`` only, in DataLoader workers too.
 """
 
 from __future__ import annotations
@@ -51,15 +56,43 @@ class NoiseConfig:
         return (self.mask_size_px > 0 and self.n_masks > 0) or self.mask_ratio > 0
 
 
-class CacheDataset(Dataset):
-    """Samples ``indices`` of ``cache`` (all by default) as model inputs; see the module docstring."""
+@dataclass(frozen=True)
+class PointDropout:
+    """Training-time LiDAR signal loss: each sample, with probability ``fraction``, loses every depth-view point
+    with probability ``r``, ``r = min(1, U(0, 1.25))`` drawn per sample and epoch (a fifth of the thinned
+    samples lose every point). ``seed`` with the epoch and the sample index seeds the draw."""
 
-    def __init__(self, cache: Cache, indices: np.ndarray | None = None, noise: NoiseConfig = NoiseConfig()):
+    fraction: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.fraction <= 1.0:
+            raise ValueError(f"PointDropout.fraction: expected a fraction in [0, 1], found {self.fraction}")
+
+    def ratio(self, rng: np.random.Generator) -> float:
+        """A sample's drop probability (0: untouched), drawn from ``rng``."""
+        thinned, r = rng.random(2)
+        return min(1.0, 1.25 * r) if thinned < self.fraction else 0.0
+
+
+class CacheDataset(Dataset):
+    """Samples ``indices`` of ``cache`` (all by default) as model inputs; see the module docstring.
+
+    ``items`` are positions into ``indices``, or ``(position, epoch)`` pairs when ``dropout`` is given.
+    """
+
+    def __init__(
+        self,
+        cache: Cache,
+        indices: np.ndarray | None = None,
+        noise: NoiseConfig = NoiseConfig(),
+        dropout: PointDropout | None = None,
+    ):
         self.cache = cache
         self.indices = np.arange(len(cache)) if indices is None else np.asarray(indices, np.int64)
         if len(self.indices) and (self.indices.min() < 0 or self.indices.max() >= len(cache)):
             raise ValueError(f"CacheDataset: indices outside 0..{len(cache) - 1}")
-        self.noise = noise
+        self.noise, self.dropout = noise, dropout
         self.sample_config = from_dict(SampleConfig, cache.config["sample"], f"{cache.root}/manifest.json")
 
     def __len__(self) -> int:
@@ -68,15 +101,25 @@ class CacheDataset(Dataset):
     def __getitem__(self, i: int) -> Batch:
         return self.__getitems__([i])
 
-    def __getitems__(self, items: list[int]) -> Batch:
-        idx = self.indices[np.asarray(items, np.int64)]
+    def __getitems__(self, items: list[int] | list[tuple[int, int]]) -> Batch:
+        if self.dropout is None:
+            idx = self.indices[np.asarray(items, np.int64)]
+        else:
+            pos, epochs = np.asarray(items, np.int64).reshape(-1, 2).T
+            idx = self.indices[pos]
         fields = self.cache.read(idx)
         if self.noise.active:
             self._apply_noise(idx, fields)
+        if self.dropout is not None and self.dropout.fraction > 0:
+            for row, (index, epoch) in enumerate(zip(idx.tolist(), epochs.tolist())):
+                rng = np.random.default_rng([self.dropout.seed, epoch, index])
+                ratio = self.dropout.ratio(rng)
+                if ratio > 0:
+                    self._drop_points(row, fields, rng, ratio)
         return Batch(**{f.name: _to_batch(f.batch, fields[f.name]) for f in BATCH_FIELDS})
 
     def _apply_noise(self, idx: np.ndarray, fields: dict[str, np.ndarray]) -> None:
-        noise, cfg = self.noise, self.sample_config
+        noise = self.noise
         for row, index in enumerate(idx):
             rng = np.random.default_rng([noise.seed, int(index)])
             if noise.mask_size_px > 0:
@@ -85,17 +128,22 @@ class CacheDataset(Dataset):
                     mask = occlusion_squares(img.shape[1:], noise.mask_size_px, noise.n_masks, rng)
                     img[:, mask] = 0
             if noise.mask_ratio > 0:
-                n = int(fields["n_points"][row])
-                kept = fields["points"][row, :n][rng.random(n) >= noise.mask_ratio]  # (M, 3)
-                cam_v = depth_camera(
-                    self.cache.rectified_left, fields["view_px"][row].astype(np.float64), cfg.depth_hw
-                )
-                geo = geometric_tensor(kept, cam_v, cfg.geo, full_camera=self.cache.rectified_left)
-                fields["geo"][row] = geo.tensor.astype(np.float16)
-                # the point-cloud branch and the LiDAR baseline lose the same points
-                fields["points"][row] = 0.0
-                fields["points"][row, : len(kept)] = kept
-                fields["n_points"][row] = len(kept)
+                self._drop_points(row, fields, rng, noise.mask_ratio)
+
+    def _drop_points(self, row: int, fields: dict[str, np.ndarray], rng: np.random.Generator, ratio: float):
+        """Drop each depth-view point of batch row ``row`` with probability ``ratio``; re-splat ``geo``."""
+        cfg = self.sample_config
+        n = int(fields["n_points"][row])
+        kept = fields["points"][row, :n][rng.random(n) >= ratio]  # (M, 3)
+        cam_v = depth_camera(
+            self.cache.rectified_left, fields["view_px"][row].astype(np.float64), cfg.depth_hw
+        )
+        geo = geometric_tensor(kept, cam_v, cfg.geo, full_camera=self.cache.rectified_left)
+        fields["geo"][row] = geo.tensor.astype(np.float16)
+        # the point-cloud branch and the LiDAR baseline lose the same points
+        fields["points"][row] = 0.0
+        fields["points"][row, : len(kept)] = kept
+        fields["n_points"][row] = len(kept)
 
 
 def _to_batch(kind: str, arr: np.ndarray) -> torch.Tensor:

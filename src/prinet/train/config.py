@@ -58,6 +58,9 @@ class TrainConfig:
     - ``schedule``: ``onecycle`` (linear warm-up over ``warmup_fraction`` of the planned steps from lr/25,
       then cosine decay; default) or ``constant``. The planned steps are ``max_steps``, or ``max_epochs``
       epochs when ``max_steps`` is -1.
+    - ``point_dropout``: training-time LiDAR signal loss, the fraction of training samples whose depth-view
+      points are thinned (:class:`~prinet.preprocess.dataset.PointDropout`; 0: off), so the fused model learns
+      to fall back on the image where the LiDAR misses the drone.
     """
 
     lr_new: float = 1e-3
@@ -86,6 +89,7 @@ class TrainConfig:
     optimizer: Literal["adamw", "adam"] = "adamw"
     schedule: Literal["onecycle", "constant"] = "onecycle"
     warmup_fraction: float = 0.15
+    point_dropout: float = 0.0
 
     @property
     def split(self) -> SplitConfig:
@@ -140,6 +144,10 @@ class TrainConfig:
         if not 0.0 < self.warmup_fraction < 1.0:
             raise ValueError(
                 f"TrainConfig.warmup_fraction: expected a value in (0, 1), found {self.warmup_fraction}"
+            )
+        if not 0.0 <= self.point_dropout <= 1.0:
+            raise ValueError(
+                f"TrainConfig.point_dropout: expected a fraction in [0, 1], found {self.point_dropout}"
             )
         if self.loss not in ("mse", "smooth_l1"):
             raise ValueError(f"TrainConfig.loss: expected 'mse' or 'smooth_l1', found {self.loss!r}")

@@ -20,7 +20,7 @@ from torch.utils.data import DataLoader, Sampler
 
 from prinet.data.splits import RunSplit, SplitConfig, kfold, train_test_split
 from prinet.preprocess.cache import Cache
-from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
+from prinet.preprocess.dataset import CacheDataset, NoiseConfig, PointDropout, collate_batches
 
 NO_NOISE = NoiseConfig()
 
@@ -77,7 +77,8 @@ class EpochBatchSampler(Sampler[list[int]]):
 
     ``shuffle``: a fresh seeded permutation each epoch (else ascending). With ``world_size > 1`` rank ``r``
     takes positions ``r, r + w, r + 2w, ...`` of it; ``even`` (training) first drops the last ``n mod w`` so
-    every rank runs the same number of steps and no sample is seen twice in an epoch.
+    every rank runs the same number of steps and no sample is seen twice in an epoch. ``with_epoch``: batches
+    of ``(position, epoch)`` pairs, for a dataset whose augmentation depends on the epoch.
     """
 
     def __init__(
@@ -89,13 +90,14 @@ class EpochBatchSampler(Sampler[list[int]]):
         rank: int = 0,
         world_size: int = 1,
         even: bool = True,
+        with_epoch: bool = False,
     ) -> None:
         if n < 1 or batch_size < 1 or not 0 <= rank < world_size:
             raise ValueError(
                 f"EpochBatchSampler: bad n={n}, batch_size={batch_size}, rank={rank}/{world_size}"
             )
         self.n, self.batch_size, self.seed, self.shuffle = n, batch_size, seed, shuffle
-        self.rank, self.world_size, self.even = rank, world_size, even
+        self.rank, self.world_size, self.even, self.with_epoch = rank, world_size, even, with_epoch
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -112,10 +114,11 @@ class EpochBatchSampler(Sampler[list[int]]):
             order = order[: self.n - self.n % self.world_size]
         return order[self.rank :: self.world_size].astype(np.int64)
 
-    def __iter__(self) -> Iterator[list[int]]:
-        pos = self.positions()
+    def __iter__(self) -> Iterator[list[int] | list[tuple[int, int]]]:
+        pos = self.positions().tolist()
         for start in range(0, len(pos), self.batch_size):
-            yield pos[start : start + self.batch_size].tolist()
+            batch = pos[start : start + self.batch_size]
+            yield [(p, self.epoch) for p in batch] if self.with_epoch else batch
 
     def __len__(self) -> int:
         n_rank = len(self.positions())
@@ -126,7 +129,8 @@ class CacheDataModule(pl.LightningDataModule):
     """Train/val/test loaders over a cache's ``indices`` (dict part -> global sample indices).
 
     Batches come whole from :class:`CacheDataset` (one read per shard and field); targets stay in metres
-    (the LightningModule standardises them). ``noise`` applies to val/test only.
+    (the LightningModule standardises them). ``noise`` applies to val/test only, ``point_dropout`` (the
+    fraction of training samples thinned, :class:`~prinet.preprocess.dataset.PointDropout`) to train only.
     """
 
     def __init__(
@@ -137,6 +141,7 @@ class CacheDataModule(pl.LightningDataModule):
         num_workers: int = 0,
         seed: int = 0,
         noise: NoiseConfig = NO_NOISE,
+        point_dropout: float = 0.0,
     ) -> None:
         super().__init__()
         self.cache_root, self.indices = (
@@ -144,6 +149,7 @@ class CacheDataModule(pl.LightningDataModule):
             {k: np.asarray(v, np.int64) for k, v in indices.items()},
         )
         self.batch_size, self.num_workers, self.seed, self.noise = batch_size, num_workers, seed, noise
+        self.point_dropout = point_dropout
         self.cache: Cache | None = None
         self.samplers: dict[str, EpochBatchSampler] = {}
 
@@ -163,14 +169,22 @@ class CacheDataModule(pl.LightningDataModule):
             raise ValueError(f"{self.cache_root}: the {part} part of this run has no labelled samples")
         train = part == "train"
         noise = NoiseConfig() if train else self.noise
+        dropout = PointDropout(self.point_dropout, self.seed) if train and self.point_dropout > 0 else None
         rank, world = self._rank()
         sampler = EpochBatchSampler(
-            len(idx), self.batch_size, self.seed, shuffle=train, rank=rank, world_size=world, even=train
+            len(idx),
+            self.batch_size,
+            self.seed,
+            shuffle=train,
+            rank=rank,
+            world_size=world,
+            even=train,
+            with_epoch=dropout is not None,
         )
         self.samplers[part] = sampler
         workers = self.num_workers
         return DataLoader(
-            CacheDataset(self.cache, idx, noise=noise),
+            CacheDataset(self.cache, idx, noise=noise, dropout=dropout),
             batch_sampler=sampler,
             collate_fn=collate_batches,
             num_workers=workers,

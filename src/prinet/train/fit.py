@@ -308,7 +308,14 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         len(indices["test"]),
         groups,
     )
-    data = CacheDataModule(cache_obj.root, indices, train.batch_size, train.num_workers, train.seed)
+    data = CacheDataModule(
+        cache_obj.root,
+        indices,
+        train.batch_size,
+        train.num_workers,
+        train.seed,
+        point_dropout=train.point_dropout,
+    )
     data.cache = cache_obj
     stopper, saver = run_callbacks(train, out)
     trainer = pl.Trainer(
