@@ -11,6 +11,7 @@ the keep-no-points cache. Writes ``bench/results/accuracy.json`` (every number, 
 ``accuracy_noise.png`` (mean RMSE against ``mask_ratio``), and prints the table.
 
 Run: .venv/bin/python bench/accuracy.py [--seeds 3] [--sequences 48] [--max-steps 600] [--out DIR]
+     [--set point_dropout=0.5 --tag pd50]  (a TrainConfig change: runs under runs-<tag>/, accuracy-<tag>.json)
 """
 
 from __future__ import annotations
@@ -59,6 +60,24 @@ def val_curve(run: Path) -> list[tuple[int, float]]:
         ]
 
 
+def train_changes(pairs: list[str]) -> dict:
+    """``["point_dropout=0.5", ...]`` as TrainConfig field values, typed like the field's default."""
+    defaults = TrainConfig()
+    changes = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not hasattr(defaults, key):
+            raise SystemExit(
+                f"bench/accuracy.py: --set {pair!r}: expected KEY=VALUE with a TrainConfig field"
+            )
+        default = getattr(defaults, key)
+        if isinstance(default, str):
+            changes[key] = value
+        else:  # numbers (a None default is a float that is off)
+            changes[key] = float(value) if default is None else type(default)(float(value))
+    return changes
+
+
 def spread(values: list[float]) -> dict:
     return {
         "mean": statistics.fmean(values),
@@ -77,7 +96,13 @@ def main() -> int:
     p.add_argument("--seeds", type=int, default=1, help="training seeds 0..N-1 (default 1)")
     p.add_argument("--max-steps", type=int, default=TrainConfig().max_steps, help="steps per training stage")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="TrainConfig fields to change")
+    p.add_argument("--tag", default="", help="name of this recipe's runs and results (with --set)")
     args = p.parse_args()
+    recipe = train_changes(args.set)
+    if recipe and not args.tag:
+        p.error("--set needs a --tag, so that its runs and results do not overwrite the default recipe's")
+    suffix = f"-{args.tag}" if args.tag else ""
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     quiet_lightning_logs()
     out = Path(args.out)
@@ -88,11 +113,10 @@ def main() -> int:
 
     runs, walls = {}, {}
     for seed in range(args.seeds):
-        root = out / "runs" / f"seed{seed}"
+        root = out / f"runs{suffix}" / f"seed{seed}"
         t0 = time.perf_counter()
-        train_stages(
-            root, cache, "prinet", train=TrainConfig(seed=seed, max_steps=args.max_steps), resume=True
-        )
+        train = TrainConfig(seed=seed, max_steps=args.max_steps, **recipe)
+        train_stages(root, cache, "prinet", train=train, resume=True)
         runs[seed] = root
         walls[seed] = {name: read_json(root / sub / "summary.json")["wall_s"] for name, sub in MODELS}
         walls[seed]["two_stage_total_s"] = sum(walls[seed].values())
@@ -144,10 +168,13 @@ def main() -> int:
         for name, r in results["models"].items()
     }
     results["curves"] = curves
-    path = write_results("accuracy", results)
+    results["recipe"] = recipe
+    path = write_results(f"accuracy{suffix}", results)
 
     lines = {k: floor[k] for k in ("lidar_cluster", "box_fit", "train_mean")}
-    plot_curves(curves, lines, RESULTS / "accuracy_curves.png", "validation RMSE during training (seed 0)")
+    plot_curves(
+        curves, lines, RESULTS / f"accuracy{suffix}_curves.png", "validation RMSE during training (seed 0)"
+    )
     series = {
         name: [r[f"mask_ratio_{m:g}"]["rmse_mean_m"]["mean"] for m in MASK_RATIOS]
         for name, r in results["models"].items()
@@ -157,7 +184,7 @@ def main() -> int:
     plot_series(
         list(MASK_RATIOS),
         series,
-        RESULTS / "accuracy_noise.png",
+        RESULTS / f"accuracy{suffix}_noise.png",
         "LiDAR signal loss (mask_ratio)",
         "test mean per-axis RMSE [m]",
         "accuracy under LiDAR signal loss",
