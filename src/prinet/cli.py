@@ -14,7 +14,19 @@ import logging
 import sys
 
 # Order is the order shown by `prinet --help`.
-COMMANDS = ("simulate", "inspect", "preprocess", "train", "evaluate", "demo")
+COMMANDS = (
+    "simulate",
+    "inspect",
+    "preprocess",
+    "train",
+    "evaluate",
+    "export",
+    "serve",
+    "keys",
+    "edge",
+    "predict",
+    "demo",
+)
 
 
 class _Parser(argparse.ArgumentParser):

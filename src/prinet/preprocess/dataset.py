@@ -73,7 +73,7 @@ class CacheDataset(Dataset):
         fields = self.cache.read(idx)
         if self.noise.active:
             self._apply_noise(idx, fields)
-        return Batch(**{f.name: _to_batch(f.batch, fields[f.name]) for f in BATCH_FIELDS})
+        return batch_from_fields(fields)
 
     def _apply_noise(self, idx: np.ndarray, fields: dict[str, np.ndarray]) -> None:
         noise, cfg = self.noise, self.sample_config
@@ -96,6 +96,12 @@ class CacheDataset(Dataset):
                 fields["points"][row] = 0.0
                 fields["points"][row, : len(kept)] = kept
                 fields["n_points"][row] = len(kept)
+
+
+def batch_from_fields(fields: dict[str, np.ndarray]) -> Batch:
+    r"""The ``Batch`` of cache fields as stored (``(B, ...)`` arrays by field name; the edge builds them
+    from fresh :class:`~prinet.preprocess.sample.Record`\ s, so its inputs are the cached ones)."""
+    return Batch(**{f.name: _to_batch(f.batch, fields[f.name]) for f in BATCH_FIELDS})
 
 
 def _to_batch(kind: str, arr: np.ndarray) -> torch.Tensor:

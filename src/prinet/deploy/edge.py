@@ -1,0 +1,177 @@
+"""Runs over a dataset folder: ``run_edge`` (latents to a server, positions back) and ``run_predict`` (the same
+in one process, no network); both give MMAUD challenge result rows and a summary.
+
+With f32 payloads both give the same positions bit for bit: the edge part runs per frame in both, and the
+server part in fixed blocks (:data:`prinet.deploy.engine.PAD_ROWS`), whichever requests share a batch.
+
+Shapes: positions (N, 3) metres, LiDAR frame
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+import zmq
+
+from prinet.data.results import ResultRow
+from prinet.deploy.client import LatentClient
+from prinet.deploy.codec import encode_request
+from prinet.deploy.pipeline import EdgeFrame, EdgePipeline
+
+
+@dataclass
+class RunResult:
+    """Result rows in frame order, the frames' labels (NaN when withheld) and the run's summary numbers."""
+
+    rows: list[ResultRow]
+    targets: np.ndarray
+    summary: dict = field(default_factory=dict)
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.asarray([r.position for r in self.rows], np.float64).reshape(-1, 3)
+
+
+def _rows(frames: list[EdgeFrame], positions: np.ndarray) -> list[ResultRow]:
+    return [ResultRow(f.sequence, f.t, tuple(float(v) for v in p), None) for f, p in zip(frames, positions)]
+
+
+def _percentiles_ms(values_s: Iterable[float]) -> dict:
+    lat = np.asarray(list(values_s)) * 1e3
+    if not lat.size:
+        return {"latency_p50_ms": None, "latency_p99_ms": None}
+    p50, p99 = np.percentile(lat, [50, 99])
+    return {"latency_p50_ms": float(p50), "latency_p99_ms": float(p99)}
+
+
+def _summary(
+    pipeline: EdgePipeline, n: int, wall_s: float, targets: np.ndarray, positions: np.ndarray
+) -> dict:
+    labelled = np.isfinite(targets).all(axis=1)
+    rmse = None
+    if labelled.any():
+        err = positions[labelled] - targets[labelled]
+        rmse = {a: float(np.sqrt(np.mean(err[:, i] ** 2))) for i, a in enumerate("xyz")}
+        rmse["mean"] = float(np.mean(list(rmse.values())))
+    return {
+        "frames": n,
+        "skipped": dict(pipeline.skipped),
+        "wall_s": wall_s,
+        "frames_per_s": n / wall_s if wall_s > 0 else None,
+        "seconds": dict(pipeline.seconds),
+        "labelled": int(labelled.sum()),
+        "rmse_m": rmse,
+    }
+
+
+def run_predict(pipeline: EdgePipeline, samples: list, server) -> RunResult:
+    """Every sample through the edge part, then the server part, in this process."""
+    t0 = time.perf_counter()
+    frames = list(pipeline.frames(samples))
+    if not frames:
+        return RunResult([], np.zeros((0, 3)), _summary(pipeline, 0, 0.0, np.zeros((0, 3)), np.zeros((0, 3))))
+    t1 = time.perf_counter()
+    positions = server(
+        np.stack([f.z for f in frames]),
+        np.stack([f.y_img for f in frames]),
+        np.stack([f.box for f in frames]),
+    )
+    pipeline.seconds["regress"] += time.perf_counter() - t1
+    targets = np.stack([f.target for f in frames]).astype(np.float64)
+    positions = positions.astype(np.float64)
+    summary = _summary(pipeline, len(frames), time.perf_counter() - t0, targets, positions)
+    return RunResult(_rows(frames, positions), targets, summary)
+
+
+def run_edge(pipeline: EdgePipeline, samples: list, client: LatentClient, dtype: str = "f32") -> RunResult:
+    """Every sample through the edge part, its latent to the server (``client``), positions back in order.
+
+    A thread preprocesses and encodes the frames while this one sends them and takes the replies as they
+    arrive (an inproc socket wakes it for each new frame), so the latencies measured are the wire's.
+    """
+    t0 = time.perf_counter()
+    frames: list[EdgeFrame] = []
+    messages: queue.SimpleQueue = queue.SimpleQueue()
+    stop, failure = threading.Event(), []
+    address = f"inproc://edge-frames-{id(messages)}"
+    wake = client.context.socket(zmq.PAIR)
+    wake.bind(address)
+
+    def produce() -> None:
+        ping = client.context.socket(zmq.PAIR)
+        ping.connect(address)
+        try:
+            for frame in pipeline.frames(samples):
+                if stop.is_set():
+                    return
+                seq = len(frames)
+                frames.append(frame)
+                messages.put((seq, encode_request(seq, frame.t, frame.z, frame.y_img, frame.box, dtype)))
+                ping.send(b"", zmq.NOBLOCK)
+        except BaseException as exc:  # handed to the sending thread, which re-raises it
+            failure.append(exc)
+        finally:
+            messages.put(None)
+            ping.send(b"", zmq.NOBLOCK)
+            ping.close(linger=0)
+
+    producer = threading.Thread(target=produce, name="edge-pipeline", daemon=True)
+    producer.start()
+    done = False
+    try:
+        while not done or client.pending:
+            while not done and not client.full and not messages.empty():
+                item = messages.get()
+                if item is None:
+                    done = True
+                else:
+                    client.submit(*item)
+            if failure:
+                raise failure[0]
+            if client.wait(None if done else wake):
+                while True:
+                    try:
+                        wake.recv(zmq.NOBLOCK)
+                    except zmq.Again:
+                        break
+    finally:
+        stop.set()
+        producer.join(timeout=30)
+        wake.close(linger=0)
+    wall = time.perf_counter() - t0
+    positions = np.asarray([client.replies[i].pos for i in range(len(frames))], np.float64).reshape(-1, 3)
+    targets = np.stack([f.target for f in frames]).astype(np.float64) if frames else np.zeros((0, 3))
+    summary = _summary(pipeline, len(frames), wall, targets, positions)
+    summary |= {
+        "dtype": dtype,
+        "bytes_per_frame": client.bytes_sent / max(len(frames), 1),
+        "resends": client.resends,
+        "duplicates_dropped": client.duplicates,
+        **_percentiles_ms(client.latency_s.values()),
+    }
+    return RunResult(_rows(frames, positions), targets, summary)
+
+
+def format_summary(summary: dict) -> str:
+    """The human-readable lines of a run's summary."""
+    skipped = ", ".join(f"{k} {v}" for k, v in summary["skipped"].items()) or "none"
+    fps = summary["frames_per_s"]
+    lines = [f"{summary['frames']} frames ({skipped} skipped) at {fps or 0:.1f} frames/s"]
+    if "bytes_per_frame" in summary:
+        lines.append(
+            f"{summary['dtype']} latents: {summary['bytes_per_frame']:.1f} bytes/frame on the wire, latency "
+            f"p50 {summary['latency_p50_ms'] or 0:.2f} ms p99 {summary['latency_p99_ms'] or 0:.2f} ms, "
+            f"{summary['resends']} resends, {summary['duplicates_dropped']} duplicate replies dropped"
+        )
+    if summary["rmse_m"]:
+        r = summary["rmse_m"]
+        lines.append(
+            f"RMSE on {summary['labelled']} labelled frames [m]: x {r['x']:.4f} y {r['y']:.4f} z {r['z']:.4f} "
+            f"mean {r['mean']:.4f}"
+        )
+    return "\n".join(lines)

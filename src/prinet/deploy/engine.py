@@ -1,0 +1,202 @@
+"""The two halves of a trained model as deployed: the edge part (inputs -> ``z``, ``y_img``) and the server part
+(``z``, ``y_img``, box centre -> LiDAR-frame position), each runnable on PyTorch or ONNX Runtime.
+
+Both parts call the model's own ``encode`` / ``regress`` and the run's :class:`~prinet.train.targets.TargetSpace`
+(nothing is re-implemented), so the position a server returns is the one ``prinet evaluate`` computes.
+
+Float32 results of a matrix product depend on how many rows share it, so the server part always runs on
+:data:`PAD_ROWS`-row blocks (padded with zeros): a request's position is then the same bits whichever other
+requests the server batched it with, and ``prinet predict`` (same blocks) gives the same CSV as ``prinet edge``.
+The edge part runs one frame at a time, as a live edge does.
+
+Shapes: z (B, k); y_img (B, 3); box (B, 2) = bbox[:, 4:6] of eq. (6); positions (B, 3) metres
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from prinet.config import from_dict
+from prinet.models import Batch, LocalizationModel
+from prinet.models.network import DepthOnly, Latent
+from prinet.preprocess.cache import FORMAT as CACHE_FORMAT
+from prinet.preprocess.cache import MANIFEST, CacheConfig
+from prinet.preprocess.cache import VERSION as CACHE_VERSION
+from prinet.storage import read_versioned_json
+from prinet.train.checkpoint import BEST, LoadedModel, load_model
+from prinet.train.records import read_run_record
+from prinet.train.targets import TargetSpace
+
+Engine = Literal["torch", "onnx"]
+ENGINES = ("torch", "onnx")
+PAD_ROWS = 64
+EDGE_ONNX, SERVER_ONNX = "edge.onnx", "server.onnx"
+
+
+def bbox_from_centre(box: Tensor) -> Tensor:
+    """A (B, 8) box vector holding only the centre ``(u_c, v_c)``: all :meth:`TargetSpace.decode` reads of it
+    (the wire carries just the centre). Shapes: (B, 2) -> (B, 8)."""
+    zeros = box.new_zeros(box.shape[0], 4)
+    return torch.cat([zeros, box, zeros[:, :2]], dim=1)  # (B, 8)
+
+
+class EdgePart(nn.Module):
+    """``encode`` of a model as a module of plain tensors (its ``input_fields``, in order) -> ``(z, y_img)``."""
+
+    def __init__(self, model: LocalizationModel) -> None:
+        super().__init__()
+        self.model = model
+        self.fields = model.input_fields
+
+    def forward(self, *inputs: Tensor) -> tuple[Tensor, Tensor]:
+        latent = self.model.encode(Batch(**dict(zip(self.fields, inputs))))
+        return latent.z, latent.y_img
+
+
+class ServerPart(nn.Module):
+    """``regress`` then the target space's ``decode``: ``(z, y_img, box) -> position`` (LiDAR frame, m)."""
+
+    def __init__(self, model: LocalizationModel, target_space: TargetSpace) -> None:
+        super().__init__()
+        self.model = model
+        self.target_space = target_space
+
+    def forward(self, z: Tensor, y_img: Tensor, box: Tensor) -> Tensor:
+        y = self.model.regress(Latent(z, y_img))  # (B, 3) in the target space
+        return self.target_space.decode(y, bbox_from_centre(box))  # (B, 3) metres
+
+
+@dataclass(frozen=True)
+class Deployment:
+    """What the edge and the server take from a run: its best model and the cache config it was trained on
+    (``cache_config`` is ``None`` when that cache's manifest is gone; the server does not need it)."""
+
+    run: Path
+    loaded: LoadedModel
+    cache_config: CacheConfig | None
+
+    @property
+    def k(self) -> int:
+        return int(self.loaded.model.latent_dim)
+
+    @property
+    def input_fields(self) -> tuple[str, ...]:
+        return self.loaded.model.input_fields
+
+
+def load_deployment(run: str | Path, cache: str | Path | None = None) -> Deployment:
+    """The :class:`Deployment` of run directory ``run`` (``cache``: where its training cache's manifest now is,
+    default the path the run recorded)."""
+    run = Path(run)
+    record = read_run_record(run)
+    loaded = load_model(run / BEST)
+    if isinstance(loaded.model, DepthOnly):  # no image branch, so no y_img to send
+        raise ValueError(
+            f"--run {run}: model {loaded.name!r} has no image branch (no y_img); the v1 wire format "
+            "carries y_img, deploy a model with one (prinet, image_only, simple_concat, ...)"
+        )
+    manifest = Path(cache if cache is not None else record.data.cache) / MANIFEST
+    config = None
+    if manifest.is_file():
+        data = read_versioned_json(manifest, CACHE_FORMAT, CACHE_VERSION)
+        config = from_dict(CacheConfig, data["config"], str(manifest))
+    return Deployment(run, loaded, config)
+
+
+class TorchEdge:
+    """The edge part on PyTorch: one ``Batch`` of B frames -> ``(z (B, k), y_img (B, 3))`` float32."""
+
+    def __init__(self, deployment: Deployment) -> None:
+        self.part = EdgePart(deployment.loaded.model).eval()
+
+    def __call__(self, batch: Batch) -> tuple[np.ndarray, np.ndarray]:
+        with torch.inference_mode():
+            z, y_img = self.part(*(getattr(batch, name) for name in self.part.fields))
+        return z.numpy(), y_img.numpy()
+
+
+class TorchServer:
+    """The server part on PyTorch, in :data:`PAD_ROWS`-row blocks (see the module docstring)."""
+
+    def __init__(self, deployment: Deployment) -> None:
+        self.part = ServerPart(deployment.loaded.model, deployment.loaded.target_space).eval()
+
+    def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            return self.part(torch.from_numpy(z), torch.from_numpy(y_img), torch.from_numpy(box)).numpy()
+
+    def __call__(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
+        return run_in_blocks(self._block, z, y_img, box)
+
+
+def run_in_blocks(block, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """``block`` over :data:`PAD_ROWS`-row zero-padded chunks of the rows; returns (B, 3) float32."""
+    n = len(z)
+    out = np.empty((n, 3), np.float32)
+    for start in range(0, n, PAD_ROWS):
+        rows = slice(start, min(start + PAD_ROWS, n))
+        m = rows.stop - rows.start
+        padded = [np.zeros((PAD_ROWS, a.shape[1]), np.float32) for a in (z, y_img, box)]
+        for p, a in zip(padded, (z, y_img, box)):
+            p[:m] = a[rows]
+        out[rows] = block(*padded)[:m]
+    return out
+
+
+def onnx_session(path: Path):
+    """An ONNX Runtime CPU session of ``path`` (a missing file names ``prinet export``)."""
+    import onnxruntime as ort
+
+    if not path.is_file():
+        raise ValueError(
+            f"{path}: no ONNX graph (write it with `prinet export --run RUN --out {path.parent}`)"
+        )
+    options = ort.SessionOptions()
+    options.log_severity_level = 3
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+class OnnxEdge:
+    """The edge part on ONNX Runtime (``DIR/edge.onnx`` written by ``prinet export``)."""
+
+    def __init__(self, deployment: Deployment, onnx_dir: str | Path) -> None:
+        self.session = onnx_session(Path(onnx_dir) / EDGE_ONNX)
+        self.fields = deployment.input_fields
+
+    def __call__(self, batch: Batch) -> tuple[np.ndarray, np.ndarray]:
+        feeds = {name: getattr(batch, name).numpy() for name in self.fields}
+        z, y_img = self.session.run(["z", "y_img"], feeds)
+        return z, y_img
+
+
+class OnnxServer:
+    """The server part on ONNX Runtime (``DIR/server.onnx``), in :data:`PAD_ROWS`-row blocks."""
+
+    def __init__(self, deployment: Deployment, onnx_dir: str | Path) -> None:
+        self.session = onnx_session(Path(onnx_dir) / SERVER_ONNX)
+
+    def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
+        return self.session.run(["pos"], {"z": z, "y_img": y_img, "box": box})[0]
+
+    def __call__(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
+        return run_in_blocks(self._block, z, y_img, box)
+
+
+def edge_engine(deployment: Deployment, engine: Engine = "torch", onnx_dir: str | Path | None = None):
+    """The edge part on ``engine`` (``onnx_dir`` default ``RUN/onnx``)."""
+    if engine == "torch":
+        return TorchEdge(deployment)
+    return OnnxEdge(deployment, onnx_dir or deployment.run / "onnx")
+
+
+def server_engine(deployment: Deployment, engine: Engine = "torch", onnx_dir: str | Path | None = None):
+    """The server part on ``engine`` (``onnx_dir`` default ``RUN/onnx``)."""
+    if engine == "torch":
+        return TorchServer(deployment)
+    return OnnxServer(deployment, onnx_dir or deployment.run / "onnx")
