@@ -3,8 +3,10 @@ tests (written once per session, read-only afterwards)."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
+import threading
 from pathlib import Path
 
 import pytest
@@ -19,7 +21,7 @@ class DeployRun:
 
 @pytest.fixture(scope="session")
 def deploy_run(tmp_path_factory) -> DeployRun:
-    """5 quick flights of 2 s (cameras at 10 Hz), cached with the quick profile, PRI-Net trained 4 steps
+    """4 quick flights of 1.5 s (cameras at 10 Hz), cached with the quick profile, PRI-Net trained 4 steps
     (ray targets, k = 32): one test flight, the rest train/val."""
     from prinet.data.sim.simulator import load_scenario, simulate
     from prinet.preprocess.build import build_cache
@@ -31,8 +33,75 @@ def deploy_run(tmp_path_factory) -> DeployRun:
     root = tmp_path_factory.mktemp("deploy")
     quick = load_scenario("quick")
     clocks = dataclasses.replace(quick.clocks, camera_hz=10.0, label_hz=5.0)
-    simulate(dataclasses.replace(quick, duration_s=2.0, clocks=clocks), root / "data", sequences=5, seed=4)
+    simulate(dataclasses.replace(quick, duration_s=1.5, clocks=clocks), root / "data", sequences=4, seed=4)
     build_cache(root / "data", root / "cache", cache_profile("quick"), workers=1, progress=False)
     train = TrainConfig(n_folds=2, batch_size=4, max_steps=4, log_every_n_steps=1)
     train_run(root / "run", root / "cache", "prinet", train=train, progress=False)
     return DeployRun(root / "data", root / "cache", root / "run")
+
+
+@pytest.fixture(scope="session")
+def deployment(deploy_run):
+    from prinet.deploy.engine import load_deployment
+
+    return load_deployment(deploy_run.run)
+
+
+@pytest.fixture(scope="session")
+def test_frames(deploy_run, deployment):
+    """Every encoded frame of the tiny dataset (all sequences), with the in-process positions (predict)."""
+    from prinet.data.mmaud import open_dataset
+    from prinet.deploy.engine import TorchEdge
+    from prinet.deploy.pipeline import EdgePipeline, select_samples
+
+    ds = open_dataset(deploy_run.data)
+    pipeline = EdgePipeline(deployment, ds.calib, TorchEdge(deployment))
+    return list(pipeline.frames(select_samples(ds, deployment)))
+
+
+@contextlib.contextmanager
+def thread_server(deployment, auth_dir=None, engine=None, max_batch=256):
+    """``serve`` in a thread of this process on a free loopback port; yields its address, stops it after."""
+    from prinet.deploy.engine import TorchServer
+    from prinet.deploy.server import ServeConfig, serve
+
+    stop, ready, bound = threading.Event(), threading.Event(), []
+    config = ServeConfig("tcp://127.0.0.1:*", max_batch=max_batch, auth_dir=auth_dir)
+
+    def on_ready(endpoint: str) -> None:
+        bound.append(endpoint)
+        ready.set()
+
+    thread = threading.Thread(
+        target=serve,
+        args=(engine or TorchServer(deployment), deployment.k, config, stop.is_set),
+        kwargs={"ready": on_ready},
+        daemon=True,
+    )
+    thread.start()
+    try:
+        assert ready.wait(10), "server thread did not bind in 10 s"
+        yield bound[0]
+    finally:
+        stop.set()
+        thread.join(10)
+        assert not thread.is_alive(), "server thread did not stop"
+
+
+def request_reply(address: str, message: bytes | list[bytes], timeout_s: float = 5.0, curve=None):
+    """One message from a fresh DEALER; the reply's last frame, or None after ``timeout_s``."""
+    import zmq
+
+    ctx = zmq.Context.instance()
+    sock = ctx.socket(zmq.DEALER)
+    sock.setsockopt(zmq.LINGER, 0)
+    if curve is not None:
+        sock.curve_publickey, sock.curve_secretkey, sock.curve_serverkey = curve
+    sock.connect(address)
+    try:
+        sock.send_multipart(message if isinstance(message, list) else [message])
+        if not sock.poll(int(timeout_s * 1000)):
+            return None
+        return sock.recv_multipart()[-1]
+    finally:
+        sock.close(linger=0)

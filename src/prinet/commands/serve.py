@@ -42,8 +42,8 @@ def run(args: argparse.Namespace) -> int:
     part = server_engine(deployment, args.engine, args.onnx)  # fails here, before binding, on a bad run
     stop = stop_on_signals()
 
-    def ready() -> None:
-        info = {"serving": args.bind, "model": deployment.loaded.name, "k": deployment.k}
+    def ready(endpoint: str) -> None:
+        info = {"serving": endpoint, "model": deployment.loaded.name, "k": deployment.k}
         print(
             json.dumps(info | {"engine": args.engine, "workers": args.workers, "auth": bool(auth)}),
             flush=True,

@@ -79,7 +79,8 @@ def quantize(z: np.ndarray, dtype: str) -> tuple[bytes, float | None]:
     if z.ndim != 1 or not np.isfinite(z).all():
         raise ValueError(f"quantize: expected a finite (k,) latent, found shape {z.shape}")
     if dtype != "i8":
-        q = z.astype(DTYPES[dtype])
+        with np.errstate(over="ignore"):
+            q = z.astype(DTYPES[dtype])
         if not np.isfinite(q).all():
             raise ValueError(f"quantize: latent exceeds the {dtype} range (max |z| {np.abs(z).max():g})")
         return q.tobytes(), None
@@ -93,7 +94,10 @@ def quantize(z: np.ndarray, dtype: str) -> tuple[bytes, float | None]:
 def dequantize(payload: bytes, dtype: str, scale: float | None) -> np.ndarray:
     """The float32 latent (k,) of a payload (the inverse of :func:`quantize`, exact for f32)."""
     values = np.frombuffer(payload, DTYPES[dtype]).astype(np.float32)
-    return values * np.float32(scale) if dtype == "i8" else values
+    if dtype != "i8":
+        return values
+    with np.errstate(over="ignore"):  # a huge scale gives inf, which the caller refuses
+        return values * np.float32(scale)
 
 
 # Floats that are float32 values on the edge (y_img, box, scale, pos) travel as msgpack float 32, which

@@ -153,13 +153,14 @@ def start_auth(context: zmq.Context, auth_dir: Path | None):
 def serve(
     engine, k: int, config: ServeConfig, should_stop: Callable[[], bool], hops: int = 1, ready=None
 ) -> dict:
-    """Serve until ``should_stop()``; returns the final statistics (see :class:`Stats`)."""
+    """Serve until ``should_stop()``; returns the final statistics (see :class:`Stats`). ``ready(endpoint)`` is
+    called once bound (``tcp://127.0.0.1:*`` binds a free port)."""
     context = zmq.Context()
     auth = start_auth(context, config.auth_dir)
     sock = bind_socket(context, config)
     stats, last_log = Stats(), time.perf_counter()
     if ready is not None:
-        ready()
+        ready(sock.last_endpoint.decode())
     try:
         while not should_stop():
             if sock.poll(POLL_MS, zmq.POLLIN):
@@ -246,7 +247,7 @@ def serve_workers(
             poller.register(s, zmq.POLLIN)
         log.info("serving %s with %d workers", config.bind, workers)
         if ready is not None:
-            ready()
+            ready(front.last_endpoint.decode())
         try:
             while not should_stop():
                 for sock, _ in poller.poll(POLL_MS):
