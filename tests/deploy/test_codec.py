@@ -37,8 +37,16 @@ def fields(dtype: str = "f32", seq: int = 7) -> dict:
 @pytest.mark.parametrize("dtype", list(DTYPES))
 def test_round_trip_per_dtype(dtype):
     z = latent(1)
-    req = decode_request(encode_request(12, 1706255000.123456, z, [1.5, -2.0, 3.25], [0.375, 0.625], dtype), K)
-    assert (req.seq, req.t, req.dtype, req.y_img, req.box) == (12, 1706255000.123456, dtype, (1.5, -2.0, 3.25), (0.375, 0.625))
+    req = decode_request(
+        encode_request(12, 1706255000.123456, z, [1.5, -2.0, 3.25], [0.375, 0.625], dtype), K
+    )
+    assert (req.seq, req.t, req.dtype, req.y_img, req.box) == (
+        12,
+        1706255000.123456,
+        dtype,
+        (1.5, -2.0, 3.25),
+        (0.375, 0.625),
+    )
     err = np.abs(req.z - z)
     if dtype == "f32":
         assert req.z.tobytes() == z.tobytes()  # bit for bit
@@ -84,7 +92,12 @@ MUTATIONS = {
     "k": [("k", 31), ("k", 0), ("k", 2**40), ("k", "32"), ("k", 32.0)],
     "dtype": [("dtype", "f64"), ("dtype", 1), ("dtype", None)],
     "z": [("z", b"\x00" * 127), ("z", b""), ("z", "abcd" * 32), ("z", [0.0] * 8)],
-    "y_img": [("y_img", [1.0, 2.0]), ("y_img", [1.0, math.nan, 2.0]), ("y_img", "xyz"), ("y_img", [[1], 2, 3])],
+    "y_img": [
+        ("y_img", [1.0, 2.0]),
+        ("y_img", [1.0, math.nan, 2.0]),
+        ("y_img", "xyz"),
+        ("y_img", [[1], 2, 3]),
+    ],
     "box": [("box", [0.5]), ("box", [math.inf, 0.5]), ("box", None)],
     "request keys": [("extra", 1), ("z", None)],
 }
@@ -147,7 +160,9 @@ def _valid(obj: dict) -> bool:
 def fuzz_messages(n: int, seed: int = 0) -> list[list[bytes]]:
     """``n`` malformed messages (multipart frame lists) of many kinds, none of them a valid request."""
     rng = np.random.default_rng(seed)
-    valid = [encode_request(i, 1.0 + i, latent(i), [1.0, 2.0, 3.0], [0.5, 0.5], d) for i, d in enumerate(DTYPES)]
+    valid = [
+        encode_request(i, 1.0 + i, latent(i), [1.0, 2.0, 3.0], [0.5, 0.5], d) for i, d in enumerate(DTYPES)
+    ]
     junk_values = [None, True, -1, 2**63, 1.5, math.nan, -math.inf, "x" * 20, b"\xff" * 9, [1, 2], {"a": 1}]
     out: list[list[bytes]] = []
     while len(out) < n:

@@ -199,7 +199,9 @@ def stop_on_signals() -> threading.Event:
     return stop
 
 
-def _worker_main(run: str, engine: str, onnx_dir: str | None, address: str, config: ServeConfig) -> None:
+def _worker_main(
+    run: str, engine: str, onnx_dir: str | None, address: str, config: ServeConfig, bound
+) -> None:
     from prinet.deploy.engine import load_deployment, server_engine
 
     stop = stop_on_signals()
@@ -207,7 +209,13 @@ def _worker_main(run: str, engine: str, onnx_dir: str | None, address: str, conf
     deployment = load_deployment(run)
     part = server_engine(deployment, engine, onnx_dir)  # type: ignore[arg-type]
     worker = ServeConfig(address, config.max_batch, config.log_every_s, None)
-    serve(part, deployment.k, worker, stop.is_set, hops=2)
+    serve(part, deployment.k, worker, stop.is_set, hops=2, ready=lambda _: bound.set())
+
+
+def _check_alive(procs: list) -> None:
+    dead = [i for i, p in enumerate(procs) if not p.is_alive()]
+    if dead:
+        raise OSError(f"serve: worker {dead[0]} exited (code {procs[dead[0]].exitcode})")
 
 
 def serve_workers(
@@ -223,13 +231,14 @@ def serve_workers(
     ctx = mp.get_context("spawn")
     with tempfile.TemporaryDirectory(prefix="prinet-serve-") as tmp:
         addresses = [f"ipc://{Path(tmp) / f'worker{i}.sock'}" for i in range(workers)]
+        bound = [ctx.Event() for _ in addresses]
         procs = [
             ctx.Process(
                 target=_worker_main,
-                args=(str(run), engine, None if onnx_dir is None else str(onnx_dir), a, config),
+                args=(str(run), engine, None if onnx_dir is None else str(onnx_dir), a, config, b),
                 daemon=True,
             )
-            for a in addresses
+            for a, b in zip(addresses, bound)
         ]
         for p in procs:
             p.start()
@@ -245,10 +254,13 @@ def serve_workers(
         poller = zmq.Poller()
         for s in (front, *backs):
             poller.register(s, zmq.POLLIN)
-        log.info("serving %s with %d workers", config.bind, workers)
-        if ready is not None:
-            ready(front.last_endpoint.decode())
         try:
+            while not all(b.is_set() for b in bound) and not should_stop():  # workers load their models
+                _check_alive(procs)
+                time.sleep(0.05)
+            log.info("serving %s with %d workers", config.bind, workers)
+            if ready is not None:
+                ready(front.last_endpoint.decode())
             while not should_stop():
                 for sock, _ in poller.poll(POLL_MS):
                     if sock is front:
@@ -256,9 +268,7 @@ def serve_workers(
                         backs[zlib.crc32(frames[0]) % workers].send_multipart(frames)
                     else:
                         front.send_multipart(sock.recv_multipart())
-                dead = [i for i, p in enumerate(procs) if not p.is_alive()]
-                if dead:
-                    raise OSError(f"serve: worker {dead[0]} exited (code {procs[dead[0]].exitcode})")
+                _check_alive(procs)
         finally:
             for s in (front, *backs):
                 s.close(linger=0)

@@ -1,0 +1,192 @@
+"""Edge <-> server on loopback: parity per dtype, edge CSV == predict CSV == evaluate, auth, kill/restart, SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zmq
+
+from prinet.cli import main
+from prinet.data.results import read_results_csv
+from prinet.deploy.client import LatentClient
+from prinet.deploy.codec import decode_reply, encode_request
+from prinet.deploy.engine import TorchServer
+from prinet.deploy.keys import client_keys, create_keys
+from tests.deploy.conftest import request_reply, thread_server
+
+#: Largest position change (m) f16 / i8 latents may cause against f32 (ranges here are 5-40 m).
+TOLERANCE_M = {"f32": 0.0, "f16": 1e-3, "i8": 0.05}
+
+
+def stacked(frames):
+    return (
+        np.stack([f.z for f in frames]),
+        np.stack([f.y_img for f in frames]),
+        np.stack([f.box for f in frames]),
+    )
+
+
+def served(address: str, frames, dtype: str, window: int) -> np.ndarray:
+    with LatentClient(address, window=window, timeout_s=5.0) as client:
+        for i, f in enumerate(frames):
+            client.submit(i, encode_request(i, f.t, f.z, f.y_img, f.box, dtype))
+        client.drain()
+        assert client.resends == 0 and client.duplicates == 0
+        return np.asarray([client.replies[i].pos for i in range(len(frames))], np.float32)
+
+
+@pytest.mark.parametrize("dtype", ["f32", "f16", "i8"])
+def test_server_equals_in_process_model(deployment, test_frames, dtype):
+    expected = TorchServer(deployment)(*stacked(test_frames))  # all rows in one call
+    with thread_server(deployment) as address:
+        got = served(address, test_frames, dtype, window=5)  # batches of whatever arrived together
+    if dtype == "f32":
+        assert got.tobytes() == expected.tobytes()  # bit for bit
+    else:
+        err = np.abs(got - expected).max()
+        assert 0 < err <= TOLERANCE_M[dtype]
+
+
+def test_positions_equal_prinet_evaluate(deploy_run, deployment, test_frames):
+    from prinet.preprocess.cache import Cache
+    from prinet.train.evaluate import predict_m
+
+    cache = Cache(deploy_run.cache)
+    assert len(test_frames) == len(cache)  # the same frames survive preprocessing (same skips)
+    assert np.array_equal([f.t for f in test_frames], cache.t)
+    offline = predict_m(deployment.loaded, cache, np.arange(len(cache)))
+    online = TorchServer(deployment)(*stacked(test_frames))
+    np.testing.assert_allclose(online, offline, rtol=0, atol=1e-4)  # float32 rounding of other batch sizes
+
+
+def test_edge_csv_equals_predict_csv(deploy_run, deployment, tmp_path, capsys):
+    common = [
+        "--run",
+        str(deploy_run.run),
+        "--data",
+        str(deploy_run.data),
+        "--split",
+        "test",
+        "--no-progress",
+    ]
+    assert main(["predict", *common, "--out", str(tmp_path / "p.csv")]) == 0
+    with thread_server(deployment) as address:
+        summary = tmp_path / "edge.json"
+        argv = [
+            "edge",
+            *common,
+            "--server",
+            address,
+            "--out",
+            str(tmp_path / "e.csv"),
+            "--summary",
+            str(summary),
+        ]
+        assert main(argv) == 0
+    assert (tmp_path / "e.csv").read_bytes() == (tmp_path / "p.csv").read_bytes()
+    rows = read_results_csv(tmp_path / "e.csv")
+    s = json.loads(summary.read_text())
+    assert len(rows) == s["frames"] > 3 and rows[0].sequence.startswith("seq")
+    assert s["bytes_per_frame"] > 190 and s["latency_p50_ms"] > 0 and s["rmse_m"]["mean"] > 0
+    assert "bytes/frame on the wire" in capsys.readouterr().out
+    assert main(["predict", *common, "--out", str(tmp_path / "p.csv")]) == 1  # exists: refused
+
+
+def test_auth_keyless_client_gets_no_answer(deployment, test_frames, tmp_path):
+    create_keys(tmp_path / "keys")
+    f = test_frames[0]
+    message = encode_request(3, f.t, f.z, f.y_img, f.box)
+    with thread_server(deployment, auth_dir=tmp_path / "keys") as address:
+        assert request_reply(address, message, timeout_s=1.5) is None
+        stranger = zmq.curve_keypair()  # a key pair the server does not know
+        _, _, server_public = client_keys(tmp_path / "keys")
+        assert request_reply(address, message, 1.5, curve=(*stranger, server_public)) is None
+        reply = request_reply(address, message, curve=client_keys(tmp_path / "keys"))
+    assert reply is not None and decode_reply(reply).ok
+
+
+def start_server(run: Path, address: str, *extra: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path.cwd() / "src"), str(Path.cwd())])}
+    return subprocess.Popen(
+        [sys.executable, "-m", "prinet.cli", "serve", "--run", str(run), "--bind", address, *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,
+    )
+
+
+def wait_ready(proc: subprocess.Popen, timeout_s: float = 60.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    line = proc.stdout.readline()  # the ready line (or EOF when it failed)
+    assert time.monotonic() < deadline and line, f"server did not start: {proc.stderr.read()[-500:]}"
+    return json.loads(line)
+
+
+def stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+
+
+def free_address() -> str:
+    ctx = zmq.Context.instance()
+    sock = ctx.socket(zmq.ROUTER)
+    port = sock.bind_to_random_port("tcp://127.0.0.1")
+    sock.close(linger=0)
+    return f"tcp://127.0.0.1:{port}"
+
+
+def test_server_killed_and_restarted_mid_stream_loses_no_frame(deploy_run, deployment, test_frames):
+    address = free_address()
+    expected = TorchServer(deployment)(*stacked(test_frames))
+    first = start_server(deploy_run.run, address)
+    second = None
+    try:
+        wait_ready(first)
+        with LatentClient(address, window=4, timeout_s=1.0, retries=60) as client:
+            for i, f in enumerate(test_frames):
+                if i == len(test_frames) // 3:
+                    client.drain()
+                    os.killpg(first.pid, signal.SIGKILL)  # killed, not stopped: its queue is lost
+                    first.wait(10)
+                if i == len(test_frames) // 3 + 3:  # requests sent to no one meanwhile
+                    second = start_server(deploy_run.run, address)
+                    wait_ready(second)
+                client.submit(i, encode_request(i, f.t, f.z, f.y_img, f.box))
+            client.drain()
+            assert client.resends >= 1
+            got = np.asarray([client.replies[i].pos for i in range(len(test_frames))], np.float32)
+        assert sorted(client.replies) == list(range(len(test_frames)))  # every frame, each once
+        assert got.tobytes() == expected.tobytes()
+        second.send_signal(signal.SIGTERM)  # clean shutdown: exit 0 with the statistics line
+        assert second.wait(15) == 0
+        assert "stopped: served" in second.stderr.read()
+    finally:
+        stop(first)
+        if second is not None:
+            stop(second)
+
+
+@pytest.mark.slow
+def test_workers_behind_one_address(deploy_run, deployment, test_frames):
+    address = free_address()
+    expected = TorchServer(deployment)(*stacked(test_frames))
+    proc = start_server(deploy_run.run, address, "--workers", "2")
+    try:
+        assert wait_ready(proc)["workers"] == 2
+        for _ in range(3):  # new identities: spread over the workers
+            assert served(address, test_frames, "f32", window=6).tobytes() == expected.tobytes()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(20) == 0
+    finally:
+        stop(proc)
