@@ -1,0 +1,38 @@
+"""ONNX export: both graphs within 1e-5 of PyTorch, and the onnx engines give the torch engines' positions."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from prinet.cli import main
+
+
+def test_export_parity_and_onnx_engines(deploy_run, deployment, test_frames, tmp_path, capsys):
+    from prinet.deploy.engine import OnnxEdge, OnnxServer, TorchServer
+
+    out = tmp_path / "onnx"
+    assert main(["export", "--run", str(deploy_run.run), "--out", str(out)]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["edge_max_abs_diff"] <= 1e-5 and report["server_max_abs_diff"] <= 1e-5
+    assert json.loads((out / "export.json").read_text()) == report
+
+    stack = [np.stack([getattr(f, a) for f in test_frames]) for a in ("z", "y_img", "box")]
+    np.testing.assert_allclose(OnnxServer(deployment, out)(*stack), TorchServer(deployment)(*stack), atol=1e-5)
+    assert OnnxEdge(deployment, out).fields == ("left", "right", "bbox", "geo")
+
+    common = ["--run", str(deploy_run.run), "--data", str(deploy_run.data), "--split", "test", "--no-progress"]
+    assert main(["predict", *common, "--out", str(tmp_path / "t.csv")]) == 0
+    assert main(["predict", *common, "--engine", "onnx", "--onnx", str(out), "--out", str(tmp_path / "o.csv")]) == 0
+    from prinet.data.results import read_results_csv
+
+    torch_rows, onnx_rows = read_results_csv(tmp_path / "t.csv"), read_results_csv(tmp_path / "o.csv")
+    assert [(r.sequence, r.timestamp) for r in torch_rows] == [(r.sequence, r.timestamp) for r in onnx_rows]
+    np.testing.assert_allclose(
+        [r.position for r in onnx_rows], [r.position for r in torch_rows], rtol=0, atol=1e-4
+    )
+
+
+def test_export_refuses_a_folder_that_is_not_a_run(tmp_path):
+    assert main(["export", "--run", str(tmp_path), "--out", str(tmp_path / "o")]) == 1  # not a run
