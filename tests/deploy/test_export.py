@@ -19,12 +19,25 @@ def test_export_parity_and_onnx_engines(deploy_run, deployment, test_frames, tmp
     assert json.loads((out / "export.json").read_text()) == report
 
     stack = [np.stack([getattr(f, a) for f in test_frames]) for a in ("z", "y_img", "box")]
-    np.testing.assert_allclose(OnnxServer(deployment, out)(*stack), TorchServer(deployment)(*stack), atol=1e-5)
+    np.testing.assert_allclose(
+        OnnxServer(deployment, out)(*stack), TorchServer(deployment)(*stack), atol=1e-5
+    )
     assert OnnxEdge(deployment, out).fields == ("left", "right", "bbox", "geo")
 
-    common = ["--run", str(deploy_run.run), "--data", str(deploy_run.data), "--split", "test", "--no-progress"]
+    common = [
+        "--run",
+        str(deploy_run.run),
+        "--data",
+        str(deploy_run.data),
+        "--split",
+        "test",
+        "--no-progress",
+    ]
     assert main(["predict", *common, "--out", str(tmp_path / "t.csv")]) == 0
-    assert main(["predict", *common, "--engine", "onnx", "--onnx", str(out), "--out", str(tmp_path / "o.csv")]) == 0
+    assert (
+        main(["predict", *common, "--engine", "onnx", "--onnx", str(out), "--out", str(tmp_path / "o.csv")])
+        == 0
+    )
     from prinet.data.results import read_results_csv
 
     torch_rows, onnx_rows = read_results_csv(tmp_path / "t.csv"), read_results_csv(tmp_path / "o.csv")

@@ -67,7 +67,17 @@ def test_client_from_the_doc_gets_correct_answers(deployment, test_frames):
                     assert pos.tobytes() == expected.tobytes()
                 else:
                     np.testing.assert_allclose(pos, expected, rtol=0, atol=atol)
-        bad = msgpack.packb({"v": 1, "seq": 5, "t": 0.0, "k": 16, "dtype": "f32", "z": b"\0" * 64,
-                             "y_img": [0, 0, 0], "box": [0.5, 0.5]})
+        bad = msgpack.packb(
+            {
+                "v": 1,
+                "seq": 5,
+                "t": 0.0,
+                "k": 16,
+                "dtype": "f32",
+                "z": b"\0" * 64,
+                "y_img": [0, 0, 0],
+                "box": [0.5, 0.5],
+            }
+        )
         (err,) = ask(address, [bad], zmq.DEALER)
     assert err["ok"] is False and err["seq"] == 5 and err["error"].startswith("k: expected 32")

@@ -6,8 +6,10 @@ for the same CPU time more, shorter flights give the models more diverse positio
 preprocess them into a cache (``DIR/cache``), train Image Only and Depth Only (stage 1), then PRI-Net from
 their encoders (stage 2, ``DIR/runs/prinet``), evaluate the three on the held-out test sequences, and print
 per-axis RMSE per model beside the geometric floor (``lidar_cluster``, ``box_fit``) and the train-mean
-ceiling, with PRI-Net's Z-axis change against Image Only; ``DIR/rmse.png`` is the bar chart and
-``DIR/demo.json`` the numbers (and the wall time of each step).
+ceiling, with PRI-Net's Z-axis change against Image Only; then deploy PRI-Net (ONNX export, a loopback server,
+the edge over the test flights: bytes per frame and test RMSE per payload dtype, the edge's RMSE beside the
+offline one, :mod:`prinet.deploy.demo`). ``DIR/rmse.png`` is the bar chart and ``DIR/demo.json`` the numbers
+(and the wall time of each step).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-HELP = "simulate -> preprocess -> train Image Only, Depth Only, PRI-Net -> evaluate -> RMSE table + chart"
+HELP = "simulate -> preprocess -> train Image Only, Depth Only, PRI-Net -> evaluate -> deploy -> RMSE tables"
 EXAMPLES = """
   prinet demo                          # into ./prinet-demo (rerun: finished steps are reused)
   prinet demo --out /tmp/demo --sequences 12 --duration 5 --max-steps 40   # smaller and faster
@@ -72,10 +74,10 @@ def simulate_step(
     if done.is_file():
         stored = yaml.safe_load(done.read_text())
         if stored.get("scenario") == to_dict(cfg) and stored.get("seed") == seed:
-            log.info("[1/5] simulate: reusing %s", data)
+            log.info("[1/6] simulate: reusing %s", data)
             return data
         raise ValueError(f"{data}: holds another simulation (scenario or seed differ); use another --out")
-    log.info("[1/5] simulate: %d x %.0f s quick flights -> %s", sequences, duration_s, data)
+    log.info("[1/6] simulate: %d x %.0f s quick flights -> %s", sequences, duration_s, data)
     total = sequences * frames_per_sequence(cfg)
     with tqdm(total=total, desc="simulate", unit="file", file=sys.stderr, disable=not progress) as bar:
         simulate(cfg, data, sequences=sequences, seed=seed, workers=workers, progress=bar.update)
@@ -100,9 +102,9 @@ def preprocess_step(
     if (cache / "manifest.json").is_file() and Cache(cache).manifest.get("config_hash") == config_hash(
         config
     ):
-        log.info("[2/5] preprocess: reusing %s", cache)
+        log.info("[2/6] preprocess: reusing %s", cache)
         return cache
-    log.info("[2/5] preprocess -> %s", cache)
+    log.info("[2/6] preprocess -> %s", cache)
     build_cache(data, cache, config, workers=workers, progress=progress)
     return cache
 
@@ -158,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
     walls["preprocess_s"] = time.perf_counter() - t
     t = time.perf_counter()
     log.info(
-        "[3/5] train: Image Only, Depth Only (stage 1), then PRI-Net from their encoders -> %s", out / "runs"
+        "[3/6] train: Image Only, Depth Only (stage 1), then PRI-Net from their encoders -> %s", out / "runs"
     )
     runs = out / "runs" / "prinet"
     train_stages(
@@ -171,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
     )
     walls["train_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    log.info("[4/5] evaluate on the held-out test flights")
+    log.info("[4/6] evaluate on the held-out test flights")
     results = {}
     for name, sub in MODELS:
         path = runs / sub / "eval" / "test.json"
@@ -180,15 +182,32 @@ def run(args: argparse.Namespace) -> int:
             write_eval(path, evaluate_run(runs / sub, cache, NoiseConfig(), progress=progress))
         results[name] = read_eval(path)
     walls["evaluate_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    log.info(
+        "[5/6] deploy: export ONNX, serve on loopback, edge over the test flights (f32, f16, i8 latents)"
+    )
+    import torch
+
+    from prinet.deploy.demo import deploy_step, dtype_table
+
+    torch.set_num_threads(1)  # the edge and the server share this process and the CPU (see `prinet edge`)
+    deploy = deploy_step(runs, data, runs / "onnx", progress)
+    walls["deploy_s"] = time.perf_counter() - t
     table, numbers = rmse_table(results)
     plot_rmse(numbers["rmse_m"], out / "rmse.png", "prinet demo: per-axis test RMSE (log scale)")
     walls["total_s"] = time.perf_counter() - t0
-    log.info("[5/5] table, chart %s", out / "rmse.png")
+    log.info("[6/6] table, chart %s", out / "rmse.png")
     write_json(
         out / "demo.json",
-        {**numbers, "wall": walls, "args": {k: v for k, v in vars(args).items() if not k.startswith("_")}},
+        {
+            **numbers,
+            "deploy": deploy,
+            "wall": walls,
+            "args": {k: v for k, v in vars(args).items() if not k.startswith("_")},
+        },
     )
     print(table)
+    print(dtype_table(deploy, results["PRI-Net"].metrics["rmse_mean_m"]))
     print(
         f"chart: {out / 'rmse.png'}   numbers: {out / 'demo.json'}   this run: {walls['total_s'] / 60:.1f} min"
     )

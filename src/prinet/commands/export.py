@@ -15,7 +15,9 @@ EXAMPLES = """
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", required=True, help="run directory written by `prinet train`")
     p.add_argument("--out", help="folder for the graphs (default RUN/onnx)")
-    p.add_argument("--atol", type=float, default=1e-5, help="largest ONNX vs PyTorch difference (default 1e-5)")
+    p.add_argument(
+        "--atol", type=float, default=1e-5, help="largest ONNX vs PyTorch difference (default 1e-5)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -32,6 +32,12 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
         "--engine", choices=["torch", "onnx"], default="torch", help="edge part on (default torch)"
     )
     p.add_argument("--onnx", help="folder of `prinet export` (default RUN/onnx)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (default 1: on a busy CPU two spin-waiting threads made a quick frame 9x slower)",
+    )
     p.add_argument("--summary", help="also write the summary as JSON here")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out")
     p.add_argument("--no-progress", action="store_true")
@@ -42,6 +48,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def check_out(args: argparse.Namespace) -> None:
+    """Refuse an existing --out (without --force) and set the torch thread count."""
+    import torch
+
+    if args.threads < 1:
+        raise ValueError(f"--threads: expected >= 1, found {args.threads}")
+    torch.set_num_threads(args.threads)
     if Path(args.out).exists() and not args.force:
         raise ValueError(f"--out {args.out}: exists; pass --force to overwrite it")
 

@@ -26,11 +26,13 @@ from prinet.deploy.pipeline import EdgeFrame, EdgePipeline
 
 @dataclass
 class RunResult:
-    """Result rows in frame order, the frames' labels (NaN when withheld) and the run's summary numbers."""
+    """Result rows in frame order, the frames' labels (NaN when withheld), the run's summary numbers and the
+    encoded frames themselves."""
 
     rows: list[ResultRow]
     targets: np.ndarray
     summary: dict = field(default_factory=dict)
+    frames: list[EdgeFrame] = field(default_factory=list)
 
     @property
     def positions(self) -> np.ndarray:
@@ -85,7 +87,7 @@ def run_predict(pipeline: EdgePipeline, samples: list, server) -> RunResult:
     targets = np.stack([f.target for f in frames]).astype(np.float64)
     positions = positions.astype(np.float64)
     summary = _summary(pipeline, len(frames), time.perf_counter() - t0, targets, positions)
-    return RunResult(_rows(frames, positions), targets, summary)
+    return RunResult(_rows(frames, positions), targets, summary, frames)
 
 
 def run_edge(pipeline: EdgePipeline, samples: list, client: LatentClient, dtype: str = "f32") -> RunResult:
@@ -154,7 +156,7 @@ def run_edge(pipeline: EdgePipeline, samples: list, client: LatentClient, dtype:
         "duplicates_dropped": client.duplicates,
         **_percentiles_ms(client.latency_s.values()),
     }
-    return RunResult(_rows(frames, positions), targets, summary)
+    return RunResult(_rows(frames, positions), targets, summary, frames)
 
 
 def format_summary(summary: dict) -> str:

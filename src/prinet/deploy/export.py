@@ -30,8 +30,14 @@ def _export(module: torch.nn.Module, inputs: tuple, names: list[str], outputs: l
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation and tracer notes
         torch.onnx.export(
-            module, inputs, str(tmp), input_names=names, output_names=outputs, dynamic_axes=axes,
-            opset_version=OPSET, dynamo=False,
+            module,
+            inputs,
+            str(tmp),
+            input_names=names,
+            output_names=outputs,
+            dynamic_axes=axes,
+            opset_version=OPSET,
+            dynamo=False,
         )
     commit(tmp, path)
 
@@ -73,6 +79,8 @@ def export_onnx(deployment: Deployment, out: str | Path, atol: float = 1e-5) -> 
     if not worst <= atol:
         for name in (EDGE_ONNX, SERVER_ONNX):
             (out / name).unlink(missing_ok=True)
-        raise ValueError(f"export: ONNX Runtime differs from PyTorch by {worst:.3g} (> {atol:g}); graphs removed")
+        raise ValueError(
+            f"export: ONNX Runtime differs from PyTorch by {worst:.3g} (> {atol:g}); graphs removed"
+        )
     write_json(out / EXPORT_JSON, report)
     return report
