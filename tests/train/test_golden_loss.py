@@ -38,7 +38,9 @@ CONFIG = TrainConfig(
     optimizer="adam",
     schedule="constant",
     max_steps=-1,
-)  # the recipe this curve was recorded with (the defaults changed since: ray target, AdamW, one-cycle, beta 1e-5)
+    point_dropout=0.0,
+)  # the recipe this curve was recorded with (the defaults changed since: ray target, AdamW, one-cycle, beta 1e-5,
+# point dropout)
 RTOL = 1e-5
 
 

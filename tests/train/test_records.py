@@ -8,7 +8,7 @@ import pytest
 from prinet.config import to_dict
 from prinet.preprocess.dataset import NoiseConfig
 from prinet.storage import FormatError
-from prinet.train import evaluate_run, read_checkpoint, read_meta, read_run_record
+from prinet.train import TrainConfig, evaluate_run, read_checkpoint, read_meta, read_run_record
 from prinet.train.records import (
     CheckpointMeta,
     EvalResult,
@@ -49,12 +49,12 @@ def test_a_run_record_round_trips_and_reads_typed(run):
         (lambda d: d["data"].pop("cache_hash"), r"config.json: missing required key 'data.cache_hash'"),
         (lambda d: d["train"].update(lr_new="fast"), r"config.json: train.lr_new: expected a number"),
         (
-            lambda d: d.update(version=3),
-            r"config.json: expected format 'prinet-run' version 2, found format 'prinet-run' version 3",
+            lambda d: d.update(version=4),
+            r"config.json: expected format 'prinet-run' version 3, found format 'prinet-run' version 4",
         ),
         (
             lambda d: d.update(format="prinet-eval"),
-            r"config.json: expected format 'prinet-run' version 2, found format 'prinet-eval'",
+            r"config.json: expected format 'prinet-run' version 3, found format 'prinet-eval'",
         ),
     ],
 )
@@ -65,9 +65,22 @@ def test_run_record_errors_name_file_and_key(run, change, message):
     assert len(str(info.value).splitlines()) == 1
 
 
+def test_a_version_2_run_reads_without_point_dropout(run):
+    """Version 2 predates training-time point dropout: its runs read with none, not with today's default."""
+
+    def as_v2(d):
+        d["version"] = 2
+        del d["train"]["point_dropout"], d["train"]["fusion_point_dropout"]
+
+    _edit(run / "config.json", as_v2)
+    train = read_run_record(run).train
+    assert train.point_dropout == train.fusion_point_dropout == 0.0 and train.target == "ray"
+    assert TrainConfig().point_dropout > 0
+
+
 def test_a_run_of_another_version_is_refused_by_every_reader(run, tiny_cache):
     _edit(run / "config.json", lambda d: d.update(version=0))
-    with pytest.raises(ValueError, match="version 2, found format 'prinet-run' version 0"):
+    with pytest.raises(ValueError, match="version 3, found format 'prinet-run' version 0"):
         evaluate_run(run, tiny_cache)
     with pytest.raises(FormatError, match="not a prinet run directory"):
         read_run_record(run / "nothing")
@@ -83,7 +96,7 @@ def test_checkpoint_metadata_is_typed_and_strict(run):
     with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): missing required key 'target_std'"):
         checkpoint_meta({k: v for k, v in to_dict(meta).items() if k != "target_std"}, "x.ckpt")
     with pytest.raises(
-        FormatError, match="expected format 'prinet-checkpoint' version 2, found .* version 7"
+        FormatError, match="expected format 'prinet-checkpoint' version 3, found .* version 7"
     ):
         checkpoint_meta({**to_dict(meta), "version": 7}, "x.ckpt")
 
@@ -133,6 +146,7 @@ def test_records_written_before_the_typed_records_still_load(tmp_path):
     # version 1 predates target spaces, AdamW and schedules: read with the recipe it trained with, not today's
     for train in (record.train, meta.train_config):
         assert (train.target, train.optimizer, train.schedule) == ("lidar", "adam", "constant")
+        assert train.point_dropout == train.fusion_point_dropout == 0.0  # nor point dropout
     assert meta.target_space is None and record.optimizer.schedule == "constant"
     cv = read_eval(GOLDEN / "eval_v1_cv.json")
     assert cv.selected_fold == 0 and len(cv.folds) == 2 and cv.noise == NoiseConfig()

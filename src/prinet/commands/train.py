@@ -57,6 +57,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         ("seed", int),
         ("num-workers", int),
         ("point-dropout", float),
+        ("fusion-point-dropout", float),
     ):
         p.add_argument(f"--{name}", type=tp, help=f"TrainConfig.{name.replace('-', '_')}")
     p.add_argument(
@@ -107,6 +108,7 @@ def train_config_from(args: argparse.Namespace):
         "seed",
         "num_workers",
         "point_dropout",
+        "fusion_point_dropout",
         "target",
         "optimizer",
         "schedule",

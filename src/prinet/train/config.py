@@ -59,8 +59,10 @@ class TrainConfig:
       then cosine decay; default) or ``constant``. The planned steps are ``max_steps``, or ``max_epochs``
       epochs when ``max_steps`` is -1.
     - ``point_dropout``: training-time LiDAR signal loss, the fraction of training samples whose depth-view
-      points are thinned (:class:`~prinet.preprocess.dataset.PointDropout`; 0: off), so the fused model learns
-      to fall back on the image where the LiDAR misses the drone.
+      points are thinned (:class:`~prinet.preprocess.dataset.PointDropout`; 0: off), so that a model whose
+      LiDAR misses the drone does not extrapolate from a depth view it never saw. ``fusion_point_dropout``
+      replaces it for the fusion run of two-stage training (stage 2), whose depth encoder has learnt thinned
+      views in stage 1 already; thinning again in stage 2 cost clean accuracy (docs/accuracy.md).
     """
 
     lr_new: float = 1e-3
@@ -89,7 +91,8 @@ class TrainConfig:
     optimizer: Literal["adamw", "adam"] = "adamw"
     schedule: Literal["onecycle", "constant"] = "onecycle"
     warmup_fraction: float = 0.15
-    point_dropout: float = 0.0
+    point_dropout: float = 0.5
+    fusion_point_dropout: float = 0.0
 
     @property
     def split(self) -> SplitConfig:
@@ -145,10 +148,11 @@ class TrainConfig:
             raise ValueError(
                 f"TrainConfig.warmup_fraction: expected a value in (0, 1), found {self.warmup_fraction}"
             )
-        if not 0.0 <= self.point_dropout <= 1.0:
-            raise ValueError(
-                f"TrainConfig.point_dropout: expected a fraction in [0, 1], found {self.point_dropout}"
-            )
+        for name in ("point_dropout", "fusion_point_dropout"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(
+                    f"TrainConfig.{name}: expected a fraction in [0, 1], found {getattr(self, name)}"
+                )
         if self.loss not in ("mse", "smooth_l1"):
             raise ValueError(f"TrainConfig.loss: expected 'mse' or 'smooth_l1', found {self.loss!r}")
         _ = self.split  # SplitConfig checks test_fraction and n_folds

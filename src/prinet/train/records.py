@@ -25,11 +25,15 @@ from prinet.storage import FormatError, check_format, read_json, read_versioned_
 from prinet.train.config import HardwareConfig, TrainConfig
 from prinet.train.targets import TargetSpace
 
-RUN_FORMAT, RUN_VERSION = "prinet-run", 2
-CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 2
-#: Version 1 runs and checkpoints predate target spaces, AdamW and schedules: they regressed LiDAR-frame
-#: positions with Adam at a constant rate. Reading one fills in exactly that (never today's defaults).
-V1_TRAIN = {"target": "lidar", "optimizer": "adam", "schedule": "constant"}
+RUN_FORMAT, RUN_VERSION = "prinet-run", 3
+CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 3
+#: What older runs and checkpoints were trained with, by the version that lacks it: reading one fills in
+#: exactly that (never today's defaults). Version 1 predates target spaces, AdamW and schedules (LiDAR-frame
+#: positions, Adam at a constant rate); versions 1 and 2 predate training-time point dropout.
+OLD_TRAIN = {
+    1: {"target": "lidar", "optimizer": "adam", "schedule": "constant"},
+    2: {"point_dropout": 0.0, "fusion_point_dropout": 0.0},
+}
 EVAL_FORMAT, EVAL_VERSION = "prinet-eval", 1
 CONFIG = "config.json"
 
@@ -181,13 +185,17 @@ class EvalResult:
     version: int = EVAL_VERSION
 
 
-def upgrade_v1(data: object, fmt: str, train_key: str) -> object:
-    """Version 1 data of format ``fmt`` as version 2: its training config (under ``train_key``) gets the recipe
-    it was trained with (:data:`V1_TRAIN`). Anything else is returned unchanged (and checked by the caller)."""
-    if not (isinstance(data, dict) and data.get("format") == fmt and data.get("version") == 1):
+def upgrade(data: object, fmt: str, train_key: str) -> object:
+    """Older data of format ``fmt`` as the current version: its training config (under ``train_key``) gets the
+    settings it was trained with (:data:`OLD_TRAIN`). Anything else is returned unchanged (and checked by the
+    caller)."""
+    if not (isinstance(data, dict) and data.get("format") == fmt and data.get("version") in OLD_TRAIN):
         return data
     train = data.get(train_key)
-    return {**data, "version": 2, train_key: {**V1_TRAIN, **train} if isinstance(train, dict) else train}
+    if isinstance(train, dict):
+        for version in range(data["version"], max(OLD_TRAIN) + 1):
+            train = {**OLD_TRAIN[version], **train}
+    return {**data, "version": max(OLD_TRAIN) + 1, train_key: train}
 
 
 def record_from_dict(cls: type, data: object, fmt: str, version: int, source: str):
@@ -204,7 +212,7 @@ def read_run_record(run: str | Path) -> RunRecord:
     run = Path(run)
     if not (run / CONFIG).is_file():
         raise FormatError(f"{run}: not a prinet run directory (no {CONFIG}; train one with `prinet train`)")
-    data = upgrade_v1(read_json(run / CONFIG), RUN_FORMAT, "train")
+    data = upgrade(read_json(run / CONFIG), RUN_FORMAT, "train")
     return record_from_dict(RunRecord, data, RUN_FORMAT, RUN_VERSION, str(run / CONFIG))
 
 
@@ -215,7 +223,7 @@ def write_run_record(run: str | Path, record: RunRecord) -> None:
 def checkpoint_meta(data: object, source: str | Path) -> CheckpointMeta:
     """The :class:`CheckpointMeta` of a loaded checkpoint's ``"prinet"`` entry (``source`` names the file)."""
     where = f"{source} (prinet metadata)"
-    data = upgrade_v1(data, CHECKPOINT_FORMAT, "train_config")
+    data = upgrade(data, CHECKPOINT_FORMAT, "train_config")
     return record_from_dict(CheckpointMeta, data, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, where)
 
 

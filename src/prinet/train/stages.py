@@ -46,8 +46,9 @@ def fit_stages(out: str | Path, request: RunRequest) -> dict:
         return fit_run(out, request)
     zero = rundir.is_rank_zero()
     state = rundir.prepare_run_dir(out, request.resume, request.force, write=zero, rank_zero=zero)
+    stage2_train = dataclasses.replace(request.train, point_dropout=request.train.fusion_point_dropout)
     if state == "finished":
-        return fit_run(out, dataclasses.replace(request, resume=True, force=False))
+        return fit_run(out, dataclasses.replace(request, train=stage2_train, resume=True, force=False))
     model_config = resolve_model_config(Cache(request.cache), request.model_config, **request.model_overrides)
     stage1_config = dataclasses.replace(model_config, variant=None)
     init = {}
@@ -67,6 +68,7 @@ def fit_stages(out: str | Path, request: RunRequest) -> dict:
         init[role] = sub
     fusion = dataclasses.replace(
         request,
+        train=stage2_train,
         model_config=model_config,
         model_overrides={},
         init_from=init,
