@@ -42,12 +42,21 @@ def load_yaml(cls: type[T], path: str | Path) -> T:
     try:
         text = path.read_text()
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config file ({exc.strerror})") from exc
+        raise ConfigError(f"{path}: cannot read config file ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text (YAML) file") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from exc
+        raise ConfigError(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
     return from_dict(cls, {} if data is None else data, source=str(path))
+
+
+def yaml_problem(exc: yaml.YAMLError) -> str:
+    """PyYAML's several-line message in one line: the problem and where (``found ... at line 3, column 7``)."""
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    mark = getattr(exc, "problem_mark", None)
+    return problem if mark is None else f"{problem} at line {mark.line + 1}, column {mark.column + 1}"
 
 
 def to_dict(obj: Any) -> Any:
@@ -87,7 +96,12 @@ def _convert(tp: Any, value: Any, source: str, path: str) -> Any:
                 kwargs[name] = _convert(hints[name], value[name], source, sub)
             elif field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
                 raise ConfigError(f"{source}: missing required key {sub!r} for {tp.__name__}")
-        return tp(**kwargs)
+        try:
+            return tp(**kwargs)
+        except ConfigError:
+            raise
+        except ValueError as exc:  # the dataclass's own checks name the field; add the file and the key path
+            raise ConfigError(f"{where}: {exc}") from None
     if origin in (typing.Union, types.UnionType):
         args = typing.get_args(tp)
         if value is None and type(None) in args:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from prinet.commands.options import positive
+
 HELP = "rectify, detect, crop and splat a dataset into a training cache (shards + manifest.json)"
 EXAMPLES = """
   prinet preprocess --data data/quick --out cache/quick --profile quick
@@ -21,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--config", help="CacheConfig YAML overriding the profile entirely")
     p.add_argument("--detector", help="truth (simulator boxes) or onnx:PATH (a YOLOv7 export)")
-    p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    p.add_argument("--workers", type=positive, default=2, help="processes (default 2)")
     p.add_argument("--strict", action="store_true", help="stop at the first sample that would be skipped")
     p.add_argument(
         "--keep-no-points",
@@ -30,6 +32,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--skip-bad", action="store_true", help="skip files whose names do not parse (counted)")
     p.add_argument("--no-progress", action="store_true")
+
+
+def kept(args: argparse.Namespace) -> str:
+    return f"finished shards are kept in {args.out}; the same command continues from them"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
 
     config = load_yaml(CacheConfig, args.config) if args.config else cache_profile(args.profile)
     if args.detector:
-        config = dataclasses.replace(config, detector=args.detector)
+        config = dataclasses.replace(config, detector=config.detector.parse(args.detector))
     if args.keep_no_points:
         config = dataclasses.replace(config, sample=dataclasses.replace(config.sample, require_points=False))
     manifest = build_cache(

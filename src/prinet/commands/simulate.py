@@ -7,6 +7,8 @@ import os
 import sys
 from pathlib import Path
 
+from prinet.commands.options import non_negative, positive
+
 HELP = "simulate drone flights seen by a MMAUD-like ground station, written in the MMAUD layout"
 
 EXAMPLES = """
@@ -21,14 +23,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", required=True, help="scenario name (quick, mmaud_like) or a YAML file")
     parser.add_argument("--out", required=True, help="dataset root to write (created if missing)")
     parser.add_argument(
-        "--sequences", type=int, default=None, help="number of sequences (default: the scenario's)"
+        "--sequences", type=positive, default=None, help="number of sequences (default: the scenario's)"
     )
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    parser.add_argument("--seed", type=non_negative, default=0, help="random seed (default: 0)")
     parser.add_argument(
-        "--workers", type=int, default=None, help="parallel processes (default: min(cores, sequences))"
+        "--workers", type=positive, default=None, help="parallel processes (default: min(cores, sequences))"
     )
     parser.add_argument(
         "--overwrite", action="store_true", help="allow writing into a split folder that has sequences"
+    )
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def kept(args: argparse.Namespace) -> str:
+    return (
+        f"finished sequences are kept in {args.out} (no partial one); the same command with --overwrite "
+        "writes them again bit for bit"
     )
 
 
@@ -39,10 +49,6 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = load_scenario(args.scenario)
     n = cfg.sequences if args.sequences is None else args.sequences
-    if n < 1:
-        raise ValueError(f"--sequences: expected at least 1, found {n}")
-    if args.seed < 0:
-        raise ValueError(f"--seed: expected a non-negative integer, found {args.seed}")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a folder")
@@ -53,7 +59,9 @@ def run(args: argparse.Namespace) -> int:
         )
     workers = args.workers if args.workers is not None else min(os.cpu_count() or 1, n)
     total = n * frames_per_sequence(cfg)
-    with tqdm(total=total, desc=f"simulate {cfg.name}", unit="file", file=sys.stderr) as bar:
+    with tqdm(
+        total=total, desc=f"simulate {cfg.name}", unit="file", file=sys.stderr, disable=args.no_progress
+    ) as bar:
         run_info = simulate(cfg, out, sequences=n, seed=args.seed, workers=workers, progress=bar.update)
     written = sum(sum(s["frames"].values()) for s in run_info["sequences"])
     print(f"wrote {n} sequences ({written} files) of scenario {cfg.name!r} to {out}")

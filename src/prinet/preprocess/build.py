@@ -2,7 +2,10 @@
 
 Work is cut into jobs of ``shard_size`` paired samples of one sequence; each job writes one shard
 atomically (``prinet.preprocess.cache.write_shard``). Finished shards of an interrupted run are kept and
-reused (their config hash must match); the manifest is written last, so a cache with a manifest is whole.
+reused when their config hash matches and every field's header and file size are right (a damaged one is
+rebuilt); the manifest is written last, so a cache with a manifest is whole. Before any work: the output
+folder must be new, empty or a cache, and a shard's worth of samples per worker must fit in memory. A cache
+that would hold no sample is an error naming the skip counts, and gets no manifest.
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import platform
+import shutil
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,14 +24,20 @@ import numpy as np
 import prinet
 from prinet.config import config_hash
 from prinet.data.mmaud import Dataset, open_dataset
+from prinet.interrupt import ignore_sigint
 from prinet.preprocess.cache import (
+    MANIFEST,
+    SHARDS,
     CacheConfig,
     cache_manifest,
     check_compatible,
+    sample_bytes,
     shard_meta,
+    shard_problem,
     write_manifest,
     write_shard,
 )
+from prinet.resources import check_memory
 from prinet.preprocess.sample import SKIP_REASONS, Record, SampleProcessor, Skip
 from prinet.preprocess.splat import DROP_REASONS
 
@@ -76,6 +86,11 @@ def _init_worker(data_root: str, out: str, config: CacheConfig, strict: bool, sk
     )
 
 
+def _init_pool_worker(*init) -> None:
+    ignore_sigint()
+    _init_worker(*init)
+
+
 def _run_job(job: Job) -> tuple[str, dict]:
     ds, config, paired = _WORKER["ds"], _WORKER["config"], _WORKER["paired"]
     if job.sequence not in paired:  # pair each sequence once per worker, not once per shard
@@ -118,21 +133,34 @@ def build_cache(
 ) -> dict:
     """Preprocess ``data_root`` into the cache folder ``out``; returns the manifest. See the module docstring."""
     data_root, out = Path(data_root), Path(out)
+    if workers < 1:
+        raise ValueError(f"--workers: expected >= 1, found {workers}")
+    check_output_folder(out)
     ds = open_dataset(data_root, skip_bad=skip_bad)
     if ds.calib is None:
         raise ValueError(
             f"{data_root}: no calib.yaml at the dataset root (cameras and cam_from_lidar are needed)"
         )
-    out.mkdir(parents=True, exist_ok=True)
     check_compatible(out, config)
     jobs, pairing = plan_jobs(ds, config)
     if not jobs:
         raise ValueError(f"{data_root}: no paired samples found (check `prinet inspect --data {data_root}`)")
-    want = config_hash(config)
-    metas = {j.name: m for j in jobs if (m := shard_meta(out, j.name)) and m.get("config_hash") == want}
+    workers = min(workers, len(jobs))
+    check_memory(
+        # a worker holds a shard's records and, while saving, one stacked field: about twice the shard
+        workers
+        * 2
+        * min(config.shard_size, max(j.stop - j.start for j in jobs))
+        * sample_bytes(config.sample),
+        f"sample.roi.crop_hw {list(config.sample.roi.crop_hw)}, sample.depth_hw {list(config.sample.depth_hw)} "
+        f"with shard_size {config.shard_size} ({workers} worker(s))",
+        "lower the sizes, shard_size or --workers",
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    metas = reusable_shards(out, jobs, config)
     todo = [j for j in jobs if j.name not in metas]
     if metas:
-        log.info("resuming: %d of %d shards already done", len(metas), len(jobs))
+        log.info("resuming: %d of %d shards already done (verified)", len(metas), len(jobs))
     init = (str(data_root), str(out), config, strict, skip_bad)
     bar = _progress(sum(j.stop - j.start for j in todo), progress)
     sizes = {j.name: j.stop - j.start for j in todo}
@@ -141,7 +169,9 @@ def build_cache(
         results = map(_run_job, todo)
         pool = None
     else:
-        pool = mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=_init_worker, initargs=init)
+        pool = mp.get_context("spawn").Pool(
+            min(workers, len(todo)), initializer=_init_pool_worker, initargs=init
+        )
         results = pool.imap_unordered(_run_job, todo)
     try:
         for name, meta in results:
@@ -156,6 +186,18 @@ def build_cache(
         {"name": j.name, "sequence": j.sequence, "split": j.split, "n": metas[j.name]["n"]} for j in jobs
     ]
     counts = _counts([metas[j.name] for j in jobs], pairing)
+    if counts["samples"] == 0:
+        skipped = ", ".join(f"{r} {n}" for r, n in counts["skipped"].items() if n)
+        hint = ""
+        if config.detector.is_truth and counts["skipped"].get("no_detection_left"):
+            hint = " (the truth detector reads the simulator's bbox/ folders; real data needs --detector onnx:PATH)"
+        shutil.rmtree(out / SHARDS)  # only empty shards: nothing worth keeping, nothing to reuse by mistake
+        if not any(out.iterdir()):
+            out.rmdir()
+        raise ValueError(
+            f"{data_root}: no sample kept of {counts['paired_frames']} paired frames (skipped: {skipped}){hint}; "
+            f"no cache written to {out}"
+        )
     rectified = ds.calib.left.rectified
     versions = {
         "prinet": prinet.__version__,
@@ -168,6 +210,39 @@ def build_cache(
     )
     write_manifest(out, manifest)
     return manifest
+
+
+def check_output_folder(out: Path) -> None:
+    """Refuse an ``--out`` that is a file, or a non-empty folder that is not (the start of) a cache."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    if out.is_dir():
+        foreign = sorted(p.name for p in out.iterdir() if p.name not in (MANIFEST, SHARDS))
+        if foreign:
+            raise ValueError(
+                f"--out {out}: not empty and not a prinet cache (holds {', '.join(foreign[:3])}"
+                f"{', ...' if len(foreign) > 3 else ''}); give a new or empty folder"
+            )
+
+
+def reusable_shards(out: Path, jobs: list[Job], config: CacheConfig) -> dict[str, dict]:
+    """The metas of the finished shards of ``jobs`` that can be reused: same config hash, and every field
+    whole (header and size, :func:`~prinet.preprocess.cache.shard_problem`). A damaged shard is named and
+    rebuilt; leftovers of workers killed mid-shard are removed."""
+    want = config_hash(config)
+    for tmp in (out / SHARDS).glob(".tmp-*") if (out / SHARDS).is_dir() else ():
+        shutil.rmtree(tmp, ignore_errors=True)
+    metas = {}
+    for job in jobs:
+        meta = shard_meta(out, job.name)
+        if meta is None or meta.get("config_hash") != want:
+            continue
+        problem = shard_problem(out, job.name, int(meta.get("n", -1)), config.sample)
+        if problem:
+            log.warning("shard %s is damaged (%s): rebuilding it", job.name, problem)
+            continue
+        metas[job.name] = meta
+    return metas
 
 
 def _counts(metas: list[dict], pairing: dict) -> dict:

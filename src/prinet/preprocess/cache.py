@@ -88,6 +88,45 @@ def write_shard(root: Path, name: str, records: list[Record], meta: dict, config
     os.replace(tmp, final)
 
 
+def npy_problem(path: Path, shape: tuple[int, ...], dtype: str) -> str | None:
+    """What is wrong with the ``.npy`` file ``path`` against the expected array (None: nothing), from its header
+    and its size (a truncated file, another shape or dtype, not a .npy file), without reading the data."""
+    try:
+        with open(path, "rb") as fh:
+            version = np.lib.format.read_magic(fh)
+            read_header = (
+                np.lib.format.read_array_header_1_0
+                if version == (1, 0)
+                else np.lib.format.read_array_header_2_0
+            )
+            found_shape, fortran, found_dtype = read_header(fh)
+            offset = fh.tell()
+    except FileNotFoundError:
+        return "missing"
+    except (OSError, ValueError) as exc:
+        return f"not a readable .npy file ({exc})"
+    if found_shape != tuple(shape) or found_dtype != np.dtype(dtype) or fortran:
+        return f"expected {tuple(shape)} {dtype}, found {found_shape} {found_dtype}"
+    size, want = path.stat().st_size, offset + int(np.prod(shape)) * np.dtype(dtype).itemsize
+    if size != want:
+        return f"{'truncated' if size < want else 'oversized'}: {size} bytes, expected {want}"
+    return None
+
+
+def shard_problem(root: Path, name: str, n: int, config: SampleConfig) -> str | None:
+    """The first damaged field of complete shard ``name`` of ``n`` samples (``"left.npy: truncated ..."``)."""
+    for field_name, (shape, dtype) in fields_of(config).items():
+        problem = npy_problem(root / SHARDS / name / f"{field_name}.npy", (n, *shape), dtype)
+        if problem:
+            return f"{field_name}.npy: {problem}"
+    return None
+
+
+def sample_bytes(config: SampleConfig) -> int:
+    """Bytes one sample's fields take (in memory while its shard is built, on disk in the cache)."""
+    return sum(int(np.prod(shape)) * np.dtype(dtype).itemsize for shape, dtype in fields_of(config).values())
+
+
 def shard_meta(root: Path, name: str) -> dict | None:
     """The meta of a complete shard, or None when absent or incomplete."""
     path = root / SHARDS / name / "meta.json"
@@ -161,15 +200,13 @@ class Cache:
             arrays = {}
             for name, (shape, dtype) in self.fields.items():
                 path = folder / f"{name}.npy"
-                try:
-                    arr = np.load(path, mmap_mode="r", allow_pickle=False)
-                except (OSError, ValueError) as exc:
-                    raise ValueError(f"{path}: unreadable cache field ({exc})") from None
-                if arr.shape != (shard["n"], *shape) or arr.dtype != np.dtype(dtype):
+                problem = npy_problem(path, (shard["n"], *shape), dtype)
+                if problem:
                     raise ValueError(
-                        f"{path}: expected {(shard['n'], *shape)} {dtype}, found {arr.shape} {arr.dtype}"
+                        f"{path}: shard {shard['name']}, field {name}: {problem} (rerun `prinet preprocess` "
+                        "with the same --out to rebuild it)"
                     )
-                arrays[name] = arr
+                arrays[name] = np.load(path, mmap_mode="r", allow_pickle=False)
             self._shards.append(arrays)
             seqs += [shard["sequence"]] * shard["n"]
             splits += [shard["split"]] * shard["n"]

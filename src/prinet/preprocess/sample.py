@@ -15,7 +15,7 @@ import numpy as np
 
 from prinet.data.calib import Calib
 from prinet.data.files import DataFileError
-from prinet.data.frames import Sample
+from prinet.data.frames import IMAGE, Sample
 from prinet.geometry.camera import PinholeCamera
 from prinet.geometry.se3 import transform_points
 from prinet.preprocess.detect import DetectorChoice, TruthDetector, best_box
@@ -49,6 +49,14 @@ class SampleConfig:
     lidars: tuple[str, ...] = ("livox_avia",)
     max_points: int = 1024
     require_points: bool = True
+
+    def __post_init__(self) -> None:
+        if len(self.depth_hw) != 2 or min(self.depth_hw) < 1:
+            raise ValueError(f"SampleConfig.depth_hw: expected (H, W) >= 1, found {self.depth_hw}")
+        if self.max_points < 1:
+            raise ValueError(f"SampleConfig.max_points: expected >= 1, found {self.max_points}")
+        if not self.lidars:
+            raise ValueError("SampleConfig.lidars: expected at least one cloud folder, found none")
 
 
 @dataclass
@@ -120,6 +128,10 @@ class SampleProcessor:
             class_id = sample.load_class()
         except DataFileError as exc:
             return Skip("bad_file", str(exc))
+        if raw_left.shape[:2] != tuple(self.calib.image_size):  # the maps would remap it into garbage
+            (h, w), (hc, wc) = raw_left.shape[:2], self.calib.image_size
+            path = sample.frames[IMAGE].path
+            return Skip("bad_file", f"{path}: view size {w}x{h} differs from calib.yaml's {wc}x{hc}")
         # A real detector needs the full rectified views; the truth detector only their size.
         rect_left = None if self.is_truth else self.rectifiers["left"].full(raw_left)
         if self.is_truth:

@@ -38,6 +38,8 @@ from prinet.data.sim.trajectory import Trajectory, TrajectoryConfig
 from prinet.data.sim.uav import DRONE_TYPES, build_drone
 from prinet.geometry.camera import MeiCamera
 from prinet.geometry.se3 import invert, pose_from_rotvec
+from prinet.interrupt import ignore_sigint
+from prinet.resources import check_memory
 
 log = logging.getLogger(__name__)
 SCENARIO_DIR = config_mod.PACKAGE_CONFIGS / "scenarios"
@@ -57,6 +59,16 @@ class RigConfig:
     centre_m: tuple[float, float, float] = (0.0, 0.2, -0.1)
     rotvec_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rectified_fov_deg: float = 120.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.lens_scale < float("inf"):
+            raise ValueError(
+                f"RigConfig.lens_scale: expected a number > 0 (1.0: MMAUD's 1280 x 960), found {self.lens_scale}"
+            )
+        if not 0.0 < self.rectified_fov_deg < 180.0:
+            raise ValueError(
+                f"RigConfig.rectified_fov_deg: expected a value in (0, 180), found {self.rectified_fov_deg}"
+            )
 
     def cameras(self) -> dict[str, CameraCalib]:
         lenses = {"left": MeiCamera.mmaud_left(), "right": MeiCamera.mmaud_right()}
@@ -326,6 +338,23 @@ def _run_one(args: tuple) -> dict:
     return simulate_sequence(*args)
 
 
+# Measured peak memory of one simulating process: a base, plus per pixel of a view (render buffers of both
+# cameras) and per pixel and frame of the noise bank (both cameras, 3 float32 channels).
+_BASE_BYTES, _BYTES_PER_PX, _BANK_BYTES_PER_PX = 128 * 2**20, 320, 24
+
+
+def check_scenario_memory(cfg: ScenarioConfig, workers: int) -> None:
+    """Refuse a scenario whose rendering would not fit in this machine's memory (``workers`` processes)."""
+    lens = cfg.rig.cameras()["left"].camera
+    w, h = lens.width, lens.height
+    per_px = _BYTES_PER_PX + _BANK_BYTES_PER_PX * cfg.image.noise_bank_frames
+    check_memory(
+        workers * (_BASE_BYTES + per_px * w * h),
+        f"rig.lens_scale {cfg.rig.lens_scale:g} ({w} x {h} px views, {workers} process(es))",
+        "lower rig.lens_scale (1.0 is MMAUD's 1280 x 960), image.noise_bank_frames or --workers",
+    )
+
+
 def simulate(
     cfg: ScenarioConfig,
     out: str | Path,
@@ -343,21 +372,28 @@ def simulate(
     n = cfg.sequences if sequences is None else int(sequences)
     if n < 1:
         raise ValueError(f"--sequences: expected at least 1, found {n}")
+    workers = max(1, min(workers, n))
+    check_scenario_memory(cfg, workers)
     out.mkdir(parents=True, exist_ok=True)
     write_calib(out / "calib.yaml", cfg.calib())
     jobs = [(cfg, i, seed, out) for i in range(n)]
-    if workers <= 1 or n == 1:
+    if workers == 1:
         summaries = [simulate_sequence(*job, progress=progress) for job in jobs]
     else:
         import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
 
         summaries = []
-        with ProcessPoolExecutor(max_workers=min(workers, n), mp_context=mp.get_context("spawn")) as pool:
-            for summary in pool.map(_run_one, jobs):
+        # a Pool, not a ProcessPoolExecutor: on an error or a signal its workers are stopped at once
+        # (terminate), instead of the executor's shutdown waiting for every running sequence to finish
+        pool = mp.get_context("spawn").Pool(workers, initializer=ignore_sigint)
+        try:
+            for summary in pool.imap(_run_one, jobs):
                 summaries.append(summary)
                 if progress is not None:
                     progress(sum(summary["frames"].values()))
+        finally:
+            pool.terminate()
+            pool.join()
     withheld = [row for s in summaries for row in s.pop("withheld_labels", [])]
     if cfg.withhold_labels:
         write_results_csv(out / f"{cfg.split}_labels.csv", withheld)
