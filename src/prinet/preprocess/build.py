@@ -37,9 +37,9 @@ from prinet.preprocess.cache import (
     write_manifest,
     write_shard,
 )
-from prinet.resources import check_memory
 from prinet.preprocess.sample import SKIP_REASONS, Record, SampleProcessor, Skip
 from prinet.preprocess.splat import DROP_REASONS
+from prinet.resources import check_memory
 
 log = logging.getLogger(__name__)
 
