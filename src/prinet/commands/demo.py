@@ -18,6 +18,8 @@ import sys
 import time
 from pathlib import Path
 
+from prinet.commands.options import above, non_negative, positive
+
 HELP = "simulate -> preprocess -> train Image Only, Depth Only, PRI-Net -> evaluate -> RMSE table + chart"
 EXAMPLES = """
   prinet demo                          # into ./prinet-demo (rerun: finished steps are reused)
@@ -31,17 +33,34 @@ DEMO_STEPS = 400
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="prinet-demo", help="working folder (default ./prinet-demo)")
-    p.add_argument("--sequences", type=int, default=120, help="simulated flights (default 120)")
-    p.add_argument("--duration", type=float, default=6.0, help="seconds per flight (default 6)")
-    p.add_argument("--seed", type=int, default=0, help="simulation and training seed (default 0)")
+    p.add_argument("--sequences", type=positive, default=120, help="simulated flights (default 120)")
+    p.add_argument("--duration", type=above(0.0), default=6.0, help="seconds per flight (default 6)")
+    p.add_argument("--seed", type=non_negative, default=0, help="simulation and training seed (default 0)")
     p.add_argument(
         "--max-steps",
-        type=int,
+        type=positive,
         default=DEMO_STEPS,
         help=f"optimiser steps per training stage (default {DEMO_STEPS})",
     )
-    p.add_argument("--workers", type=int, default=2, help="processes for simulate/preprocess (default 2)")
+    p.add_argument(
+        "--workers", type=positive, default=2, help="processes for simulate/preprocess (default 2)"
+    )
     p.add_argument("--no-progress", action="store_true")
+
+
+def kept(args: argparse.Namespace) -> str:
+    return f"finished steps are kept in {args.out}; the same command continues (finished steps are reused)"
+
+
+def check_sequences(sequences: int, train) -> None:
+    """Refuse a flight count the demo's split cannot use (a test part, then ``n_folds`` training folds)."""
+    from prinet.data.splits import kfold, train_test_split
+
+    keys = [f"train/seq{i:04d}" for i in range(sequences)]
+    try:
+        kfold(train_test_split(keys, train.test_fraction, train.split_seed).train, train.n_folds)
+    except ValueError as exc:
+        raise ValueError(f"--sequences {sequences}: too few flights for the demo's split ({exc})") from None
 
 
 def demo_train_config(max_steps: int, seed: int):
@@ -148,6 +167,10 @@ def run(args: argparse.Namespace) -> int:
     from prinet.train.records import read_eval, write_eval
 
     out, progress = Path(args.out), not args.no_progress
+    train = demo_train_config(args.max_steps, args.seed)  # every value is checked before any work
+    check_sequences(args.sequences, train)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     walls: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -165,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
         runs,
         cache,
         "prinet",
-        train=demo_train_config(args.max_steps, args.seed),
+        train=train,
         resume=True,
         progress=progress,
     )

@@ -7,6 +7,8 @@ import json
 import math
 from pathlib import Path
 
+from prinet.commands.options import at_least, fraction, non_negative, positive
+
 HELP = (
     "evaluate a run on its test sequences (per-axis/3D RMSE, error percentiles, range bins), optionally noisy"
 )
@@ -23,16 +25,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--split", choices=["test", "val", "train"], default="test", help="part of the run's split"
     )
-    p.add_argument("--mask-size", type=float, default=0.0, help="occlusion square side in px at 224-px crops")
-    p.add_argument("--n-masks", type=int, default=1, help="occlusion squares per crop (default 1)")
-    p.add_argument("--mask-ratio", type=float, default=0.0, help="probability of dropping each LiDAR point")
-    p.add_argument("--noise-seed", type=int, default=0)
+    p.add_argument(
+        "--mask-size",
+        type=at_least(0.0, float),
+        default=0.0,
+        help="occlusion square side in px at 224-px crops",
+    )
+    p.add_argument("--n-masks", type=positive, default=1, help="occlusion squares per crop (default 1)")
+    p.add_argument(
+        "--mask-ratio", type=fraction, default=0.0, help="probability of dropping each LiDAR point"
+    )
+    p.add_argument("--noise-seed", type=non_negative, default=0)
     p.add_argument(
         "--range-edges", help="range bin edges in metres, e.g. 0,10,20,40 (default 0,10,20,30,40,60,inf)"
     )
     p.add_argument("--out", help="JSON path (default RUN/eval/<split>[_mask.._ratio..].json)")
     p.add_argument("--force", action="store_true", help="overwrite an existing JSON")
-    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--batch-size", type=positive, default=64)
     p.add_argument("--device", default="cpu")
     p.add_argument("--no-progress", action="store_true")
 

@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+from prinet.commands.options import above
+
 HELP = "show what a dataset folder holds: sequences, frames per modality, rates, pairing yield, bad files"
 
 EXAMPLES = """
@@ -24,7 +26,8 @@ JSON keys (--json):
                pairing: {reference, gate_ms, n_reference, n_paired, n_usable, yield,
                          dropped: {required modality: n}, matched: {modality: n},
                          median_abs_dt_ms: {modality: ms}} or null,
-               has_labels, bbox_frames, bad_files: [{path, reason}]}],
+               has_labels, bbox_frames, missing_modalities: [sensor folders absent but not needed],
+               bad_files: [{path, reason}]}],
   bad_files: [{path, reason}]   (all sequences)
 Pairing: the nearest frame of every modality within the gate of each ground-truth time (each livox_avia
 frame when labels are absent); a sample needs Image and livox_avia; n_usable excludes samples whose
@@ -34,7 +37,7 @@ paired file is unreadable."""
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="dataset root, split folder or sequence folder")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
-    parser.add_argument("--gate-ms", type=float, default=50.0, help="pairing gate in ms (default: 50)")
+    parser.add_argument("--gate-ms", type=above(0.0), default=50.0, help="pairing gate in ms (default: 50)")
     parser.add_argument(
         "--skip-bad",
         action="store_true",
@@ -82,6 +85,12 @@ def _print_report(rep: dict, out) -> None:
         f"empty clouds {t['empty_clouds']}, {t['bad_files']} bad files",
         file=out,
     )
+    for s in rep["sequences"]:
+        if s["missing_modalities"]:
+            print(
+                f"  missing: {s['key']}: {', '.join(s['missing_modalities'])} (not needed to preprocess)",
+                file=out,
+            )
     for b in rep["bad_files"]:
         print(f"  bad: {b['path']}: {b['reason']}", file=out)
 

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
+
+from prinet.commands.options import finite, non_negative, positive, steps
 
 HELP = "train a model variant on a cache (Lightning; early stopping, two-stage, cross-validation, DDP)"
 EXAMPLES = """
@@ -28,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="the profile's model and training configs (input sizes always come from the cache; default: the "
         "defaults, i.e. quick's)",
     )
-    p.add_argument("--latent-dim", type=int, help="k, the bottleneck width (default 32)")
+    p.add_argument("--latent-dim", type=positive, help="k, the bottleneck width (default 32)")
     p.add_argument("--model-config", help="ModelConfig YAML (strict keys) instead of --profile")
     p.add_argument("--config", help="TrainConfig YAML (strict keys); the options below override it")
     p.add_argument("--init-from", nargs="+", metavar="ROLE=RUN", help="stage-1 encoders: image=RUN depth=RUN")
@@ -40,22 +43,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     group = p.add_mutually_exclusive_group()
     group.add_argument(
-        "--cv", type=int, metavar="K", help="train all K folds, report mean ± std, pick the best"
+        "--cv", type=positive, metavar="K", help="train all K folds, report mean ± std, pick the best"
     )
-    group.add_argument("--fold", type=int, metavar="I", help="train fold I of --folds (default 0)")
-    p.add_argument("--folds", type=int, metavar="K", help="number of folds of the training part (default 5)")
+    group.add_argument("--fold", type=non_negative, metavar="I", help="train fold I of --folds (default 0)")
+    p.add_argument(
+        "--folds", type=positive, metavar="K", help="number of folds of the training part (default 5)"
+    )
     p.add_argument("--resume", action="store_true", help="continue a killed run from last.ckpt")
     p.add_argument("--force", action="store_true", help="delete an existing run in --out first")
     for name, tp in (
-        ("max-epochs", int),
-        ("max-steps", int),
-        ("patience", int),
-        ("batch-size", int),
-        ("lr-new", float),
-        ("lr-encoder", float),
-        ("beta", float),
-        ("seed", int),
-        ("num-workers", int),
+        ("max-epochs", positive),
+        ("max-steps", steps),
+        ("patience", positive),
+        ("batch-size", positive),
+        ("lr-new", finite),
+        ("lr-encoder", finite),
+        ("beta", finite),
+        ("seed", non_negative),
+        ("num-workers", non_negative),
     ):
         p.add_argument(f"--{name}", type=tp, help=f"TrainConfig.{name.replace('-', '_')}")
     p.add_argument(
@@ -68,10 +73,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pretrained", help="ResNet18 weights: imagenet or a state-dict path (default none)")
     p.add_argument("--accelerator", default="cpu", help="Lightning accelerator (cpu, gpu, auto; default cpu)")
     p.add_argument("--devices", default="1", help="Lightning devices: a count, 'auto', or ids '0,1'")
-    p.add_argument("--num-nodes", type=int, default=1)
+    p.add_argument("--num-nodes", type=positive, default=1)
     p.add_argument("--strategy", default="auto", help="Lightning strategy (auto, ddp, ...)")
     p.add_argument("--precision", default="32-true", help="Lightning precision (32-true, bf16-mixed, ...)")
     p.add_argument("--no-progress", action="store_true")
+
+
+def kept(args: argparse.Namespace) -> str:
+    lasts = sorted(Path(args.out).rglob("last.ckpt"), key=lambda p: p.stat().st_mtime)
+    if not lasts:
+        return f"no checkpoint yet (before the first validation); the same command with --resume starts {args.out}"
+    return (
+        f"kept {lasts[-1]} (finished stages and folds too); the same command with --resume continues from it"
+    )
 
 
 def parse_init_from(items: list[str] | None) -> dict[str, str]:

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from prinet.config import yaml_problem
 from prinet.data.files import write_text
 from prinet.geometry.camera import MeiCamera, PinholeCamera
 from prinet.geometry.se3 import check_pose, invert, pose_from_matrix, pose_from_rotvec
@@ -215,8 +216,10 @@ def read_calib(path: str | Path) -> Calib:
         data = yaml.safe_load(path.read_text())
     except OSError as exc:
         raise ValueError(f"{path}: cannot read calibration ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text (YAML) file") from None
     except yaml.YAMLError as exc:
-        raise ValueError(f"{path}: not valid YAML ({exc})") from None
+        raise ValueError(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
     return calib_from_dict(data, str(path))
 
 

@@ -24,6 +24,14 @@ from prinet.storage import atomic_write
 _STAMP = re.compile(r"^\d+(\.\d*)?$")
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PNG_TRAILER = b"IEND\xaeB`\x82"
+#: Farthest label accepted, in metres from the LiDAR: far beyond any sensor's range, so a larger value is a
+#: unit or format error (millimetres, a timestamp), not a position.
+MAX_LABEL_M = 10_000.0
+
+
+def _real(arr: np.ndarray) -> bool:
+    """Whether an array holds real numbers (integers or floats; not complex, bool, strings or objects)."""
+    return np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
 
 
 class DataFileError(ValueError):
@@ -78,7 +86,7 @@ def read_cloud(path: str | Path) -> np.ndarray:
     arr = _load_npy(path)
     if arr.size == 0:
         return np.zeros((0, 3), np.float64)
-    if arr.ndim != 2 or arr.shape[1] < 3 or not np.issubdtype(arr.dtype, np.number):
+    if arr.ndim != 2 or arr.shape[1] < 3 or not _real(arr):
         raise DataFileError(path, f"expected a point cloud of shape (N, 3), found {arr.dtype} {arr.shape}")
     pts = np.asarray(arr[:, :3], dtype=np.float64)
     # NaN/inf rows (a driver's "no return") are kept: one bad point does not make the frame corrupt, and
@@ -93,11 +101,15 @@ def read_label(path: str | Path) -> np.ndarray:
     """
     path = Path(path)
     arr = _load_npy(path)
-    if arr.shape not in ((3,), (1, 3)) or not np.issubdtype(arr.dtype, np.number):
+    if arr.shape not in ((3,), (1, 3)) or not _real(arr):
         raise DataFileError(path, f"expected a label of shape (3,) or (1, 3), found {arr.dtype} {arr.shape}")
     label = np.asarray(arr, np.float64).reshape(3)  # (3,)
     if not np.all(np.isfinite(label)):
         raise DataFileError(path, "label holds NaN or infinite values")
+    if np.abs(label).max() > MAX_LABEL_M:
+        raise DataFileError(
+            path, f"label {label.tolist()} lies beyond {MAX_LABEL_M:g} m of the LiDAR (expected metres)"
+        )
     return label
 
 
@@ -105,7 +117,7 @@ def read_class(path: str | Path) -> int:
     """Drone class id of a ``class/<ts>.npy`` file (shape ``(1,)`` or a scalar, integral values)."""
     path = Path(path)
     arr = _load_npy(path)
-    if arr.shape not in ((), (1,)) or not np.issubdtype(arr.dtype, np.number):
+    if arr.shape not in ((), (1,)) or not _real(arr):
         raise DataFileError(path, f"expected a class id of shape (1,), found {arr.dtype} {arr.shape}")
     value = arr.reshape(()).item()
     if float(value) != int(value) or int(value) < 0:
@@ -120,7 +132,7 @@ def read_bbox(path: str | Path) -> np.ndarray:
     """
     path = Path(path)
     arr = _load_npy(path)
-    if arr.shape != (2, 4) or not np.issubdtype(arr.dtype, np.number):
+    if arr.shape != (2, 4) or not _real(arr):
         raise DataFileError(path, f"expected boxes of shape (2, 4), found {arr.dtype} {arr.shape}")
     box = np.asarray(arr, np.float64)
     if not np.all(np.isfinite(box)) or np.any(box[:, 2] < box[:, 0]) or np.any(box[:, 3] < box[:, 1]):

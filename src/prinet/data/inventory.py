@@ -93,8 +93,10 @@ def inspect_sequence(
         bad.append(BadFile(exc.path, exc.reason))
 
     present = seq.modalities
+    # a sensor folder preprocessing does not need (lidar_360, radar) may be absent: reported, not a bad file
+    missing = [m for m in expected if m not in present and m not in config.pairing.required]
     for m in expected:
-        if m not in present:
+        if m not in present and m not in missing:
             fail(
                 DataFileError(
                     seq.path / m, f"missing modality folder {m!r} (found: {', '.join(present) or 'none'})"
@@ -109,6 +111,7 @@ def inspect_sequence(
     bad.extend(seq.bad_files)
     report: dict = {"split": seq.split, "name": seq.name, "key": seq.key, "path": str(seq.path)}
     report["frames"] = {m: len(f) for m, f in frames.items()}
+    report["missing_modalities"] = missing
     all_t = [f.t for fs in frames.values() for f in fs]
     report["t_start"] = min(all_t) if all_t else None
     report["t_end"] = max(all_t) if all_t else None

@@ -113,4 +113,5 @@ def transform_points(a_from_b: ArrayLike, pts_b: ArrayLike) -> np.ndarray:
     pts = np.asarray(pts_b, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"pts_b: expected shape (N, 3), found {pts.shape}")
-    return pts @ pose[:3, :3].T + pose[:3, 3]
+    with np.errstate(invalid="ignore", over="ignore"):  # inf * 0 in a row is NaN: that row stays non-finite
+        return pts @ pose[:3, :3].T + pose[:3, 3]

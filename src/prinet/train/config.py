@@ -7,7 +7,8 @@ Both configs load strictly from YAML with :func:`prinet.config.load_yaml`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, fields
 from typing import Literal
 
 from prinet.data.splits import SplitConfig
@@ -100,6 +101,10 @@ class TrainConfig:
         )
 
     def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"TrainConfig.{f.name}: expected a finite number, found {value}")
         positive = {
             "lr_new": self.lr_new,
             "lr_encoder": self.lr_encoder,

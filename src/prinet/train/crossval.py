@@ -23,6 +23,7 @@ from prinet.storage import atomic_path, read_json, write_json
 from prinet.train import run as rundir
 from prinet.train.config import DEFAULT_TRAIN, TrainConfig
 from prinet.train.fit import RunRequest, fit_run
+from prinet.train.hardware import check_hardware
 from prinet.train.metrics import mean_std
 from prinet.train.records import CVRecord, read_run_record, write_run_record
 from prinet.train.stages import fit_stages
@@ -62,6 +63,7 @@ def train_cv(
 def fit_cv(out: str | Path, request: RunRequest, stages: bool = False) -> dict:
     """Train all ``train.n_folds`` folds of ``request`` (optionally two-stage each) and pick the best fold."""
     out, n_folds = Path(out), request.train.n_folds
+    check_hardware(request.hardware)  # before the run folder is made
     zero = rundir.is_rank_zero()
     state = rundir.prepare_run_dir(out, request.resume, request.force, write=zero, rank_zero=zero)
     if state == "finished":

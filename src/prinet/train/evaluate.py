@@ -24,6 +24,7 @@ from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
 from prinet.train.baselines import BASELINES, evaluate_baselines
 from prinet.train.checkpoint import LoadedModel, load_model
 from prinet.train.data import NO_NOISE, part_indices
+from prinet.train.hardware import check_device
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics, mean_std
 from prinet.train.records import EvalResult, read_run_record
 
@@ -83,10 +84,14 @@ def evaluate_run(
     over ``lidar_cluster``'s), ``no_points`` (all of it on the samples left without a LiDAR point), ``noise``,
     and for a CV run ``folds`` and ``folds_summary``.
     """
+    from prinet.train.fit import resolve_model_config
+
+    check_device(device)
     run = Path(run)
     record = read_run_record(run)
     cache_root = Path(cache) if cache is not None else Path(record.data.cache)
     cache_obj = Cache(cache_root)
+    resolve_model_config(cache_obj, record.model.config)  # other crop/depth sizes or channels: an error
     if cache_obj.manifest.get("config_hash") != record.data.cache_hash:
         log.warning(
             "%s: cache hash %s differs from the run's training cache %s",

@@ -25,6 +25,7 @@ import lightning.pytorch as pl
 import torch
 from lightning.pytorch.callbacks import EarlyStopping
 from lightning.pytorch.loggers import CSVLogger
+from lightning.pytorch.utilities.exceptions import MisconfigurationException
 
 from prinet.config import to_dict
 from prinet.data.splits import PARTS
@@ -36,6 +37,7 @@ from prinet.train import run as rundir
 from prinet.train.checkpoint import LAST, RunCheckpoint, model_state, read_checkpoint, read_meta
 from prinet.train.config import DEFAULT_HARDWARE, DEFAULT_TRAIN, HardwareConfig, TrainConfig
 from prinet.train.data import CacheDataModule, part_indices, plan_split
+from prinet.train.hardware import check_hardware
 from prinet.train.module import LocalizationModule, describe_groups, optimizer_groups
 from prinet.train.records import (
     DataRecord,
@@ -202,6 +204,40 @@ def run_callbacks(train: TrainConfig, out: str | Path) -> tuple[EarlyStopping, R
     return stopper, RunCheckpoint(out)
 
 
+def build_trainer(
+    out: Path, train: TrainConfig, hardware: HardwareConfig, callbacks: list, progress: bool
+) -> pl.Trainer:
+    """The Lightning Trainer of a run, built before the run directory is touched: a request Lightning refuses
+    (a strategy that needs a GPU, a precision the machine lacks) is one error and nothing is written."""
+    try:
+        return pl.Trainer(
+            accelerator=hardware.accelerator,
+            devices=hardware.trainer_devices(),
+            num_nodes=hardware.num_nodes,
+            strategy=hardware.strategy,
+            precision=hardware.precision,
+            max_epochs=train.max_epochs,
+            max_steps=train.max_steps,
+            callbacks=callbacks,
+            logger=CSVLogger(out, name="", version=""),
+            enable_checkpointing=False,
+            enable_progress_bar=progress,
+            enable_model_summary=False,
+            num_sanity_val_steps=0,
+            log_every_n_steps=train.log_every_n_steps,
+            deterministic=train.deterministic,
+            gradient_clip_val=train.gradient_clip_norm,
+            use_distributed_sampler=False,
+            default_root_dir=out,
+        )
+    except (ValueError, TypeError, ImportError, MisconfigurationException) as exc:
+        options = (
+            f"--accelerator {hardware.accelerator} --devices {hardware.devices} --strategy {hardware.strategy} "
+            f"--precision {hardware.precision}"
+        )
+        raise ValueError(f"{options}: Lightning refuses them ({str(exc).splitlines()[0]})") from None
+
+
 def train_run(
     out: str | Path,
     cache: str | Path,
@@ -219,6 +255,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     """Train ``request`` into run directory ``out``; returns the run's ``summary.json`` content."""
     out, req, train, hardware = Path(out), request, request.train, request.hardware
     variant(req.model)  # unknown name: ValueError listing the known ones
+    check_hardware(hardware)  # before Lightning could start a process per device
     cache_obj = Cache(req.cache)
     zero = rundir.is_rank_zero()
     data_hash = cache_obj.manifest.get("config_hash")
@@ -233,8 +270,10 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         )
         rundir.check_resumable(stored, req.model, asked, train, data_hash, req.fold, out)
         if state == "finished":
+            summary = read_json(out / rundir.SUMMARY)
+            rundir.check_budget(stored.train, train, summary, out)
             log.info("%s: already finished; reusing it", out)
-            return read_json(out / rundir.SUMMARY)
+            return summary
         read_checkpoint(out / LAST)  # a truncated or foreign last.ckpt: one clear error before Lightning
         model_config = dataclasses.replace(stored.model.config, variant=None)
         split = stored.split
@@ -263,6 +302,8 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         pretrained_keys, sources = copy_stage1(module, stage1)
         module.pretrained_keys = tuple(pretrained_keys)
     groups = describe_groups(optimizer_groups(module.model, module.pretrained_keys, train))
+    stopper, saver = run_callbacks(train, out)
+    trainer = build_trainer(out, train, hardware, [stopper, saver, *req.callbacks], req.progress)
     rundir.prepare_run_dir(out, req.resume, req.force, write=zero, rank_zero=zero)
     if zero and state == "fresh":
         record = RunRecord(
@@ -310,27 +351,6 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     )
     data = CacheDataModule(cache_obj.root, indices, train.batch_size, train.num_workers, train.seed)
     data.cache = cache_obj
-    stopper, saver = run_callbacks(train, out)
-    trainer = pl.Trainer(
-        accelerator=hardware.accelerator,
-        devices=hardware.trainer_devices(),
-        num_nodes=hardware.num_nodes,
-        strategy=hardware.strategy,
-        precision=hardware.precision,
-        max_epochs=train.max_epochs,
-        max_steps=train.max_steps,
-        callbacks=[stopper, saver, *req.callbacks],
-        logger=CSVLogger(out, name="", version=""),
-        enable_checkpointing=False,
-        enable_progress_bar=req.progress,
-        enable_model_summary=False,
-        num_sanity_val_steps=0,
-        log_every_n_steps=train.log_every_n_steps,
-        deterministic=train.deterministic,
-        gradient_clip_val=train.gradient_clip_norm,
-        use_distributed_sampler=False,
-        default_root_dir=out,
-    )
     t0 = time.perf_counter()
     with quiet_lightning():
         trainer.fit(

@@ -90,7 +90,8 @@ def prepare_run_dir(
 
     An existing run is an error unless ``resume`` or ``force``; ``force`` removes its artefacts (only
     when ``write``: other ranks decide the same way without touching the disk). ``resume`` with no
-    ``last.ckpt`` (killed before the first validation) starts fresh. Other DDP ranks (``rank_zero`` false)
+    ``last.ckpt`` (killed before the first validation) starts fresh, unless a ``best.ckpt`` says that it
+    trained (``last.ckpt`` was deleted): that is an error, not a silent restart over it. Other DDP ranks (``rank_zero`` false)
     start when rank 0 has already written this run's ``config.json``, so they do not treat it as a conflict.
     """
     run = Path(run)
@@ -107,7 +108,16 @@ def prepare_run_dir(
         state = "finished"
     elif resume and (run / "last.ckpt").is_file():
         state = "resume"
+    elif resume and (run / "best.ckpt").is_file() and not (run / "folds").is_dir():
+        raise ValueError(
+            f"--resume {run}: last.ckpt is missing but best.ckpt exists, so this run cannot be continued; "
+            "--force deletes it and starts over"
+        )
     elif resume:  # killed before its first checkpoint: nothing to continue
+        if write and found:
+            log.info(
+                "%s: --resume: no checkpoint yet (stopped before the first validation); starting it", run
+            )
         if write:
             for name in ARTEFACT_FILES:
                 (run / name).unlink(missing_ok=True)
@@ -165,6 +175,24 @@ def provenance() -> dict:
         "platform": platform.platform(),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
+
+
+def check_budget(stored: TrainConfig, asked: TrainConfig, summary: dict, run: Path) -> None:
+    """Refuse to reuse a finished ``run`` as is when ``asked`` gives it more steps or epochs than the ones
+    that ended it (early stopping did not): a finished run is not extended."""
+    if summary.get("stopped_early"):
+        return
+    more = []
+    if stored.max_steps != -1 and summary.get("global_step", 0) >= stored.max_steps:
+        if asked.max_steps == -1 or asked.max_steps > stored.max_steps:
+            more.append(f"--max-steps {asked.max_steps} (it ended at max_steps {stored.max_steps})")
+    elif summary.get("epochs", 0) >= stored.max_epochs and asked.max_epochs > stored.max_epochs:
+        more.append(f"--max-epochs {asked.max_epochs} (it ended at max_epochs {stored.max_epochs})")
+    if more:
+        raise ValueError(
+            f"{run}: already finished; {more[0]} asks for more training, but a finished run is not extended: "
+            "use --force to train it again with the new budget, or another --out"
+        )
 
 
 # Keys of TrainConfig a resumed run may change (they do not alter what was already trained).

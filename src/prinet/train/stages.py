@@ -18,6 +18,7 @@ from prinet.preprocess.cache import Cache
 from prinet.train import run as rundir
 from prinet.train.config import DEFAULT_TRAIN, TrainConfig
 from prinet.train.fit import RunRequest, fit_run, resolve_model_config
+from prinet.train.hardware import check_hardware
 
 
 def stage1_roles(model: str) -> tuple[str, ...]:
@@ -44,6 +45,7 @@ def fit_stages(out: str | Path, request: RunRequest) -> dict:
     roles = stage1_roles(request.model)
     if not roles:
         return fit_run(out, request)
+    check_hardware(request.hardware)  # before the run folder is made
     zero = rundir.is_rank_zero()
     state = rundir.prepare_run_dir(out, request.resume, request.force, write=zero, rank_zero=zero)
     if state == "finished":
