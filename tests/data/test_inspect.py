@@ -58,7 +58,8 @@ def test_missing_folder_and_truncated_png(tiny_root, capsys):
     assert rc == 1 and str(png) in err and "truncated PNG" in err
     rc, out, _ = _run(capsys, "--data", str(tiny_root), "--skip-bad")
     assert rc == 0 and "totals: 3 sequences" in out
-    assert "missing modality folder 'lidar_360'" in out and str(png) in out
+    assert "missing: val/seq1: lidar_360 (not needed to preprocess)" in out and str(png) in out
+    assert "missing modality folder" not in out  # an absent optional sensor is not a bad file
 
 
 def test_no_content_mode_reads_names_only(tiny_root, capsys):

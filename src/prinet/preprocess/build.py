@@ -182,6 +182,7 @@ def build_cache(
         if pool is not None:
             pool.terminate()
             pool.join()
+        remove_partial_shards(out)  # of workers stopped mid-shard; finished shards stay for a rerun
     shards = [
         {"name": j.name, "sequence": j.sequence, "split": j.split, "n": metas[j.name]["n"]} for j in jobs
     ]
@@ -225,13 +226,18 @@ def check_output_folder(out: Path) -> None:
             )
 
 
+def remove_partial_shards(out: Path) -> None:
+    """Remove the temporary folders of shards whose writer was stopped (they are never read)."""
+    for tmp in (out / SHARDS).glob(".tmp-*"):
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def reusable_shards(out: Path, jobs: list[Job], config: CacheConfig) -> dict[str, dict]:
     """The metas of the finished shards of ``jobs`` that can be reused: same config hash, and every field
     whole (header and size, :func:`~prinet.preprocess.cache.shard_problem`). A damaged shard is named and
-    rebuilt; leftovers of workers killed mid-shard are removed."""
+    rebuilt."""
     want = config_hash(config)
-    for tmp in (out / SHARDS).glob(".tmp-*") if (out / SHARDS).is_dir() else ():
-        shutil.rmtree(tmp, ignore_errors=True)
+    remove_partial_shards(out)
     metas = {}
     for job in jobs:
         meta = shard_meta(out, job.name)

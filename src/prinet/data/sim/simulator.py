@@ -355,6 +355,26 @@ def check_scenario_memory(cfg: ScenarioConfig, workers: int) -> None:
     )
 
 
+def _simulate_all(jobs: list[tuple], workers: int, progress: Callable[[int], None] | None) -> list[dict]:
+    if workers == 1:
+        return [simulate_sequence(*job, progress=progress) for job in jobs]
+    import multiprocessing as mp
+
+    summaries = []
+    # a Pool, not a ProcessPoolExecutor: on an error or a signal its workers are stopped at once (terminate)
+    # instead of the executor's shutdown waiting for every running sequence to finish
+    pool = mp.get_context("spawn").Pool(workers, initializer=ignore_sigint)
+    try:
+        for summary in pool.imap(_run_one, jobs):
+            summaries.append(summary)
+            if progress is not None:
+                progress(sum(summary["frames"].values()))
+    finally:
+        pool.terminate()
+        pool.join()
+    return summaries
+
+
 def simulate(
     cfg: ScenarioConfig,
     out: str | Path,
@@ -377,23 +397,12 @@ def simulate(
     out.mkdir(parents=True, exist_ok=True)
     write_calib(out / "calib.yaml", cfg.calib())
     jobs = [(cfg, i, seed, out) for i in range(n)]
-    if workers == 1:
-        summaries = [simulate_sequence(*job, progress=progress) for job in jobs]
-    else:
-        import multiprocessing as mp
-
-        summaries = []
-        # a Pool, not a ProcessPoolExecutor: on an error or a signal its workers are stopped at once
-        # (terminate), instead of the executor's shutdown waiting for every running sequence to finish
-        pool = mp.get_context("spawn").Pool(workers, initializer=ignore_sigint)
-        try:
-            for summary in pool.imap(_run_one, jobs):
-                summaries.append(summary)
-                if progress is not None:
-                    progress(sum(summary["frames"].values()))
-        finally:
-            pool.terminate()
-            pool.join()
+    try:
+        summaries = _simulate_all(jobs, workers, progress)
+    except BaseException:  # an error or a signal: finished sequences stay, partial ones go
+        for i in range(n):
+            shutil.rmtree(out / cfg.split / f".{sequence_name(cfg, i)}.partial", ignore_errors=True)
+        raise
     withheld = [row for s in summaries for row in s.pop("withheld_labels", [])]
     if cfg.withhold_labels:
         write_results_csv(out / f"{cfg.split}_labels.csv", withheld)

@@ -1,0 +1,133 @@
+"""SIGINT and SIGTERM stop every long command the same way, tested on real `prinet` subprocesses: exit 130 or
+143, one line saying what was kept and how to continue, no partial files, no process left behind, and the
+same command continues from what was kept."""
+
+import dataclasses
+import signal
+
+import pytest
+import torch
+import yaml
+
+from prinet.cli import main
+from prinet.config import to_dict
+from prinet.preprocess.cache import Cache
+from prinet.profiles import cache_profile
+from tests.fixtures.cli import interrupt
+
+
+def check_stopped(stopped, command: str, signum: int, kept: str) -> None:
+    name = signal.Signals(signum).name
+    assert stopped.code == 128 + signum, stopped.stderr[-2000:]
+    assert "Traceback" not in stopped.stderr, stopped.stderr[-3000:]
+    assert stopped.last_line.startswith(f"prinet {command}: stopped by {name}; "), stopped.last_line
+    assert kept in stopped.last_line, stopped.last_line
+    assert stopped.stderr.count(f"prinet {command}:") == 1
+    assert not stopped.left_behind
+
+
+TRAIN = (
+    "--model",
+    "depth_only",
+    "--folds",
+    "2",
+    "--batch-size",
+    "4",
+    "--patience",
+    "100000",
+    "--no-progress",
+)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_train_stops_keeps_last_checkpoint_and_resumes(signum, syn_cache, tmp_path):
+    run = tmp_path / "run"
+    argv = ["train", "--cache", str(syn_cache), "--out", str(run), *TRAIN]
+    stopped = interrupt(
+        [*argv, "--max-steps", "-1", "--max-epochs", "100000"],
+        tmp_path,
+        lambda _: (run / "last.ckpt").is_file(),
+        signum,
+    )
+    check_stopped(stopped, "train", signum, f"kept {run / 'last.ckpt'}")
+    assert "--resume continues from it" in stopped.last_line and not (run / "summary.json").exists()
+    step = torch.load(run / "last.ckpt", weights_only=True)["global_step"]
+    assert main([*argv, "--resume", "--max-steps", str(step + 2), "--max-epochs", "100000"]) == 0
+    summary = yaml.safe_load((run / "summary.json").read_text())
+    assert summary["resumed"] and summary["global_step"] == step + 2
+
+
+def test_preprocess_ctrl_c_keeps_finished_shards_and_resumes(sim_data, tmp_path, caplog):
+    config = tmp_path / "c.yaml"
+    config.write_text(yaml.safe_dump(to_dict(dataclasses.replace(cache_profile("quick"), shard_size=2))))
+    out = tmp_path / "out"
+    argv = [
+        "preprocess",
+        "--data",
+        str(sim_data),
+        "--out",
+        str(out),
+        "--config",
+        str(config),
+        "--no-progress",
+    ]
+    stopped = interrupt(
+        [*argv, "--workers", "2"],
+        tmp_path,
+        lambda _: any(out.glob("shards/*/meta.json")),
+        signal.SIGINT,
+        group=True,
+    )  # Ctrl-C in a terminal reaches the workers too
+    check_stopped(stopped, "preprocess", signal.SIGINT, "finished shards are kept in")
+    done = len(list(out.glob("shards/*/meta.json")))
+    assert not (out / "manifest.json").exists() and not list(out.glob("shards/.tmp-*")) and done > 0
+    assert main([*argv, "--workers", "1"]) == 0
+    counts = Cache(out).manifest["counts"]
+    assert f"resuming: {done} of" in caplog.text
+    assert counts["samples"] + sum(counts["skipped"].values()) == counts["paired_frames"] > 2 * done
+
+
+def test_simulate_sigterm_leaves_no_partial_sequence(scenario, tmp_path):
+    out = tmp_path / "out"
+    argv = ["simulate", "--scenario", str(scenario), "--out", str(out), "--workers", "1", "--no-progress"]
+    stopped = interrupt(
+        argv, tmp_path, lambda _: (out / "train" / ".seq0001.partial").is_dir(), signal.SIGTERM
+    )
+    check_stopped(stopped, "simulate", signal.SIGTERM, "--overwrite writes them again")
+    assert not list((out / "train").glob(".*.partial")) and not (out / "simulation.yaml").exists()
+
+
+def test_evaluate_sigterm_writes_nothing(syn_run, tmp_path):
+    result = tmp_path / "e.json"
+    argv = ["evaluate", "--run", str(syn_run), "--out", str(result), "--batch-size", "1"]
+    stopped = interrupt(argv, tmp_path, None, signal.SIGTERM)
+    check_stopped(stopped, "evaluate", signal.SIGTERM, "nothing was written; run the same command again")
+    assert not result.exists()
+
+
+def test_demo_ctrl_c_keeps_finished_steps(tmp_path):
+    out = tmp_path / "demo"
+    argv = [
+        "demo",
+        "--out",
+        str(out),
+        "--sequences",
+        "7",
+        "--duration",
+        "1",
+        "--max-steps",
+        "2",
+        "--workers",
+        "1",
+    ]
+    stopped = interrupt(
+        [*argv, "--no-progress"],
+        tmp_path,
+        lambda _: (out / "data" / "train" / ".seq0002.partial").is_dir(),
+        signal.SIGINT,
+        group=True,
+    )
+    check_stopped(stopped, "demo", signal.SIGINT, f"finished steps are kept in {out}")
+    assert (out / "data" / "train" / "seq0001").is_dir() and not list(
+        (out / "data" / "train").glob(".*.partial")
+    )
