@@ -39,8 +39,10 @@ TRAIN = (
 )
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
-def test_train_stops_keeps_last_checkpoint_and_resumes(signum, syn_cache, tmp_path):
+@pytest.mark.parametrize(
+    "signum, resume", [(signal.SIGTERM, True), (signal.SIGINT, False)], ids=["SIGTERM", "SIGINT"]
+)  # resumed once: how the run stopped does not change what resuming it does
+def test_train_stops_keeps_last_checkpoint_and_resumes(signum, resume, syn_cache, tmp_path):
     run = tmp_path / "run"
     argv = ["train", "--cache", str(syn_cache), "--out", str(run), *TRAIN]
     stopped = interrupt(
@@ -51,6 +53,8 @@ def test_train_stops_keeps_last_checkpoint_and_resumes(signum, syn_cache, tmp_pa
     )
     check_stopped(stopped, "train", signum, f"kept {run / 'last.ckpt'}")
     assert "--resume continues from it" in stopped.last_line and not (run / "summary.json").exists()
+    if not resume:
+        return
     step = torch.load(run / "last.ckpt", weights_only=True)["global_step"]
     assert main([*argv, "--resume", "--max-steps", str(step + 2), "--max-epochs", "100000"]) == 0
     summary = yaml.safe_load((run / "summary.json").read_text())

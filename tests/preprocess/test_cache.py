@@ -93,7 +93,9 @@ def test_truncated_field_is_named(tmp_path):
     make_synthetic_cache(tmp_path, n_sequences=1, per_sequence=3)
     path = next((tmp_path / "shards").iterdir()) / "geo.npy"
     path.write_bytes(path.read_bytes()[:200])
-    with pytest.raises(ValueError, match=r"geo\.npy: unreadable cache field"):
+    with pytest.raises(
+        ValueError, match=r"geo\.npy: shard train__seq0000__00000, field geo: truncated: 200 bytes"
+    ):
         Cache(tmp_path)
 
 

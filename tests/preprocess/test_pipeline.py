@@ -205,9 +205,12 @@ def test_missed_detections_are_skipped_and_counted(sim_data, tmp_path):
     )
     with pytest.raises(ValueError, match="no_detection_left"):
         build.build_cache(sim_data, tmp_path / "strict", cfg, workers=1, strict=True, progress=False)
-    manifest = build.build_cache(sim_data, tmp_path / "c", cfg, workers=1, progress=False)
-    counts = manifest["counts"]
-    assert counts["samples"] == 0 and counts["skipped"]["no_detection_left"] == counts["paired_frames"]
+    # a cache of no sample is a failure naming the skip counts, and leaves nothing behind
+    with pytest.raises(
+        ValueError, match=r"no sample kept of (\d+) paired frames \(skipped: no_detection_left \1\)"
+    ):
+        build.build_cache(sim_data, tmp_path / "c", cfg, workers=1, progress=False)
+    assert not (tmp_path / "c").exists()
 
 
 def test_cli_reports_bad_input_in_one_line(tmp_path, capsys):
