@@ -6,8 +6,8 @@ blocks run (worker pools are terminated, temporary files removed) and the comman
 line saying what was kept. It is a ``BaseException``: no ``except Exception`` swallows it, and Lightning,
 which turns a ``KeyboardInterrupt`` into ``sys.exit(1)`` and a SIGTERM into a ``SystemExit`` with code 0,
 re-raises it after its own teardown. A second signal during that cleanup acts at once (default handlers).
-Worker processes ignore SIGINT (:func:`ignore_sigint`): the terminal sends Ctrl-C to the whole process
-group, and the parent stops them.
+Worker processes ignore SIGINT (:func:`starting_workers`, :func:`ignore_sigint`): the terminal sends Ctrl-C
+to the whole process group, and the parent stops them.
 """
 
 from __future__ import annotations
@@ -52,6 +52,19 @@ def stop_on_signals() -> Iterator[None]:
             signal.signal(s, handler)
 
 
+@contextlib.contextmanager
+def starting_workers() -> Iterator[None]:
+    """Start worker processes inside this block: they inherit SIGINT ignored from their first instruction (an
+    ignored signal stays ignored across exec, a handler does not), so a Ctrl-C while they import prints no
+    traceback of theirs. The block lasts the milliseconds the processes take to start."""
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def ignore_sigint() -> None:
-    """Initializer of worker processes: Ctrl-C reaches the parent, which terminates the pool."""
+    """Initializer of worker processes (also those a pool restarts): Ctrl-C reaches the parent, which stops
+    the pool."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)

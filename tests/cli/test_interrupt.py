@@ -61,7 +61,7 @@ def test_train_stops_keeps_last_checkpoint_and_resumes(signum, resume, syn_cache
     assert summary["resumed"] and summary["global_step"] == step + 2
 
 
-def test_preprocess_ctrl_c_keeps_finished_shards_and_resumes(sim_data, tmp_path, caplog):
+def test_preprocess_ctrl_c_keeps_finished_shards_and_resumes(sim_data, tmp_path):
     config = tmp_path / "c.yaml"
     config.write_text(yaml.safe_dump(to_dict(dataclasses.replace(cache_profile("quick"), shard_size=2))))
     out = tmp_path / "out"
@@ -83,12 +83,12 @@ def test_preprocess_ctrl_c_keeps_finished_shards_and_resumes(sim_data, tmp_path,
         group=True,
     )  # Ctrl-C in a terminal reaches the workers too
     check_stopped(stopped, "preprocess", signal.SIGINT, "finished shards are kept in")
-    done = len(list(out.glob("shards/*/meta.json")))
-    assert not (out / "manifest.json").exists() and not list(out.glob("shards/.tmp-*")) and done > 0
+    done = {p: p.stat().st_mtime_ns for p in out.glob("shards/*/meta.json")}
+    assert not (out / "manifest.json").exists() and not list(out.glob("shards/.tmp-*")) and done
     assert main([*argv, "--workers", "1"]) == 0
+    assert {p: p.stat().st_mtime_ns for p in done} == done  # reused, not rebuilt
     counts = Cache(out).manifest["counts"]
-    assert f"resuming: {done} of" in caplog.text
-    assert counts["samples"] + sum(counts["skipped"].values()) == counts["paired_frames"] > 2 * done
+    assert counts["samples"] + sum(counts["skipped"].values()) == counts["paired_frames"] > 2 * len(done)
 
 
 def test_simulate_sigterm_leaves_no_partial_sequence(scenario, tmp_path):

@@ -24,7 +24,7 @@ import numpy as np
 import prinet
 from prinet.config import config_hash
 from prinet.data.mmaud import Dataset, open_dataset
-from prinet.interrupt import ignore_sigint
+from prinet.interrupt import ignore_sigint, starting_workers
 from prinet.preprocess.cache import (
     MANIFEST,
     SHARDS,
@@ -169,9 +169,10 @@ def build_cache(
         results = map(_run_job, todo)
         pool = None
     else:
-        pool = mp.get_context("spawn").Pool(
-            min(workers, len(todo)), initializer=_init_pool_worker, initargs=init
-        )
+        with starting_workers():
+            pool = mp.get_context("spawn").Pool(
+                min(workers, len(todo)), initializer=_init_pool_worker, initargs=init
+            )
         results = pool.imap_unordered(_run_job, todo)
     try:
         for name, meta in results:

@@ -38,7 +38,7 @@ from prinet.data.sim.trajectory import Trajectory, TrajectoryConfig
 from prinet.data.sim.uav import DRONE_TYPES, build_drone
 from prinet.geometry.camera import MeiCamera
 from prinet.geometry.se3 import invert, pose_from_rotvec
-from prinet.interrupt import ignore_sigint
+from prinet.interrupt import ignore_sigint, starting_workers
 from prinet.resources import check_memory
 
 log = logging.getLogger(__name__)
@@ -363,7 +363,8 @@ def _simulate_all(jobs: list[tuple], workers: int, progress: Callable[[int], Non
     summaries = []
     # a Pool, not a ProcessPoolExecutor: on an error or a signal its workers are stopped at once (terminate)
     # instead of the executor's shutdown waiting for every running sequence to finish
-    pool = mp.get_context("spawn").Pool(workers, initializer=ignore_sigint)
+    with starting_workers():
+        pool = mp.get_context("spawn").Pool(workers, initializer=ignore_sigint)
     try:
         for summary in pool.imap(_run_one, jobs):
             summaries.append(summary)
