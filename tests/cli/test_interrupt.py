@@ -52,7 +52,7 @@ def test_train_stops_keeps_last_checkpoint_and_resumes(signum, resume, syn_cache
         signum,
     )
     check_stopped(stopped, "train", signum, f"kept {run / 'last.ckpt'}")
-    assert "--resume continues from it" in stopped.last_line and not (run / "summary.json").exists()
+    assert "with --resume continue from it" in stopped.last_line and not (run / "summary.json").exists()
     if not resume:
         return
     step = torch.load(run / "last.ckpt", weights_only=True)["global_step"]

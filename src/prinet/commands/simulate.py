@@ -45,7 +45,13 @@ def kept(args: argparse.Namespace) -> str:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from prinet.data.sim.simulator import frames_per_sequence, load_scenario, sequence_name, simulate
+    from prinet.data.sim.simulator import (
+        check_scenario_memory,
+        frames_per_sequence,
+        load_scenario,
+        sequence_name,
+        simulate,
+    )
 
     cfg = load_scenario(args.scenario)
     n = cfg.sequences if args.sequences is None else args.sequences
@@ -58,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
             f"--out {out}: {cfg.split}/{clash[0]} already exists (use --overwrite or another --out)"
         )
     workers = args.workers if args.workers is not None else min(os.cpu_count() or 1, n)
+    check_scenario_memory(cfg, min(workers, n))  # before the progress bar
     total = n * frames_per_sequence(cfg)
     with tqdm(
         total=total, desc=f"simulate {cfg.name}", unit="file", file=sys.stderr, disable=args.no_progress

@@ -82,10 +82,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def kept(args: argparse.Namespace) -> str:
     lasts = sorted(Path(args.out).rglob("last.ckpt"), key=lambda p: p.stat().st_mtime)
     if not lasts:
-        return f"no checkpoint yet (before the first validation); the same command with --resume starts {args.out}"
-    return (
-        f"kept {lasts[-1]} (finished stages and folds too); the same command with --resume continues from it"
-    )
+        return f"no checkpoint yet (before the first validation); the same options with --resume start {args.out}"
+    return f"kept {lasts[-1]} (and finished stages, folds); the same options with --resume continue from it"
 
 
 def parse_init_from(items: list[str] | None) -> dict[str, str]:

@@ -146,12 +146,9 @@ def build_cache(
     if not jobs:
         raise ValueError(f"{data_root}: no paired samples found (check `prinet inspect --data {data_root}`)")
     workers = min(workers, len(jobs))
+    largest = min(config.shard_size, max(j.stop - j.start for j in jobs))
     check_memory(
-        # a worker holds a shard's records and, while saving, one stacked field: about twice the shard
-        workers
-        * 2
-        * min(config.shard_size, max(j.stop - j.start for j in jobs))
-        * sample_bytes(config.sample),
+        2 * workers * largest * sample_bytes(config.sample),  # a shard's records, and a field stacked to save
         f"sample.roi.crop_hw {list(config.sample.roi.crop_hw)}, sample.depth_hw {list(config.sample.depth_hw)} "
         f"with shard_size {config.shard_size} ({workers} worker(s))",
         "lower the sizes, shard_size or --workers",
@@ -193,9 +190,11 @@ def build_cache(
         hint = ""
         if config.detector.is_truth and counts["skipped"].get("no_detection_left"):
             hint = " (the truth detector reads the simulator's bbox/ folders; real data needs --detector onnx:PATH)"
-        shutil.rmtree(out / SHARDS)  # only empty shards: nothing worth keeping, nothing to reuse by mistake
-        if not any(out.iterdir()):
-            out.rmdir()
+        for job in jobs:  # empty shards: nothing worth keeping, nothing to reuse by mistake
+            shutil.rmtree(out / SHARDS / job.name, ignore_errors=True)
+        for folder in (out / SHARDS, out):
+            if folder.is_dir() and not any(folder.iterdir()):
+                folder.rmdir()
         raise ValueError(
             f"{data_root}: no sample kept of {counts['paired_frames']} paired frames (skipped: {skipped}){hint}; "
             f"no cache written to {out}"
