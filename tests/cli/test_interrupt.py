@@ -14,6 +14,7 @@ from prinet.config import to_dict
 from prinet.preprocess.cache import Cache
 from prinet.profiles import cache_profile
 from tests.fixtures.cli import interrupt
+from tests.fixtures.synthetic_cache import make_synthetic_cache
 
 
 def check_stopped(stopped, command: str, signum: int, kept: str) -> None:
@@ -102,9 +103,21 @@ def test_simulate_sigterm_leaves_no_partial_sequence(scenario, tmp_path):
 
 
 def test_evaluate_sigterm_writes_nothing(syn_run, tmp_path):
+    # the run's sequences with more samples each, evaluated one by one: long enough to be stopped midway
+    cache = make_synthetic_cache(tmp_path / "cache", n_sequences=3, per_sequence=150, seed=1)
     result = tmp_path / "e.json"
-    argv = ["evaluate", "--run", str(syn_run), "--out", str(result), "--batch-size", "1"]
-    stopped = interrupt(argv, tmp_path, None, signal.SIGTERM)
+    argv = [
+        "evaluate",
+        "--run",
+        str(syn_run),
+        "--cache",
+        str(cache),
+        "--out",
+        str(result),
+        "--batch-size",
+        "1",
+    ]
+    stopped = interrupt(argv, tmp_path, lambda err: "evaluate depth_only" in err, signal.SIGTERM)
     check_stopped(stopped, "evaluate", signal.SIGTERM, "nothing was written; run the same command again")
     assert not result.exists()
 
