@@ -7,7 +7,10 @@ naming the key and the memory it would need, not a ``MemoryError`` (or the kerne
 
 from __future__ import annotations
 
+import logging
 import os
+
+log = logging.getLogger(__name__)
 
 
 def available_memory() -> int:
@@ -45,3 +48,12 @@ def check_memory(need: float, what: str, hint: str) -> None:
         raise ValueError(
             f"{what} needs about {format_bytes(need)} of memory, {format_bytes(have)} available; {hint}"
         )
+
+
+def worker_count(asked: int, option: str = "--workers") -> int:
+    """``asked`` worker processes, at most one per core: more would only compete for the cores and multiply
+    the memory (each worker imports the whole stack), so they are lowered with a warning."""
+    cores = cpu_count()
+    if asked > cores:
+        log.warning("%s %d: this machine has %d core(s); using %d process(es)", option, asked, cores, cores)
+    return max(1, min(asked, cores))

@@ -237,3 +237,13 @@ def test_infinite_cloud_rows_raise_no_warning(sim_data, tmp_path):
             tmp_path / "data", tmp_path / "out", cache_profile("quick"), workers=1, progress=False
         )
     assert manifest["counts"]["samples"] > 0 and manifest["counts"]["points_dropped"]["non_finite"] > 0
+
+
+def test_more_workers_than_cores_are_lowered(sim_data, tmp_path, caplog, monkeypatch):
+    monkeypatch.setattr("prinet.resources.cpu_count", lambda: 1)  # one core: a pool would be a runaway
+    copy_first_flight(sim_data, tmp_path / "data")
+    manifest = build_cache(
+        tmp_path / "data", tmp_path / "out", cache_profile("quick"), workers=99, progress=False
+    )
+    assert manifest["counts"]["samples"] > 0
+    assert "--workers 99: this machine has 1 core(s); using 1 process(es)" in caplog.text

@@ -107,6 +107,7 @@ CASES = [
         RUN,
     ),
     Case("num-workers -1", (*ARGS, "--num-workers", "-1"), 2, "argument --num-workers", RUN),
+    Case("num-workers 99", (*ARGS, "--num-workers", "99"), 1, "--num-workers 99: this machine has", RUN),
     Case(
         "config beta .nan",
         (*ARGS, "--config", "{tmp}/t.yaml"),

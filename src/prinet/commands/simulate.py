@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -27,7 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=non_negative, default=0, help="random seed (default: 0)")
     parser.add_argument(
-        "--workers", type=positive, default=None, help="parallel processes (default: min(cores, sequences))"
+        "--workers",
+        type=positive,
+        default=None,
+        help="parallel processes (default: min(cores, sequences); at most one per core)",
     )
     parser.add_argument(
         "--overwrite", action="store_true", help="allow writing into a split folder that has sequences"
@@ -52,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
         sequence_name,
         simulate,
     )
+    from prinet.resources import cpu_count, worker_count
 
     cfg = load_scenario(args.scenario)
     n = cfg.sequences if args.sequences is None else args.sequences
@@ -63,8 +66,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(
             f"--out {out}: {cfg.split}/{clash[0]} already exists (use --overwrite or another --out)"
         )
-    workers = args.workers if args.workers is not None else min(os.cpu_count() or 1, n)
-    check_scenario_memory(cfg, min(workers, n))  # before the progress bar
+    workers = min(worker_count(args.workers) if args.workers is not None else cpu_count(), n)
+    check_scenario_memory(cfg, workers)  # before the progress bar
     total = n * frames_per_sequence(cfg)
     with tqdm(
         total=total, desc=f"simulate {cfg.name}", unit="file", file=sys.stderr, disable=args.no_progress

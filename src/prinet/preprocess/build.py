@@ -39,7 +39,7 @@ from prinet.preprocess.cache import (
 )
 from prinet.preprocess.sample import SKIP_REASONS, Record, SampleProcessor, Skip
 from prinet.preprocess.splat import DROP_REASONS
-from prinet.resources import check_memory
+from prinet.resources import check_memory, worker_count
 
 log = logging.getLogger(__name__)
 
@@ -145,7 +145,7 @@ def build_cache(
     jobs, pairing = plan_jobs(ds, config)
     if not jobs:
         raise ValueError(f"{data_root}: no paired samples found (check `prinet inspect --data {data_root}`)")
-    workers = min(workers, len(jobs))
+    workers = min(worker_count(workers), len(jobs))
     largest = min(config.shard_size, max(j.stop - j.start for j in jobs))
     check_memory(
         2 * workers * largest * sample_bytes(config.sample),  # a shard's records, and a field stacked to save

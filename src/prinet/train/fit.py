@@ -37,7 +37,7 @@ from prinet.train import run as rundir
 from prinet.train.checkpoint import LAST, RunCheckpoint, model_state, read_checkpoint, read_meta
 from prinet.train.config import DEFAULT_HARDWARE, DEFAULT_TRAIN, HardwareConfig, TrainConfig
 from prinet.train.data import CacheDataModule, part_indices, plan_split
-from prinet.train.hardware import check_hardware
+from prinet.train.hardware import check_hardware, check_loader_workers
 from prinet.train.module import LocalizationModule, describe_groups, optimizer_groups
 from prinet.train.records import (
     DataRecord,
@@ -256,6 +256,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     out, req, train, hardware = Path(out), request, request.train, request.hardware
     variant(req.model)  # unknown name: ValueError listing the known ones
     check_hardware(hardware)  # before Lightning could start a process per device
+    check_loader_workers(train.num_workers)
     cache_obj = Cache(req.cache)
     zero = rundir.is_rank_zero()
     data_hash = cache_obj.manifest.get("config_hash")

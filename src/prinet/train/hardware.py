@@ -107,3 +107,11 @@ def check_device(name: str, option: str = "--device") -> torch.device:
     elif device.type not in ("cpu", "cuda", "mps"):
         raise ValueError(f"{option} {name}: prinet runs on cpu, cuda or mps, found {device.type!r}")
     return device
+
+
+def check_loader_workers(num_workers: int) -> None:
+    """Refuse more DataLoader worker processes than cores (``TrainConfig.num_workers``, ``--num-workers``)."""
+    if num_workers > cpu_count():
+        raise ValueError(
+            f"--num-workers {num_workers}: this machine has {cpu_count()} CPU cores; expected 0..{cpu_count()}"
+        )

@@ -39,7 +39,7 @@ from prinet.data.sim.uav import DRONE_TYPES, build_drone
 from prinet.geometry.camera import MeiCamera
 from prinet.geometry.se3 import invert, pose_from_rotvec
 from prinet.interrupt import ignore_sigint, starting_workers
-from prinet.resources import check_memory
+from prinet.resources import check_memory, worker_count
 
 log = logging.getLogger(__name__)
 SCENARIO_DIR = config_mod.PACKAGE_CONFIGS / "scenarios"
@@ -393,7 +393,7 @@ def simulate(
     n = cfg.sequences if sequences is None else int(sequences)
     if n < 1:
         raise ValueError(f"--sequences: expected at least 1, found {n}")
-    workers = max(1, min(workers, n))
+    workers = min(worker_count(workers), n)
     check_scenario_memory(cfg, workers)
     out.mkdir(parents=True, exist_ok=True)
     write_calib(out / "calib.yaml", cfg.calib())
