@@ -133,6 +133,32 @@ CASES = [
         truncated_cache,
     ),
     Case("out is a file", ARGS, 1, "run: exists and is not a directory", (), out_is_file),
+    Case(
+        "cv 50 on 3 flights",
+        (*ARGS[:8], "--cv", "50"),
+        1,
+        "a test split plus 50 folds needs at least 51",
+        RUN,
+    ),
+    Case(
+        "two stages, 50 folds",
+        (
+            "train",
+            "--cache",
+            "{syn_cache}",
+            "--model",
+            "prinet",
+            "--out",
+            "{tmp}/run",
+            "--stages",
+            "auto",
+            "--folds",
+            "50",
+        ),
+        1,
+        "a test split plus 50 folds needs at least 51",
+        RUN,
+    ),
 ]
 
 

@@ -60,6 +60,7 @@ def train_cv(
     return fit_cv(out, RunRequest(cache, model, model_config, train=train, **options), stages=stages)
 
 
+@rundir.removes_unused_folder
 def fit_cv(out: str | Path, request: RunRequest, stages: bool = False) -> dict:
     """Train all ``train.n_folds`` folds of ``request`` (optionally two-stage each) and pick the best fold."""
     out, n_folds = Path(out), request.train.n_folds

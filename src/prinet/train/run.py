@@ -17,6 +17,7 @@ Nothing that exists is replaced unless the caller asked for ``resume`` (continue
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import platform
@@ -132,6 +133,23 @@ def prepare_run_dir(
     if write:
         run.mkdir(parents=True, exist_ok=True)
     return state
+
+
+def removes_unused_folder(fit):
+    """Decorator of a fit function taking ``out`` first: a run folder the call created is removed again when
+    the call fails before any file was written in it (a bad fold count found by the first fold)."""
+
+    @functools.wraps(fit)
+    def wrapper(out, *args, **kwargs):
+        existed = Path(out).exists()
+        try:
+            return fit(out, *args, **kwargs)
+        except BaseException:
+            if not existed and Path(out).is_dir() and not any(p.is_file() for p in Path(out).rglob("*")):
+                shutil.rmtree(out)
+            raise
+
+    return wrapper
 
 
 def git_revision() -> GitRecord | None:

@@ -39,6 +39,7 @@ def train_stages(
     return fit_stages(out, RunRequest(cache, model, model_config, train=train, **options))
 
 
+@rundir.removes_unused_folder
 def fit_stages(out: str | Path, request: RunRequest) -> dict:
     """Stage 1 (the needed single-modality runs under ``out/stage1/``), then ``request.model`` into ``out``."""
     out = Path(out)
