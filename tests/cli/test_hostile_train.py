@@ -135,7 +135,7 @@ CASES = [
     Case("out is a file", ARGS, 1, "run: exists and is not a directory", (), out_is_file),
     Case(
         "cv 50 on 3 flights",
-        (*ARGS[:8], "--cv", "50"),
+        (*ARGS[:7], "--cv", "50"),
         1,
         "a test split plus 50 folds needs at least 51",
         RUN,
