@@ -3,6 +3,7 @@
 same command continues from what was kept."""
 
 import dataclasses
+import json
 import signal
 
 import pytest
@@ -58,7 +59,7 @@ def test_train_stops_keeps_last_checkpoint_and_resumes(signum, resume, syn_cache
         return
     step = torch.load(run / "last.ckpt", weights_only=True)["global_step"]
     assert main([*argv, "--resume", "--max-steps", str(step + 2), "--max-epochs", "100000"]) == 0
-    summary = yaml.safe_load((run / "summary.json").read_text())
+    summary = json.loads((run / "summary.json").read_text())
     assert summary["resumed"] and summary["global_step"] == step + 2
 
 
