@@ -8,18 +8,8 @@ import logging
 
 import pytest
 
+from tests.fixtures.cli import SCENARIO
 from tests.fixtures.synthetic_cache import make_synthetic_cache
-
-SCENARIO = """name: tiny
-sequences: 2
-duration_s: 1.5
-rig:
-  lens_scale: 0.25
-image:
-  noise_bank_frames: 4
-trajectory:
-  range_m: [5.0, 40.0]
-"""
 
 
 @pytest.fixture(autouse=True)

@@ -2,8 +2,7 @@
 
 import pytest
 
-from tests.cli.conftest import SCENARIO
-from tests.fixtures.cli import Case, check_case
+from tests.fixtures.cli import SCENARIO, Case, check_case
 
 
 def scenario_file(text: str | bytes):
