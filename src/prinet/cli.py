@@ -18,7 +18,19 @@ import sys
 from prinet.interrupt import Interrupted, stop_on_signals
 
 # Order is the order shown by `prinet --help`.
-COMMANDS = ("simulate", "inspect", "preprocess", "train", "evaluate", "demo")
+COMMANDS = (
+    "simulate",
+    "inspect",
+    "preprocess",
+    "train",
+    "evaluate",
+    "export",
+    "serve",
+    "keys",
+    "edge",
+    "predict",
+    "demo",
+)
 
 
 class _Parser(argparse.ArgumentParser):

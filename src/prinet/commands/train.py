@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from prinet.commands.options import finite, non_negative, positive, steps
+from prinet.commands.options import finite, fraction, non_negative, positive, steps
 
 HELP = "train a model variant on a cache (Lightning; early stopping, two-stage, cross-validation, DDP)"
 EXAMPLES = """
@@ -61,6 +61,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         ("beta", finite),
         ("seed", non_negative),
         ("num-workers", non_negative),
+        ("point-dropout", fraction),
     ):
         p.add_argument(f"--{name}", type=tp, help=f"TrainConfig.{name.replace('-', '_')}")
     p.add_argument(
@@ -117,6 +118,7 @@ def train_config_from(args: argparse.Namespace):
         "beta",
         "seed",
         "num_workers",
+        "point_dropout",
         "target",
         "optimizer",
         "schedule",

@@ -350,7 +350,14 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         len(indices["test"]),
         groups,
     )
-    data = CacheDataModule(cache_obj.root, indices, train.batch_size, train.num_workers, train.seed)
+    data = CacheDataModule(
+        cache_obj.root,
+        indices,
+        train.batch_size,
+        train.num_workers,
+        train.seed,
+        point_dropout=train.point_dropout,
+    )
     data.cache = cache_obj
     t0 = time.perf_counter()
     with quiet_lightning():
