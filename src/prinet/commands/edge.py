@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from prinet.commands.options import above, non_negative, positive
 from prinet.commands.predict import add_pipeline_arguments
 
 HELP = "preprocess + encode each frame, stream latents to a server, write its positions as mmaud_results.csv"
@@ -20,9 +21,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--dtype", choices=["f32", "f16", "i8"], default="f32", help="latent payload (default f32)"
     )
-    p.add_argument("--window", type=int, default=8, help="requests in flight at most (default 8)")
-    p.add_argument("--timeout", type=float, default=2.0, help="seconds before resending (default 2)")
-    p.add_argument("--retries", type=int, default=10, help="resends in a row without reply (default 10)")
+    p.add_argument("--window", type=positive, default=8, help="requests in flight at most (default 8)")
+    p.add_argument("--timeout", type=above(0.0), default=2.0, help="seconds before resending (default 2)")
+    p.add_argument(
+        "--retries", type=non_negative, default=10, help="resends in a row without reply (default 10)"
+    )
     p.add_argument("--auth", help="CURVE keys folder of `prinet keys` (client.key_secret, server.key)")
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from prinet.commands.options import above
+
 HELP = "export a run's edge part and server part as ONNX (checked against PyTorch) for --engine onnx"
 EXAMPLES = """
   prinet export --run runs/prinet --out runs/prinet/onnx     # edge.onnx, server.onnx, export.json
@@ -16,7 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", required=True, help="run directory written by `prinet train`")
     p.add_argument("--out", help="folder for the graphs (default RUN/onnx)")
     p.add_argument(
-        "--atol", type=float, default=1e-5, help="largest ONNX vs PyTorch difference (default 1e-5)"
+        "--atol", type=above(0.0), default=1e-5, help="largest ONNX vs PyTorch difference (default 1e-5)"
     )
 
 

@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from prinet.commands.options import positive
+
 HELP = "positions for every paired frame of a dataset folder -> MMAUD mmaud_results.csv (no network)"
 EXAMPLES = """
   prinet predict --run runs/prinet --data /mmaud/val --out mmaud_results.csv     # labels withheld: fine
@@ -34,7 +36,7 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--onnx", help="folder of `prinet export` (default RUN/onnx)")
     p.add_argument(
         "--threads",
-        type=int,
+        type=positive,
         default=1,
         help="torch threads (default 1: on a busy CPU two spin-waiting threads made a quick frame 9x slower)",
     )

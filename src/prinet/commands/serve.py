@@ -7,6 +7,8 @@ import json
 import logging
 from pathlib import Path
 
+from prinet.commands.options import above, positive
+
 HELP = "serve a run's regressor over ZeroMQ: latents from `prinet edge` in, LiDAR-frame positions out"
 EXAMPLES = """
   prinet serve --run runs/prinet                                    # tcp://127.0.0.1:5555
@@ -23,9 +25,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--engine", choices=["torch", "onnx"], default="torch", help="server part on (default torch)"
     )
     p.add_argument("--onnx", help="folder of `prinet export` (default RUN/onnx)")
-    p.add_argument("--workers", type=int, default=1, help="server processes behind the address (default 1)")
-    p.add_argument("--max-batch", type=int, default=256, help="requests regressed together at most")
-    p.add_argument("--log-every", type=float, default=10.0, help="seconds between statistics lines")
+    p.add_argument(
+        "--workers", type=positive, default=1, help="server processes behind the address (default 1)"
+    )
+    p.add_argument("--max-batch", type=positive, default=256, help="requests regressed together at most")
+    p.add_argument("--log-every", type=above(0.0), default=10.0, help="seconds between statistics lines")
 
 
 def run(args: argparse.Namespace) -> int:
