@@ -168,9 +168,10 @@ def test_server_killed_and_restarted_mid_stream_loses_no_frame(deploy_run, deplo
             got = np.asarray([client.replies[i].pos for i in range(len(test_frames))], np.float32)
         assert sorted(client.replies) == list(range(len(test_frames)))  # every frame, each once
         assert got.tobytes() == expected.tobytes()
-        second.send_signal(signal.SIGTERM)  # clean shutdown: exit 0 with the statistics line
-        assert second.wait(15) == 0
-        assert "stopped: served" in second.stderr.read()
+        second.send_signal(signal.SIGTERM)  # clean shutdown: the statistics line, then exit 143
+        assert second.wait(15) == 143
+        err = second.stderr.read()
+        assert "stopped: served" in err and "stopped by SIGTERM; every request received was answered" in err
     finally:
         stop(first)
         if second is not None:
@@ -187,6 +188,6 @@ def test_workers_behind_one_address(deploy_run, deployment, test_frames):
         for _ in range(3):  # new identities: spread over the workers
             assert served(address, test_frames, "f32", window=6).tobytes() == expected.tobytes()
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(20) == 0
+        assert proc.wait(20) == 130
     finally:
         stop(proc)

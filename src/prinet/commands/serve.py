@@ -35,6 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from prinet.deploy.engine import load_deployment, server_engine
     from prinet.deploy.server import ServeConfig, serve, serve_workers, stop_on_signals
+    from prinet.interrupt import Interrupted
 
     if args.workers < 1:
         raise ValueError(f"--workers: expected >= 1, found {args.workers}")
@@ -57,4 +58,10 @@ def run(args: argparse.Namespace) -> int:
         serve(part, deployment.k, config, stop.is_set, ready=ready)
     else:
         serve_workers(args.run, args.engine, args.onnx, config, args.workers, stop.is_set, ready=ready)
+    if stop.signum:  # stopped like every long command (exit 130 / 143), after the pending replies went out
+        raise Interrupted(stop.signum)
     return 0
+
+
+def kept(args: argparse.Namespace) -> str:
+    return "every request received was answered first; nothing to resume (edges resend what is unanswered)"

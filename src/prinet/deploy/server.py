@@ -191,11 +191,23 @@ def serve(
     return stats.summary()
 
 
-def stop_on_signals() -> threading.Event:
-    """An event set by SIGINT or SIGTERM (installed for the calling process)."""
-    stop = threading.Event()
+class StopEvent(threading.Event):
+    """An event set by SIGINT or SIGTERM; ``signum`` is the signal that set it (0: none yet)."""
+
+    signum = 0
+
+
+def stop_on_signals() -> StopEvent:
+    """A :class:`StopEvent` set by SIGINT or SIGTERM (installed for the calling process): the server finishes
+    the batch in hand and replies before it stops, instead of raising wherever it is."""
+    stop = StopEvent()
+
+    def handler(signum: int, frame) -> None:
+        stop.signum = signum
+        stop.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, handler)
     return stop
 
 
