@@ -5,7 +5,9 @@ One simulated ``mmaud_like`` flight (two 1280 x 960 fisheye views per frame, Liv
 boxes through the truth detector) runs through :class:`prinet.deploy.pipeline.EdgePipeline` (the code of
 ``prinet edge`` / ``prinet predict``) with an untrained PRI-Net of each profile (the cost does not depend on
 the weights), then the server part in process. The baseline, in the same run, is the quick profile without
-the model (preprocessing only). Target: 10 frames/s (the LiDAR rate) with the quick model.
+the model (preprocessing only), and the quick model without the pipeline's read-ahead threads (frames
+decoded and preprocessed while the model encodes the previous one). Target: 10 frames/s (the LiDAR rate)
+with the quick model.
 
     python bench/edge.py                      # 1 flight of 3 s, both profiles
 """
@@ -71,12 +73,12 @@ class NoModel:
         return np.zeros((n, 32), np.float32), np.zeros((n, 3), np.float32)
 
 
-def measure(name: str, deployment, ds, samples, with_model: bool) -> dict:
+def measure(name: str, deployment, ds, samples, with_model: bool, read_ahead: int = 2) -> dict:
     from prinet.deploy.engine import TorchEdge, TorchServer
     from prinet.deploy.pipeline import EdgePipeline
 
     encoder = TorchEdge(deployment) if with_model else NoModel()
-    pipeline = EdgePipeline(deployment, ds.calib, encoder)
+    pipeline = EdgePipeline(deployment, ds.calib, encoder, read_ahead)
     server = TorchServer(deployment) if with_model else None
     pipeline(samples[0])  # warm-up (first-call allocations, thread pools)
     pipeline.seconds.clear()
@@ -93,6 +95,7 @@ def measure(name: str, deployment, ds, samples, with_model: bool) -> dict:
     row = {"case": name, "frames": frames, "frames_per_s": frames / wall, "ms_per_frame": 1e3 * wall / n}
     row |= {f"{k} [ms]": 1e3 * v / n for k, v in pipeline.seconds.items()}
     if not with_model:  # the preprocessing's parts, from a profiled second pass (cProfile slows torch a lot)
+        pipeline.read_ahead = 0  # cProfile sees the calling thread only
         profiler = cProfile.Profile()
         profiler.runcall(lambda: list(pipeline.frames(samples[1:])))
         stats = pstats.Stats(profiler).stats
@@ -120,6 +123,7 @@ def main() -> None:
         quick = deployment_for("quick", ds.calib)
         samples = [s for seq in ds.sequences() for s in seq.samples(config=quick.cache_config.pairing)]
         rows = [measure("baseline: quick preprocessing only", quick, ds, samples, False)]
+        rows.append(measure("quick model, no read-ahead", quick, ds, samples, True, read_ahead=0))
         rows.append(measure("quick model", quick, ds, samples, True))
         rows.append(measure("paper model (Table I)", deployment_for("paper", ds.calib), ds, samples, True))
     for r in rows[1:]:

@@ -11,9 +11,11 @@ Shapes: EdgeFrame.z (k,); y_img (3,); box (2,); target (3,) metres, NaN when unl
 
 from __future__ import annotations
 
+import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,23 +69,37 @@ def _cache_config(deployment: Deployment):
 
 
 class EdgePipeline:
-    """Samples -> :class:`EdgeFrame` or :class:`Skip`, one at a time; ``seconds`` sums each stage's wall time."""
+    """Samples -> :class:`EdgeFrame` or :class:`Skip`; ``seconds`` sums each stage's wall time.
 
-    def __init__(self, deployment: Deployment, calib, encoder) -> None:
+    :meth:`frames` preprocesses ``read_ahead`` samples in threads while the encoder runs (image decoding, most
+    of a full-resolution frame's time, releases the GIL); the result does not depend on it: every stage is a
+    function of its sample (the truth detector's jitter is seeded per frame) and frames come out in order.
+    """
+
+    def __init__(self, deployment: Deployment, calib, encoder, read_ahead: int = 2) -> None:
         config = _cache_config(deployment)
         _check_calib(deployment, calib)
         self.processor = SampleProcessor(calib, config.sample, config.detector)
         shapes = fields_of(config.sample)
         self.shapes = {f.name: shapes[f.name] for f in BATCH_FIELDS}
         self.encoder = encoder
+        self.read_ahead = read_ahead
+        self._lock = threading.Lock()  # the preprocessing threads add to ``seconds``
         self.skipped: Counter = Counter()
         self.seconds: Counter = Counter()
 
     def __call__(self, sample: Sample) -> EdgeFrame | Skip:
+        return self._encode(sample, self._preprocess(sample))
+
+    def _preprocess(self, sample: Sample):
         t0 = time.perf_counter()
         record = self.processor.process(sample)
+        with self._lock:
+            self.seconds["preprocess"] += time.perf_counter() - t0
+        return record
+
+    def _encode(self, sample: Sample, record) -> EdgeFrame | Skip:
         t1 = time.perf_counter()
-        self.seconds["preprocess"] += t1 - t0
         if isinstance(record, Skip):
             self.skipped[record.reason] += 1
             return record
@@ -98,10 +114,32 @@ class EdgePipeline:
 
     def frames(self, samples: list[Sample]) -> Iterator[EdgeFrame]:
         """The encoded frames of ``samples`` in order (skipped ones counted in ``skipped``)."""
-        for sample in samples:
-            out = self(sample)
-            if not isinstance(out, Skip):
-                yield out
+        if self.read_ahead < 1:
+            outs = (self(sample) for sample in samples)
+            yield from (out for out in outs if not isinstance(out, Skip))
+            return
+        samples = iter(samples)
+        with ThreadPoolExecutor(self.read_ahead, thread_name_prefix="edge-preprocess") as pool:
+            pending: deque = deque()
+            try:
+                for sample in samples:
+                    pending.append((sample, pool.submit(self._preprocess, sample)))
+                    if len(pending) > self.read_ahead:
+                        out = self._encode(*_result(pending.popleft()))
+                        if not isinstance(out, Skip):
+                            yield out
+                while pending:
+                    out = self._encode(*_result(pending.popleft()))
+                    if not isinstance(out, Skip):
+                        yield out
+            finally:
+                for _, future in pending:
+                    future.cancel()
+
+
+def _result(item):
+    sample, future = item
+    return sample, future.result()
 
 
 def _check_calib(deployment: Deployment, calib) -> None:
