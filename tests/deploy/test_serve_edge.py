@@ -67,17 +67,19 @@ def test_positions_equal_prinet_evaluate(deploy_run, deployment, test_frames):
     np.testing.assert_allclose(online, offline, rtol=0, atol=1e-4)  # float32 rounding of other batch sizes
 
 
-def test_read_ahead_threads_change_nothing(deploy_run, deployment, test_frames):
+def test_read_ahead_threads_change_nothing(deploy_run, deployment):
     """Frames preprocessed in threads ahead of the encoder come out in order and bit-identical."""
     from prinet.data.mmaud import open_dataset
     from prinet.deploy.engine import TorchEdge
     from prinet.deploy.pipeline import EdgePipeline, select_samples
 
     ds = open_dataset(deploy_run.data)
-    pipeline = EdgePipeline(deployment, ds.calib, TorchEdge(deployment), read_ahead=0)
-    serial = list(pipeline.frames(select_samples(ds, deployment)))
-    assert len(serial) == len(test_frames) > 3
-    for a, b in zip(serial, test_frames):  # test_frames: the default read-ahead
+    samples = select_samples(ds, deployment)
+    encoder = TorchEdge(deployment)  # one encoder, one torch thread setting for both passes
+    serial = list(EdgePipeline(deployment, ds.calib, encoder, read_ahead=0).frames(samples))
+    ahead = list(EdgePipeline(deployment, ds.calib, encoder, read_ahead=3).frames(samples))
+    assert len(serial) == len(ahead) > 3
+    for a, b in zip(serial, ahead):
         assert (a.sequence, a.t) == (b.sequence, b.t)
         assert a.z.tobytes() == b.z.tobytes() and a.y_img.tobytes() == b.y_img.tobytes()
 
