@@ -149,3 +149,21 @@ def test_demo_ctrl_c_keeps_finished_steps(tmp_path):
     assert (out / "data" / "train" / "seq0001").is_dir() and not list(
         (out / "data" / "train").glob(".*.partial")
     )
+
+
+def test_a_sigterm_lightning_swallowed_still_stops_the_run():
+    """Lightning turns a SIGTERM its own handler saw first into SIGTERMException (exit 0): that is a stop too."""
+    from types import SimpleNamespace
+
+    from lightning.pytorch.utilities.exceptions import SIGTERMException
+
+    from prinet.interrupt import Interrupted
+    from prinet.train.fit import sigterm_not_swallowed
+
+    with pytest.raises(Interrupted) as info, sigterm_not_swallowed(SimpleNamespace(received_sigterm=False)):
+        raise SIGTERMException
+    assert info.value.exit_code == 143
+    with pytest.raises(Interrupted), sigterm_not_swallowed(SimpleNamespace(received_sigterm=True)):
+        pass  # fit returned, but the signal was noted
+    with sigterm_not_swallowed(SimpleNamespace(received_sigterm=False)):
+        pass  # a normal end stays one

@@ -25,11 +25,12 @@ import lightning.pytorch as pl
 import torch
 from lightning.pytorch.callbacks import EarlyStopping
 from lightning.pytorch.loggers import CSVLogger
-from lightning.pytorch.utilities.exceptions import MisconfigurationException
+from lightning.pytorch.utilities.exceptions import MisconfigurationException, SIGTERMException
 
 from prinet.config import to_dict
 from prinet.data.splits import PARTS
 from prinet.fields import InputSizes
+from prinet.interrupt import Interrupted
 from prinet.models import STAGE1_ROLES, ModelConfig, variant
 from prinet.preprocess.cache import Cache
 from prinet.storage import read_json, write_json
@@ -180,6 +181,21 @@ def quiet_lightning_logs(debug: bool = False) -> None:
     """Lightning's device banners and tips at INFO hide our own lines: show its warnings only (unless debug)."""
     for name in ("lightning.pytorch", "lightning.fabric"):
         logging.getLogger(name).setLevel(logging.DEBUG if debug else logging.WARNING)
+
+
+@contextlib.contextmanager
+def sigterm_not_swallowed(trainer: pl.Trainer):
+    """A SIGTERM that Lightning noted but turned into its ``SIGTERMException`` (a ``SystemExit`` with code 0),
+    as it does when the signal lands while its own handler runs before ours, stops the run as
+    :class:`~prinet.interrupt.Interrupted` (exit 143, the one line), never as success."""
+    import signal
+
+    try:
+        yield
+    except SIGTERMException:
+        raise Interrupted(signal.SIGTERM) from None
+    if trainer.received_sigterm:
+        raise Interrupted(signal.SIGTERM)
 
 
 @contextlib.contextmanager
@@ -360,7 +376,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     )
     data.cache = cache_obj
     t0 = time.perf_counter()
-    with quiet_lightning():
+    with quiet_lightning(), sigterm_not_swallowed(trainer):
         trainer.fit(
             module, datamodule=data, ckpt_path=out / LAST if state == "resume" else None, weights_only=True
         )
