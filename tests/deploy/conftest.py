@@ -9,6 +9,7 @@ import logging
 import threading
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 
@@ -17,6 +18,11 @@ class DeployRun:
     data: Path
     cache: Path
     run: Path
+
+    @property
+    def test_args(self) -> list[str]:
+        """``prinet predict`` / ``edge`` arguments: this run on its test flights."""
+        return ["--run", str(self.run), "--data", str(self.data), "--split", "test", "--no-progress"]
 
 
 @pytest.fixture(scope="session")
@@ -105,3 +111,12 @@ def request_reply(address: str, message: bytes | list[bytes], timeout_s: float =
         return sock.recv_multipart()[-1]
     finally:
         sock.close(linger=0)
+
+
+def stacked(frames):
+    """z, y_img, box of ``frames`` as (N, ...) arrays, the server part's inputs."""
+    return (
+        np.stack([f.z for f in frames]),
+        np.stack([f.y_img for f in frames]),
+        np.stack([f.box for f in frames]),
+    )

@@ -7,6 +7,7 @@ import json
 import numpy as np
 
 from prinet.cli import main
+from tests.deploy.conftest import stacked
 
 
 def test_export_parity_and_onnx_engines(deploy_run, deployment, test_frames, tmp_path, capsys):
@@ -18,21 +19,13 @@ def test_export_parity_and_onnx_engines(deploy_run, deployment, test_frames, tmp
     assert report["edge_max_abs_diff"] <= 1e-5 and report["server_max_abs_diff"] <= 1e-5
     assert json.loads((out / "export.json").read_text()) == report
 
-    stack = [np.stack([getattr(f, a) for f in test_frames]) for a in ("z", "y_img", "box")]
+    stack = stacked(test_frames)
     np.testing.assert_allclose(
         OnnxServer(deployment, out)(*stack), TorchServer(deployment)(*stack), atol=1e-5
     )
     assert OnnxEdge(deployment, out).fields == ("left", "right", "bbox", "geo")
 
-    common = [
-        "--run",
-        str(deploy_run.run),
-        "--data",
-        str(deploy_run.data),
-        "--split",
-        "test",
-        "--no-progress",
-    ]
+    common = deploy_run.test_args
     assert main(["predict", *common, "--out", str(tmp_path / "t.csv")]) == 0
     assert (
         main(["predict", *common, "--engine", "onnx", "--onnx", str(out), "--out", str(tmp_path / "o.csv")])

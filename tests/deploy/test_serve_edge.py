@@ -20,18 +20,10 @@ from prinet.deploy.client import LatentClient
 from prinet.deploy.codec import decode_reply, encode_request
 from prinet.deploy.engine import TorchServer
 from prinet.deploy.keys import client_keys, create_keys
-from tests.deploy.conftest import request_reply, thread_server
+from tests.deploy.conftest import request_reply, stacked, thread_server
 
 #: Largest position change (m) f16 / i8 latents may cause against f32 (ranges here are 5-40 m).
 TOLERANCE_M = {"f32": 0.0, "f16": 1e-3, "i8": 0.05}
-
-
-def stacked(frames):
-    return (
-        np.stack([f.z for f in frames]),
-        np.stack([f.y_img for f in frames]),
-        np.stack([f.box for f in frames]),
-    )
 
 
 def served(address: str, frames, dtype: str, window: int) -> np.ndarray:
@@ -85,15 +77,7 @@ def test_read_ahead_threads_change_nothing(deploy_run, deployment):
 
 
 def test_edge_csv_equals_predict_csv(deploy_run, deployment, tmp_path, capsys):
-    common = [
-        "--run",
-        str(deploy_run.run),
-        "--data",
-        str(deploy_run.data),
-        "--split",
-        "test",
-        "--no-progress",
-    ]
+    common = deploy_run.test_args
     assert main(["predict", *common, "--out", str(tmp_path / "p.csv")]) == 0
     with thread_server(deployment) as address:
         summary = tmp_path / "edge.json"
