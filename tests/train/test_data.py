@@ -89,3 +89,22 @@ def test_sampler_shards_are_disjoint_and_even_across_ranks():
     assert sorted(sum((sum(list(s), []) for s in val), [])) == list(
         range(23)
     )  # evaluation: every sample once
+
+
+def test_frame_split_shares_flights_between_parts_and_sequence_split_never_does(small_cache):
+    cache = Cache(small_cache)
+    seqs = cache.sequences.astype(str)
+    by_seq = plan_split(cache, TrainConfig(n_folds=3).split)
+    by_frame = plan_split(cache, TrainConfig(n_folds=3, split_by="frame").split)
+    parts = {"seq": {p: part_indices(cache, by_seq, p) for p in ("train", "val", "test")}}
+    parts["frame"] = {p: part_indices(cache, by_frame, p) for p in ("train", "val", "test")}
+    for name, split in parts.items():  # both partition the labelled samples
+        assert sorted(np.concatenate(list(split.values())).tolist()) == list(range(len(cache))), name
+    assert not set(seqs[parts["seq"]["train"]]) & set(seqs[parts["seq"]["test"]])
+    shared = set(seqs[parts["frame"]["train"]]) & set(seqs[parts["frame"]["test"]])
+    assert len(shared) >= 5  # 10 flights of 24 frames, 48 test frames at random: most flights in both
+    assert by_frame.by == "frame" and len(by_frame.test_frames) == round(0.2 * len(cache))
+    assert from_dict(RunSplit, to_dict(by_frame)) == by_frame  # stored in config.json and read back
+    assert plan_split(cache, TrainConfig(n_folds=3, split_by="frame").split) == by_frame  # seeded
+    other = plan_split(cache, TrainConfig(n_folds=3, split_by="frame", split_seed=1).split)
+    assert other.test_frames != by_frame.test_frames

@@ -49,12 +49,12 @@ def test_a_run_record_round_trips_and_reads_typed(run):
         (lambda d: d["data"].pop("cache_hash"), r"config.json: missing required key 'data.cache_hash'"),
         (lambda d: d["train"].update(lr_new="fast"), r"config.json: train.lr_new: expected a number"),
         (
-            lambda d: d.update(version=4),
-            r"config.json: expected format 'prinet-run' version 3, found format 'prinet-run' version 4",
+            lambda d: d.update(version=5),
+            r"config.json: expected format 'prinet-run' version 4, found format 'prinet-run' version 5",
         ),
         (
             lambda d: d.update(format="prinet-eval"),
-            r"config.json: expected format 'prinet-run' version 3, found format 'prinet-eval'",
+            r"config.json: expected format 'prinet-run' version 4, found format 'prinet-eval'",
         ),
     ],
 )
@@ -78,9 +78,24 @@ def test_a_version_2_run_reads_without_point_dropout(run):
     assert TrainConfig().point_dropout > 0
 
 
+def test_a_version_3_run_reads_as_a_sequence_split(run):
+    """Version 3 predates frame splits: its runs split by sequence."""
+
+    def as_v3(d):
+        d["version"] = 3
+        del d["train"]["split_by"]
+        for key in ("by", "train_frames", "val_frames", "test_frames"):
+            del d["split"][key]
+
+    _edit(run / "config.json", as_v3)
+    record = read_run_record(run)
+    assert record.train.split_by == "sequence" and record.split.by == "sequence"
+    assert record.split.test_frames == () and record.version == 4
+
+
 def test_a_run_of_another_version_is_refused_by_every_reader(run, tiny_cache):
     _edit(run / "config.json", lambda d: d.update(version=0))
-    with pytest.raises(ValueError, match="version 3, found format 'prinet-run' version 0"):
+    with pytest.raises(ValueError, match="version 4, found format 'prinet-run' version 0"):
         evaluate_run(run, tiny_cache)
     with pytest.raises(FormatError, match="not a prinet run directory"):
         read_run_record(run / "nothing")
@@ -96,7 +111,7 @@ def test_checkpoint_metadata_is_typed_and_strict(run):
     with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): missing required key 'target_std'"):
         checkpoint_meta({k: v for k, v in to_dict(meta).items() if k != "target_std"}, "x.ckpt")
     with pytest.raises(
-        FormatError, match="expected format 'prinet-checkpoint' version 3, found .* version 7"
+        FormatError, match="expected format 'prinet-checkpoint' version 4, found .* version 7"
     ):
         checkpoint_meta({**to_dict(meta), "version": 7}, "x.ckpt")
 

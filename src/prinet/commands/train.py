@@ -70,6 +70,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--optimizer", choices=["adamw", "adam"], help="TrainConfig.optimizer (default adamw)")
     p.add_argument(
+        "--split-by",
+        choices=["sequence", "frame"],
+        help="TrainConfig.split_by: hold out whole flights (sequence, default) or random frames (frame: "
+        "near-duplicate neighbours land in train and test; flatters every model)",
+    )
+    p.add_argument(
         "--schedule", choices=["onecycle", "constant"], help="TrainConfig.schedule (default onecycle)"
     )
     p.add_argument("--pretrained", help="ResNet18 weights: imagenet or a state-dict path (default none)")
@@ -124,6 +130,7 @@ def train_config_from(args: argparse.Namespace):
         "target",
         "optimizer",
         "schedule",
+        "split_by",
     )
     changes = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
     if args.cv is not None:

@@ -1,7 +1,9 @@
 """Sequence-level splits: the paper's 8:2 train/test split and 5-fold cross-validation on the training part.
 
-Everything splits by *sequence* (a flight), never by frame, so no frame of a held-out sequence — nor its
-near-duplicate neighbours 30 ms away — is seen in training. Splits are seeded and independent of the order in
+By default everything splits by *sequence* (a flight), so no frame of a held-out sequence — nor its
+near-duplicate neighbours 30 ms away — is seen in training. ``SplitConfig.by = "frame"`` splits the
+labelled frames instead (:func:`frame_split`): the paper's "8:2 split" does not say which it did, and the
+``split`` experiment measures how much a frame split flatters every model; it is never the default. Splits are seeded and independent of the order in
 which sequence keys are given (keys are sorted first). With ``sizes`` (frames per sequence) the test part and
 the folds are balanced by frame count instead of sequence count.
 """
@@ -13,16 +15,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
+SPLIT_BY = ("sequence", "frame")
+
 
 @dataclass(frozen=True)
 class SplitConfig:
-    """Fractions and seed of the sequence splits (paper: 8:2, five folds)."""
+    """Fractions and seed of the splits (paper: 8:2, five folds); ``by``: ``sequence`` (default) or ``frame``."""
 
     test_fraction: float = 0.2
     n_folds: int = 5
     seed: int = 0
+    by: str = "sequence"
 
     def __post_init__(self) -> None:
+        if self.by not in SPLIT_BY:
+            raise ValueError(f"SplitConfig.by: expected one of {list(SPLIT_BY)}, found {self.by!r}")
         if not 0.0 < self.test_fraction < 1.0:
             raise ValueError(
                 f"SplitConfig.test_fraction: expected a value in (0, 1), found {self.test_fraction}"
@@ -36,7 +43,12 @@ PARTS = ("train", "val", "test")
 
 @dataclass(frozen=True)
 class RunSplit:
-    """The sequences of one run: ``test`` (held out), ``val`` (fold ``fold`` of ``n_folds``), ``train``."""
+    """The sequences of one run: ``test`` (held out), ``val`` (fold ``fold`` of ``n_folds``), ``train``.
+
+    ``by`` is how it was split: ``sequence`` (the parts' sequences are disjoint), or ``frame``: then the
+    sample indices of each part (``train_frames`` ...) are the split, and a sequence lists under every part
+    that holds one of its frames. Records written before frame splits existed are sequence splits.
+    """
 
     train: tuple[str, ...]
     val: tuple[str, ...]
@@ -45,11 +57,20 @@ class RunSplit:
     n_folds: int
     test_fraction: float
     seed: int
+    by: str = "sequence"
+    train_frames: tuple[int, ...] = ()
+    val_frames: tuple[int, ...] = ()
+    test_frames: tuple[int, ...] = ()
 
     def sequences(self, part: str) -> tuple[str, ...]:
         if part not in PARTS:
             raise ValueError(f"split part: expected one of {list(PARTS)}, found {part!r}")
         return getattr(self, part)
+
+    def frames(self, part: str) -> tuple[int, ...]:
+        """The sample indices of ``part`` of a frame split."""
+        self.sequences(part)  # checks the name
+        return getattr(self, f"{part}_frames")
 
 
 @dataclass(frozen=True)
@@ -141,3 +162,24 @@ def split_indices(groups: Sequence[str] | np.ndarray, split: SequenceSplit) -> t
     train = np.flatnonzero(np.isin(groups, list(split.train)))
     test = np.flatnonzero(np.isin(groups, list(split.test)))
     return train, test
+
+
+def frame_split(
+    n: int, test_fraction: float = 0.2, n_folds: int = 5, fold: int = 0, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Positions ``0..n-1`` split by frame: about ``test_fraction`` test, the rest in ``n_folds`` folds of which
+    ``fold`` validates. Seeded; every position is in exactly one part. Returns sorted (train, val, test).
+
+    Shapes: -> (N_train,), (N_val,), (N_test,) int64
+    """
+    if not 0.0 < test_fraction < 1.0:
+        raise ValueError(f"frame_split: test_fraction must be in (0, 1), found {test_fraction}")
+    if not 0 <= fold < n_folds:
+        raise ValueError(f"frame_split: fold expected 0..{n_folds - 1}, found {fold}")
+    n_test = min(max(1, int(round(test_fraction * n))), n - n_folds)
+    if n_test < 1:
+        raise ValueError(f"frame_split: {n} frames cannot make a test part and {n_folds} folds")
+    order = np.random.default_rng(seed).permutation(n)
+    folds = np.array_split(order[n_test:], n_folds)
+    train = np.concatenate([f for i, f in enumerate(folds) if i != fold])
+    return np.sort(train), np.sort(folds[fold]), np.sort(order[:n_test])

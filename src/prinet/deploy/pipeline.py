@@ -52,7 +52,13 @@ def select_samples(ds: Dataset, deployment: Deployment, part: str = "all") -> li
     config = _cache_config(deployment)
     sequences = ds.sequences()
     if part != "all":
-        wanted = set(read_run_record(deployment.run).split.sequences(part))
+        split = read_run_record(deployment.run).split
+        if split.by != "sequence":  # its parts share flights: a flight of "test" also trained
+            raise ValueError(
+                f"--split {part}: run {deployment.run} was split by {split.by}, not by sequence, so no flight "
+                "belongs to one part only; use --split all"
+            )
+        wanted = set(split.sequences(part))
         sequences = [s for s in sequences if s.key in wanted]
         if not sequences:
             raise ValueError(f"--data {ds.root}: none of the run's {part} sequences is here")

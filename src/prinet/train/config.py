@@ -43,6 +43,8 @@ class TrainConfig:
     - ``lambda_fusion``, ``lambda_img``, ``lambda_depth``: λ1..λ3 of eq. (12); ``beta``: β of eq. (15) on the
       batch mean of the per-sample KL. ``loss``: ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee),
       on standardised targets, averaged over the three axes.
+    - ``split_by``: ``sequence`` (default: no flight is in two parts) or ``frame`` (frames split at random, so
+      neighbouring, near-duplicate frames of one flight land in train and test; the ``split`` experiment).
     - ``test_fraction``, ``n_folds``, ``split_seed``: the 8:2 sequence split and the grouped folds of its
       training part (one fold validates: early stopping and checkpoint selection); :attr:`split` hands them
       out as the :class:`~prinet.data.splits.SplitConfig` the splitter takes, :attr:`objective` the loss
@@ -94,11 +96,12 @@ class TrainConfig:
     warmup_fraction: float = 0.15
     point_dropout: float = 0.5
     fusion_point_dropout: float = 0.0
+    split_by: Literal["sequence", "frame"] = "sequence"
 
     @property
     def split(self) -> SplitConfig:
-        """The sequence-split part (``test_fraction``, ``n_folds``, ``split_seed``) as the splitter takes it."""
-        return SplitConfig(self.test_fraction, self.n_folds, self.split_seed)
+        """The split part (``test_fraction``, ``n_folds``, ``split_seed``, ``split_by``) as the splitter takes it."""
+        return SplitConfig(self.test_fraction, self.n_folds, self.split_seed, self.split_by)
 
     @property
     def objective(self) -> LossConfig:

@@ -3,7 +3,8 @@
 A run's split is fixed once, from the cache's labelled samples (finite target): the 8:2 test split by
 sequence (:func:`prinet.data.splits.train_test_split`, balanced by frame count), then grouped folds of the
 training part (:func:`prinet.data.splits.kfold`); fold ``i`` validates, the others train. The sequence lists
-are stored in the run's ``config.json``, so evaluation reads the very same test sequences.
+are stored in the run's ``config.json``, so evaluation reads the very same test sequences. A frame split
+(``split_by: frame``, :func:`prinet.data.splits.frame_split`) stores the sample indices of each part instead.
 
 Data order is a function of ``(seed, epoch)`` only (:class:`EpochBatchSampler`), so a resumed run sees the
 same batches as an uninterrupted one, and under DDP each rank takes a disjoint, equal-sized share.
@@ -18,7 +19,7 @@ import lightning.pytorch as pl
 import numpy as np
 from torch.utils.data import DataLoader, Sampler
 
-from prinet.data.splits import RunSplit, SplitConfig, kfold, train_test_split
+from prinet.data.splits import PARTS, RunSplit, SplitConfig, frame_split, kfold, train_test_split
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, PointDropout, collate_batches
 
@@ -41,6 +42,8 @@ def plan_split(cache: Cache, cfg: SplitConfig, fold: int = 0) -> RunSplit:
         )
     if not 0 <= fold < cfg.n_folds:
         raise ValueError(f"fold: expected 0..{cfg.n_folds - 1} (n_folds={cfg.n_folds}), found {fold}")
+    if cfg.by == "frame":
+        return plan_frame_split(cache, cfg, fold)
     seqs, counts = np.unique(cache.sequences[labelled].astype(str), return_counts=True)
     sizes = dict(zip(seqs.tolist(), counts.tolist()))
     need = cfg.n_folds + 1
@@ -58,8 +61,46 @@ def plan_split(cache: Cache, cfg: SplitConfig, fold: int = 0) -> RunSplit:
     return RunSplit(inner.train, inner.test, outer.test, fold, cfg.n_folds, cfg.test_fraction, cfg.seed)
 
 
+def plan_frame_split(cache: Cache, cfg: SplitConfig, fold: int) -> RunSplit:
+    """A frame split of ``cache``'s labelled samples (neighbouring frames of one flight land in every part)."""
+    labelled = np.flatnonzero(labelled_mask(cache))
+    if len(labelled) < cfg.n_folds + 1:
+        raise ValueError(
+            f"{cache.root}: {len(labelled)} labelled samples; a frame split with {cfg.n_folds} folds needs "
+            f"at least {cfg.n_folds + 1}"
+        )
+    parts = dict(
+        zip(
+            ("train", "val", "test"),
+            frame_split(len(labelled), cfg.test_fraction, cfg.n_folds, fold, cfg.seed),
+        )
+    )
+    frames = {p: labelled[parts[p]] for p in PARTS}
+    seqs = cache.sequences.astype(str)
+    names = {p: tuple(sorted(set(seqs[frames[p]].tolist()))) for p in PARTS}
+    return RunSplit(
+        names["train"],
+        names["val"],
+        names["test"],
+        fold,
+        cfg.n_folds,
+        cfg.test_fraction,
+        cfg.seed,
+        by="frame",
+        **{f"{p}_frames": tuple(int(i) for i in frames[p]) for p in PARTS},
+    )
+
+
 def part_indices(cache: Cache, split: RunSplit, part: str) -> np.ndarray:
     """Labelled sample indices of ``part`` (train/val/test); a sequence missing from the cache is an error."""
+    if split.by == "frame":
+        idx = np.asarray(split.frames(part), np.int64)
+        if len(idx) and (idx.max() >= len(cache) or idx.min() < 0):
+            raise ValueError(
+                f"{cache.root}: the run's frame split names sample {int(idx.max())}, but the cache holds "
+                f"{len(cache)}; evaluate on the cache the run was trained on"
+            )
+        return idx[labelled_mask(cache)[idx]]
     wanted = split.sequences(part)
     present = set(np.unique(cache.sequences.astype(str)).tolist())
     missing = [s for s in wanted if s not in present]

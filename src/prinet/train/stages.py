@@ -49,33 +49,49 @@ def fit_stages(out: str | Path, request: RunRequest) -> dict:
     check_hardware(request.hardware)  # before the run folder is made
     zero = rundir.is_rank_zero()
     state = rundir.prepare_run_dir(out, request.resume, request.force, write=zero, rank_zero=zero)
-    stage2_train = dataclasses.replace(request.train, point_dropout=request.train.fusion_point_dropout)
     if state == "finished":
-        return fit_run(out, dataclasses.replace(request, train=stage2_train, resume=True, force=False))
+        return fit_run(
+            out, dataclasses.replace(request, train=fusion_train(request.train), resume=True, force=False)
+        )
     model_config = resolve_model_config(Cache(request.cache), request.model_config, **request.model_overrides)
-    stage1_config = dataclasses.replace(model_config, variant=None)
     init = {}
     for role in roles:
-        name = STAGE1_ROLES[role].variant
-        sub = out / "stage1" / name
-        stage1 = dataclasses.replace(
-            request,
-            model=name,
-            model_config=stage1_config,
-            model_overrides={},
-            init_from={},
-            resume=True,
-            force=False,
-        )
-        fit_run(sub, stage1)
+        sub = out / "stage1" / STAGE1_ROLES[role].variant
+        fit_run(sub, stage1_request(request, role, model_config))
         init[role] = sub
-    fusion = dataclasses.replace(
+    return fit_run(out, stage2_request(request, model_config, init, resume=state == "resume"))
+
+
+def fusion_train(train: TrainConfig) -> TrainConfig:
+    """The training config of stage 2: ``fusion_point_dropout`` replaces ``point_dropout``."""
+    return dataclasses.replace(train, point_dropout=train.fusion_point_dropout)
+
+
+def stage1_request(request: RunRequest, role: str, model_config: ModelConfig) -> RunRequest:
+    """The stage-1 run of ``role`` for fusion ``request`` (its single-modality variant, the same training
+    config and hardware, ``model_config`` without the variant name), resumed or reused when it exists."""
+    return dataclasses.replace(
         request,
-        train=stage2_train,
+        model=STAGE1_ROLES[role].variant,
+        model_config=dataclasses.replace(model_config, variant=None),
+        model_overrides={},
+        init_from={},
+        resume=True,
+        force=False,
+    )
+
+
+def stage2_request(
+    request: RunRequest, model_config: ModelConfig, init: dict[str, Path], resume: bool
+) -> RunRequest:
+    """The fusion run of ``request`` from the stage-1 runs ``init`` (``{role: run dir}``): its training config
+    with ``fusion_point_dropout`` as the point dropout (the depth encoder learnt thinned views in stage 1)."""
+    return dataclasses.replace(
+        request,
+        train=fusion_train(request.train),
         model_config=model_config,
         model_overrides={},
         init_from=init,
-        resume=state == "resume",
+        resume=resume,
         force=False,
     )
-    return fit_run(out, fusion)
