@@ -30,6 +30,7 @@ COMMANDS = (
     "edge",
     "predict",
     "demo",
+    "experiment",
 )
 
 

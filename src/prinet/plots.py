@@ -99,3 +99,177 @@ def plot_series(
 
 
 __all__ = ["plot_curves", "plot_rmse", "plot_series", "save_figure"]
+
+
+# --- experiments (prinet.experiments): each figure takes an experiment's metrics.json content and a path ---
+
+BASELINE_STYLE = {"lidar_cluster": ("k", "--"), "box_fit": ("0.45", "-."), "train_mean": ("0.7", ":")}
+
+
+def _baseline_lines(ax, values: Mapping[str, float], suffix: str = "") -> None:
+    """The geometric floor and the training-mean ceiling as labelled horizontal lines."""
+    for name, (colour, style) in BASELINE_STYLE.items():
+        if values.get(name) is not None:
+            ax.axhline(values[name], color=colour, linestyle=style, linewidth=1.2, label=f"{name}{suffix}")
+
+
+def plot_model_bars(metrics: Mapping, path: str | Path, title: str, note: str | None = None) -> None:
+    """Per-axis test RMSE bars of each model (mean over seeds, std as error bars) with the baselines as hatched
+    grey bars beside them; log scale so the floor and the ceiling fit (``metrics``: a ``compare_models``
+    block: ``models`` -> axis -> ``{"mean", "std"}``, ``baselines`` -> name -> axis -> metres)."""
+    models, base = metrics["models"], metrics["baselines"]
+    names = [*models, *(b for b in BASELINE_STYLE if b in base)]
+    width = 0.8 / len(names)
+    fig, ax = _pyplot().subplots(figsize=(9, 4.2), dpi=120)
+    x = np.arange(len(AXES))
+    for i, name in enumerate(names):
+        offset = (i - (len(names) - 1) / 2) * width
+        if name in models:
+            means = [models[name][a]["mean"] for a in AXES]
+            stds = [models[name][a]["std"] for a in AXES]
+            ax.bar(x + offset, means, width, yerr=stds, capsize=2, label=name)
+        else:
+            colour = BASELINE_STYLE[name][0]
+            ax.bar(
+                x + offset,
+                [base[name][a] for a in AXES],
+                width,
+                color=colour,
+                hatch="//",
+                edgecolor="white",
+                label=f"{name} (baseline)",
+            )
+    ax.set_xticks(x, ["X", "Y", "Z", "mean"])
+    ax.set_ylabel("test RMSE [m] (log scale)")
+    ax.set_yscale("log")
+    ax.set_title(title, fontsize=10)
+    if note:
+        ax.text(0.01, 0.98, note, transform=ax.transAxes, va="top", fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    save_figure(fig, path)
+
+
+def plot_split(metrics: Mapping, path: str | Path, title: str) -> None:
+    """Mean per-axis test RMSE per model under a sequence and a frame split, side by side, with each split's
+    baselines as short horizontal marks (``metrics``: the ``split`` experiment's)."""
+    splits = metrics["splits"]
+    names = list(splits["sequence"]["models"])
+    fig, ax = _pyplot().subplots(figsize=(8.5, 4.2), dpi=120)
+    x = np.arange(len(names))
+    for j, by in enumerate(("sequence", "frame")):
+        block = splits[by]
+        means = [block["models"][n]["mean"]["mean"] for n in names]
+        stds = [block["models"][n]["mean"]["std"] for n in names]
+        ax.bar(x + (j - 0.5) * 0.38, means, 0.38, yerr=stds, capsize=2, label=f"split by {by}")
+        for name, (colour, style) in BASELINE_STYLE.items():
+            if name in block["baselines"]:
+                ax.hlines(
+                    block["baselines"][name]["mean"],
+                    -0.5 + j * (len(names) / 2),
+                    (j + 1) * len(names) / 2 - 0.5,
+                    colors=colour,
+                    linestyles=style,
+                    linewidth=1.2,
+                    label=f"{name} ({by} split)",
+                )
+    ax.set_xticks(x, names)
+    ax.set_ylabel("test mean per-axis RMSE [m] (log scale)")
+    ax.set_yscale("log")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    save_figure(fig, path)
+
+
+def plot_k_sweep(metrics: Mapping, path: str | Path, title: str) -> None:
+    """Mean per-axis test RMSE against latent width k per method (std over seeds as error bars), baselines
+    as horizontal lines (``metrics``: the ``splat`` experiment's)."""
+    ks = metrics["k"]
+    fig, ax = _pyplot().subplots(figsize=(7.5, 4.2), dpi=120)
+    for name, per_k in metrics["methods"].items():
+        ax.errorbar(
+            ks,
+            [per_k[str(k)]["mean"]["mean"] for k in ks],
+            [per_k[str(k)]["mean"]["std"] for k in ks],
+            marker="o",
+            capsize=3,
+            label=name,
+        )
+    _baseline_lines(ax, {n: v["mean"] for n, v in metrics["baselines"].items() if isinstance(v, Mapping)})
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(ks, [str(k) for k in ks])
+    ax.set_xlabel("latent width k [values]")
+    ax.set_ylabel("test mean per-axis RMSE [m] (log scale)")
+    ax.set_yscale("log")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    save_figure(fig, path)
+
+
+def plot_noise_table(metrics: Mapping, path: str | Path, title: str) -> None:
+    """Table II as one panel per interference setting: IB and MLP against k (ours: solid, the paper's:
+    dashed, hollow markers), baselines under the same interference as horizontal lines."""
+    ks, labels = metrics["k"], list(metrics["table"])
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(labels), figsize=(3.2 * len(labels), 3.6), dpi=110, sharey=True)
+    for ax, label in zip(np.atleast_1d(axes), labels):
+        for i, model in enumerate(("IB", "MLP")):
+            ours = metrics["table"][label][model]
+            ax.errorbar(
+                ks,
+                [ours[str(k)]["mean"] for k in ks],
+                [ours[str(k)]["std"] for k in ks],
+                marker="o",
+                color=f"C{i}",
+                capsize=2,
+                label=f"{model} (ours)",
+            )
+            paper = metrics["paper"][label][model]
+            ax.plot(
+                ks,
+                [paper[str(k)] for k in ks],
+                linestyle="--",
+                marker="o",
+                mfc="none",
+                color=f"C{i}",
+                label=f"{model} (paper)",
+            )
+        _baseline_lines(ax, metrics["baselines"][label])
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(ks, [str(k) for k in ks])
+        ax.set_xlabel("latent width k")
+        ax.set_title(label, fontsize=8)
+        ax.set_yscale("log")
+    np.atleast_1d(axes)[0].set_ylabel("test mean per-axis RMSE [m] (log)")
+    np.atleast_1d(axes)[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.suptitle(title, fontsize=10)
+    save_figure(fig, path)
+
+
+def plot_rate(metrics: Mapping, path: str | Path, title: str) -> None:
+    """Test RMSE against payload bytes per frame: one line per series over its runs for each dtype (marker
+    per dtype), baselines as horizontal lines (``metrics``: the ``rate`` experiment's)."""
+    markers = {"f32": "o", "f16": "s", "i8": "^"}
+    fig, ax = _pyplot().subplots(figsize=(8, 4.4), dpi=120)
+    for i, (name, pts) in enumerate(metrics["series"].items()):
+        for dtype in metrics["dtypes"]:
+            xs = [p[dtype]["bytes_per_frame"] for p in pts]
+            ys = [p[dtype]["rmse_m"]["mean"] for p in pts]
+            ax.plot(
+                xs,
+                ys,
+                marker=markers.get(dtype, "o"),
+                color=f"C{i}",
+                linestyle="-" if len(pts) > 1 else "",
+                label=f"{name}, {dtype}",
+            )
+    _baseline_lines(ax, metrics["baselines"], " (no payload)")
+    ax.set_xscale("log")
+    ax.set_xlabel("payload: request message bytes per frame (log scale)")
+    ax.set_ylabel("test mean per-axis RMSE [m] (log scale)")
+    ax.set_yscale("log")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    save_figure(fig, path)
+
+
+__all__ += ["plot_k_sweep", "plot_model_bars", "plot_noise_table", "plot_rate", "plot_split"]

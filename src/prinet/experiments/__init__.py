@@ -1,4 +1,84 @@
-"""prinet.experiments: one module per paper experiment (reading runs and evaluations through prinet.train.records,
-drawing with prinet.plots); not built yet."""
+"""prinet.experiments: one module per experiment of the paper's section V (and two beyond it), a shared run
+store, a planner and the report (docs/experiments.md).
 
-__all__: list[str] = []
+``run_experiment(name, out, settings)`` writes ``out/NAME/metrics.json``, its figures and ``summary.md``;
+``run_all`` runs every experiment in :data:`ORDER` and ends with ``out/report.md``; ``plan`` lists the runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import time
+from pathlib import Path
+from types import ModuleType
+
+log = logging.getLogger("prinet.experiments")
+
+#: Experiment name -> module (imported when used). ``data-volume`` adapts a module of another branch.
+MODULES = {
+    "input": "prinet.experiments.input",
+    "fusion": "prinet.experiments.fusion",
+    "splat": "prinet.experiments.splat",
+    "ib-noise": "prinet.experiments.ibnoise",
+    "data-volume": "prinet.experiments.datavolume",
+    "rate": "prinet.experiments.rate",
+    "split": "prinet.experiments.split",
+}
+ORDER = tuple(MODULES)  # ``all``: the shared stage-1 runs come first (input), then the sweeps
+
+
+def experiment(name: str) -> ModuleType:
+    """The module of experiment ``name`` (an unknown name lists the known ones)."""
+    if name not in MODULES:
+        raise ValueError(f"experiment: unknown {name!r} (known: {', '.join(MODULES)}, all)")
+    return importlib.import_module(MODULES[name])
+
+
+def run_experiment(name: str, out: str | Path, settings, ctx=None) -> dict:
+    """Run experiment ``name`` into ``out/NAME`` (training what its runs need, reusing what is finished)."""
+    from prinet.experiments.plan import planned_runs
+    from prinet.experiments.runner import open_context, write_outputs
+
+    out = Path(out)
+    mod = experiment(name)
+    ctx = ctx or open_context(out, settings)
+    ctx.planned = planned_runs([name], settings, ctx.store)
+    t0 = time.perf_counter()
+    log.info("experiment %s: %s (%d runs)", name, mod.TITLE, len(ctx.planned))
+    metrics = mod.measure(ctx)
+    metrics["settings"] = {
+        "profile": settings.profile,
+        "seeds": settings.seeds,
+        "split_seeds": settings.split_seeds,
+        "sweep_seeds": settings.sweep_seeds,
+        "max_steps": ctx.store.config.train.max_steps,
+        "cache": str(ctx.store.config.cache),
+    }
+    stored = write_outputs(out / name, metrics, mod.figures, mod.summary)
+    log.info("experiment %s: done in %.0f s -> %s", name, time.perf_counter() - t0, out / name)
+    return stored
+
+
+def run_all(out: str | Path, settings, names: tuple[str, ...] = ORDER) -> Path:
+    """Every experiment of ``names`` into ``out``, then ``out/report.md``; an experiment that cannot run in this
+    build (data-volume before its merge) is logged and left out of the report, the others still run."""
+    from prinet.experiments.plan import planned_runs
+    from prinet.experiments.report import write_report
+    from prinet.experiments.runner import open_context
+
+    out = Path(out)
+    ctx = open_context(out, settings)
+    everything = planned_runs(list(names), settings, ctx.store)
+    for name in names:
+        try:
+            run_experiment(name, out, settings, ctx)
+        except ValueError as exc:
+            if name != "data-volume":
+                raise
+            log.warning("experiment %s skipped: %s", name, exc)
+        ctx.planned = everything
+    return write_report(out)
+
+
+__all__ = ["MODULES", "ORDER", "experiment", "run_all", "run_experiment"]

@@ -1,0 +1,124 @@
+"""prinet experiment: reproduce an experiment of the paper's section V (or all of them, with a report)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from prinet.commands.options import above, positive, steps
+
+NAMES = ("input", "fusion", "splat", "ib-noise", "data-volume", "rate", "split")
+HELP = "run a paper experiment (Figs. 2-5, Table II, rate, split) or all of them with a computed report"
+EXAMPLES = """
+  prinet experiment all --profile quick --out exp --dry-run      # the distinct runs and the estimated time
+  prinet experiment all --profile quick --out exp                # everything, then exp/report.md (resumable)
+  prinet experiment fusion --profile quick --out exp --seeds 3   # Fig. 3 only (shares runs with input)
+  prinet experiment fusion --out /tmp/x --sequences 12 --duration 3 --max-steps 20 --seeds 1  # a smoke run
+  prinet experiment all --profile paper --cache cache/paper --out exp-paper --accelerator gpu --devices 4
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("name", choices=[*NAMES, "all"], help="the experiment, or all (then report.md)")
+    p.add_argument("--profile", choices=["quick", "paper"], default="quick", help="default quick")
+    p.add_argument("--out", required=True, help="output folder: data, runs, NAME/ results, report.md")
+    p.add_argument(
+        "--seeds",
+        type=positive,
+        help="seeds of every experiment (default: 3 for input and fusion, 2 for split, 1 for the k and "
+        "beta sweeps)",
+    )
+    p.add_argument("--split-seeds", type=positive, help="seeds of the split experiment")
+    p.add_argument("--sweep-seeds", type=positive, help="seeds of the sweeps (splat, ib-noise, rate)")
+    p.add_argument("--cache", help="an existing cache to train on (required by --profile paper)")
+    p.add_argument("--sequences", type=positive, help="simulated quick flights (default 120)")
+    p.add_argument("--duration", type=above(0.0), help="seconds per simulated flight (default 6)")
+    p.add_argument(
+        "--max-steps",
+        type=steps,
+        help="override the profile's steps per stage (small test runs "
+        "only: the results are then not the recipe's)",
+    )
+    p.add_argument(
+        "--dry-run",
+        "--plan",
+        action="store_true",
+        dest="dry_run",
+        help="print the distinct runs and the estimated time; train nothing",
+    )
+    p.add_argument(
+        "--workers", type=positive, default=2, help="processes for simulate/preprocess (default 2)"
+    )
+    p.add_argument("--accelerator", default="cpu", help="Lightning accelerator (cpu, gpu, auto; default cpu)")
+    p.add_argument("--devices", default="1", help="Lightning devices: a count, 'auto', or ids '0,1'")
+    p.add_argument("--num-nodes", type=positive, default=1)
+    p.add_argument("--strategy", default="auto", help="Lightning strategy (auto, ddp, ...)")
+    p.add_argument("--precision", default="32-true", help="Lightning precision (32-true, bf16-mixed, ...)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def kept(args: argparse.Namespace) -> str:
+    return (
+        f"finished runs and experiments are kept in {args.out}; the same command continues (finished runs "
+        "are reused, a killed run resumes from its last.ckpt)"
+    )
+
+
+def settings_from(args: argparse.Namespace):
+    import dataclasses
+
+    from prinet.experiments.runner import QUICK, Settings
+    from prinet.train import HardwareConfig
+
+    if args.profile == "paper" and not args.cache:
+        raise ValueError(
+            "--profile paper: give --cache, a cache built with `prinet preprocess --profile paper`"
+        )
+    seeds = args.seeds or QUICK.seeds
+    sweep = args.sweep_seeds or args.seeds or QUICK.sweep_seeds
+    split = args.split_seeds or args.seeds or QUICK.split_seeds
+    changes = {
+        "profile": args.profile,
+        "seeds": seeds,
+        "sweep_seeds": sweep,
+        "split_seeds": split,
+        "max_steps": args.max_steps,
+        "cache": Path(args.cache) if args.cache else None,
+        "hardware": HardwareConfig(
+            args.accelerator, str(args.devices), args.num_nodes, args.strategy, args.precision
+        ),
+        "workers": args.workers,
+        "progress": not args.no_progress,
+    }
+    if args.sequences:
+        changes["sequences"] = args.sequences
+    if args.duration:
+        changes["duration_s"] = args.duration
+    return dataclasses.replace(Settings(), **changes)
+
+
+def run(args: argparse.Namespace) -> int:
+    from prinet.experiments import ORDER, run_all, run_experiment
+    from prinet.experiments.plan import describe_plan
+    from prinet.experiments.runner import cache_path, open_store
+    from prinet.train.fit import quiet_lightning_logs
+
+    quiet_lightning_logs(getattr(args, "debug", False))
+    settings = settings_from(args)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    names = list(ORDER) if args.name == "all" else [args.name]
+    if args.dry_run:
+        ready = (cache_path(out, settings) / "manifest.json").is_file()
+        text, _ = describe_plan(names, settings, open_store(out, settings), ready)
+        print(f"prinet experiment {args.name} --profile {args.profile}: plan")
+        print(text)
+        return 0
+    out.mkdir(parents=True, exist_ok=True)
+    if args.name == "all":
+        print(f"report: {run_all(out, settings)}")
+    else:
+        run_experiment(args.name, out, settings)
+        print(f"results: {out / args.name} (metrics.json, summary.md, figures)")
+    return 0
