@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from prinet.commands.options import above, positive, steps
@@ -104,6 +105,13 @@ def run(args: argparse.Namespace) -> int:
     from prinet.train.fit import quiet_lightning_logs
 
     quiet_lightning_logs(getattr(args, "debug", False))
+    if args.profile == "paper" and not args.cache:  # bad usage: exit 2, one line, before anything is written
+        print(
+            "prinet experiment: error: --profile paper needs --cache, a cache built with "
+            "`prinet preprocess --profile paper` (only the quick profile simulates its own data)",
+            file=sys.stderr,
+        )
+        return 2
     settings = settings_from(args)
     out = Path(args.out)
     if out.exists() and not out.is_dir():

@@ -35,15 +35,16 @@ def experiment(name: str) -> ModuleType:
     return importlib.import_module(MODULES[name])
 
 
-def run_experiment(name: str, out: str | Path, settings, ctx=None) -> dict:
-    """Run experiment ``name`` into ``out/NAME`` (training what its runs need, reusing what is finished)."""
+def run_experiment(name: str, out: str | Path, settings, ctx=None, planned=None) -> dict:
+    """Run experiment ``name`` into ``out/NAME`` (training what its runs need, reusing what is finished);
+    ``planned``: the runs progress counts against (default this experiment's)."""
     from prinet.experiments.plan import planned_runs
     from prinet.experiments.runner import open_context, write_outputs
 
     out = Path(out)
     mod = experiment(name)
     ctx = ctx or open_context(out, settings)
-    ctx.planned = planned_runs([name], settings, ctx.store)
+    ctx.planned = planned if planned is not None else planned_runs([name], settings, ctx.store)
     t0 = time.perf_counter()
     log.info("experiment %s: %s (%d runs)", name, mod.TITLE, len(ctx.planned))
     metrics = mod.measure(ctx)
@@ -72,12 +73,11 @@ def run_all(out: str | Path, settings, names: tuple[str, ...] = ORDER) -> Path:
     everything = planned_runs(list(names), settings, ctx.store)
     for name in names:
         try:
-            run_experiment(name, out, settings, ctx)
+            run_experiment(name, out, settings, ctx, everything)
         except ValueError as exc:
             if name != "data-volume":
                 raise
             log.warning("experiment %s skipped: %s", name, exc)
-        ctx.planned = everything
     return write_report(out)
 
 

@@ -31,7 +31,10 @@ def _volume():
 
 
 def needs(settings: Settings) -> list:
-    return []  # exact arithmetic and encoded message sizes of a trained PRI-Net: PRI-Net k=32 is shared
+    """PRI-Net at the profile's k, seed 0 (the fusion experiment's run): its latent and message sizes."""
+    from prinet.experiments.store import NO_NOISE, spec
+
+    return [(spec("prinet", 0), NO_NOISE)]
 
 
 def measure(ctx: Context) -> dict:

@@ -86,7 +86,7 @@ class Context:
                 "[run %d/%d] %s (elapsed %s)",
                 min(done + 1, len(self.planned)),
                 len(self.planned),
-                run.label,
+                self.store.label(run),
                 elapsed(time.perf_counter() - self.started),
             )
         return self.store.evaluate(run, noise)

@@ -1,0 +1,55 @@
+"""``prinet experiment``: bad usage exits 2 with one line and writes nothing; --dry-run prints the plan."""
+
+from __future__ import annotations
+
+import pytest
+
+from prinet.cli import main
+from tests.fixtures.cli import Case, check_case
+
+CASES = [
+    Case(
+        "unknown experiment", ("experiment", "nope", "--out", "{tmp}/x"), 2, "invalid choice: 'nope'", ("x",)
+    ),
+    Case(
+        "zero seeds",
+        ("experiment", "fusion", "--out", "{tmp}/x", "--seeds", "0"),
+        2,
+        "--seeds: expected an integer >= 1",
+        ("x",),
+    ),
+    Case(
+        "zero steps",
+        ("experiment", "fusion", "--out", "{tmp}/x", "--max-steps", "0"),
+        2,
+        "--max-steps: expected -1",
+        ("x",),
+    ),
+    Case(
+        "unknown profile",
+        ("experiment", "fusion", "--out", "{tmp}/x", "--profile", "gpu"),
+        2,
+        "invalid choice: 'gpu'",
+        ("x",),
+    ),
+    Case("no --out", ("experiment", "fusion"), 2, "the following arguments are required: --out"),
+    Case(
+        "paper without a cache",
+        ("experiment", "fusion", "--out", "{tmp}/x", "--profile", "paper"),
+        2,
+        "--profile paper needs --cache",
+        ("x",),
+    ),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=str)
+def test_bad_usage_exits_2_with_one_line(case, tmp_path, capsys):
+    check_case(case, tmp_path, capsys)
+
+
+def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path, capsys):
+    code = main(["experiment", "fusion", "--out", str(tmp_path / "x"), "--seeds", "1", "--dry-run"])
+    out = capsys.readouterr().out
+    assert code == 0 and "4 distinct runs (4 to train, 0 finished)" in out
+    assert "prinet-k32-seed0-sequence-" in out and not (tmp_path / "x").exists()

@@ -1,0 +1,129 @@
+"""Figures and summaries are drawn from metrics.json alone: hand-made metrics of every experiment, no training."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from prinet.experiments import experiment
+from prinet.experiments.runner import write_outputs
+
+PNG = b"\x89PNG\r\n\x1a\n"
+K = [8, 16, 32, 64]
+
+
+def s(mean, std=0.01):
+    return {"mean": mean, "std": std, "values": [mean - std, mean + std]}
+
+
+def row(v):
+    return {"x": v, "y": v, "z": v, "mean": v}
+
+
+def entry(v):
+    return {"x": s(v), "y": s(v), "z": s(v), "mean": s(v)}
+
+
+BASE = {"lidar_cluster": row(0.12), "box_fit": row(2.5), "train_mean": row(7.0), "count": 50}
+
+
+def block(names, split_by="sequence"):
+    return {
+        "models": {n: entry(0.3 + 0.1 * i) for i, n in enumerate(names)},
+        "baselines": BASE,
+        "seeds": 2,
+        "split_by": split_by,
+    }
+
+
+FUSION = ["Image Only", "Depth Only", "Simple Concat", "PRI-Net"]
+METRICS = {
+    "input": block(["ROI + box", "ROI only", "masked full image"]),
+    "fusion": {**block(FUSION), "z_reduction_pct": s(20.0, 3.0), "paper": {"z_reduction_pct": 26.3}},
+    "splat": {
+        "k": K,
+        "seeds": 1,
+        "baselines": BASE,
+        "methods": {m: {str(k): entry(0.2 + 0.01 * k) for k in K} for m in ("3DPCS (PRI-Net)", "PointNet")},
+    },
+    "ib-noise": {
+        "k": K,
+        "seeds": 1,
+        "count": 50,
+        "table": {
+            lab: {"IB": {str(k): s(0.2) for k in K}, "MLP": {str(k): s(0.25) for k in K}}
+            for lab in ("none", "mask_size=20, mask_ratio=0.1")
+        },
+        "paper": {
+            lab: {"IB": {str(k): 0.16 for k in K}, "MLP": {str(k): 0.15 for k in K}}
+            for lab in ("none", "mask_size=20, mask_ratio=0.1")
+        },
+        "baselines": {
+            lab: {"lidar_cluster": 0.12, "box_fit": 2.5, "train_mean": 7.0}
+            for lab in ("none", "mask_size=20, mask_ratio=0.1")
+        },
+    },
+    "rate": {
+        "dtypes": ["f32", "f16", "i8"],
+        "baselines": {"lidar_cluster": 0.12, "box_fit": 2.5, "train_mean": 7.0},
+        "series": {
+            "k sweep": [
+                {
+                    "k": k,
+                    "beta": 1e-5,
+                    "evaluate_rmse_mean_m": 0.3,
+                    **{
+                        d: {"bytes_per_frame": 40 + k * b, "rmse_m": row(0.3 + 0.01 * b)}
+                        for d, b in (("f32", 4), ("f16", 2), ("i8", 1))
+                    },
+                }
+                for k in K
+            ]
+        },
+    },
+    "split": {
+        "seeds": 2,
+        "splits": {by: block(["Image Only", "PRI-Net"], by) for by in ("sequence", "frame")},
+        "frame_over_sequence": {n: entry(0.5) for n in ("Image Only", "PRI-Net")},
+    },
+}
+FIGURES = {
+    "input": "fig2_input.png",
+    "fusion": "fig3_fusion.png",
+    "splat": "fig4_splat.png",
+    "ib-noise": "table2_ib_noise.png",
+    "rate": "rate.png",
+    "split": "split.png",
+}
+
+
+@pytest.mark.parametrize("name", list(METRICS))
+def test_figures_and_summary_from_metrics_json(name, tmp_path):
+    mod = experiment(name)
+    folder = tmp_path / name
+    stored = write_outputs(folder, METRICS[name], mod.figures, mod.summary)
+    assert stored == json.loads(json.dumps(METRICS[name]))
+    png = (folder / FIGURES[name]).read_bytes()
+    assert png[:8] == PNG and len(png) > 10_000
+    summary = (folder / "summary.md").read_text()
+    assert f"]({FIGURES[name]})" in summary
+    assert "lidar_cluster" in summary and ("train_mean" in summary or name == "rate")
+
+
+def test_table2_bolds_the_better_of_each_pair_ours_and_the_papers():
+    from prinet.experiments.ibnoise import table_markdown
+
+    text = table_markdown(METRICS["ib-noise"])
+    ib, mlp = [line for line in text.splitlines() if "| IB |" in line or "| MLP |" in line][:2]
+    # ours: IB 0.2000 < MLP 0.2500 (bold IB); the paper's here: MLP 0.15 < IB 0.16 (bold MLP)
+    assert "| **0.2000** | 0.1600 |" in ib and "| 0.2500 | **0.1500** |" in mlp
+
+
+def test_data_volume_without_its_module_is_one_clear_error():
+    import importlib.util
+
+    if importlib.util.find_spec("prinet.experiments.volume") is not None:
+        pytest.skip("prinet.experiments.volume is merged")
+    with pytest.raises(ValueError, match="prinet.experiments.volume is not in this build"):
+        experiment("data-volume")._volume()

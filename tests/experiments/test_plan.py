@@ -1,0 +1,69 @@
+"""The planner lists every distinct run before anything trains; shared runs appear once; frame splits are
+separate runs whose split mixes flights, sequence splits never do."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from prinet.experiments.plan import describe_plan, plan, planned_runs
+from prinet.experiments.runner import QUICK, open_store
+from prinet.experiments.store import spec
+from tests.experiments.conftest import tiny_settings
+
+
+def test_quick_all_plan_shares_runs_and_fits_the_budget(tmp_path):
+    store = open_store(tmp_path, QUICK)
+    runs = planned_runs(["input", "fusion", "splat", "ib-noise", "rate", "split"], QUICK, store)
+    assert len(runs) == len(set(runs)) == 37
+    models = [r.model for r in runs]
+    # 3 seeds of Image Only (sequence split), shared by input and fusion; 2 more under the frame split
+    assert sum(r.model == "image_only" and r.split_by == "sequence" for r in runs) == 3
+    assert sum(r.split_by == "frame" for r in runs) == 2 * 3
+    assert models.count("prinet_mlp") == 4 and models.count("prinet_pointnet") == 4
+    # PRI-Net k=32 of seed 0 is fusion's, splat's, ib-noise's and rate's: one run, 5 distinct evaluations
+    k32 = [
+        p for p in plan(["fusion", "splat", "ib-noise", "rate"], QUICK, store) if p.spec == spec("prinet", 0)
+    ]
+    assert len(k32) == 1 and k32[0].evaluations == 5
+    assert store.canonical(spec("prinet", 0, 32)) == spec("prinet", 0) and store.key(
+        spec("prinet", 0, 32)
+    ) == store.key(spec("prinet", 0))
+    for i, r in enumerate(runs):  # stage-1 runs come before the runs that use them
+        if r.model in ("prinet", "simple_concat"):
+            deps = {
+                spec("image_only", r.seed, split_by=r.split_by),
+                spec("depth_only", r.seed, split_by=r.split_by),
+            }
+            assert deps <= set(runs[:i])
+    text, total = describe_plan(
+        ["input", "fusion", "splat", "ib-noise", "rate", "split"], QUICK, store, False
+    )
+    assert "37 distinct runs (37 to train, 0 finished)" in text
+    assert total < 2.5 * 3600 * 0.95  # the quick defaults leave a margin under 2.5 h
+
+
+def test_the_paper_profile_plans_cross_validation_without_a_time(tmp_path):
+    import dataclasses
+
+    settings = dataclasses.replace(QUICK, profile="paper", cache=tmp_path / "cache")
+    store = open_store(tmp_path, settings)
+    assert store.config.cv and store.config.train.max_steps == -1 and store.config.model.crop_hw == (224, 224)
+    text, total = describe_plan(["fusion"], settings, store, True)
+    assert total is None and "epochs" in text
+
+
+def test_frame_split_mixes_flights_sequence_split_never(exp_cache, tmp_path):
+    from prinet.preprocess.cache import Cache
+    from prinet.train.data import part_indices, plan_split
+
+    store = open_store(tmp_path, tiny_settings(exp_cache))
+    cache = Cache(exp_cache)
+    seqs = cache.sequences.astype(str)
+    shared = {}
+    for by in ("sequence", "frame"):
+        split = plan_split(cache, store.train_config(spec("prinet", 0, split_by=by)).split)
+        train, test = (set(seqs[part_indices(cache, split, p)]) for p in ("train", "test"))
+        shared[by] = train & test
+    assert shared["sequence"] == set() and len(shared["frame"]) >= 2
+    assert store.key(spec("prinet", 0, split_by="frame")) != store.key(spec("prinet", 0))
+    assert np.all(store.train_config(spec("prinet", 0, split_by="frame")).split.by == "frame")
