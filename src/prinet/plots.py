@@ -150,33 +150,31 @@ def plot_model_bars(metrics: Mapping, path: str | Path, title: str, note: str | 
 
 
 def plot_split(metrics: Mapping, path: str | Path, title: str) -> None:
-    """Mean per-axis test RMSE per model under a sequence and a frame split, side by side, with each split's
-    baselines as short horizontal marks (``metrics``: the ``split`` experiment's)."""
+    """Mean per-axis test RMSE per model under a sequence and a frame split, side by side, and each split's
+    baselines (on that split's own test samples) as hatched bar pairs after them (``metrics``: the ``split``
+    experiment's)."""
     splits = metrics["splits"]
     names = list(splits["sequence"]["models"])
-    fig, ax = _pyplot().subplots(figsize=(8.5, 4.2), dpi=120)
-    x = np.arange(len(names))
+    base = [b for b in BASELINE_STYLE if b in splits["sequence"]["baselines"]]
+    fig, ax = _pyplot().subplots(figsize=(9, 4.2), dpi=120)
+    x = np.arange(len(names) + len(base))
     for j, by in enumerate(("sequence", "frame")):
         block = splits[by]
-        means = [block["models"][n]["mean"]["mean"] for n in names]
-        stds = [block["models"][n]["mean"]["std"] for n in names]
-        ax.bar(x + (j - 0.5) * 0.38, means, 0.38, yerr=stds, capsize=2, label=f"split by {by}")
-        for name, (colour, style) in BASELINE_STYLE.items():
-            if name in block["baselines"]:
-                ax.hlines(
-                    block["baselines"][name]["mean"],
-                    -0.5 + j * (len(names) / 2),
-                    (j + 1) * len(names) / 2 - 0.5,
-                    colors=colour,
-                    linestyles=style,
-                    linewidth=1.2,
-                    label=f"{name} ({by} split)",
-                )
-    ax.set_xticks(x, names)
+        means = [block["models"][n]["mean"]["mean"] for n in names] + [
+            block["baselines"][b]["mean"] for b in base
+        ]
+        stds = [block["models"][n]["mean"]["std"] for n in names] + [0.0] * len(base)
+        bars = ax.bar(
+            x + (j - 0.5) * 0.38, means, 0.38, yerr=stds, capsize=2, color=f"C{j}", label=f"split by {by}"
+        )
+        for bar in bars[len(names) :]:
+            bar.set_hatch("//")
+            bar.set_edgecolor("white")
+    ax.set_xticks(x, names + [f"{b}\n(baseline)" for b in base], fontsize=8)
     ax.set_ylabel("test mean per-axis RMSE [m] (log scale)")
     ax.set_yscale("log")
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     save_figure(fig, path)
 
 

@@ -29,14 +29,25 @@ def tiny_settings(cache, **changes):
     return Settings(**{**base, **changes})
 
 
+#: The fusion comparison cut to the two models its Z reduction needs (3 tiny runs with Depth Only's stage 1).
+FUSION_MODELS = (("Image Only", "image_only"), ("PRI-Net", "prinet"))
+
+
 @pytest.fixture(scope="session")
 def fusion_done(exp_cache, tmp_path_factory):
-    """``fusion`` run once into a folder (4 tiny runs): ``(out, stored metrics, the store that trained it)``."""
-    from prinet.experiments import run_experiment
+    """``fusion`` (Image Only and PRI-Net) run once into a folder, its Depth Only run found killed before its
+    first checkpoint: ``(out, stored metrics, the store that trained it)``."""
+    from prinet.experiments import fusion, run_experiment
     from prinet.experiments.runner import open_context
+    from prinet.experiments.store import spec
 
     out = tmp_path_factory.mktemp("exp")
     settings = tiny_settings(exp_cache)
     ctx = open_context(out, settings)
-    metrics = run_experiment("fusion", out, settings, ctx)
+    killed = ctx.store.path(spec("depth_only", 0))
+    killed.mkdir(parents=True)
+    (killed / "metrics.csv").write_text("epoch,step\n")  # what a kill before the first validation leaves
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(fusion, "MODELS", FUSION_MODELS)
+        metrics = run_experiment("fusion", out, settings, ctx)
     return out, metrics, ctx.store

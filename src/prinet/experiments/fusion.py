@@ -52,8 +52,9 @@ def figures(metrics: dict, folder: Path) -> list[Path]:
 
     path = folder / FIGURE
     red = metrics["z_reduction_pct"]
-    note = f"PRI-Net Z vs Image Only: -{red['mean']:.1f} % (paper -{metrics['paper']['z_reduction_pct']} %)"
-    plot_model_bars(metrics, path, f"{TITLE} ({metrics['seeds']} seeds)", note=note)
+    paper = metrics["paper"]["z_reduction_pct"]
+    note = f"PRI-Net Z RMSE vs Image Only: {-red['mean']:+.1f} % (paper {-paper:+.1f} %)"
+    plot_model_bars(metrics, path, f"{TITLE} ({metrics['seeds']} seed(s))", note=note)
     return [path]
 
 

@@ -32,7 +32,7 @@ def figures(metrics: dict, folder: Path) -> list[Path]:
     from prinet.plots import plot_model_bars
 
     path = folder / FIGURE
-    plot_model_bars(metrics, path, f"{TITLE} ({metrics['seeds']} seeds)")
+    plot_model_bars(metrics, path, f"{TITLE} ({metrics['seeds']} seed(s))")
     return [path]
 
 

@@ -60,7 +60,7 @@ def figures(metrics: dict, folder: Path) -> list[Path]:
     from prinet.plots import plot_split
 
     path = folder / FIGURE
-    plot_split(metrics, path, f"{TITLE}: mean per-axis test RMSE ({metrics['seeds']} seeds)")
+    plot_split(metrics, path, f"{TITLE}: mean per-axis test RMSE ({metrics['seeds']} seed(s))")
     return [path]
 
 
