@@ -53,3 +53,12 @@ def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path, capsys):
     out = capsys.readouterr().out
     assert code == 0 and "4 distinct runs (4 to train, 0 finished)" in out
     assert "prinet-k32-seed0-sequence-" in out and not (tmp_path / "x").exists()
+
+
+def test_an_interruption_says_what_is_kept_and_how_to_continue(tmp_path):
+    import argparse
+
+    from prinet.commands.experiment import kept
+
+    line = kept(argparse.Namespace(out=str(tmp_path / "exp")))
+    assert str(tmp_path / "exp") in line and "the same command continues" in line

@@ -90,7 +90,6 @@ def test_report_from_metrics_files(tmp_path):
     assert verdicts["Fig. 5"] == {HOLDS}  # 1 - 128 / 1024 exactly
     text = write_report(tmp_path).read_text()
     assert (
-        "| Fig. 3 | PRI-Net reduces the Z RMSE of Image Only by (at least) 26.3 % | 26.3 % | 50.0 ± 0.0 %"
-        in text
+        "| Fig. 3 | PRI-Net reduces the Z RMSE of Image Only by (at least) 26.3 % | 26.3 % | 50.0 ± 0.0 %" in text
     )
     assert f"{HOLDS} " in text and MISSING in text

@@ -18,13 +18,17 @@ FIGURE = "fig5_data_volume.png"
 PAPER_XN_TO_Z_REDUCTION_PCT = 87.5
 
 
+class NotInThisBuild(ValueError):
+    """The experiment's module is not merged into this build."""
+
+
 def _volume():
     try:
         return importlib.import_module("prinet.experiments.volume")
     except ModuleNotFoundError as exc:
         if exc.name != "prinet.experiments.volume":
             raise
-        raise ValueError(
+        raise NotInThisBuild(
             "experiment data-volume: prinet.experiments.volume is not in this build (it is merged from the "
             "data-volume branch); run the other experiments, or a build that has it"
         ) from None

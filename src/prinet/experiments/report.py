@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from prinet.experiments.runner import AXES, fmt
+from prinet.experiments.runner import AXES, fmt, pm
 from prinet.storage import read_json
 
 HOLDS, FAILS, WITHIN, MISSING = "holds", "does not hold", "within the seed spread", "not measured"
@@ -115,7 +115,7 @@ def fusion_claims(m: dict | None) -> list[Claim]:
             src,
             "PRI-Net reduces the Z RMSE of Image Only by (at least) 26.3 %",
             f"{paper} %",
-            f"{fmt(red['mean'], 1)} ± {fmt(red['std'], 1)} %",
+            f"{pm(red, 1)} %",
             tuple(v - paper for v in red["values"]),
         )
     )

@@ -47,10 +47,11 @@ def flattery(blocks: dict) -> dict:
 
 
 def measure(ctx: Context) -> dict:
-    blocks = {by: compare_models(ctx, fusion.MODELS, ctx.settings.seeds, by) for by in SPLITS}
+    seeds = ctx.settings.split_seeds
+    blocks = {by: compare_models(ctx, MODELS, seeds, by) for by in SPLITS}
     return {
         "experiment": NAME,
-        "seeds": ctx.settings.seeds,
+        "seeds": seeds,
         "splits": blocks,
         "frame_over_sequence": flattery(blocks),
     }
