@@ -14,7 +14,7 @@ from tests.experiments.conftest import tiny_settings
 def test_quick_all_plan_shares_runs_and_fits_the_budget(tmp_path):
     store = open_store(tmp_path, QUICK)
     runs = planned_runs(["input", "fusion", "splat", "ib-noise", "rate", "split"], QUICK, store)
-    assert len(runs) == len(set(runs)) == 37
+    assert len(runs) == len(set(runs)) == 36
     models = [r.model for r in runs]
     # 3 seeds of Image Only (sequence split), shared by input and fusion; 2 more under the frame split
     assert sum(r.model == "image_only" and r.split_by == "sequence" for r in runs) == 3
@@ -38,7 +38,7 @@ def test_quick_all_plan_shares_runs_and_fits_the_budget(tmp_path):
     text, total = describe_plan(
         ["input", "fusion", "splat", "ib-noise", "rate", "split"], QUICK, store, False
     )
-    assert "37 distinct runs (37 to train, 0 finished)" in text
+    assert "36 distinct runs (36 to train, 0 finished)" in text
     assert total < 2.5 * 3600 * 0.95  # the quick defaults leave a margin under 2.5 h
 
 

@@ -23,10 +23,9 @@ from prinet.preprocess.dataset import NoiseConfig
 NAME = "rate"
 TITLE = "Rate-accuracy: test RMSE against payload bytes per frame"
 K = (8, 16, 32, 64)
-BETA_FACTORS = (
-    100.0,
-    10000.0,
-)  # times the profile's beta, at the profile's k (factor 1 is the k sweep's run)
+#: Betas beyond the profile's, as multiples of it, at the profile's k (factor 1 is the k sweep's run). One extra
+#: beta, three decades up, is what the 2.5 h budget of ``all`` leaves (docs/experiments.md).
+BETA_FACTORS = (1000.0,)
 DTYPES = ("f32", "f16", "i8")
 FIGURE = "rate.png"
 
