@@ -68,5 +68,17 @@ def steps(text: str) -> int:
     return value
 
 
+def share(text: str) -> tuple[int, int]:
+    """``I/N``: share I of N, 1-based (SLURM ``--array=1-N`` gives ``$SLURM_ARRAY_TASK_ID`` = 1..N)."""
+    index, sep, count = text.partition("/")
+    try:
+        i, n = int(index), int(count)
+    except ValueError:
+        i = n = 0
+    if not sep or not 1 <= i <= n:
+        raise argparse.ArgumentTypeError(f"expected I/N with 1 <= I <= N (1-based, e.g. 1/4), found {text!r}")
+    return i, n
+
+
 positive = at_least(1)
 non_negative = at_least(0)

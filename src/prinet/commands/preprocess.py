@@ -5,13 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 
-from prinet.commands.options import positive
+from prinet.commands.options import positive, share
 
 HELP = "rectify, detect, crop and splat a dataset into a training cache (shards + manifest.json)"
 EXAMPLES = """
   prinet preprocess --data data/quick --out cache/quick --profile quick
   prinet preprocess --data /mmaud --out cache/paper --profile paper --detector onnx:yolov7.onnx --workers 2
   prinet preprocess --data data/quick --out cache/q --config my_cache.yaml   # a CacheConfig YAML (strict keys)
+  prinet preprocess --data /mmaud --out cache/p --profile paper --shard $SLURM_ARRAY_TASK_ID/8   # --array=1-8
+  prinet preprocess --data /mmaud --out cache/p --profile paper --finalize    # after all 8 shares: manifest.json
 """
 
 
@@ -32,6 +34,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--skip-bad", action="store_true", help="skip files whose names do not parse (counted)")
     p.add_argument("--no-progress", action="store_true")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument(
+        "--shard",
+        type=share,
+        metavar="I/N",
+        help="only share I of N (1-based) of the sequences, for a cluster's array jobs: writes its shards and "
+        "parts/part-I-of-N.json, no manifest",
+    )
+    mode.add_argument(
+        "--finalize",
+        action="store_true",
+        help="after all N shares: check their parts and shards, write manifest.json (same options as the shares)",
+    )
 
 
 def kept(args: argparse.Namespace) -> str:
@@ -44,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
     from prinet.config import load_yaml
     from prinet.preprocess.build import build_cache
     from prinet.preprocess.cache import CacheConfig
+    from prinet.preprocess.shares import build_share, finalize_cache
     from prinet.profiles import cache_profile
 
     config = load_yaml(CacheConfig, args.config) if args.config else cache_profile(args.profile)
@@ -51,15 +67,29 @@ def run(args: argparse.Namespace) -> int:
         config = dataclasses.replace(config, detector=config.detector.parse(args.detector))
     if args.keep_no_points:
         config = dataclasses.replace(config, sample=dataclasses.replace(config.sample, require_points=False))
-    manifest = build_cache(
-        args.data,
-        args.out,
-        config,
-        workers=args.workers,
-        strict=args.strict,
-        skip_bad=args.skip_bad,
-        progress=not args.no_progress,
+    common = dict(
+        workers=args.workers, strict=args.strict, skip_bad=args.skip_bad, progress=not args.no_progress
     )
+    if args.shard:
+        part = build_share(args.data, args.out, config, args.shard, **common)
+        index, count = part["share"]
+        print(
+            json.dumps(
+                {
+                    "cache": args.out,
+                    "share": f"{index}/{count}",
+                    "sequences": len(part["sequences"]),
+                    "samples": part["samples"],
+                    "paired_frames": part["paired_frames"],
+                    "config_hash": part["config_hash"],
+                }
+            )
+        )
+        return 0
+    if args.finalize:
+        manifest = finalize_cache(args.data, args.out, config, skip_bad=args.skip_bad)
+    else:
+        manifest = build_cache(args.data, args.out, config, **common)
     counts = manifest["counts"]
     print(
         json.dumps(

@@ -5,7 +5,9 @@ atomically (``prinet.preprocess.cache.write_shard``). Finished shards of an inte
 reused when their config hash matches and every field's header and file size are right (a damaged one is
 rebuilt); the manifest is written last, so a cache with a manifest is whole. Before any work: the output
 folder must be new, empty or a cache, and a shard's worth of samples per worker must fit in memory. A cache
-that would hold no sample is an error naming the skip counts, and gets no manifest.
+that would hold no sample is an error naming the skip counts, and gets no manifest. The three steps
+(:func:`plan_cache`, :func:`run_jobs` over some jobs, :func:`finish_cache`) are also what
+:mod:`prinet.preprocess.shares` runs when N processes build one cache (``--shard I/N``, ``--finalize``).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from prinet.data.mmaud import Dataset, open_dataset
 from prinet.interrupt import ignore_sigint, starting_workers
 from prinet.preprocess.cache import (
     MANIFEST,
+    PARTS,
     SHARDS,
     CacheConfig,
     cache_manifest,
@@ -133,6 +136,16 @@ def build_cache(
 ) -> dict:
     """Preprocess ``data_root`` into the cache folder ``out``; returns the manifest. See the module docstring."""
     data_root, out = Path(data_root), Path(out)
+    ds, jobs, pairing = plan_cache(data_root, out, config, workers, skip_bad)
+    metas = run_jobs(data_root, out, config, jobs, workers, strict, skip_bad, progress)
+    return finish_cache(ds, data_root, out, config, jobs, pairing, metas)
+
+
+def plan_cache(
+    data_root: Path, out: Path, config: CacheConfig, workers: int, skip_bad: bool
+) -> tuple[Dataset, list[Job], dict]:
+    """Check the inputs before any work (``--workers``, the output folder, calib.yaml, the config hash of what
+    ``out`` already holds) and plan every job of the dataset; also return the pairing counts per sequence."""
     if workers < 1:
         raise ValueError(f"--workers: expected >= 1, found {workers}")
     check_output_folder(out)
@@ -145,6 +158,22 @@ def build_cache(
     jobs, pairing = plan_jobs(ds, config)
     if not jobs:
         raise ValueError(f"{data_root}: no paired samples found (check `prinet inspect --data {data_root}`)")
+    return ds, jobs, pairing
+
+
+def run_jobs(
+    data_root: Path,
+    out: Path,
+    config: CacheConfig,
+    jobs: list[Job],
+    workers: int,
+    strict: bool,
+    skip_bad: bool,
+    progress: bool,
+) -> dict[str, dict]:
+    """Write the shard of every job in ``jobs`` that ``out`` does not already hold whole; return every job's
+    shard meta. Only the temporary folders of these jobs are touched, so runs over disjoint jobs (the shares of
+    ``--shard``) can write into one folder at the same time."""
     workers = min(worker_count(workers), len(jobs))
     largest = min(config.shard_size, max(j.stop - j.start for j in jobs))
     check_memory(
@@ -180,7 +209,21 @@ def build_cache(
         if pool is not None:
             pool.terminate()
             pool.join()
-        remove_partial_shards(out)  # of workers stopped mid-shard; finished shards stay for a rerun
+        remove_partial_shards(out, jobs)  # of workers stopped mid-shard; finished shards stay for a rerun
+    return metas
+
+
+def finish_cache(
+    ds: Dataset,
+    data_root: Path,
+    out: Path,
+    config: CacheConfig,
+    jobs: list[Job],
+    pairing: dict,
+    metas: dict[str, dict],
+) -> dict:
+    """Write and return the manifest of the cache whose shards (``metas``, one per job) are all in ``out``.
+    A cache of no sample is an error naming the skip counts; its empty shards are removed."""
     shards = [
         {"name": j.name, "sequence": j.sequence, "split": j.split, "n": metas[j.name]["n"]} for j in jobs
     ]
@@ -218,7 +261,7 @@ def check_output_folder(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a folder")
     if out.is_dir():
-        foreign = sorted(p.name for p in out.iterdir() if p.name not in (MANIFEST, SHARDS))
+        foreign = sorted(p.name for p in out.iterdir() if p.name not in (MANIFEST, SHARDS, PARTS))
         if foreign:
             raise ValueError(
                 f"--out {out}: not empty and not a prinet cache (holds {', '.join(foreign[:3])}"
@@ -226,10 +269,12 @@ def check_output_folder(out: Path) -> None:
             )
 
 
-def remove_partial_shards(out: Path) -> None:
-    """Remove the temporary folders of shards whose writer was stopped (they are never read)."""
-    for tmp in (out / SHARDS).glob(".tmp-*"):
-        shutil.rmtree(tmp, ignore_errors=True)
+def remove_partial_shards(out: Path, jobs: list[Job]) -> None:
+    """Remove the temporary folders of ``jobs``' shards whose writer was stopped (they are never read); those
+    of other jobs may belong to a share running beside this one."""
+    for job in jobs:
+        for tmp in (out / SHARDS).glob(f".tmp-{job.name}-*"):
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def reusable_shards(out: Path, jobs: list[Job], config: CacheConfig) -> dict[str, dict]:
@@ -237,7 +282,7 @@ def reusable_shards(out: Path, jobs: list[Job], config: CacheConfig) -> dict[str
     whole (header and size, :func:`~prinet.preprocess.cache.shard_problem`). A damaged shard is named and
     rebuilt."""
     want = config_hash(config)
-    remove_partial_shards(out)
+    remove_partial_shards(out, jobs)
     metas = {}
     for job in jobs:
         meta = shard_meta(out, job.name)

@@ -5,6 +5,7 @@ Layout of a cache directory::
     manifest.json                 format, version, config + hash, counts, fields, shards (written last)
     shards/<name>/<field>.npy     one .npy per field; <name> = <split>__<sequence>__<k>
     shards/<name>/meta.json       that shard's sample count and skip counts (its completion marker)
+    parts/part-I-of-N.json        only in a cache built by shares (``--shard I/N``): what share I wrote
 
 A shard is written into a temporary folder and renamed into place, so an interrupted run leaves only
 complete shards, and a rerun reuses them. A cache whose manifest (or shards) came from another config is
@@ -35,6 +36,7 @@ FORMAT = "prinet-cache"
 VERSION = 1
 MANIFEST = "manifest.json"
 SHARDS = "shards"
+PARTS = "parts"  # the records of `prinet preprocess --shard I/N` (prinet.preprocess.shares)
 
 
 def fields_of(config: SampleConfig) -> dict[str, tuple[tuple[int, ...], str]]:
