@@ -99,3 +99,83 @@ def plot_series(
 
 
 __all__ = ["plot_curves", "plot_rmse", "plot_series", "save_figure"]
+
+
+def _si_bytes(n: float) -> str:
+    """``n`` bytes in decimal units, as the paper prints them (``22.5 GB``, ``204.5 KB``)."""
+    for unit in ("B", "KB", "MB", "GB"):
+        if abs(n) < 1000:
+            return f"{n:.4g} {unit}"
+        n /= 1000
+    return f"{n:.4g} TB"
+
+
+def plot_data_volume(metrics: Mapping, path: str | Path) -> None:
+    """Fig. 5: bytes per stage over the test set (log scale), from ``measure_volume``'s JSON only
+    (:mod:`prinet.experiments.volume`); each bar carries its total and bytes per frame, the reductions are
+    listed beside the bars, and the paper's printed totals (its full MMAUD test set) are marked, not compared."""
+    stages = metrics["stages"]
+    names = [s["name"] for s in stages]
+    colors = {"counted": "C0", "arithmetic": "C1", "measured": "C2"}
+    fig, (ax, side) = _pyplot().subplots(
+        1, 2, figsize=(13, 5.5), dpi=120, gridspec_kw={"width_ratios": [3, 1.4]}
+    )
+    x = np.arange(len(stages))
+    heights = [max(s["bytes_total"], 1) for s in stages]
+    for how, color in colors.items():
+        sel = [i for i, s in enumerate(stages) if s["how"] == how]
+        if sel:
+            ax.bar(x[sel], [heights[i] for i in sel], 0.7, color=color, label=f"ours: {how}")
+    for i, s in enumerate(stages):
+        ax.text(
+            i,
+            heights[i] * 1.3,
+            f"{_si_bytes(s['bytes_total'])}\n{s['bytes_per_frame']:.6g} B/frame",
+            ha="center",
+            va="bottom",
+            fontsize=6,
+        )
+    paper = metrics.get("paper", {})
+    marks = [(names.index(n), v) for n, v in paper.get("bytes_total", {}).items() if n in names]
+    if marks:
+        ax.scatter(
+            [i for i, _ in marks],
+            [v for _, v in marks],
+            marker="D",
+            color="k",
+            zorder=3,
+            label=f"paper, its full MMAUD test set (k = {paper.get('k')})",
+        )
+        for i, v in marks:
+            ax.annotate(
+                _si_bytes(v), (i, v), xytext=(6, 0), textcoords="offset points", fontsize=6, va="center"
+            )
+    if "x_n" in names and "z" in names:  # the paper's headline reduction, above its two bars
+        a, b = names.index("x_n"), names.index("z")
+        red = next(r for r in metrics["reductions"] if r["from"] == ["x_n"] and r["to"] == ["z"])
+        note = f"x^n -> z: -{100 * red['fraction']:.1f} %"
+        if "x_n_to_z_fraction" in paper:
+            note += f"\n(paper: -{100 * paper['x_n_to_z_fraction']:.1f} % at k = {paper['k']})"
+        top = max([heights[a], heights[b]] + [v for i, v in marks if i in (a, b)])
+        ax.text((a + b) / 2, top * 12, note, ha="center", va="bottom", fontsize=7, color="C3")
+    ax.set_xticks(x, [s["label"] for s in stages], rotation=35, ha="right", fontsize=7)
+    ax.set_yscale("log")
+    ax.set_ylim(top=max(heights + [v for _, v in marks]) * 30)
+    ax.set_ylabel(f"bytes over the test set ({metrics['frames']} frames, log scale)")
+    ax.set_title(f"data volume per stage (k = {metrics['k']})")
+    ax.legend(fontsize=7, loc="upper right")
+    lines = [
+        f"{' + '.join(r['from'])} -> {' + '.join(r['to'])}: "
+        f"{100 * r['fraction']:.2f} % ({'x' + format(r['fold'], '.4g') if r['fold'] else '-'})"
+        for r in metrics["reductions"]
+    ]
+    if "raw_to_z_fold" in paper:
+        lines.append(f"paper: raw -> z x{paper['raw_to_z_fold']:.3g} (its test set)")
+    side.axis("off")
+    side.text(
+        0, 1, "reduction (1 - to/from, fold)\n\n" + "\n".join(lines), va="top", fontsize=7, family="monospace"
+    )
+    save_figure(fig, path)
+
+
+__all__ += ["plot_data_volume"]
