@@ -24,22 +24,22 @@ Usage (what ``prinet experiment data-volume`` calls)::
 
 Stages, per frame and summed over the test frames (``how`` says which way each was obtained):
 
-=================  ===========================================================  ============
-raw_images         the stereo PNG files as stored (``os.path.getsize``)            counted
-images_decoded     the same images decoded, H x 2W x 3 uint8 (from each PNG header) counted
-raw_clouds         the cloud files of the cache's ``sample.lidars`` (``getsize``)   counted
-crops              left + right ROI crops, (2, 3, Hc, Wc) uint8 (cache fields)       arithmetic
-geo_stored         geometric tensor as cached, (C, Hd, Wd) float16                   arithmetic
-geo_f32            the same as the network consumes it, float32                      arithmetic
-x_n                fused feature x^n = [x~^c; x~^l], 2 x d float32 (d = 128)         arithmetic
-z                  latent z, k float32                                             arithmetic
-wire_f32/f16/i8    request bytes on the wire (:func:`prinet.deploy.codec.encode_request`)  measured
-=================  ===========================================================  ============
+- ``raw_images``: the stereo PNG files as stored (``os.path.getsize``); counted
+- ``images_decoded``: the same images decoded, (H, 2W, 3) uint8 (from each PNG header); counted
+- ``raw_clouds``: the cloud files of the cache's ``sample.lidars`` (``os.path.getsize``); counted
+- ``crops``: left + right ROI crops, (2, 3, Hc, Wc) uint8 (the cache's field shapes); arithmetic
+- ``geo_stored`` / ``geo_f32``: the geometric tensor (C, Hd, Wd) as cached (float16) and as the network
+  consumes it (float32); arithmetic
+- ``x_n``: the fused feature x^n = [x~^c; x~^l] of eq. (10), 2 x d float32 with d = 128; arithmetic
+- ``z``: the latent, k float32; arithmetic
+- ``wire_f32`` / ``wire_f16`` / ``wire_i8``: request bytes on the wire
+  (:func:`prinet.deploy.codec.encode_request`); measured
 
-Wire bytes are ``len`` of real request messages, one per test frame, numbered 0.. as the edge numbers them,
-with the frame's timestamp and box; a request's length depends on the sequence number's msgpack width and
-on k and the dtype, never on the values of z or y_img (fixed-width fields), so a seeded stand-in z and a zero
-y_img are sent. ``reductions``: ``fraction = 1 - to / from`` and ``fold = from / to`` along the chain raw
+Each stage: ``name``, ``label``, ``bytes_total``, ``bytes_per_frame``, ``dtype``, ``shape`` (per frame, or
+None), ``how``, ``note``. Wire bytes are ``len`` of real request messages, one per test frame, numbered 0..
+as the edge numbers them, with the frame's timestamp and box; a request's length depends on the sequence
+number's msgpack width and on k and the dtype, never on the values of z or y_img (fixed-width fields), so a
+seeded stand-in z and a zero y_img are sent. ``reductions``: ``fraction = 1 - to / from`` and ``fold = from / to`` along the chain raw
 -> network input -> x^n -> z -> wire, plus raw images -> crops, raw clouds -> geometric tensor and raw ->
 z. ``paper``: the paper's printed values (its full MMAUD test set: not comparable to ours in size).
 """
