@@ -120,10 +120,23 @@ def test_table2_bolds_the_better_of_each_pair_ours_and_the_papers():
     assert "| **0.2000** | 0.1600 |" in ib and "| 0.2500 | **0.1500** |" in mlp
 
 
-def test_data_volume_without_its_module_is_one_clear_error():
-    import importlib.util
+def test_data_volume_reads_the_xn_to_z_reduction_of_the_volume_module():
+    from prinet.experiments.datavolume import xn_to_z_pct
+    from prinet.experiments.report import HOLDS, volume_claims
+    from prinet.experiments.volume import REDUCTIONS, fused_bytes, latent_bytes, reductions
 
-    if importlib.util.find_spec("prinet.experiments.volume") is not None:
-        pytest.skip("prinet.experiments.volume is merged")
-    with pytest.raises(ValueError, match="prinet.experiments.volume is not in this build"):
-        experiment("data-volume")._volume()
+    n = 29  # test frames
+    names = {name for pair in REDUCTIONS for side in pair for name in side}
+    totals = {name: 1e6 for name in names} | {"x_n": fused_bytes() * n, "z": latent_bytes(32) * n}
+    metrics = {"reductions": reductions([{"name": k, "bytes_total": v} for k, v in totals.items()])}
+    assert xn_to_z_pct(metrics) == 87.5  # 1 - 32 x 4 / (2 x 128 x 4), exactly
+    (claim,) = volume_claims({"reduction_xn_to_z_pct": xn_to_z_pct(metrics)})
+    assert claim.verdict == HOLDS and claim.ours == "87.5 %"
+    metrics16 = {
+        "reductions": reductions(
+            [{"name": k, "bytes_total": v} for k, v in (totals | {"z": latent_bytes(64) * n}).items()]
+        )
+    }
+    assert (
+        volume_claims({"reduction_xn_to_z_pct": xn_to_z_pct(metrics16)})[0].verdict != HOLDS
+    )  # 75 % at k=64

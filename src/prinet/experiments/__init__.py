@@ -1,5 +1,6 @@
 """prinet.experiments: one module per experiment of the paper's section V (and two beyond it), a shared run
-store, a planner and the report (docs/experiments.md).
+store, a planner and the report (docs/experiments.md). ``volume``: the data volume per stage (Fig. 5), which
+the ``data-volume`` experiment (:mod:`prinet.experiments.datavolume`) runs.
 
 ``run_experiment(name, out, settings)`` writes ``out/NAME/metrics.json``, its figures and ``summary.md``;
 ``run_all`` runs every experiment in :data:`ORDER` and ends with ``out/report.md``; ``plan`` lists the runs.
@@ -15,7 +16,7 @@ from types import ModuleType
 
 log = logging.getLogger("prinet.experiments")
 
-#: Experiment name -> module (imported when used). ``data-volume`` adapts a module of another branch.
+#: Experiment name -> module (imported when used). ``data-volume`` adapts :mod:`prinet.experiments.volume`.
 MODULES = {
     "input": "prinet.experiments.input",
     "fusion": "prinet.experiments.fusion",

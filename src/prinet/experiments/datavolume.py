@@ -1,8 +1,10 @@
 """Fig. 5 (paper section V-D): bytes per stage over the test set, from raw data to the latent on the wire.
 
 The measurement is :func:`prinet.experiments.volume.measure_volume` and the figure
-:func:`prinet.plots.plot_data_volume`, both written on another branch; this module only registers the
-experiment and adapts the call. Until both are merged, running it is one clear error.
+:func:`prinet.plots.plot_data_volume` (written on the data-volume branch, merged); this module only registers
+the experiment and adapts the call: the volume of PRI-Net at the profile's k (seed 0, the fusion experiment's
+run) over its test frames, from the raw data the cache was built from. A build without the volume module
+says so in one line.
 """
 
 from __future__ import annotations
@@ -46,31 +48,44 @@ def measure(ctx: Context) -> dict:
     from prinet.experiments.store import spec
 
     run = ctx.store.train(spec("prinet", 0))
-    # TODO(merge data-volume): match measure_volume's signature on the data-volume branch. Assumed here:
-    # measure_volume(run_dir, cache_dir, data_dir_or_None) -> JSON-ready dict that holds the x^n -> z
-    # reduction under "reduction_xn_to_z_pct" (report.py reads that key; rename it there if it differs).
-    data = ctx.out / "work" / "data"
-    metrics = volume.measure_volume(run, ctx.store.config.cache, data if data.is_dir() else None)
-    return {"experiment": NAME, **metrics}
+    # measure_volume(data_dir, cache_dir, run_dir=None, k=None, test=None) of prinet.experiments.volume (main
+    # 64e47a0); data_dir None: the cache manifest's source
+    metrics = volume.measure_volume(None, ctx.store.config.cache, run_dir=run)
+    return {"experiment": NAME, **metrics, "reduction_xn_to_z_pct": xn_to_z_pct(metrics)}
+
+
+def xn_to_z_pct(metrics: dict) -> float:
+    """The x^n -> z reduction (percent) of :func:`~prinet.experiments.volume.measure_volume`'s ``reductions``."""
+    for r in metrics["reductions"]:
+        if r["from"] == ["x_n"] and r["to"] == ["z"]:
+            return 100.0 * r["fraction"]
+    raise ValueError("data-volume metrics: no x_n -> z reduction in 'reductions'")
 
 
 def figures(metrics: dict, folder: Path) -> list[Path]:
     from prinet import plots
 
     path = folder / FIGURE
-    plots.plot_data_volume(
-        metrics, path
-    )  # TODO(merge data-volume): the branch's plot_data_volume(metrics, path)
+    plots.plot_data_volume(metrics, path)
     return [path]
 
 
 def summary(metrics: dict) -> str:
-    ours = metrics.get("reduction_xn_to_z_pct")
+    ours = metrics["reduction_xn_to_z_pct"]
+    rows = ["| stage | bytes per frame | bytes over the test set | how |", "|---|---|---|---|"]
+    rows += [
+        f"| {s['label']} | {s['bytes_per_frame']:.1f} | {s['bytes_total']:.0f} | {s['how']} |"
+        for s in metrics["stages"]
+    ]
     return "\n".join(
         [
             f"# {TITLE}",
             "",
-            f"x^n -> z reduction: {ours if ours is not None else '-'} % (paper: {PAPER_XN_TO_Z_REDUCTION_PCT} %)",
+            f"{metrics['frames']} test frames, k = {metrics['k']}.",
+            "",
+            *rows,
+            "",
+            f"x^n -> z reduction: {ours:.1f} % (paper: {PAPER_XN_TO_Z_REDUCTION_PCT} %)",
             "",
             f"![{TITLE}]({FIGURE})",
         ]

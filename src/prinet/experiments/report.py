@@ -185,7 +185,7 @@ def table2_claims(m: dict | None) -> list[Claim]:
 def volume_claims(m: dict | None) -> list[Claim]:
     src = "Fig. 5"
     text = "z (k=32) is 87.5 % smaller than x^n"
-    ours = None if m is None else m.get("reduction_xn_to_z_pct")  # TODO(merge data-volume): the branch's key
+    ours = None if m is None else m.get("reduction_xn_to_z_pct")  # written by datavolume.measure
     if ours is None:
         return [Claim(src, text, "87.5 %", "-", ())]
     # exact arithmetic, no seeds: compared at the paper's precision (one decimal)
