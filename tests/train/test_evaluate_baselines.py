@@ -54,7 +54,9 @@ def test_signal_loss_drops_the_same_points_for_every_consumer(tiny_run):
         kept, orig = noisy.points[i, : n_noisy[i]].numpy(), clean.points[i, : n_clean[i]].numpy()
         assert all((orig == p).all(axis=1).any() for p in kept)
         assert not noisy.points[i, n_noisy[i] :].any()
-    hits_clean = clean.geo[:, list(cache.channels).index("hit")].sum()
-    assert noisy.geo[:, list(cache.channels).index("hit")].sum() < hits_clean
+    # the unsplatted depth (one pixel per point) loses pixels; the splatted ones may not (a radius that fills
+    # the view from any hit, as the quick profile's, keeps every pixel while one point is left)
+    measured = list(cache.channels).index("sparse_depth")
+    assert (noisy.geo[:, measured] > 0).sum() < (clean.geo[:, measured] > 0).sum()
     pred = predict_baselines(fit_baselines(cache, part_indices(cache, split, "train")), cache, test, noise)
     np.testing.assert_array_equal(pred["n_points"], n_noisy)
