@@ -63,9 +63,7 @@ def run_experiment(name: str, out: str | Path, settings, ctx=None, planned=None)
 
 
 def run_all(out: str | Path, settings, names: tuple[str, ...] = ORDER) -> Path:
-    """Every experiment of ``names`` into ``out``, then ``out/report.md``; an experiment that cannot run in this
-    build (data-volume before its merge) is logged and left out of the report, the others still run."""
-    from prinet.experiments.datavolume import NotInThisBuild
+    """Every experiment of ``names`` into ``out``, then ``out/report.md``."""
     from prinet.experiments.plan import planned_runs
     from prinet.experiments.report import write_report
     from prinet.experiments.runner import open_context
@@ -74,10 +72,7 @@ def run_all(out: str | Path, settings, names: tuple[str, ...] = ORDER) -> Path:
     ctx = open_context(out, settings)
     everything = planned_runs(list(names), settings, ctx.store)
     for name in names:
-        try:
-            run_experiment(name, out, settings, ctx, everything)
-        except NotInThisBuild as exc:
-            log.warning("experiment %s skipped: %s", name, exc)
+        run_experiment(name, out, settings, ctx, everything)
     return write_report(out)
 
 

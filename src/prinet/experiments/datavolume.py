@@ -1,15 +1,13 @@
 """Fig. 5 (paper section V-D): bytes per stage over the test set, from raw data to the latent on the wire.
 
 The measurement is :func:`prinet.experiments.volume.measure_volume` and the figure
-:func:`prinet.plots.plot_data_volume` (written on the data-volume branch, merged); this module only registers
-the experiment and adapts the call: the volume of PRI-Net at the profile's k (seed 0, the fusion experiment's
-run) over its test frames, from the raw data the cache was built from. A build without the volume module
-says so in one line.
+:func:`prinet.plots.plot_data_volume`; this module registers the experiment and adapts the call: the volume of
+PRI-Net at the profile's k (seed 0, the fusion experiment's run) over its test frames, from the raw data the
+cache was built from.
 """
 
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
 
 from prinet.experiments.runner import Context, Settings
@@ -20,22 +18,6 @@ FIGURE = "fig5_data_volume.png"
 PAPER_XN_TO_Z_REDUCTION_PCT = 87.5
 
 
-class NotInThisBuild(ValueError):
-    """The experiment's module is not merged into this build."""
-
-
-def _volume():
-    try:
-        return importlib.import_module("prinet.experiments.volume")
-    except ModuleNotFoundError as exc:
-        if exc.name != "prinet.experiments.volume":
-            raise
-        raise NotInThisBuild(
-            "experiment data-volume: prinet.experiments.volume is not in this build (it is merged from the "
-            "data-volume branch); run the other experiments, or a build that has it"
-        ) from None
-
-
 def needs(settings: Settings) -> list:
     """PRI-Net at the profile's k, seed 0 (the fusion experiment's run): its latent and message sizes."""
     from prinet.experiments.store import NO_NOISE, spec
@@ -44,13 +26,12 @@ def needs(settings: Settings) -> list:
 
 
 def measure(ctx: Context) -> dict:
-    volume = _volume()
     from prinet.experiments.store import spec
+    from prinet.experiments.volume import measure_volume
 
     run = ctx.store.train(spec("prinet", 0))
-    # measure_volume(data_dir, cache_dir, run_dir=None, k=None, test=None) of prinet.experiments.volume (main
-    # 64e47a0); data_dir None: the cache manifest's source
-    metrics = volume.measure_volume(None, ctx.store.config.cache, run_dir=run)
+    # data_dir None: the cache manifest's source
+    metrics = measure_volume(None, ctx.store.config.cache, run_dir=run)
     return {"experiment": NAME, **metrics, "reduction_xn_to_z_pct": xn_to_z_pct(metrics)}
 
 
