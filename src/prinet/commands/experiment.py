@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from prinet.commands.options import above, positive, steps
+from prinet.commands.options import above, add_hardware_arguments, hardware_from, positive, steps
 
 NAMES = ("input", "fusion", "splat", "ib-noise", "data-volume", "rate", "split")
 HELP = "run a paper experiment (Figs. 2-5, Table II, rate, split) or all of them with a computed report"
@@ -50,12 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--workers", type=positive, default=2, help="processes for simulate/preprocess (default 2)"
     )
-    p.add_argument("--accelerator", default="cpu", help="Lightning accelerator (cpu, gpu, auto; default cpu)")
-    p.add_argument("--devices", default="1", help="Lightning devices: a count, 'auto', or ids '0,1'")
-    p.add_argument("--num-nodes", type=positive, default=1)
-    p.add_argument("--strategy", default="auto", help="Lightning strategy (auto, ddp, ...)")
-    p.add_argument("--precision", default="32-true", help="Lightning precision (32-true, bf16-mixed, ...)")
-    p.add_argument("--no-progress", action="store_true")
+    add_hardware_arguments(p)
 
 
 def kept(args: argparse.Namespace) -> str:
@@ -69,7 +64,6 @@ def settings_from(args: argparse.Namespace):
     import dataclasses
 
     from prinet.experiments.runner import QUICK, Settings
-    from prinet.train import HardwareConfig
 
     if args.profile == "paper" and not args.cache:
         raise ValueError(
@@ -85,9 +79,7 @@ def settings_from(args: argparse.Namespace):
         "split_seeds": split,
         "max_steps": args.max_steps,
         "cache": Path(args.cache) if args.cache else None,
-        "hardware": HardwareConfig(
-            args.accelerator, str(args.devices), args.num_nodes, args.strategy, args.precision
-        ),
+        "hardware": hardware_from(args),
         "workers": args.workers,
         "progress": not args.no_progress,
     }

@@ -82,3 +82,20 @@ def share(text: str) -> tuple[int, int]:
 
 positive = at_least(1)
 non_negative = at_least(0)
+
+
+def add_hardware_arguments(p: argparse.ArgumentParser) -> None:
+    """The Lightning options of the commands that train (``train``, ``experiment``) and ``--no-progress``."""
+    p.add_argument("--accelerator", default="cpu", help="Lightning accelerator (cpu, gpu, auto; default cpu)")
+    p.add_argument("--devices", default="1", help="Lightning devices: a count, 'auto', or ids '0,1'")
+    p.add_argument("--num-nodes", type=positive, default=1)
+    p.add_argument("--strategy", default="auto", help="Lightning strategy (auto, ddp, ...)")
+    p.add_argument("--precision", default="32-true", help="Lightning precision (32-true, bf16-mixed, ...)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def hardware_from(args: argparse.Namespace):
+    """The :class:`~prinet.train.HardwareConfig` of :func:`add_hardware_arguments`' options."""
+    from prinet.train import HardwareConfig
+
+    return HardwareConfig(args.accelerator, str(args.devices), args.num_nodes, args.strategy, args.precision)

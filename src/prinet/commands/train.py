@@ -6,7 +6,15 @@ import argparse
 import json
 from pathlib import Path
 
-from prinet.commands.options import finite, fraction, non_negative, positive, steps
+from prinet.commands.options import (
+    add_hardware_arguments,
+    finite,
+    fraction,
+    hardware_from,
+    non_negative,
+    positive,
+    steps,
+)
 
 HELP = "train a model variant on a cache (Lightning; early stopping, two-stage, cross-validation, DDP)"
 EXAMPLES = """
@@ -79,12 +87,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--schedule", choices=["onecycle", "constant"], help="TrainConfig.schedule (default onecycle)"
     )
     p.add_argument("--pretrained", help="ResNet18 weights: imagenet or a state-dict path (default none)")
-    p.add_argument("--accelerator", default="cpu", help="Lightning accelerator (cpu, gpu, auto; default cpu)")
-    p.add_argument("--devices", default="1", help="Lightning devices: a count, 'auto', or ids '0,1'")
-    p.add_argument("--num-nodes", type=positive, default=1)
-    p.add_argument("--strategy", default="auto", help="Lightning strategy (auto, ddp, ...)")
-    p.add_argument("--precision", default="32-true", help="Lightning precision (32-true, bf16-mixed, ...)")
-    p.add_argument("--no-progress", action="store_true")
+    add_hardware_arguments(p)
 
 
 def kept(args: argparse.Namespace) -> str:
@@ -144,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     from prinet.config import load_yaml
     from prinet.models import ModelConfig
     from prinet.profiles import model_profile
-    from prinet.train import HardwareConfig, RunRequest, fit_cv, fit_run, fit_stages
+    from prinet.train import RunRequest, fit_cv, fit_run, fit_stages
     from prinet.train.fit import quiet_lightning_logs
 
     quiet_lightning_logs(getattr(args, "debug", False))
@@ -159,9 +162,7 @@ def run(args: argparse.Namespace) -> int:
     init_from = parse_init_from(args.init_from)
     if init_from and args.stages == "auto":
         raise ValueError("--init-from and --stages auto both choose the stage-1 encoders; give one")
-    hardware = HardwareConfig(
-        args.accelerator, str(args.devices), args.num_nodes, args.strategy, args.precision
-    )
+    hardware = hardware_from(args)
     request = RunRequest(
         args.cache,
         args.model,
