@@ -67,3 +67,18 @@ def test_deterministic_bottleneck_has_no_kl_and_smooth_l1_is_used(models):
     assert terms.kl is None
     torch.testing.assert_close(terms.total, F.smooth_l1_loss(pred, target, beta=0.5))
     assert not torch.allclose(terms.total, F.mse_loss(pred, target))
+
+
+def test_depth_term_skips_empty_depth_views(models):
+    """L_depth averages over the samples with a depth-view point; the output's term keeps every sample."""
+    latent, pred, target = _latent(), torch.randn(4, 3), torch.randn(4, 3)
+    cfg = TrainConfig(lambda_fusion=1.0, lambda_img=0.0, lambda_depth=1.0, beta=0.0).objective
+    terms = localization_loss(models["prinet"], latent, pred, target, cfg, torch.tensor([0, 5, 0, 1]))
+    seen = [1, 3]
+    torch.testing.assert_close(terms.depth, F.mse_loss(latent.y_depth[seen], target[seen]))
+    torch.testing.assert_close(terms.fusion, F.mse_loss(pred, target))
+    empty = localization_loss(models["prinet"], latent, pred, target, cfg, torch.zeros(4, dtype=torch.long))
+    assert empty.depth is None and "loss_depth" not in empty.as_dict()
+    torch.testing.assert_close(empty.total, F.mse_loss(pred, target))
+    every = localization_loss(models["prinet"], latent, pred, target, cfg)  # no n_points: all samples
+    torch.testing.assert_close(every.depth, F.mse_loss(latent.y_depth, target))

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor
 
@@ -54,9 +55,20 @@ def auxiliary_terms(model: LocalizationModel) -> tuple[bool, bool]:
 
 
 def localization_loss(
-    model: LocalizationModel, latent: Latent, pred: Tensor, target: Tensor, cfg: LossConfig
+    model: LocalizationModel,
+    latent: Latent,
+    pred: Tensor,
+    target: Tensor,
+    cfg: LossConfig,
+    n_points: Tensor | None = None,
 ) -> LossTerms:
-    """The objective for one batch. Shapes: pred, target (B, 3) standardised; latent as produced by ``encode``."""
+    """The objective for one batch. Shapes: pred, target (B, 3) standardised; latent as produced by ``encode``;
+    n_points (B,) the depth-view points left per sample.
+
+    ``L_depth`` averages over the samples whose depth view holds a point (all, without ``n_points``): a depth
+    head has nothing to read in an empty view, and fitting one there biases its estimate on the others
+    (docs/accuracy.md). The paper's data has no empty views; point dropout and ``--keep-no-points`` make them.
+    """
     use_img, use_depth = auxiliary_terms(model)
     fusion = regression_loss(pred, target, cfg)
     total = cfg.lambda_fusion * fusion  # eq. (12), first term
@@ -65,8 +77,10 @@ def localization_loss(
         img = regression_loss(latent.y_img, target, cfg)
         total = total + cfg.lambda_img * img
     if use_depth and latent.y_depth is not None:
-        depth = regression_loss(latent.y_depth, target, cfg)
-        total = total + cfg.lambda_depth * depth
+        seen = torch.ones_like(target[:, 0], dtype=torch.bool) if n_points is None else n_points > 0
+        if seen.any():
+            depth = regression_loss(latent.y_depth[seen], target[seen], cfg)
+            total = total + cfg.lambda_depth * depth
     if latent.kl is not None:
         kl = latent.kl.mean()  # eq. (15): ½ Σ_j (μ² + σ² − log σ² − 1), per sample, then the batch mean
         total = total + cfg.beta * kl

@@ -97,7 +97,10 @@ class LocalizationModule(pl.LightningModule):
         target = self.target_space.encode(batch.target, batch.require("bbox", "the target space"))  # (B, 3)
         latent = self.model.encode(batch)
         pred = self.model.regress(latent)  # (B, 3), standardised
-        return localization_loss(self.model, latent, pred, target, self.train_config.objective), pred
+        terms = localization_loss(
+            self.model, latent, pred, target, self.train_config.objective, batch.n_points
+        )
+        return terms, pred
 
     def training_step(self, batch: Batch, batch_idx: int) -> Tensor:
         terms, _ = self._step(batch)
