@@ -81,6 +81,20 @@ def test_bad_init_from_syntax_is_one_line(tiny_cache, tmp_path, capsys):
     assert code == 1 and len(err) == 1 and "expected ROLE=RUN" in err[0]
 
 
+def test_init_from_trains_as_stage_two(tiny_cache, tiny_run, tmp_path, capsys):
+    """A stage-2 run by hand takes --fusion-point-dropout, as `--stages auto`'s stage 2 does."""
+    base = ["train", "--cache", str(tiny_cache), "--model", "prinet", "--init-from", f"depth={tiny_run}"]
+    base += ["--folds", "2", "--batch-size", "4", "--max-steps", "1", "--no-progress"]
+    code = main(base + ["--out", str(tmp_path / "refused"), "--point-dropout", "0.3"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(err) == 1 and "takes --fusion-point-dropout" in err[0]
+    assert not (tmp_path / "refused").exists()
+    run = tmp_path / "fusion"
+    assert main(base + ["--out", str(run), "--fusion-point-dropout", "0.25"]) == 0
+    train = json.loads((run / "config.json").read_text())["train"]
+    assert train["point_dropout"] == train["fusion_point_dropout"] == 0.25
+
+
 def _result(x, y, z, count=10):
     m = {"rmse_m": {"x": x, "y": y, "z": z}, "rmse_mean_m": (x + y + z) / 3, "count": count}
     baseline = {"rmse_m": {"x": 4.0, "y": 4.0, "z": 8.0}, "rmse_mean_m": 16 / 3}

@@ -149,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
     from prinet.profiles import model_profile
     from prinet.train import RunRequest, fit_cv, fit_run, fit_stages
     from prinet.train.fit import quiet_lightning_logs
+    from prinet.train.stages import fusion_train
 
     quiet_lightning_logs(getattr(args, "debug", False))
 
@@ -162,13 +163,20 @@ def run(args: argparse.Namespace) -> int:
     init_from = parse_init_from(args.init_from)
     if init_from and args.stages == "auto":
         raise ValueError("--init-from and --stages auto both choose the stage-1 encoders; give one")
+    train = train_config_from(args)
+    if init_from:  # a stage-2 run by hand: the point dropout of `--stages auto`'s stage 2
+        if args.point_dropout is not None:
+            raise ValueError(
+                "--point-dropout is stage 1's; a run with --init-from is stage 2 and takes --fusion-point-dropout"
+            )
+        train = fusion_train(train)
     hardware = hardware_from(args)
     request = RunRequest(
         args.cache,
         args.model,
         base,
         overrides,
-        train_config_from(args),
+        train,
         fold=args.fold or 0,
         init_from=init_from,
         hardware=hardware,

@@ -2,7 +2,7 @@
 
 ``fit_stages(out, request)`` trains ``out/stage1/image_only`` and ``out/stage1/depth_only`` (reused when
 finished, continued when killed), then the fusion model into ``out`` with ``init_from`` pointing at them:
-the copied encoders fine-tune at ``lr_encoder`` (1e-5), everything new trains at ``lr_new`` (1e-4).
+the copied encoders fine-tune at ``lr_encoder``, everything new trains at ``lr_new`` (TrainConfig: 1e-4, 1e-3).
 Which stage-1 runs a variant needs is what it declared at registration (:func:`prinet.models.variant`);
 a single-modality variant has one stage and trains directly.
 """
