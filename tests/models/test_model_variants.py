@@ -11,15 +11,23 @@ from prinet.profiles import model_profile
 # The quick profile at smaller, non-square sizes (H != W, crops != depth) so an axis swap would show.
 CFG = model_profile("quick", crop_hw=(32, 48), depth_hw=(48, 32))
 B = 2
-VIB_VARIANTS = {"prinet", "prinet_pointnet"}
-# Modules trained only by an auxiliary loss of eq. (12): the output does not depend on them.
+VIB_VARIANTS = {"prinet", "prinet_gated", "prinet_pointnet"}
+# Modules trained only by an auxiliary loss of eq. (12): the output does not depend on them, or (prinet_gated's
+# base) reads them detached.
 AUX_ONLY = {
     "prinet": ("depth_head.",),
+    "prinet_gated": ("image_head.", "depth_head."),
     "prinet_mlp": ("depth_head.",),
     "prinet_pointnet": ("depth_head.",),
     "simple_concat": ("image_head.", "depth_head."),
 }
-EXPECTED_LATENT = {"prinet": 32, "prinet_mlp": 32, "prinet_pointnet": 32, "simple_concat": 256}
+EXPECTED_LATENT = {
+    "prinet": 32,
+    "prinet_gated": 32,
+    "prinet_mlp": 32,
+    "prinet_pointnet": 32,
+    "simple_concat": 256,
+}
 
 
 @pytest.fixture(scope="module", params=list_models())
@@ -44,6 +52,7 @@ def test_registry_lists_all_paper_variants():
     assert list_models() == sorted(
         [
             "prinet",
+            "prinet_gated",
             "prinet_mlp",
             "prinet_pointnet",
             "image_only",
@@ -104,15 +113,28 @@ def test_eval_mode_is_deterministic(model, batch):
 
 
 def test_regress_needs_only_z_and_y_img(model, batch):
-    """The server-side contract: a Latent stripped to (z, y_img) regresses to the same output."""
+    """The server-side contract: a Latent stripped to (z, y_img = the base estimate) regresses to the same output."""
     model.eval()
     with torch.no_grad():
         full = model.encode(batch)
         y = model.regress(full)
         y_wire = model.regress(
-            Latent(z=full.z.clone(), y_img=None if full.y_img is None else full.y_img.clone())
+            Latent(z=full.z.clone(), y_img=None if full.base is None else full.base.clone())
         )
     assert torch.equal(y, y_wire)
+
+
+@pytest.mark.parametrize(("bias", "branch"), [(-50.0, "y_img"), (50.0, "y_depth"), (0.0, None)])
+def test_gated_base_mixes_the_branch_estimates(bias, branch, batch):
+    model = build_model("prinet_gated", CFG).eval()
+    with torch.no_grad():
+        model.base_gate.weight.zero_()
+        model.base_gate.bias.fill_(bias)
+        latent = model.encode(batch)
+        expected = (latent.y_img + latent.y_depth) / 2 if branch is None else getattr(latent, branch)
+        torch.testing.assert_close(latent.base, expected)
+        torch.testing.assert_close(model.regress(latent), latent.base + model.regressor.residual(latent.z))
+    assert not torch.allclose(latent.y_img, latent.y_depth)  # the two cases differ
 
 
 def test_kl_fields(model, batch):

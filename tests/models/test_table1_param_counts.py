@@ -108,6 +108,7 @@ def test_separate_resnets_add_one_resnet18():
     ("name", "expected"),
     [
         ("prinet_mlp", prinet(32) - ib(32) + linear(128, 32)),
+        ("prinet_gated", prinet(32) + linear(128, 3)),
         ("prinet_pointnet", prinet(32) - DEPTH + POINTNET),
         ("image_only", STEREO + IMAGE_HEAD),
         ("image_only_roi", RN18 + linear(1024, 256) + linear(256, 128) + IMAGE_HEAD),

@@ -47,7 +47,10 @@ def bbox_from_centre(box: Tensor) -> Tensor:
 
 
 class EdgePart(nn.Module):
-    """``encode`` of a model as a module of plain tensors (its ``input_fields``, in order) -> ``(z, y_img)``."""
+    """``encode`` of a model as a module of plain tensors (its ``input_fields``, in order) -> ``(z, y_img)``.
+
+    ``y_img`` is the base estimate the server's residual is added to (``Latent.base``): y^c, or the gated
+    mix of y^c and y^l for ``prinet_gated``."""
 
     def __init__(self, model: LocalizationModel) -> None:
         super().__init__()
@@ -56,7 +59,7 @@ class EdgePart(nn.Module):
 
     def forward(self, *inputs: Tensor) -> tuple[Tensor, Tensor]:
         latent = self.model.encode(Batch(**dict(zip(self.fields, inputs))))
-        return latent.z, latent.y_img
+        return latent.z, latent.base
 
 
 class ServerPart(nn.Module):

@@ -48,6 +48,7 @@ STAGE1_ROLES = {
 }
 #: The Latent estimates that can carry an auxiliary loss (eq. (12)): ``img`` is y^c, ``depth`` is y^l.
 AUXILIARY_LOSSES = ("img", "depth")
+GATE_BIAS_INIT = 3.0  # prinet_gated's base gate starts at sigmoid(3) = 0.95 towards y^l
 
 
 @dataclass
@@ -60,8 +61,10 @@ class Latent:
     - ``mu``, ``logvar``: posterior parameters (VIB variants only, else ``None``).
     - ``y_depth``: the auxiliary depth-branch estimate y^l (variants with a depth/point branch).
     - ``kl``: per-sample KL of eq. (15), 1/2 included, beta not applied (VIB variants only, else ``None``).
+    - ``y_base``: the base estimate the residual is added to, where it is not ``y_img`` (the gated-base
+      variant's mix of ``y_img`` and ``y_depth``); read it through :attr:`base`.
 
-    Shapes: z (B, latent_dim); y_img, y_depth (B, 3); mu, logvar (B, k); kl (B,)
+    Shapes: z (B, latent_dim); y_img, y_depth, y_base (B, 3); mu, logvar (B, k); kl (B,)
     """
 
     z: Tensor
@@ -70,6 +73,12 @@ class Latent:
     logvar: Tensor | None = None
     y_depth: Tensor | None = None
     kl: Tensor | None = None
+    y_base: Tensor | None = None
+
+    @property
+    def base(self) -> Tensor | None:
+        """The estimate the server adds its residual to: ``y_base``, else ``y_img`` (eq. (11))."""
+        return self.y_img if self.y_base is None else self.y_base
 
 
 class LocalizationModel(nn.Module):
@@ -159,6 +168,9 @@ class PRINet(LocalizationModel):
     ``depth_input="geo"`` reads the 3DPCS geometric tensor with the CNN depth encoder (PRI-Net);
     ``"points"`` reads the raw ROI-frustum points with a PointNet (the section V-C baseline).
     ``bottleneck="vib"`` is the VIB of eqs. (13)-(15); ``"mlp"`` the deterministic one of Table II.
+    ``base="image"`` adds the residual to y^c as eq. (11) does; ``"gated"`` (not in the paper) adds it to
+    ``y^c + g * (y^l - y^c)``, a per-axis gate ``g = sigmoid(Linear_128->3(x^n))`` on the fused feature, so
+    the residual need not cancel the image branch's error where the depth branch already has the answer.
     """
 
     def __init__(
@@ -166,12 +178,17 @@ class PRINet(LocalizationModel):
         cfg: ModelConfig,
         depth_input: Literal["geo", "points"] = "geo",
         bottleneck: Literal["vib", "mlp"] = "vib",
+        base: Literal["image", "gated"] = "image",
     ) -> None:
         super().__init__(cfg)
-        if depth_input not in ("geo", "points") or bottleneck not in ("vib", "mlp"):
+        if (
+            depth_input not in ("geo", "points")
+            or bottleneck not in ("vib", "mlp")
+            or base not in ("image", "gated")
+        ):
             raise ValueError(
-                f"PRINet: expected depth_input in ['geo', 'points'] and bottleneck in ['vib', 'mlp'], "
-                f"found {depth_input!r}, {bottleneck!r}"
+                f"PRINet: expected depth_input in ['geo', 'points'], bottleneck in ['vib', 'mlp'] and base in "
+                f"['image', 'gated'], found {depth_input!r}, {bottleneck!r}, {base!r}"
             )
         self.depth_input, self.latent_dim = depth_input, cfg.latent_dim
         self.input_fields = ("left", "right", "bbox") + (
@@ -190,6 +207,10 @@ class PRINet(LocalizationModel):
             VariationalBottleneck(cfg.latent_dim) if vib else DeterministicBottleneck(cfg.latent_dim)
         )
         self.regressor = ResidualRegressor(cfg.latent_dim)
+        self.base_gate = None
+        if base == "gated":  # starts at g = 0.95: trusting y^l, the better one where the LiDAR sees the drone
+            self.base_gate = nn.Linear(D_FEATURE, 3)
+            nn.init.constant_(self.base_gate.bias, GATE_BIAS_INIT)
 
     def encode(self, batch: Batch) -> Latent:
         req = self._name
@@ -203,13 +224,19 @@ class PRINet(LocalizationModel):
         y_img = self.image_head(x_c)  # y^c = H_c(x^c), eq. (11)
         y_depth = self.depth_head(x_l)  # auxiliary y^l, eq. (12)
         x_pre = self.fusion(x_c, x_l)  # eqs. (9)-(10) and the pre-branch
+        y_base = None
+        if self.base_gate is not None:
+            # The branch estimates enter the base detached: their own terms of eq. (12) train them, so the
+            # fusion loss on an empty depth view cannot pull the depth head (only the gate, and the residual).
+            y_c, y_l = y_img.detach(), y_depth.detach()
+            y_base = y_c + torch.sigmoid(self.base_gate(x_pre)) * (y_l - y_c)
         if isinstance(self.bottleneck, VariationalBottleneck):
             z, mu, logvar = self.bottleneck(x_pre)  # eqs. (13)-(14)
-            return Latent(z, y_img, mu, logvar, y_depth, kl_divergence(mu, logvar))  # eq. (15)
-        return Latent(self.bottleneck(x_pre), y_img, y_depth=y_depth)
+            return Latent(z, y_img, mu, logvar, y_depth, kl_divergence(mu, logvar), y_base)  # eq. (15)
+        return Latent(self.bottleneck(x_pre), y_img, y_depth=y_depth, y_base=y_base)
 
     def regress(self, latent: Latent) -> Tensor:
-        return self.regressor(latent.z, latent.y_img)  # eq. (11): y^c + H_F(z)
+        return self.regressor(latent.z, latent.base)  # eq. (11): y^c + H_F(z)
 
 
 class ImageOnly(LocalizationModel):

@@ -107,6 +107,12 @@ def prinet_mlp(cfg: ModelConfig) -> LocalizationModel:
     return PRINet(cfg, depth_input="geo", bottleneck="mlp")
 
 
+@register("prinet_gated", stage1=("image", "depth"), auxiliary_losses=("img", "depth"))
+def prinet_gated(cfg: ModelConfig) -> LocalizationModel:
+    """PRI-Net whose residual is added to a learned per-axis mix of y^c and y^l (not in the paper)."""
+    return PRINet(cfg, depth_input="geo", bottleneck="vib", base="gated")
+
+
 # The PointNet has no single-modality run: only the image branch comes from stage 1.
 @register("prinet_pointnet", stage1=("image",), auxiliary_losses=("img", "depth"))
 def prinet_pointnet(cfg: ModelConfig) -> LocalizationModel:
