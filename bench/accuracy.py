@@ -12,6 +12,8 @@ the keep-no-points cache. Writes ``bench/results/accuracy.json`` (every number, 
 
 Run: .venv/bin/python bench/accuracy.py [--seeds 3] [--sequences 48] [--max-steps 600] [--out DIR]
      [--set point_dropout=0.5 --tag pd50]  (a TrainConfig change: runs under runs-<tag>/, accuracy-<tag>.json)
+     [--fusion prinet_gated simple_concat]  (more fusion variants from the same stage-1 runs)
+     [--cache-config configs/cache/quick-r64.yaml --tag r64]  (another cache: cache-<tag>/, cache_all-<tag>/)
 """
 
 from __future__ import annotations
@@ -29,14 +31,20 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.timing import RESULTS, write_results  # noqa: E402
 from prinet.commands.demo import preprocess_step, simulate_step  # noqa: E402
+from prinet.config import load_yaml  # noqa: E402
+from prinet.models import STAGE1_ROLES  # noqa: E402
 from prinet.plots import plot_curves, plot_series  # noqa: E402
+from prinet.preprocess.cache import CacheConfig  # noqa: E402
 from prinet.preprocess.dataset import NoiseConfig  # noqa: E402
 from prinet.storage import read_json  # noqa: E402
-from prinet.train import TrainConfig, evaluate_run, train_stages  # noqa: E402
+from prinet.train import TrainConfig, evaluate_run, train_run, train_stages  # noqa: E402
 from prinet.train.fit import quiet_lightning_logs  # noqa: E402
 from prinet.train.records import EvalResult, read_eval, write_eval  # noqa: E402
+from prinet.train.stages import fusion_train  # noqa: E402
 
 MODELS = (("Image Only", "stage1/image_only"), ("Depth Only", "stage1/depth_only"), ("PRI-Net", "."))
+# Other fusion variants (--fusion), each trained from the same seed's stage-1 runs into <seed>/<variant>.
+FUSION_NAMES = {"prinet_gated": "PRI-Net, gated base", "simple_concat": "Simple Concat"}
 MASK_RATIOS = (0.0, 0.5, 0.9)
 log = logging.getLogger("bench.accuracy")
 
@@ -98,33 +106,49 @@ def main() -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="TrainConfig fields to change")
     p.add_argument("--tag", default="", help="name of this recipe's runs and results (with --set)")
+    p.add_argument(
+        "--cache-config", help="CacheConfig YAML instead of the quick profile's (with --tag: cache-<tag>/)"
+    )
+    p.add_argument(
+        "--fusion",
+        nargs="+",
+        default=[],
+        choices=sorted(FUSION_NAMES),
+        help="more fusion variants, from PRI-Net's stage-1 runs",
+    )
     args = p.parse_args()
     recipe = train_changes(args.set)
-    if recipe and not args.tag:
-        p.error("--set needs a --tag, so that its runs and results do not overwrite the default recipe's")
+    if (recipe or args.cache_config) and not args.tag:
+        p.error("--set and --cache-config need a --tag, so that the default recipe's runs and results stay")
     suffix = f"-{args.tag}" if args.tag else ""
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     quiet_lightning_logs()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     data = simulate_step(out, args.sequences, args.duration, 0, args.workers, progress=True)
-    cache = preprocess_step(data, out, args.workers, progress=True)
-    cache_all = preprocess_step(data, out, args.workers, progress=True, keep_no_points=True)
+    cache_config = load_yaml(CacheConfig, args.cache_config) if args.cache_config else None
+    cache_suffix = suffix if cache_config else ""
+    cache = preprocess_step(data, out, args.workers, True, config=cache_config, suffix=cache_suffix)
+    cache_all = preprocess_step(data, out, args.workers, True, True, cache_config, cache_suffix)
 
+    models = MODELS + tuple((FUSION_NAMES[v], v) for v in args.fusion)
     runs, walls = {}, {}
     for seed in range(args.seeds):
         root = out / f"runs{suffix}" / f"seed{seed}"
         t0 = time.perf_counter()
         train = TrainConfig(seed=seed, max_steps=args.max_steps, **recipe)
         train_stages(root, cache, "prinet", train=train, resume=True)
+        stage1 = {role: root / "stage1" / STAGE1_ROLES[role].variant for role in ("image", "depth")}
+        for name in args.fusion:
+            train_run(root / name, cache, name, train=fusion_train(train), init_from=stage1, resume=True)
         runs[seed] = root
-        walls[seed] = {name: read_json(root / sub / "summary.json")["wall_s"] for name, sub in MODELS}
-        walls[seed]["two_stage_total_s"] = sum(walls[seed].values())
+        walls[seed] = {name: read_json(root / sub / "summary.json")["wall_s"] for name, sub in models}
+        walls[seed]["two_stage_total_s"] = sum(walls[seed][name] for name, _ in MODELS)
         log.info("seed %d trained in %.0f s (this call)", seed, time.perf_counter() - t0)
 
     results: dict = {"models": {}, "baselines": {}, "args": vars(args), "wall_s": walls}
     curves = {}
-    for name, sub in MODELS:
+    for name, sub in models:
         per_seed = []
         for seed, root in runs.items():
             run = root / sub

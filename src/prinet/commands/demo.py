@@ -104,10 +104,17 @@ def simulate_step(
 
 
 def preprocess_step(
-    data: Path, out: Path, workers: int, progress: bool, keep_no_points: bool = False
+    data: Path,
+    out: Path,
+    workers: int,
+    progress: bool,
+    keep_no_points: bool = False,
+    config=None,
+    suffix: str = "",
 ) -> Path:
     """The quick-profile cache of ``data`` in ``out/cache`` (``out/cache_all`` with ``keep_no_points``: the
-    samples whose depth view holds no LiDAR point are kept, with an empty depth view)."""
+    samples whose depth view holds no LiDAR point are kept, with an empty depth view); ``config`` (a
+    ``CacheConfig``) replaces the profile's, into ``out/cache<suffix>``."""
     import dataclasses
 
     from prinet.config import config_hash
@@ -115,7 +122,8 @@ def preprocess_step(
     from prinet.preprocess.cache import Cache
     from prinet.profiles import cache_profile
 
-    cache, config = out / ("cache_all" if keep_no_points else "cache"), cache_profile("quick")
+    cache = out / (("cache_all" if keep_no_points else "cache") + suffix)
+    config = config or cache_profile("quick")
     if keep_no_points:
         config = dataclasses.replace(config, sample=dataclasses.replace(config.sample, require_points=False))
     if (cache / "manifest.json").is_file() and Cache(cache).manifest.get("config_hash") == config_hash(
