@@ -13,7 +13,7 @@ the keep-no-points cache. Writes ``bench/results/accuracy.json`` (every number, 
 Run: .venv/bin/python bench/accuracy.py [--seeds 3] [--sequences 48] [--max-steps 600] [--out DIR]
      [--set point_dropout=0.5 --tag pd50]  (a TrainConfig change: runs under runs-<tag>/, accuracy-<tag>.json)
      [--fusion prinet_gated simple_concat]  (more fusion variants from the same stage-1 runs)
-     [--cache-config configs/cache/quick-r64.yaml --tag r64]  (another cache: cache-<tag>/, cache_all-<tag>/)
+     [--cache-config configs/cache/quick-r2.yaml --tag r2]  (another cache: cache-<tag>/, cache_all-<tag>/)
 """
 
 from __future__ import annotations
@@ -81,6 +81,10 @@ def train_changes(pairs: list[str]) -> dict:
         default = getattr(defaults, key)
         if isinstance(default, str):
             changes[key] = value
+        elif isinstance(default, bool):
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise SystemExit(f"bench/accuracy.py: --set {pair!r}: expected true or false")
+            changes[key] = value.lower() in ("true", "1")
         else:  # numbers (a None default is a float that is off)
             changes[key] = float(value) if default is None else type(default)(float(value))
     return changes

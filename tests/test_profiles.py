@@ -55,16 +55,17 @@ def test_each_variant_declares_roles_that_its_modules_have():
     assert "new_variant" not in list_models()
 
 
-def test_the_r64_cache_config_is_the_quick_cache_with_radius_64():
-    """configs/cache/quick-r64.yaml (docs/accuracy.md) loads strictly and differs from quick only in R."""
+def test_the_r2_cache_config_is_the_quick_cache_with_radius_2():
+    """configs/cache/quick-r2.yaml (docs/accuracy.md) loads strictly and differs from quick only in R."""
     from pathlib import Path
 
     from prinet.config import load_yaml
     from prinet.preprocess.cache import CacheConfig
 
-    path = Path(__file__).resolve().parents[1] / "configs" / "cache" / "quick-r64.yaml"
+    path = Path(__file__).resolve().parents[1] / "configs" / "cache" / "quick-r2.yaml"
     quick = cache_profile("quick")
-    geo = dataclasses.replace(quick.sample.geo, radius=64)
+    assert quick.sample.geo.radius == 64
+    geo = dataclasses.replace(quick.sample.geo, radius=2)
     assert load_yaml(CacheConfig, path) == dataclasses.replace(
         quick, sample=dataclasses.replace(quick.sample, geo=geo)
     )

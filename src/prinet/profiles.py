@@ -47,7 +47,9 @@ PROFILES: dict[str, Profile] = {
         CacheConfig(
             sample=SampleConfig(
                 roi=RoiConfig(crop_hw=(64, 64), context=2.0, min_size_px=16.0),
-                geo=GeoConfig(radius=2),
+                # R = 64 fills the 64-px depth view from any hit with the nearest point's depth: with R = 2 the
+                # depth feature grew with the number of hits (docs/accuracy.md; configs/cache/quick-r2.yaml).
+                geo=GeoConfig(radius=64),
                 depth_hw=(64, 64),
                 max_points=256,
             ),

@@ -49,12 +49,12 @@ def test_a_run_record_round_trips_and_reads_typed(run):
         (lambda d: d["data"].pop("cache_hash"), r"config.json: missing required key 'data.cache_hash'"),
         (lambda d: d["train"].update(lr_new="fast"), r"config.json: train.lr_new: expected a number"),
         (
-            lambda d: d.update(version=5),
-            r"config.json: expected format 'prinet-run' version 4, found format 'prinet-run' version 5",
+            lambda d: d.update(version=6),
+            r"config.json: expected format 'prinet-run' version 5, found format 'prinet-run' version 6",
         ),
         (
             lambda d: d.update(format="prinet-eval"),
-            r"config.json: expected format 'prinet-run' version 4, found format 'prinet-eval'",
+            r"config.json: expected format 'prinet-run' version 5, found format 'prinet-eval'",
         ),
     ],
 )
@@ -75,7 +75,7 @@ def test_a_version_2_run_reads_without_point_dropout(run):
     _edit(run / "config.json", as_v2)
     train = read_run_record(run).train
     assert train.point_dropout == train.fusion_point_dropout == 0.0 and train.target == "ray"
-    assert TrainConfig().point_dropout > 0
+    assert TrainConfig().fusion_point_dropout > 0
 
 
 def test_a_version_3_run_reads_as_a_sequence_split(run):
@@ -90,12 +90,24 @@ def test_a_version_3_run_reads_as_a_sequence_split(run):
     _edit(run / "config.json", as_v3)
     record = read_run_record(run)
     assert record.train.split_by == "sequence" and record.split.by == "sequence"
-    assert record.split.test_frames == () and record.version == 4
+    assert record.split.test_frames == () and record.version == 5
+
+
+def test_a_version_4_run_reads_with_its_copied_modules_fine_tuned(run):
+    """Version 4 predates freeze_copied: its runs fine-tuned every copied module."""
+
+    def as_v4(d):
+        d["version"] = 4
+        del d["train"]["freeze_copied"]
+
+    _edit(run / "config.json", as_v4)
+    record = read_run_record(run)
+    assert record.train.freeze_copied is False and record.version == 5
 
 
 def test_a_run_of_another_version_is_refused_by_every_reader(run, tiny_cache):
     _edit(run / "config.json", lambda d: d.update(version=0))
-    with pytest.raises(ValueError, match="version 4, found format 'prinet-run' version 0"):
+    with pytest.raises(ValueError, match="version 5, found format 'prinet-run' version 0"):
         evaluate_run(run, tiny_cache)
     with pytest.raises(FormatError, match="not a prinet run directory"):
         read_run_record(run / "nothing")
@@ -111,7 +123,7 @@ def test_checkpoint_metadata_is_typed_and_strict(run):
     with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): missing required key 'target_std'"):
         checkpoint_meta({k: v for k, v in to_dict(meta).items() if k != "target_std"}, "x.ckpt")
     with pytest.raises(
-        FormatError, match="expected format 'prinet-checkpoint' version 4, found .* version 7"
+        FormatError, match="expected format 'prinet-checkpoint' version 5, found .* version 7"
     ):
         checkpoint_meta({**to_dict(meta), "version": 7}, "x.ckpt")
 

@@ -22,7 +22,7 @@ def test_stage1_roles_per_variant():
 
 def test_two_stage_copies_encoders_and_fine_tunes_them_slowly(tiny_cache, tmp_path):
     run = tmp_path / "prinet"
-    cfg = TrainConfig(**{**TINY.__dict__, "lr_new": 1e-3, "lr_encoder": 1e-6})
+    cfg = TrainConfig(**{**TINY.__dict__, "lr_new": 1e-3, "lr_encoder": 1e-6, "freeze_copied": False})
     summary = train_stages(run, tiny_cache, "prinet", train=cfg, progress=False)
     assert summary["finished"] and summary["global_step"] == 2
     for variant in ("image_only", "depth_only"):
@@ -60,6 +60,31 @@ def test_two_stage_copies_encoders_and_fine_tunes_them_slowly(tiny_cache, tmp_pa
     assert train_stages(run, tiny_cache, "prinet", train=cfg, resume=True, progress=False) == summary
     with pytest.raises(ValueError, match="already holds a training run"):
         train_stages(run, tiny_cache, "prinet", train=cfg, progress=False)
+
+
+def test_freeze_copied_keeps_the_stage1_branches_exactly(tiny_cache, tmp_path):
+    """freeze_copied: weights and batch-norm statistics of the copied branches stay stage 1's; the rest trains."""
+    run = tmp_path / "prinet"
+    assert TINY.freeze_copied  # the default
+    train_stages(run, tiny_cache, "prinet", train=TINY, progress=False)
+    fused = load_model(run / "last.ckpt").model.state_dict()
+    copied = 0
+    for variant in ("image_only", "depth_only"):
+        for key, value in load_model(run / "stage1" / variant / "best.ckpt").model.state_dict().items():
+            if key in fused:
+                assert torch.equal(fused[key], value), key
+                copied += "running_mean" in key
+    assert copied > 0  # batch-norm statistics were compared, not only weights
+    groups = json.loads((run / "config.json").read_text())["optimizer"]["groups"]
+    branches = ("image_encoder.", "image_head.", "depth_encoder.", "depth_head.")
+    model = load_model(run / "last.ckpt").model
+    assert list(groups) == ["new"] and groups["new"]["parameters"] == sum(
+        p.numel() for n, p in model.named_parameters() if not n.startswith(branches)
+    )
+    # The stage-1 runs copied nothing, so they are reused without it; the fusion run is not the same run.
+    with pytest.raises(ValueError, match=r"prinet: cannot resume.*\['freeze_copied'\]"):
+        fine_tuned = TrainConfig(**{**TINY.__dict__, "freeze_copied": False})
+        train_stages(run, tiny_cache, "prinet", train=fine_tuned, resume=True, progress=False)
 
 
 def test_cross_validation_trains_every_fold_and_picks_the_best(tiny_cache, tmp_path):

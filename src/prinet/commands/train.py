@@ -78,6 +78,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--optimizer", choices=["adamw", "adam"], help="TrainConfig.optimizer (default adamw)")
     p.add_argument(
+        "--freeze-copied",
+        action=argparse.BooleanOptionalAction,
+        help="TrainConfig.freeze_copied: stage 2 keeps the modules copied from the stage-1 runs fixed",
+    )
+    p.add_argument(
         "--split-by",
         choices=["sequence", "frame"],
         help="TrainConfig.split_by: hold out whole flights (sequence, default) or random frames (frame: "
@@ -130,6 +135,7 @@ def train_config_from(args: argparse.Namespace):
         "num_workers",
         "point_dropout",
         "fusion_point_dropout",
+        "freeze_copied",
         "target",
         "optimizer",
         "schedule",

@@ -62,10 +62,15 @@ class TrainConfig:
       then cosine decay; default) or ``constant``. The planned steps are ``max_steps``, or ``max_epochs``
       epochs when ``max_steps`` is -1.
     - ``point_dropout``: training-time LiDAR signal loss, the fraction of training samples whose depth-view
-      points are thinned (:class:`~prinet.preprocess.dataset.PointDropout`; 0: off), so that a model whose
-      LiDAR misses the drone does not extrapolate from a depth view it never saw. ``fusion_point_dropout``
-      replaces it for the fusion run of two-stage training (stage 2), whose depth encoder has learnt thinned
-      views in stage 1 already; thinning again in stage 2 cost clean accuracy (docs/accuracy.md).
+      points are thinned (:class:`~prinet.preprocess.dataset.PointDropout`; 0: off). ``fusion_point_dropout``
+      replaces it for the fusion run of two-stage training (stage 2). Default 0 and 0.5: Depth Only learns
+      clean views (thinned ones cost it half its accuracy), and the fusion learns, over frozen branches, to
+      rely on the image branch where the depth view is thinned or empty (docs/accuracy.md).
+    - ``freeze_copied``: a run initialised from stage-1 runs (``init_from``, stage 2) keeps every module copied
+      whole from them (the branch encoders and their heads) fixed: no gradient, batch norm and dropout in eval
+      mode; only the new modules (fusion, bottleneck, regressor) train. Default ``True``; ``False`` is the
+      paper's fine-tuning at ``lr_encoder``, under which the depth branch lost most of its stage-1 accuracy
+      (its batch-norm statistics re-estimated on stage 2's thinned views; docs/accuracy.md).
     """
 
     lr_new: float = 1e-3
@@ -94,8 +99,9 @@ class TrainConfig:
     optimizer: Literal["adamw", "adam"] = "adamw"
     schedule: Literal["onecycle", "constant"] = "onecycle"
     warmup_fraction: float = 0.15
-    point_dropout: float = 0.5
-    fusion_point_dropout: float = 0.0
+    point_dropout: float = 0.0
+    fusion_point_dropout: float = 0.5
+    freeze_copied: bool = True
     split_by: Literal["sequence", "frame"] = "sequence"
 
     @property

@@ -4,7 +4,8 @@ It regresses targets in its :class:`~prinet.train.targets.TargetSpace` (``ray`` 
 training statistics; the space travels in every checkpoint), computes the objective of :mod:`prinet.train.losses`,
 and builds Adam(W) with two learning rates: encoder parameters copied from stage-1 runs (``pretrained_keys``) at
 ``lr_encoder``, all others at ``lr_new``, under the configured schedule (one-cycle: warm-up, then cosine decay over
-the planned steps; or constant).
+the planned steps; or constant). With ``freeze_copied`` the modules copied whole from stage-1 runs (the branch
+encoders and heads) are not trained at all (:func:`frozen_modules`).
 
 Randomness: the global torch generator (dropout, VIB ε) is reseeded at every epoch start from
 ``(seed, epoch, rank)``, so a run resumed from ``last.ckpt`` continues exactly as an uninterrupted one.
@@ -17,7 +18,7 @@ from collections.abc import Sequence
 import lightning.pytorch as pl
 import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from prinet.config import to_dict
 from prinet.models import Batch, LocalizationModel, ModelConfig, build_model
@@ -33,18 +34,38 @@ def epoch_seed(seed: int, epoch: int, rank: int) -> int:
     return int(np.random.SeedSequence([seed, epoch, rank]).generate_state(1)[0])
 
 
+def frozen_modules(
+    model: LocalizationModel, pretrained_keys: Sequence[str], cfg: TrainConfig
+) -> list[nn.Module]:
+    """The top-level modules ``cfg.freeze_copied`` keeps fixed: those whose every parameter was copied from a
+    stage-1 run (``pretrained_keys``); none without ``freeze_copied``."""
+    if not cfg.freeze_copied:
+        return []
+    keys = set(pretrained_keys)
+    frozen = []
+    for name, child in model.named_children():
+        names = [f"{name}.{n}" for n, _ in child.named_parameters()]
+        if names and all(n in keys for n in names):
+            frozen.append(child)
+    return frozen
+
+
 def optimizer_groups(
     model: LocalizationModel, pretrained_keys: Sequence[str], cfg: TrainConfig
 ) -> list[dict]:
     """Adam parameter groups: ``encoder`` (copied encoder weights, ``lr_encoder``) and ``new`` (``lr_new``).
 
     An encoder parameter not in ``pretrained_keys`` (e.g. a depth encoder trained from scratch) is new.
-    The ``encoder`` group is left out when empty, so the group layout is fixed by ``pretrained_keys``.
+    The ``encoder`` group is left out when empty, so the group layout is fixed by ``pretrained_keys``;
+    the parameters of :func:`frozen_modules` are in no group.
     """
     encoder_ids = {id(p) for p in model.parameter_groups()["encoder"]}
+    frozen = {id(p) for m in frozen_modules(model, pretrained_keys, cfg) for p in m.parameters()}
     keys = set(pretrained_keys)
     fine, new = [], []
     for name, param in model.named_parameters():
+        if id(param) in frozen:
+            continue
         (fine if id(param) in encoder_ids and name in keys else new).append(param)
     groups = [{"params": new, "lr": cfg.lr_new, "name": "new"}]
     if fine:
@@ -141,8 +162,16 @@ class LocalizationModule(pl.LightningModule):
         self.log("val_loss", logged.pop("val_loss"), prog_bar=True, sync_dist=True)
         self.log_dict(logged, sync_dist=True)
 
+    def on_train_batch_start(self, batch: Batch, batch_idx: int) -> None:
+        # Lightning switches the whole model to train mode around each validation: frozen modules stay in
+        # eval mode (batch-norm statistics and dropout as at the end of stage 1).
+        for module in frozen_modules(self.model, self.pretrained_keys, self.train_config):
+            module.eval()
+
     def configure_optimizers(self):
         cfg = self.train_config
+        for module in frozen_modules(self.model, self.pretrained_keys, cfg):
+            module.requires_grad_(False)
         groups = optimizer_groups(self.model, self.pretrained_keys, cfg)
         # foreach: one fused kernel per op over all tensors (~1.6x faster than the per-tensor loop on CPU)
         adam = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam

@@ -246,7 +246,9 @@ def check_resumable(
         if keys:
             diffs.append(f"model config keys {keys}")
     train_s, train_r = to_dict(stored.train), to_dict(train)
-    keys = [k for k in train_s if k not in RESUMABLE_CHANGES and train_s[k] != train_r.get(k)]
+    # freeze_copied acts only on what a run copied: a stage-1 run is the same run either way.
+    free = RESUMABLE_CHANGES + (() if stored.init.copied_keys else ("freeze_copied",))
+    keys = [k for k in train_s if k not in free and train_s[k] != train_r.get(k)]
     if keys:
         diffs.append(f"train config keys {keys}")
     if diffs:

@@ -1,5 +1,5 @@
-# The quick profile's cache (prinet.profiles.PROFILES["quick"].cache) with a splat radius of 64 px, which fills
-# the 64-px depth view from any LiDAR hit (docs/accuracy.md). Use: prinet preprocess --config configs/cache/quick-r64.yaml
+# The quick profile's cache before R = 64 (prinet.profiles.PROFILES["quick"].cache with a splat radius of 2 px),
+# the cache of docs/accuracy.md's earlier tables. Use: prinet preprocess --config configs/cache/quick-r2.yaml
 detector:
   kind: truth
   onnx:
@@ -38,7 +38,7 @@ sample:
     - hit
     - sparse_depth
     max_depth_m: 100.0
-    radius: 64
+    radius: 2
   lidars:
   - livox_avia
   max_points: 256
