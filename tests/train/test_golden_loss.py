@@ -20,7 +20,9 @@ import lightning.pytorch as pl
 import pytest
 import torch
 
+from prinet.config import load_yaml
 from prinet.models import ModelConfig
+from prinet.preprocess.cache import CacheConfig
 from prinet.train import TrainConfig, train_run
 from tests.fixtures.synthetic_cache import make_synthetic_cache
 
@@ -61,7 +63,11 @@ def golden_curve(workdir: Path) -> dict:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # summation order of CPU kernels depends on the thread count
     try:
-        cache = make_synthetic_cache(workdir / "cache", n_sequences=3, per_sequence=8, seed=1)
+        # the quick cache as recorded: splat radius 2 (the profile's is 64 since)
+        r2 = load_yaml(
+            CacheConfig, Path(__file__).resolve().parents[2] / "configs" / "cache" / "quick-r2.yaml"
+        )
+        cache = make_synthetic_cache(workdir / "cache", n_sequences=3, per_sequence=8, seed=1, config=r2)
         rec = Recorder()
         # Table I's Drop(0.2) in the depth encoder, as recorded (the default is 0 since)
         model = ModelConfig(crop_hw=(64, 64), depth_hw=(64, 64), depth_dropout=0.2)

@@ -21,7 +21,8 @@ def test_copied_encoders_train_at_lr_encoder_and_the_rest_at_lr_new():
     module = LocalizationModule("prinet", CFG, TrainConfig(), TargetSpace("lidar", (0, 0, 0), (1, 1, 1)))
     state = module.model.state_dict()
     image_keys = [k for k in state if k.startswith(STAGE1_ROLES["image"].prefixes)]
-    groups = optimizer_groups(module.model, image_keys, TrainConfig(lr_new=1e-4, lr_encoder=1e-5))
+    fine_tuned = TrainConfig(lr_new=1e-4, lr_encoder=1e-5, freeze_copied=False)
+    groups = optimizer_groups(module.model, image_keys, fine_tuned)
     by_name = {g["name"]: g for g in groups}
     assert [g["name"] for g in groups] == ["encoder", "new"]
     assert by_name["encoder"]["lr"] == 1e-5 and by_name["new"]["lr"] == 1e-4
@@ -35,6 +36,9 @@ def test_copied_encoders_train_at_lr_encoder_and_the_rest_at_lr_new():
     assert [g["name"] for g in optimizer_groups(module.model, [], TrainConfig())] == [
         "new"
     ]  # stage 1 / scratch
+    # freeze_copied (the default): the copied image encoder and head are in no group, the rest is new
+    (frozen,) = optimizer_groups(module.model, image_keys, TrainConfig())
+    assert {names[id(p)] for p in frozen["params"]} == set(names.values()) - set(image_keys)
 
 
 def test_epoch_seeds_differ_per_epoch_and_rank():
