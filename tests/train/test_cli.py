@@ -90,9 +90,11 @@ def test_init_from_trains_as_stage_two(tiny_cache, tiny_run, tmp_path, capsys):
     assert code == 1 and len(err) == 1 and "takes --fusion-point-dropout" in err[0]
     assert not (tmp_path / "refused").exists()
     run = tmp_path / "fusion"
-    assert main(base + ["--out", str(run), "--fusion-point-dropout", "0.25"]) == 0
-    train = json.loads((run / "config.json").read_text())["train"]
-    assert train["point_dropout"] == train["fusion_point_dropout"] == 0.25
+    assert main(base + ["--out", str(run), "--fusion-point-dropout", "0.25", "--no-freeze-copied"]) == 0
+    config = json.loads((run / "config.json").read_text())
+    train = config["train"]
+    assert train["point_dropout"] == train["fusion_point_dropout"] == 0.25 and train["freeze_copied"] is False
+    assert "encoder" in config["optimizer"]["groups"]  # fine-tuned: the copied depth encoder has its group
 
 
 def _result(x, y, z, count=10):
