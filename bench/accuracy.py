@@ -37,7 +37,7 @@ from prinet.plots import plot_curves, plot_series  # noqa: E402
 from prinet.preprocess.cache import CacheConfig  # noqa: E402
 from prinet.preprocess.dataset import NoiseConfig  # noqa: E402
 from prinet.storage import read_json  # noqa: E402
-from prinet.train import TrainConfig, evaluate_run, train_run, train_stages  # noqa: E402
+from prinet.train import TrainConfig, evaluate_run, stage1_roles, train_run, train_stages  # noqa: E402
 from prinet.train.fit import quiet_lightning_logs  # noqa: E402
 from prinet.train.records import EvalResult, read_eval, write_eval  # noqa: E402
 from prinet.train.stages import fusion_train  # noqa: E402
@@ -142,8 +142,8 @@ def main() -> int:
         t0 = time.perf_counter()
         train = TrainConfig(seed=seed, max_steps=args.max_steps, **recipe)
         train_stages(root, cache, "prinet", train=train, resume=True)
-        stage1 = {role: root / "stage1" / STAGE1_ROLES[role].variant for role in ("image", "depth")}
         for name in args.fusion:
+            stage1 = {role: root / "stage1" / STAGE1_ROLES[role].variant for role in stage1_roles(name)}
             train_run(root / name, cache, name, train=fusion_train(train), init_from=stage1, resume=True)
         runs[seed] = root
         walls[seed] = {name: read_json(root / sub / "summary.json")["wall_s"] for name, sub in models}

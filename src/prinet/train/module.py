@@ -107,6 +107,7 @@ class LocalizationModule(pl.LightningModule):
         self.register_buffer("target_std", torch.tensor(target_space.std, dtype=torch.float32))
         self.pretrained_keys = tuple(pretrained_keys)
         self._val: dict[str, Tensor] = {}
+        self._frozen: list[nn.Module] = []  # frozen_modules, set by configure_optimizers
 
     def forward(self, batch: Batch) -> Tensor:
         """Predicted positions in metres (LiDAR frame). Shapes: -> (B, 3)."""
@@ -165,12 +166,13 @@ class LocalizationModule(pl.LightningModule):
     def on_train_batch_start(self, batch: Batch, batch_idx: int) -> None:
         # Lightning switches the whole model to train mode around each validation: frozen modules stay in
         # eval mode (batch-norm statistics and dropout as at the end of stage 1).
-        for module in frozen_modules(self.model, self.pretrained_keys, self.train_config):
+        for module in self._frozen:
             module.eval()
 
     def configure_optimizers(self):
         cfg = self.train_config
-        for module in frozen_modules(self.model, self.pretrained_keys, cfg):
+        self._frozen = frozen_modules(self.model, self.pretrained_keys, cfg)  # fixed once training starts
+        for module in self._frozen:
             module.requires_grad_(False)
         groups = optimizer_groups(self.model, self.pretrained_keys, cfg)
         # foreach: one fused kernel per op over all tensors (~1.6x faster than the per-tensor loop on CPU)
