@@ -6,7 +6,9 @@ Regenerate after an *intended* change (and say why in the commit)::
     .venv/bin/python -m tests.train.test_golden_loss --regen
 
 The run: synthetic cache (3 sequences x 8, seed 1, quick profile), PRI-Net, batch 4, 3 epochs (6 steps),
-seed 0, CPU, one thread, ``torch.use_deterministic_algorithms``, ``num_workers=0``.
+seed 0, CPU, one thread, ``torch.use_deterministic_algorithms``, ``num_workers=0``, in float64
+(``--precision 64-true``): in float32 the rounding of the CPU's kernels (AVX2 vs AVX-512 paths) differed between
+machines by 3e-5 at step 1 and grew to 4 % by step 6, so a float32 curve recorded on one CPU failed on another.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import torch
 from prinet.config import load_yaml
 from prinet.models import ModelConfig
 from prinet.preprocess.cache import CacheConfig
-from prinet.train import TrainConfig, train_run
+from prinet.train import HardwareConfig, TrainConfig, train_run
 from tests.fixtures.synthetic_cache import make_synthetic_cache
 
 GOLDEN = Path(__file__).parent / "golden" / "prinet_tiny_loss.json"
@@ -43,6 +45,7 @@ CONFIG = TrainConfig(
     point_dropout=0.0,
 )  # the recipe this curve was recorded with (the defaults changed since: ray target, AdamW, one-cycle, beta 1e-5,
 # point dropout)
+FLOAT64 = HardwareConfig(precision="64-true")
 RTOL = 1e-5
 
 
@@ -71,11 +74,25 @@ def golden_curve(workdir: Path) -> dict:
         rec = Recorder()
         # Table I's Drop(0.2) in the depth encoder, as recorded (the default is 0 since)
         model = ModelConfig(crop_hw=(64, 64), depth_hw=(64, 64), depth_dropout=0.2)
-        train_run(workdir / "run", cache, "prinet", model, train=CONFIG, progress=False, callbacks=[rec])
+        train_run(
+            workdir / "run",
+            cache,
+            "prinet",
+            model,
+            train=CONFIG,
+            hardware=FLOAT64,
+            progress=False,
+            callbacks=[rec],
+        )
     finally:
         torch.set_num_threads(threads)
     return {
-        "config": {"model": "prinet", "cache": "synthetic 3x8 seed 1", **CONFIG.__dict__},
+        "config": {
+            "model": "prinet",
+            "cache": "synthetic 3x8 seed 1",
+            "precision": FLOAT64.precision,
+            **CONFIG.__dict__,
+        },
         "steps": rec.steps,
         "val_loss": rec.val,
     }

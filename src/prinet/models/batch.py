@@ -22,7 +22,7 @@ _CHECKS = {
 }
 
 
-@dataclass(frozen=True)
+@dataclass  # not frozen: Lightning's precision plugins (64-true, 16-true) rebuild batches field by field
 class Batch:
     """One batch of model inputs; a field a variant does not use may be ``None``.
 
