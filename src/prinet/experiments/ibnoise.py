@@ -10,6 +10,7 @@ from pathlib import Path
 from prinet.experiments.runner import Context, Settings, fmt, spread
 from prinet.experiments.store import spec
 from prinet.preprocess.dataset import NoiseConfig
+from prinet.storage import atomic_write
 
 NAME = "ib-noise"
 TITLE = "Table II: IB against the MLP bottleneck under interference"
@@ -112,7 +113,7 @@ def table_markdown(metrics: dict) -> str:
 def figures(metrics: dict, folder: Path) -> list[Path]:
     from prinet.plots import plot_noise_table
 
-    (folder / TABLE).write_text(table_markdown(metrics) + "\n")
+    atomic_write(folder / TABLE, table_markdown(metrics) + "\n")
     path = folder / FIGURE
     plot_noise_table(metrics, path, f"{TITLE} ({metrics['seeds']} seed(s))")
     return [path]

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from prinet.experiments.runner import AXES, fmt, pm
-from prinet.storage import read_json
+from prinet.storage import atomic_write, read_json
 
 HOLDS, FAILS, WITHIN, MISSING = "holds", "does not hold", "within the seed spread", "not measured"
 
@@ -242,5 +242,5 @@ def write_report(out: Path) -> Path:
             f"{ratios}.",
         ]
     path = out / "report.md"
-    path.write_text("\n".join(lines) + "\n")
+    atomic_write(path, "\n".join(lines) + "\n")
     return path

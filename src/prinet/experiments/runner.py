@@ -21,7 +21,7 @@ from pathlib import Path
 
 from prinet.experiments.store import NO_NOISE, RunSpec, RunStore, StoreConfig, with_stage1
 from prinet.preprocess.dataset import NoiseConfig
-from prinet.storage import read_json, write_json
+from prinet.storage import atomic_write, read_json, write_json
 from prinet.train.config import HardwareConfig
 
 log = logging.getLogger("prinet.experiments")
@@ -209,7 +209,7 @@ def write_outputs(
     write_json(folder / "metrics.json", metrics)
     stored = read_json(folder / "metrics.json")
     figures(stored, folder)
-    (folder / "summary.md").write_text(summary(stored) + "\n")
+    atomic_write(folder / "summary.md", summary(stored) + "\n")
     return stored
 
 

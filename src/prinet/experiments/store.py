@@ -28,6 +28,7 @@ from pathlib import Path
 from prinet.config import config_hash, to_dict
 from prinet.models import ModelConfig, variant
 from prinet.preprocess.dataset import NoiseConfig
+from prinet.storage import atomic_write
 from prinet.train.config import HardwareConfig, TrainConfig
 
 log = logging.getLogger(__name__)
@@ -196,7 +197,7 @@ class RunStore:
             return out
         init = {role: self.train(dep) for role, dep in stage1_specs(run).items()}
         out.mkdir(parents=True, exist_ok=True)
-        (out / "spec.json").write_text(json.dumps(self.description(run), indent=1, sort_keys=True) + "\n")
+        atomic_write(out / "spec.json", json.dumps(self.description(run), indent=1, sort_keys=True) + "\n")
         request = self.request(run)
         if init:
             from prinet.preprocess.cache import Cache
