@@ -37,7 +37,7 @@ FIELDS: tuple[Field, ...] = (
     Field("right", (3, "Hc", "Wc"), "uint8", "image", "ROI crop of the rectified right view"),
     Field("full_left", (3, "Hc", "Wc"), "uint8", "image", "masked full left image (Image Only masked full)"),
     Field("bbox", (8,), "float32", "float", "box vector b of eq. (6), divided by the image size"),
-    Field("box_px", (2, 4), "float32", None, "detector boxes left/right, rectified pixels"),
+    Field("box_px", (2, 4), "float32", "float", "detector boxes left/right, rectified pixels"),
     Field("view_px", (4,), "float32", None, "window the depth view covers, rectified left pixels"),
     Field("geo", ("C", "Hd", "Wd"), "float16", "float", "geometric tensor (3DPCS depth + channels)"),
     Field(

@@ -14,7 +14,14 @@ CFG = model_profile("quick")
 
 def test_example_batch_is_seeded_and_consistent():
     a, b, c = example_batch(CFG, 3, seed=0), example_batch(CFG, 3, seed=0), example_batch(CFG, 3, seed=1)
-    assert all(torch.equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+    unset = {"index", "image_feature"}  # set by the training loaders and the trainer, not a model input
+    assert all(getattr(a, name) is None for name in unset)
+    assert all(
+        torch.equal(getattr(a, f.name), getattr(b, f.name))
+        for f in dataclasses.fields(a)
+        if f.name not in unset
+    )
+    assert a.box_px.shape == (3, 2, 4) and (a.box_px[:, 0, 0] >= a.box_px[:, 1, 0]).all()  # disparity >= 0
     assert not torch.equal(a.left, c.left)
     assert a.left.shape == (3, 3, 64, 64) and a.geo.shape == (3, 5, 64, 64) and a.points.shape == (3, 256, 3)
     assert a.batch_size == 3
@@ -67,6 +74,7 @@ def test_batch_pairs_and_stereo_shapes():
 
 def test_batch_to_device_copies_every_field():
     batch = example_batch(CFG, 2)
+    batch = dataclasses.replace(batch, index=torch.tensor([3, 1]), image_feature=torch.rand(2, 128))
     moved = batch.to("cpu")
     assert isinstance(moved, Batch)
     for f in dataclasses.fields(batch):
@@ -83,16 +91,16 @@ def test_geo_channel_mismatch_is_reported():
     assert model3.eval()(batch).shape == (2, 3)
 
 
-def test_profiles_differ_only_in_input_sizes_and_depth_dropout():
+def test_profiles_differ_only_in_input_sizes_depth_dropout_and_stereo_box():
     paper, quick = model_profile("paper"), model_profile("quick")
     assert paper.crop_hw == paper.depth_hw == (224, 224) and paper.latent_dim == 32
     assert quick.crop_hw == quick.depth_hw == (64, 64) and quick.latent_dim == 32
     diff = {
         f.name for f in dataclasses.fields(ModelConfig) if getattr(paper, f.name) != getattr(quick, f.name)
     }
-    assert diff == {"crop_hw", "depth_hw", "max_points", "depth_dropout"}
-    assert (paper.image_dropout, paper.depth_dropout) == (0.3, 0.2)  # Table I
-    assert quick.depth_dropout == 0.0  # docs/accuracy.md
+    assert diff == {"crop_hw", "depth_hw", "max_points", "depth_dropout", "stereo_box"}
+    assert (paper.image_dropout, paper.depth_dropout, paper.stereo_box) == (0.3, 0.2, False)  # Table I
+    assert quick.depth_dropout == 0.0 and quick.stereo_box  # docs/accuracy.md
     assert model_profile("quick", latent_dim=8).latent_dim == 8
     with pytest.raises(ValueError, match="unknown 'fast'"):
         model_profile("fast")

@@ -77,7 +77,7 @@ def test_docs_table_matches_the_registry_and_parameter_counts():
     rows = re.findall(r"^\| `(\w+)` \| ([\d,]+) \|", section, flags=re.M)
     assert sorted(name for name, _ in rows) == list_models()
     for name, documented in rows:
-        model = build_model(name, CFG)
+        model = build_model(name, model_profile("paper"))  # Table I; quick adds stereo_box's 64
         assert sum(p.numel() for p in model.parameters()) == int(documented.replace(",", "")), name
 
 

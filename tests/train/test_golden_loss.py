@@ -72,8 +72,8 @@ def golden_curve(workdir: Path) -> dict:
         )
         cache = make_synthetic_cache(workdir / "cache", n_sequences=3, per_sequence=8, seed=1, config=r2)
         rec = Recorder()
-        # Table I's Drop(0.2) in the depth encoder, as recorded (the default is 0 since)
-        model = ModelConfig(crop_hw=(64, 64), depth_hw=(64, 64), depth_dropout=0.2)
+        # Table I's Drop(0.2) in the depth encoder and its left-only box MLP, as recorded (the defaults changed since)
+        model = ModelConfig(crop_hw=(64, 64), depth_hw=(64, 64), depth_dropout=0.2, stereo_box=False)
         train_run(
             workdir / "run",
             cache,

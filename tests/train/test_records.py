@@ -49,12 +49,12 @@ def test_a_run_record_round_trips_and_reads_typed(run):
         (lambda d: d["data"].pop("cache_hash"), r"config.json: missing required key 'data.cache_hash'"),
         (lambda d: d["train"].update(lr_new="fast"), r"config.json: train.lr_new: expected a number"),
         (
-            lambda d: d.update(version=6),
-            r"config.json: expected format 'prinet-run' version 5, found format 'prinet-run' version 6",
+            lambda d: d.update(version=7),
+            r"config.json: expected format 'prinet-run' version 6, found format 'prinet-run' version 7",
         ),
         (
             lambda d: d.update(format="prinet-eval"),
-            r"config.json: expected format 'prinet-run' version 5, found format 'prinet-eval'",
+            r"config.json: expected format 'prinet-run' version 6, found format 'prinet-eval'",
         ),
     ],
 )
@@ -90,7 +90,7 @@ def test_a_version_3_run_reads_as_a_sequence_split(run):
     _edit(run / "config.json", as_v3)
     record = read_run_record(run)
     assert record.train.split_by == "sequence" and record.split.by == "sequence"
-    assert record.split.test_frames == () and record.version == 5
+    assert record.split.test_frames == () and record.version == 6
 
 
 def test_a_version_4_run_reads_with_its_copied_modules_fine_tuned(run):
@@ -102,12 +102,27 @@ def test_a_version_4_run_reads_with_its_copied_modules_fine_tuned(run):
 
     _edit(run / "config.json", as_v4)
     record = read_run_record(run)
-    assert record.train.freeze_copied is False and record.version == 5
+    assert record.train.freeze_copied is False and record.version == 6
+
+
+def test_a_version_5_run_and_checkpoint_read_with_the_left_box_alone(run):
+    """Version 5 predates stereo_box: its box MLP read the left box vector alone."""
+
+    def as_v5(d):
+        d["version"] = 5
+        del d["model"]["config"]["stereo_box"]
+
+    _edit(run / "config.json", as_v5)
+    record = read_run_record(run)
+    assert record.model.config.stereo_box is False and record.version == 6
+    meta = json.loads(json.dumps(read_checkpoint(run / "best.ckpt")["prinet"]))  # a copy to edit
+    del meta["model_config"]["stereo_box"]
+    assert checkpoint_meta({**meta, "version": 5}, "x.ckpt").model_config.stereo_box is False
 
 
 def test_a_run_of_another_version_is_refused_by_every_reader(run, tiny_cache):
     _edit(run / "config.json", lambda d: d.update(version=0))
-    with pytest.raises(ValueError, match="version 5, found format 'prinet-run' version 0"):
+    with pytest.raises(ValueError, match="version 6, found format 'prinet-run' version 0"):
         evaluate_run(run, tiny_cache)
     with pytest.raises(FormatError, match="not a prinet run directory"):
         read_run_record(run / "nothing")
@@ -123,7 +138,7 @@ def test_checkpoint_metadata_is_typed_and_strict(run):
     with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): missing required key 'target_std'"):
         checkpoint_meta({k: v for k, v in to_dict(meta).items() if k != "target_std"}, "x.ckpt")
     with pytest.raises(
-        FormatError, match="expected format 'prinet-checkpoint' version 5, found .* version 7"
+        FormatError, match="expected format 'prinet-checkpoint' version 6, found .* version 7"
     ):
         checkpoint_meta({**to_dict(meta), "version": 7}, "x.ckpt")
 

@@ -17,8 +17,12 @@ from prinet.models.config import ModelConfig
 
 #: Per field: the trailing shape after B (``None``: any size) and whether the dtype is an integer one.
 _CHECKS = {
-    f.name: (tuple(None if isinstance(d, str) else d for d in f.shape), f.batch == "int")
-    for f in BATCH_FIELDS
+    **{
+        f.name: (tuple(None if isinstance(d, str) else d for d in f.shape), f.batch == "int")
+        for f in BATCH_FIELDS
+    },
+    "index": ((), True),
+    "image_feature": ((None,), False),
 }
 
 
@@ -29,26 +33,34 @@ class Batch:
     - ``left``, ``right``: ROI crops of the rectified left/right views, float in [0, 1].
     - ``full_left``: the masked full left image (Image Only "masked full" strategy), float in [0, 1].
     - ``bbox``: the box vector b of eq. (6), ``[u_t, v_t, u_b, v_b, u_c, v_c, w, h]`` divided by image size.
+    - ``box_px``: the left and right detector boxes ``[u0, v0, u1, v1]`` in rectified pixels (read by the
+      ``stereo_box`` option only).
     - ``geo``: the geometric tensor (default channels: depth, u', v', hit mask, sparse depth).
     - ``points``: ROI-frustum LiDAR points in the virtual camera frame (metres), zero-padded to P;
       ``n_points``: how many of the P are real, per sample (integer dtype).
     - ``target``: UAV position (standardised or metres, as the trainer chooses), or ``None`` at inference.
+    - ``index``: the samples' indices in their cache, set by the training loaders where the crops are as
+      cached (no image noise), so that a frozen stereo encoder's output can be reused per sample;
+      ``image_feature``: that reused output x^c (the models read it instead of the crops when set).
 
     Images are not normalised here (the model applies ImageNet mean/std). Shapes and dtypes are checked
     on construction; a mismatch raises ``ValueError`` naming the field, expected and found.
 
-    Shapes: left, right, full_left (B, 3, Hc, Wc); bbox (B, 8); geo (B, C, H, W); points (B, P, 3);
-    n_points (B,); target (B, 3)
+    Shapes: left, right, full_left (B, 3, Hc, Wc); bbox (B, 8); box_px (B, 2, 4); geo (B, C, H, W);
+    points (B, P, 3); n_points (B,); target (B, 3); index (B,); image_feature (B, 128)
     """
 
     left: Tensor | None = None
     right: Tensor | None = None
     full_left: Tensor | None = None
     bbox: Tensor | None = None
+    box_px: Tensor | None = None
     geo: Tensor | None = None
     points: Tensor | None = None
     n_points: Tensor | None = None
     target: Tensor | None = None
+    index: Tensor | None = None
+    image_feature: Tensor | None = None
 
     def __post_init__(self) -> None:
         sizes = {}
@@ -103,6 +115,9 @@ class Batch:
         return Batch(**moved)
 
 
+EXAMPLE_IMAGE_PX = torch.tensor([640.0, 480.0, 640.0, 480.0])  # (W, H, W, H) the example boxes are drawn in
+
+
 def example_batch(cfg: ModelConfig, batch_size: int = 2, seed: int = 0, with_target: bool = True) -> Batch:
     """A random batch with every field set at ``cfg``'s sizes, for tests, benchmarks and export tracing.
 
@@ -120,9 +135,14 @@ def example_batch(cfg: ModelConfig, batch_size: int = 2, seed: int = 0, with_tar
     n_points = torch.randint(1, P + 1, (B,), generator=g)
     real = (torch.arange(P)[None, :] < n_points[:, None])[:, :, None]  # (B, P, 1)
     images = {f.name: torch.rand(B, *shapes[f.name], generator=g) for f in BATCH_FIELDS if f.batch == "image"}
+    left_px = bbox[:, :4] * EXAMPLE_IMAGE_PX  # (B, 4) the box in a 640 x 480 image
+    right_px = left_px - torch.rand(B, 1, generator=g) * torch.tensor(
+        [3.0, 0.0, 3.0, 0.0]
+    )  # 0-3 px disparity
     return Batch(
         **images,  # (B, 3, Hc, Wc) each
         bbox=bbox,  # (B, 8)
+        box_px=torch.stack([left_px, right_px], dim=1),  # (B, 2, 4)
         geo=torch.rand(B, *shapes["geo"], generator=g),  # (B, C, Hd, Wd)
         points=torch.cat([lateral_m, depth_m], dim=2) * real,  # (B, P, 3), zero padding
         n_points=n_points,

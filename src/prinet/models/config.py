@@ -29,6 +29,10 @@ class ModelConfig:
       the depth (or point) encoder: Table I's Drop(0.2) in the ``paper`` profile, 0 by default, because
       before the nonlinear depth head it biases the eval-mode depth by about 0.25 m within a CPU step budget
       (docs/accuracy.md).
+    - ``stereo_box``: the stereo encoder's box MLP also reads the disparity of the left and right detector
+      boxes (``Batch.box_px``), so ``8 + 1 -> 64 -> 128``. Not in the paper, whose per-view crops and
+      left-only box drop it, the image branch's only depth cue beside the box size; on by default (Image Only
+      2.1 -> 1.4 m on the quick data, docs/accuracy.md), off in the ``paper`` profile (Table I).
     """
 
     variant: str | None = None
@@ -42,6 +46,7 @@ class ModelConfig:
     point_scale_m: float = 10.0
     image_dropout: float = 0.3
     depth_dropout: float = 0.0
+    stereo_box: bool = True
 
     def __post_init__(self) -> None:
         if self.latent_dim < 1:

@@ -20,6 +20,18 @@ BBOX_DIM = 8
 """Length of the box vector b of eq. (6)."""
 
 
+def box_disparity(box_px: Tensor) -> Tensor:
+    """Horizontal disparity of the left and right detector boxes' centres, in rectified pixels.
+
+    Rectified views share image rows, so a UAV at depth z appears ``f * baseline / z`` pixels further left
+    in the right view than in the left; the per-view ROI crops and the left-only box vector b of eq. (6) do
+    not carry this (each crop is centred on its own box). Shapes: box_px (B, 2, 4) ``[u0, v0, u1, v1]``
+    per view (left, right) -> (B, 1).
+    """
+    centre_u = (box_px[:, :, 0] + box_px[:, :, 2]) / 2  # (B, 2)
+    return centre_u[:, :1] - centre_u[:, 1:]  # (B, 1)
+
+
 class ImageEncoder(nn.Module):
     """Image feature ``x^c`` (Table I "Stereo Encoder").
 
@@ -28,8 +40,10 @@ class ImageEncoder(nn.Module):
     other input strategies of section V-B; only the width of ``fc1``'s input changes
     (``512 * views + 128 * use_bbox``). Images arrive in [0, 1]; ImageNet mean/std is applied here, so an
     exported graph takes raw [0, 1] crops. ``siamese=True`` shares one ResNet18 between the two views.
+    ``stereo_box=True`` (not in the paper) appends the boxes' stereo disparity (:func:`box_disparity`,
+    pixels) to b, so the box MLP is ``9 -> 64 -> 128``.
 
-    Shapes: left, right (B, 3, H, W), bbox (B, 8) -> (B, 128)
+    Shapes: left, right (B, 3, H, W), bbox (B, 8), box_px (B, 2, 4) -> (B, 128)
     """
 
     def __init__(
@@ -39,15 +53,18 @@ class ImageEncoder(nn.Module):
         siamese: bool = True,
         pretrained: str | None = None,
         dropout: float = 0.3,
+        stereo_box: bool = False,
     ) -> None:
         super().__init__()
         if views not in (1, 2):
             raise ValueError(f"ImageEncoder views: expected 1 or 2, found {views}")
-        self.views = views
+        if stereo_box and not (use_bbox and views == 2):
+            raise ValueError("ImageEncoder stereo_box: needs the box vector and both views")
+        self.views, self.stereo_box = views, stereo_box
         self.backbone = resnet18_backbone(pretrained)
         self.backbone_right = resnet18_backbone(pretrained) if views == 2 and not siamese else None
         self.bbox_mlp = (
-            nn.Sequential(nn.Linear(BBOX_DIM, 64), nn.ReLU(inplace=True), nn.Linear(64, 128))
+            nn.Sequential(nn.Linear(BBOX_DIM + stereo_box, 64), nn.ReLU(inplace=True), nn.Linear(64, 128))
             if use_bbox
             else None
         )
@@ -58,7 +75,13 @@ class ImageEncoder(nn.Module):
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
-    def forward(self, left: Tensor, right: Tensor | None = None, bbox: Tensor | None = None) -> Tensor:
+    def forward(
+        self,
+        left: Tensor,
+        right: Tensor | None = None,
+        bbox: Tensor | None = None,
+        box_px: Tensor | None = None,
+    ) -> Tensor:
         B = left.shape[0]
         if self.views == 1:
             feats = [self.backbone(self._normalise(left))]  # (B, 512)
@@ -69,6 +92,8 @@ class ImageEncoder(nn.Module):
         else:
             feats = [self.backbone(self._normalise(left)), self.backbone_right(self._normalise(right))]
         if self.bbox_mlp is not None:
+            if self.stereo_box:
+                bbox = torch.cat([bbox, box_disparity(box_px)], dim=1)  # (B, 9)
             feats.append(self.bbox_mlp(bbox))  # (B, 128)
         x = torch.cat(feats, dim=1)  # (B, 1152) for stereo + box
         x = self.drop(F.relu(self.fc1(x)))

@@ -152,6 +152,17 @@ class LocalizationModel(nn.Module):
     def _name(self) -> str:
         return self.cfg.variant or type(self).__name__
 
+    def _image_fields(self) -> tuple[str, ...]:
+        """The stereo encoder's inputs: crops and box vector, and the boxes with ``cfg.stereo_box``."""
+        return ("left", "right", "bbox") + (("box_px",) if self.cfg.stereo_box else ())
+
+    def image_feature(self, batch: Batch) -> Tensor:
+        """x^c of the stereo encoder (Table I) from ``batch`` (``batch.image_feature`` where the trainer reuses
+        a frozen encoder's output). Shapes: -> (B, 128)"""
+        if batch.image_feature is not None:
+            return batch.image_feature
+        return self.image_encoder(*(batch.require(name, self._name) for name in self._image_fields()))
+
     def _geo(self, batch: Batch) -> Tensor:
         geo = batch.require("geo", self._name)
         if geo.shape[1] != self.cfg.geo_channels:
@@ -191,10 +202,12 @@ class PRINet(LocalizationModel):
                 f"['image', 'gated'], found {depth_input!r}, {bottleneck!r}, {base!r}"
             )
         self.depth_input, self.latent_dim = depth_input, cfg.latent_dim
-        self.input_fields = ("left", "right", "bbox") + (
+        self.input_fields = self._image_fields() + (
             ("geo",) if depth_input == "geo" else ("points", "n_points")
         )
-        self.image_encoder = ImageEncoder(2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout)
+        self.image_encoder = ImageEncoder(
+            2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box
+        )
         if depth_input == "geo":
             self.depth_encoder = DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout)
         else:
@@ -214,9 +227,7 @@ class PRINet(LocalizationModel):
 
     def encode(self, batch: Batch) -> Latent:
         req = self._name
-        x_c = self.image_encoder(
-            batch.require("left", req), batch.require("right", req), batch.require("bbox", req)
-        )
+        x_c = self.image_feature(batch)  # (B, 128)
         if self.depth_input == "geo":
             x_l = self.depth_encoder(self._geo(batch))  # (B, 128)
         else:
@@ -249,7 +260,7 @@ class ImageOnly(LocalizationModel):
     def __init__(self, cfg: ModelConfig, strategy: ImageStrategy = "roi_bbox") -> None:
         super().__init__(cfg)
         fields = {
-            "roi_bbox": ("left", "right", "bbox"),
+            "roi_bbox": self._image_fields(),
             "roi": ("left", "right"),
             "masked_full": ("full_left",),
         }
@@ -257,8 +268,11 @@ class ImageOnly(LocalizationModel):
             raise ValueError(f"ImageOnly strategy: expected one of {list(fields)}, found {strategy!r}")
         self.strategy, self.latent_dim, self.input_fields = strategy, D_FEATURE, fields[strategy]
         views = 1 if strategy == "masked_full" else 2
+        with_box = (
+            strategy == "roi_bbox"
+        )  # cfg.stereo_box extends the box vector: nothing to extend without it
         self.image_encoder = ImageEncoder(
-            views, strategy == "roi_bbox", cfg.siamese, cfg.pretrained, cfg.image_dropout
+            views, with_box, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box and with_box
         )
         self.image_head = ImageHead()
 
@@ -300,22 +314,19 @@ class SimpleConcat(LocalizationModel):
     and depth heads are kept (same losses as PRI-Net), but the output does not use them.
     """
 
-    input_fields = ("left", "right", "bbox", "geo")
-
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__(cfg)
-        self.latent_dim = 2 * D_FEATURE
-        self.image_encoder = ImageEncoder(2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout)
+        self.latent_dim, self.input_fields = 2 * D_FEATURE, self._image_fields() + ("geo",)
+        self.image_encoder = ImageEncoder(
+            2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box
+        )
         self.depth_encoder = DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout)
         self.image_head = ImageHead()
         self.depth_head = MLPHead(D_FEATURE)
         self.regressor = MLPHead(2 * D_FEATURE)
 
     def encode(self, batch: Batch) -> Latent:
-        req = self._name
-        x_c = self.image_encoder(
-            batch.require("left", req), batch.require("right", req), batch.require("bbox", req)
-        )
+        x_c = self.image_feature(batch)
         x_l = self.depth_encoder(self._geo(batch))
         x_f = torch.cat([x_c, x_l], dim=1)  # (B, 256)
         return Latent(x_f, self.image_head(x_c), y_depth=self.depth_head(x_l))

@@ -18,6 +18,7 @@ batches are lists of ``(position, epoch)`` pairs (:class:`~prinet.train.data.Epo
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -116,7 +117,10 @@ class CacheDataset(Dataset):
                 ratio = self.dropout.ratio(rng)
                 if ratio > 0:
                     self._drop_points(row, fields, rng, ratio)
-        return batch_from_fields(fields)
+        batch = batch_from_fields(fields)
+        if self.noise.mask_size_px == 0:  # crops as cached: a frozen image encoder's output is per sample
+            batch = dataclasses.replace(batch, index=torch.from_numpy(idx))
+        return batch
 
     def _apply_noise(self, idx: np.ndarray, fields: dict[str, np.ndarray]) -> None:
         noise = self.noise

@@ -5,7 +5,9 @@ training statistics; the space travels in every checkpoint), computes the object
 and builds Adam(W) with two learning rates: encoder parameters copied from stage-1 runs (``pretrained_keys``) at
 ``lr_encoder``, all others at ``lr_new``, under the configured schedule (one-cycle: warm-up, then cosine decay over
 the planned steps; or constant). With ``freeze_copied`` the modules copied whole from stage-1 runs (the branch
-encoders and heads) are not trained at all (:func:`frozen_modules`).
+encoders and heads) are not trained at all (:func:`frozen_modules`); a frozen stereo encoder then runs once per
+sample, not once per step: its output is kept by cache index (:class:`FeatureMemo`) and handed to the model as
+``Batch.image_feature``: stage-2 steps after the first epoch 2.2x faster on a CPU (``bench/stage2.py``).
 
 Randomness: the global torch generator (dropout, VIB ε) is reseeded at every epoch start from
 ``(seed, epoch, rank)``, so a run resumed from ``last.ckpt`` continues exactly as an uninterrupted one.
@@ -13,6 +15,7 @@ Randomness: the global torch generator (dropout, VIB ε) is reseeded at every ep
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import lightning.pytorch as pl
@@ -48,6 +51,27 @@ def frozen_modules(
         if names and all(n in keys for n in names):
             frozen.append(child)
     return frozen
+
+
+class FeatureMemo:
+    """A frozen stereo encoder's output x^c per cache sample, computed the first time a sample is seen.
+
+    Valid because the encoder's weights never change and it runs in eval mode, and because the loaders set
+    ``Batch.index`` only where the crops are as cached (no image noise).
+    """
+
+    def __init__(self, model: LocalizationModel) -> None:
+        self.model = model
+        self.rows: dict[int, Tensor] = {}  # cache index -> (128,)
+
+    def __call__(self, batch: Batch) -> Batch:
+        """``batch`` with ``image_feature`` set. Shapes: batch.index (B,) -> image_feature (B, 128)"""
+        keys = batch.index.tolist()
+        if any(k not in self.rows for k in keys):
+            with torch.no_grad():
+                for k, row in zip(keys, self.model.image_feature(batch)):
+                    self.rows.setdefault(k, row)
+        return dataclasses.replace(batch, image_feature=torch.stack([self.rows[k] for k in keys]))
 
 
 def optimizer_groups(
@@ -92,6 +116,10 @@ class LocalizationModule(pl.LightningModule):
     checkpoint's normalisation can be compared without its metadata).
     """
 
+    reuse_frozen_features = (
+        True  # FeatureMemo where the stereo encoder is frozen (tests compare against False)
+    )
+
     def __init__(
         self,
         model_name: str,
@@ -108,6 +136,9 @@ class LocalizationModule(pl.LightningModule):
         self.pretrained_keys = tuple(pretrained_keys)
         self._val: dict[str, Tensor] = {}
         self._frozen: list[nn.Module] = []  # frozen_modules, set by configure_optimizers
+        self._memo: FeatureMemo | None = (
+            None  # set by configure_optimizers where the stereo encoder is frozen
+        )
 
     def forward(self, batch: Batch) -> Tensor:
         """Predicted positions in metres (LiDAR frame). Shapes: -> (B, 3)."""
@@ -117,6 +148,8 @@ class LocalizationModule(pl.LightningModule):
         if batch.target is None:
             raise ValueError("training batch has no target")
         target = self.target_space.encode(batch.target, batch.require("bbox", "the target space"))  # (B, 3)
+        if self._memo is not None and batch.index is not None:
+            batch = self._memo(batch)
         latent = self.model.encode(batch)
         pred = self.model.regress(latent)  # (B, 3), standardised
         terms = localization_loss(
@@ -174,6 +207,10 @@ class LocalizationModule(pl.LightningModule):
         self._frozen = frozen_modules(self.model, self.pretrained_keys, cfg)  # fixed once training starts
         for module in self._frozen:
             module.requires_grad_(False)
+        encoder = getattr(self.model, "image_encoder", None)
+        self._memo = (
+            FeatureMemo(self.model) if self.reuse_frozen_features and encoder in self._frozen else None
+        )
         groups = optimizer_groups(self.model, self.pretrained_keys, cfg)
         # foreach: one fused kernel per op over all tensors (~1.6x faster than the per-tensor loop on CPU)
         adam = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam

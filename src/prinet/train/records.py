@@ -25,19 +25,22 @@ from prinet.storage import FormatError, check_format, read_json, read_versioned_
 from prinet.train.config import HardwareConfig, TrainConfig
 from prinet.train.targets import TargetSpace
 
-RUN_FORMAT, RUN_VERSION = "prinet-run", 5
-CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 5
+RUN_FORMAT, RUN_VERSION = "prinet-run", 6
+CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 6
 #: What older runs and checkpoints were trained with, by the version that lacks it: reading one fills in
 #: exactly that (never today's defaults). Version 1 predates target spaces, AdamW and schedules (LiDAR-frame
 #: positions, Adam at a constant rate); versions 1 and 2 predate training-time point dropout; versions 1 to 3
 #: predate frame splits (they split by sequence; their RunSplit's ``by`` default says so); versions 1 to 4 fine-tuned
-#: every copied module (no ``freeze_copied``).
+#: every copied module (no ``freeze_copied``). :data:`OLD_MODEL` does the same for the model config: versions 1 to 5
+#: predate ``stereo_box`` (their box MLP read the left box alone).
 OLD_TRAIN = {
     1: {"target": "lidar", "optimizer": "adam", "schedule": "constant"},
     2: {"point_dropout": 0.0, "fusion_point_dropout": 0.0},
     3: {"split_by": "sequence"},
     4: {"freeze_copied": False},
+    5: {},
 }
+OLD_MODEL = {5: {"stereo_box": False}}
 EVAL_FORMAT, EVAL_VERSION = "prinet-eval", 1
 CONFIG = "config.json"
 
@@ -189,17 +192,30 @@ class EvalResult:
     version: int = EVAL_VERSION
 
 
-def upgrade(data: object, fmt: str, train_key: str) -> object:
-    """Older data of format ``fmt`` as the current version: its training config (under ``train_key``) gets the
-    settings it was trained with (:data:`OLD_TRAIN`). Anything else is returned unchanged (and checked by the
-    caller)."""
+def _filled(config: object, old: dict[int, dict], versions: range) -> object:
+    """``config`` (a dict) with each version's old settings where it lacks the key."""
+    if isinstance(config, dict):
+        for version in versions:
+            config = {**old.get(version, {}), **config}
+    return config
+
+
+def upgrade(data: object, fmt: str, train_key: str, model_path: tuple[str, ...]) -> object:
+    """Older data of format ``fmt`` as the current version: its training config (under ``train_key``) and model
+    config (at ``model_path``, one or two keys deep) get the settings they were trained with (:data:`OLD_TRAIN`,
+    :data:`OLD_MODEL`). Anything else is returned unchanged (and checked by the caller)."""
     if not (isinstance(data, dict) and data.get("format") == fmt and data.get("version") in OLD_TRAIN):
         return data
-    train = data.get(train_key)
-    if isinstance(train, dict):
-        for version in range(data["version"], max(OLD_TRAIN) + 1):
-            train = {**OLD_TRAIN[version], **train}
-    return {**data, "version": max(OLD_TRAIN) + 1, train_key: train}
+    versions = range(data["version"], max(OLD_TRAIN) + 1)
+    out = {**data, "version": max(OLD_TRAIN) + 1}
+    if train_key in out:
+        out[train_key] = _filled(out[train_key], OLD_TRAIN, versions)
+    key, *inner = model_path
+    if inner and isinstance(out.get(key), dict) and inner[0] in out[key]:
+        out[key] = {**out[key], inner[0]: _filled(out[key][inner[0]], OLD_MODEL, versions)}
+    elif not inner and key in out:
+        out[key] = _filled(out[key], OLD_MODEL, versions)
+    return out
 
 
 def record_from_dict(cls: type, data: object, fmt: str, version: int, source: str):
@@ -216,7 +232,7 @@ def read_run_record(run: str | Path) -> RunRecord:
     run = Path(run)
     if not (run / CONFIG).is_file():
         raise FormatError(f"{run}: not a prinet run directory (no {CONFIG}; train one with `prinet train`)")
-    data = upgrade(read_json(run / CONFIG), RUN_FORMAT, "train")
+    data = upgrade(read_json(run / CONFIG), RUN_FORMAT, "train", ("model", "config"))
     return record_from_dict(RunRecord, data, RUN_FORMAT, RUN_VERSION, str(run / CONFIG))
 
 
@@ -227,7 +243,7 @@ def write_run_record(run: str | Path, record: RunRecord) -> None:
 def checkpoint_meta(data: object, source: str | Path) -> CheckpointMeta:
     """The :class:`CheckpointMeta` of a loaded checkpoint's ``"prinet"`` entry (``source`` names the file)."""
     where = f"{source} (prinet metadata)"
-    data = upgrade(data, CHECKPOINT_FORMAT, "train_config")
+    data = upgrade(data, CHECKPOINT_FORMAT, "train_config", ("model_config",))
     return record_from_dict(CheckpointMeta, data, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, where)
 
 
