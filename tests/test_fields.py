@@ -27,7 +27,11 @@ def test_table_names_are_unique_and_shapes_resolve():
 
 
 def test_batch_and_record_carry_exactly_the_table():
-    assert [f.name for f in dataclasses.fields(Batch)] == [f.name for f in BATCH_FIELDS]
+    # and the two the training loop adds (cache indices, a frozen encoder's reused output)
+    assert [f.name for f in dataclasses.fields(Batch)] == [f.name for f in BATCH_FIELDS] + [
+        "index",
+        "image_feature",
+    ]
     assert [f.name for f in dataclasses.fields(Record)] == [*FIELD_NAMES, "dropped_points"]
 
 

@@ -190,6 +190,7 @@ def test_memory_does_not_grow_with_sequence_length(tmp_path):
 
     from prinet.data.sim.simulator import simulate_sequence
 
+    simulate_sequence(tiny(duration_s=0.5), 0, 0, tmp_path / "warm-up")  # one-time caches, outside both peaks
     peaks = []
     for k, duration in enumerate((0.5, 2.0)):
         tracemalloc.start()

@@ -23,7 +23,7 @@ def test_export_parity_and_onnx_engines(deploy_run, deployment, test_frames, tmp
     np.testing.assert_allclose(
         OnnxServer(deployment, out)(*stack), TorchServer(deployment)(*stack), atol=1e-5
     )
-    assert OnnxEdge(deployment, out).fields == ("left", "right", "bbox", "geo")
+    assert OnnxEdge(deployment, out).fields == ("left", "right", "bbox", "box_px", "geo")  # stereo_box
 
     common = deploy_run.test_args
     assert main(["predict", *common, "--out", str(tmp_path / "t.csv")]) == 0
