@@ -12,16 +12,20 @@ from dataclasses import dataclass
 
 from prinet.experiments.store import RunSpec, RunStore, with_stage1
 
-#: Measured on the idle 2-core machine, quick profile, 400 steps (docs/experiments.md), except where noted.
+#: Seconds on the reference 2-core machine (the one that timed Image Only at 160 s), quick profile, 400 steps
+#: (docs/experiments.md). Stage 2 trains over frozen branches with the stereo encoder encoded once per sample:
+#: its entries and Depth Only's were timed on a slower CPU (Image Only 442 s, Depth Only 286 s, PRI-Net and
+#: prinet_gated stage 2 135-155 s) and scaled by that CPU's Image Only ratio (160 / 442); others as noted.
 SECONDS_PER_400_STEPS = {
     "image_only": 160.0,
-    "depth_only": 120.0,
-    "prinet": 270.0,
-    "image_only_roi": 160.0,  # estimated: image_only without the 8 -> 128 box MLP
+    "depth_only": 105.0,
+    "prinet": 55.0,
+    "prinet_gated": 55.0,
+    "image_only_roi": 160.0,  # estimated: image_only without the box MLP
     "image_only_masked_full": 100.0,  # estimated: one ResNet18 view instead of two
-    "prinet_mlp": 270.0,  # estimated: prinet with an MLP in place of the VIB
-    "simple_concat": 260.0,  # estimated: prinet's encoders, no fusion gates, bottleneck or residual
-    "prinet_pointnet": 200.0,  # estimated: prinet's image branch, a PointNet on 256 points for the depth one
+    "prinet_mlp": 55.0,  # estimated: prinet with an MLP in place of the VIB
+    "simple_concat": 55.0,  # estimated: prinet's frozen branches, a smaller head
+    "prinet_pointnet": 80.0,  # estimated: prinet's frozen image branch, a PointNet trained from scratch
 }
 EVAL_S = 10.0
 SIMULATE_S_PER_FLIGHT_S = 110.0 / (120 * 6.0)  # 110 s for the demo's 120 x 6 s flights
@@ -57,7 +61,7 @@ def plan(names: list[str], settings, store: RunStore) -> list[PlannedRun]:
     out = []
     for s in planned_runs(names, settings, store):
         done = store.finished(s)
-        cost = None if steps == -1 else SECONDS_PER_400_STEPS.get(s.model, 270.0) * steps / 400.0 * folds
+        cost = None if steps == -1 else SECONDS_PER_400_STEPS.get(s.model, 160.0) * steps / 400.0 * folds
         out.append(PlannedRun(s, store.key(s), len(evals.get(s, ())), done, 0.0 if done else cost))
     return out
 
