@@ -136,9 +136,8 @@ def example_batch(cfg: ModelConfig, batch_size: int = 2, seed: int = 0, with_tar
     real = (torch.arange(P)[None, :] < n_points[:, None])[:, :, None]  # (B, P, 1)
     images = {f.name: torch.rand(B, *shapes[f.name], generator=g) for f in BATCH_FIELDS if f.batch == "image"}
     left_px = bbox[:, :4] * EXAMPLE_IMAGE_PX  # (B, 4) the box in a 640 x 480 image
-    right_px = left_px - torch.rand(B, 1, generator=g) * torch.tensor(
-        [3.0, 0.0, 3.0, 0.0]
-    )  # 0-3 px disparity
+    disparity = torch.rand(B, 1, generator=g) * 3.0  # (B, 1) 0-3 px
+    right_px = left_px - disparity * torch.tensor([1.0, 0.0, 1.0, 0.0])  # shifted left in the right view
     return Batch(
         **images,  # (B, 3, Hc, Wc) each
         bbox=bbox,  # (B, 8)

@@ -30,9 +30,9 @@ class ModelConfig:
       before the nonlinear depth head it biases the eval-mode depth by about 0.25 m within a CPU step budget
       (docs/accuracy.md).
     - ``stereo_box``: the stereo encoder's box MLP also reads the disparity of the left and right detector
-      boxes (``Batch.box_px``), so ``8 + 1 -> 64 -> 128``. Not in the paper, whose per-view crops and
-      left-only box drop it, the image branch's only depth cue beside the box size; on by default (Image Only
-      2.1 -> 1.4 m on the quick data, docs/accuracy.md), off in the ``paper`` profile (Table I).
+      boxes (``Batch.box_px``), so ``8 + 1 -> 64 -> 128``. Not in the paper: its per-view crops and left-only
+      box drop the image branch's one depth cue beside the box size. On by default (Image Only 2.13 -> 1.31 m
+      on the quick data, docs/accuracy.md), off in the ``paper`` profile (Table I).
     """
 
     variant: str | None = None

@@ -268,9 +268,7 @@ class ImageOnly(LocalizationModel):
             raise ValueError(f"ImageOnly strategy: expected one of {list(fields)}, found {strategy!r}")
         self.strategy, self.latent_dim, self.input_fields = strategy, D_FEATURE, fields[strategy]
         views = 1 if strategy == "masked_full" else 2
-        with_box = (
-            strategy == "roi_bbox"
-        )  # cfg.stereo_box extends the box vector: nothing to extend without it
+        with_box = strategy == "roi_bbox"  # cfg.stereo_box extends the box vector: none, nothing to extend
         self.image_encoder = ImageEncoder(
             views, with_box, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box and with_box
         )

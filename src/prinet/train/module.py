@@ -116,9 +116,8 @@ class LocalizationModule(pl.LightningModule):
     checkpoint's normalisation can be compared without its metadata).
     """
 
-    reuse_frozen_features = (
-        True  # FeatureMemo where the stereo encoder is frozen (tests compare against False)
-    )
+    #: FeatureMemo where the stereo encoder is frozen (tests compare against False)
+    reuse_frozen_features = True
 
     def __init__(
         self,
@@ -136,9 +135,7 @@ class LocalizationModule(pl.LightningModule):
         self.pretrained_keys = tuple(pretrained_keys)
         self._val: dict[str, Tensor] = {}
         self._frozen: list[nn.Module] = []  # frozen_modules, set by configure_optimizers
-        self._memo: FeatureMemo | None = (
-            None  # set by configure_optimizers where the stereo encoder is frozen
-        )
+        self._memo: FeatureMemo | None = None  # set by configure_optimizers (frozen stereo encoder)
 
     def forward(self, batch: Batch) -> Tensor:
         """Predicted positions in metres (LiDAR frame). Shapes: -> (B, 3)."""
@@ -207,10 +204,8 @@ class LocalizationModule(pl.LightningModule):
         self._frozen = frozen_modules(self.model, self.pretrained_keys, cfg)  # fixed once training starts
         for module in self._frozen:
             module.requires_grad_(False)
-        encoder = getattr(self.model, "image_encoder", None)
-        self._memo = (
-            FeatureMemo(self.model) if self.reuse_frozen_features and encoder in self._frozen else None
-        )
+        frozen_encoder = getattr(self.model, "image_encoder", None) in self._frozen
+        self._memo = FeatureMemo(self.model) if self.reuse_frozen_features and frozen_encoder else None
         groups = optimizer_groups(self.model, self.pretrained_keys, cfg)
         # foreach: one fused kernel per op over all tensors (~1.6x faster than the per-tensor loop on CPU)
         adam = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
