@@ -190,7 +190,8 @@ def test_memory_does_not_grow_with_sequence_length(tmp_path):
 
     from prinet.data.sim.simulator import simulate_sequence
 
-    simulate_sequence(tiny(duration_s=0.5), 0, 0, tmp_path / "warm-up")  # one-time caches, outside both peaks
+    # the longer flight once first: whatever it allocates once (lazy imports, caches) stays outside both peaks
+    simulate_sequence(tiny(duration_s=2.0), 0, 0, tmp_path / "warm-up")
     peaks = []
     for k, duration in enumerate((0.5, 2.0)):
         tracemalloc.start()
