@@ -4,6 +4,7 @@ import dataclasses
 import hashlib
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -185,19 +186,32 @@ def test_simulate_cli(tmp_path, capsys):
     assert capsys.readouterr().err.count("\n") == 1
 
 
+PEAKS = """
+import sys, tracemalloc
+from pathlib import Path
+from tests.data.test_simulator import tiny
+from prinet.data.sim.simulator import simulate_sequence
+out = Path(sys.argv[1])
+for k, duration in enumerate((0.5, 2.0)):
+    tracemalloc.start()
+    simulate_sequence(tiny(duration_s=duration), 0, 0, out / str(k))
+    print(tracemalloc.get_traced_memory()[1])
+    tracemalloc.stop()
+"""
+
+
 def test_memory_does_not_grow_with_sequence_length(tmp_path):
-    import tracemalloc
+    # In a fresh interpreter: in the full suite the longer flight's peak grew with what earlier tests left in
+    # the process (11.5-17.5 MB against 9.7 MB), while the simulator alone streams.
+    import subprocess
+    import sys
 
-    from prinet.data.sim.simulator import simulate_sequence
-
-    # the longer flight once first: whatever it allocates once (lazy imports, caches) stays outside both peaks
-    simulate_sequence(tiny(duration_s=2.0), 0, 0, tmp_path / "warm-up")
-    peaks = []
-    for k, duration in enumerate((0.5, 2.0)):
-        tracemalloc.start()
-        simulate_sequence(tiny(duration_s=duration), 0, 0, tmp_path / str(k))
-        peaks.append(tracemalloc.get_traced_memory()[1])
-        tracemalloc.stop()
+    root = Path(__file__).resolve().parents[2]
+    done = subprocess.run(
+        [sys.executable, "-c", PEAKS, str(tmp_path)], cwd=root, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    peaks = [int(line) for line in done.stdout.split()]
     assert peaks[1] < 1.15 * peaks[0]  # 4x the frames, the same peak: frames stream to disk
 
 
