@@ -1,17 +1,18 @@
 """The named profiles, ``quick`` and ``paper``: one place for the cache, model and training parts of each.
 
 - ``paper``: Table I exactly: 224 x 224 crops and depth views (ResNet18's AvgPool 7 -> 1 after layer4), k = 32,
-  Drop(0.3) / Drop(0.2), the box MLP on the left box vector alone; trained by epochs with early stopping
-  (``max_steps`` -1), meant for a GPU.
+  Drop(0.3) / Drop(0.2), the box MLP on the left box vector alone, the depth fc on the ResNet feature alone;
+  trained by epochs with early stopping (``max_steps`` -1), meant for a GPU.
 - ``quick``: the same modules and k at 64 x 64 (layer4 is 2 x 2), for the ``quick`` scenario on 2 CPU cores,
-  with the default training recipe (400 steps per stage), no dropout in the depth encoder and the boxes'
-  stereo disparity in the box MLP (``stereo_box``: 64 more parameters; docs/accuracy.md).
+  with the default training recipe (400 steps per stage), no dropout in the depth encoder, the boxes'
+  stereo disparity in the box MLP (``stereo_box``: 64 more parameters) and the geometric tensor's channel
+  means in the depth fc (``geo_stats``: 650 more; docs/accuracy.md).
 
 Every value is written once, in the cache part: the model part takes its input sizes from it
 (:func:`prinet.preprocess.cache.input_sizes`), exactly as ``prinet train`` takes them from a cache's
 manifest, so a profile's model always fits its cache. Both profiles build the same modules, so parameter
-counts do not depend on the profile except for ``stereo_box``'s one more box-MLP input. This module sits at the top of the package (it joins the cache, model
-and training configs); nothing below ``commands`` imports it.
+counts do not depend on the profile except for those two options. This module sits at the top of the package
+(it joins the cache, model and training configs); nothing below ``commands`` imports it.
 """
 
 from __future__ import annotations
@@ -72,9 +73,11 @@ PROFILES: dict[str, Profile] = {
                 max_points=1024,
             )
         ),
-        # Table I exactly: its Drop(0.2) (the default is 0) and the left box vector alone (no stereo_box)
-        ModelConfig(latent_dim=32, depth_dropout=0.2, stereo_box=False),
-        TrainConfig(max_steps=-1),  # epochs with early stopping: MMAUD-sized data on a GPU
+        # Table I exactly: its Drop(0.2) (the default is 0), the left box vector alone (no stereo_box) and
+        # the depth head on the ResNet feature alone (no geo_stats)
+        ModelConfig(latent_dim=32, depth_dropout=0.2, stereo_box=False, geo_stats=False),
+        # epochs with early stopping in both stages: MMAUD-sized data on a GPU
+        TrainConfig(max_steps=-1, fusion_max_steps=-1),
     ),
 }
 

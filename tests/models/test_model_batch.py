@@ -91,16 +91,17 @@ def test_geo_channel_mismatch_is_reported():
     assert model3.eval()(batch).shape == (2, 3)
 
 
-def test_profiles_differ_only_in_input_sizes_depth_dropout_and_stereo_box():
+def test_profiles_differ_only_in_input_sizes_and_the_options_table1_lacks():
     paper, quick = model_profile("paper"), model_profile("quick")
     assert paper.crop_hw == paper.depth_hw == (224, 224) and paper.latent_dim == 32
     assert quick.crop_hw == quick.depth_hw == (64, 64) and quick.latent_dim == 32
     diff = {
         f.name for f in dataclasses.fields(ModelConfig) if getattr(paper, f.name) != getattr(quick, f.name)
     }
-    assert diff == {"crop_hw", "depth_hw", "max_points", "depth_dropout", "stereo_box"}
-    assert (paper.image_dropout, paper.depth_dropout, paper.stereo_box) == (0.3, 0.2, False)  # Table I
-    assert quick.depth_dropout == 0.0 and quick.stereo_box  # docs/accuracy.md
+    assert diff == {"crop_hw", "depth_hw", "max_points", "depth_dropout", "stereo_box", "geo_stats"}
+    assert (paper.image_dropout, paper.depth_dropout) == (0.3, 0.2)  # Table I
+    assert not paper.stereo_box and not paper.geo_stats
+    assert quick.depth_dropout == 0.0 and quick.stereo_box and quick.geo_stats  # docs/accuracy.md
     assert model_profile("quick", latent_dim=8).latent_dim == 8
     with pytest.raises(ValueError, match="unknown 'fast'"):
         model_profile("fast")

@@ -44,6 +44,9 @@ IMAGE_HEAD = linear(128, 3)
 DEPTH_HEAD = linear(128, 64) + linear(64, 3)
 # Not in Table I: the quick profile's stereo_box adds the boxes' disparity as a 9th box-MLP input.
 STEREO_BOX = linear(9, 64) - linear(8, 64)
+# Not in Table I: the quick profile's geo_stats hands the depth encoder's fc the 5 channel means too,
+# batch-normalised.
+GEO_STATS = linear(512 + 5, 128) - linear(512, 128) + bn(5)
 POINTNET = linear(3, 64) + linear(64, 64) + linear(64, 128) + linear(128, 1024) + linear(1024, 128)
 
 
@@ -98,12 +101,15 @@ def test_stem_input_channels_follow_geo_channels():
 
 @pytest.mark.parametrize("k", [8, 16, 64])
 def test_latent_dim_sweep_changes_only_bottleneck_and_regressor(k):
-    assert count(build_model("prinet", model_profile("quick", latent_dim=k))) == prinet(k) + STEREO_BOX
+    assert (
+        count(build_model("prinet", model_profile("quick", latent_dim=k)))
+        == prinet(k) + STEREO_BOX + GEO_STATS
+    )
 
 
 def test_separate_resnets_add_one_resnet18():
     m = build_model("prinet", model_profile("quick", siamese=False))
-    assert count(m) == prinet(32) + RN18 + STEREO_BOX
+    assert count(m) == prinet(32) + RN18 + STEREO_BOX + GEO_STATS
 
 
 @pytest.mark.parametrize(
@@ -120,11 +126,13 @@ def test_separate_resnets_add_one_resnet18():
     ],
 )
 def test_variant_totals(name, expected):
-    # The profiles build the same modules at other input sizes; the quick one's box MLP has one more input.
+    # The profiles build the same modules at other input sizes; the quick one's box MLP has one more input
+    # and its depth encoder's fc five more.
     assert count(build_model(name, model_profile("paper"))) == expected
     box_mlp = name not in ("image_only_roi", "image_only_masked_full", "depth_only")
+    geo = name in ("prinet_mlp", "prinet_gated", "depth_only", "simple_concat")
     assert (
         count(build_model(name, model_profile("quick")))
-        == expected + box_mlp * STEREO_BOX
-        == (expected + box_mlp * 64)
+        == expected + box_mlp * STEREO_BOX + geo * GEO_STATS
+        == (expected + box_mlp * 64 + geo * 650)
     )

@@ -82,18 +82,29 @@ def test_bad_init_from_syntax_is_one_line(tiny_cache, tmp_path, capsys):
 
 
 def test_init_from_trains_as_stage_two(tiny_cache, tiny_run, tmp_path, capsys):
-    """A stage-2 run by hand takes --fusion-point-dropout, as `--stages auto`'s stage 2 does."""
+    """A stage-2 run by hand takes --fusion-point-dropout and --fusion-max-steps, as `--stages auto`'s stage 2
+    does."""
     base = ["train", "--cache", str(tiny_cache), "--model", "prinet", "--init-from", f"depth={tiny_run}"]
-    base += ["--folds", "2", "--batch-size", "4", "--max-steps", "1", "--no-progress"]
-    code = main(base + ["--out", str(tmp_path / "refused"), "--point-dropout", "0.3"])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 1 and len(err) == 1 and "takes --fusion-point-dropout" in err[0]
-    assert not (tmp_path / "refused").exists()
+    base += ["--folds", "2", "--batch-size", "4", "--fusion-max-steps", "1", "--no-progress"]
+    for flag, value, fusion_flag in (
+        ("--point-dropout", "0.3", "--fusion-point-dropout"),
+        ("--max-steps", "5", "--fusion-max-steps"),
+    ):
+        code = main(base + ["--out", str(tmp_path / "refused"), flag, value])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert (
+            code == 1
+            and len(err) == 1
+            and f"{flag} is stage 1's" in err[0]
+            and f"takes {fusion_flag}" in err[0]
+        )
+        assert not (tmp_path / "refused").exists()
     run = tmp_path / "fusion"
     assert main(base + ["--out", str(run), "--fusion-point-dropout", "0.25", "--no-freeze-copied"]) == 0
     config = json.loads((run / "config.json").read_text())
     train = config["train"]
     assert train["point_dropout"] == train["fusion_point_dropout"] == 0.25 and train["freeze_copied"] is False
+    assert train["max_steps"] == train["fusion_max_steps"] == 1
     assert "encoder" in config["optimizer"]["groups"]  # fine-tuned: the copied depth encoder has its group
 
 

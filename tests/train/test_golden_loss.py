@@ -72,8 +72,10 @@ def golden_curve(workdir: Path) -> dict:
         )
         cache = make_synthetic_cache(workdir / "cache", n_sequences=3, per_sequence=8, seed=1, config=r2)
         rec = Recorder()
-        # Table I's Drop(0.2) in the depth encoder and its left-only box MLP, as recorded (the defaults changed since)
-        model = ModelConfig(crop_hw=(64, 64), depth_hw=(64, 64), depth_dropout=0.2, stereo_box=False)
+        # Table I's Drop(0.2), its left-only box MLP and depth fc, as recorded (the defaults changed since)
+        model = ModelConfig(
+            crop_hw=(64, 64), depth_hw=(64, 64), depth_dropout=0.2, stereo_box=False, geo_stats=False
+        )
         train_run(
             workdir / "run",
             cache,

@@ -10,6 +10,7 @@ from prinet.preprocess.dataset import NoiseConfig
 from prinet.storage import FormatError
 from prinet.train import TrainConfig, evaluate_run, read_checkpoint, read_meta, read_run_record
 from prinet.train.records import (
+    RUN_VERSION,
     CheckpointMeta,
     EvalResult,
     RunRecord,
@@ -49,12 +50,12 @@ def test_a_run_record_round_trips_and_reads_typed(run):
         (lambda d: d["data"].pop("cache_hash"), r"config.json: missing required key 'data.cache_hash'"),
         (lambda d: d["train"].update(lr_new="fast"), r"config.json: train.lr_new: expected a number"),
         (
-            lambda d: d.update(version=7),
-            r"config.json: expected format 'prinet-run' version 6, found format 'prinet-run' version 7",
+            lambda d: d.update(version=8),
+            r"config.json: expected format 'prinet-run' version 7, found format 'prinet-run' version 8",
         ),
         (
             lambda d: d.update(format="prinet-eval"),
-            r"config.json: expected format 'prinet-run' version 6, found format 'prinet-eval'",
+            r"config.json: expected format 'prinet-run' version 7, found format 'prinet-eval'",
         ),
     ],
 )
@@ -90,7 +91,7 @@ def test_a_version_3_run_reads_as_a_sequence_split(run):
     _edit(run / "config.json", as_v3)
     record = read_run_record(run)
     assert record.train.split_by == "sequence" and record.split.by == "sequence"
-    assert record.split.test_frames == () and record.version == 6
+    assert record.split.test_frames == () and record.version == RUN_VERSION
 
 
 def test_a_version_4_run_reads_with_its_copied_modules_fine_tuned(run):
@@ -102,7 +103,7 @@ def test_a_version_4_run_reads_with_its_copied_modules_fine_tuned(run):
 
     _edit(run / "config.json", as_v4)
     record = read_run_record(run)
-    assert record.train.freeze_copied is False and record.version == 6
+    assert record.train.freeze_copied is False and record.version == RUN_VERSION
 
 
 def test_a_version_5_run_and_checkpoint_read_with_the_left_box_alone(run):
@@ -114,15 +115,32 @@ def test_a_version_5_run_and_checkpoint_read_with_the_left_box_alone(run):
 
     _edit(run / "config.json", as_v5)
     record = read_run_record(run)
-    assert record.model.config.stereo_box is False and record.version == 6
+    assert record.model.config.stereo_box is False and record.version == RUN_VERSION
     meta = json.loads(json.dumps(read_checkpoint(run / "best.ckpt")["prinet"]))  # a copy to edit
     del meta["model_config"]["stereo_box"]
     assert checkpoint_meta({**meta, "version": 5}, "x.ckpt").model_config.stereo_box is False
 
 
+def test_a_version_6_run_and_checkpoint_read_without_geo_stats(run):
+    """Version 6 predates geo_stats (its depth encoder's fc read the ResNet feature alone) and
+    fusion_max_steps (stage 2 took stage 1's default 400 steps)."""
+
+    def as_v6(d):
+        d["version"] = 6
+        del d["model"]["config"]["geo_stats"], d["train"]["fusion_max_steps"]
+
+    _edit(run / "config.json", as_v6)
+    record = read_run_record(run)
+    assert record.model.config.geo_stats is False and record.model.config.stereo_box is True
+    assert record.train.fusion_max_steps == 400 and record.version == RUN_VERSION
+    meta = json.loads(json.dumps(read_checkpoint(run / "best.ckpt")["prinet"]))
+    del meta["model_config"]["geo_stats"]
+    assert checkpoint_meta({**meta, "version": 6}, "x.ckpt").model_config.geo_stats is False
+
+
 def test_a_run_of_another_version_is_refused_by_every_reader(run, tiny_cache):
     _edit(run / "config.json", lambda d: d.update(version=0))
-    with pytest.raises(ValueError, match="version 6, found format 'prinet-run' version 0"):
+    with pytest.raises(ValueError, match="version 7, found format 'prinet-run' version 0"):
         evaluate_run(run, tiny_cache)
     with pytest.raises(FormatError, match="not a prinet run directory"):
         read_run_record(run / "nothing")
@@ -138,9 +156,9 @@ def test_checkpoint_metadata_is_typed_and_strict(run):
     with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): missing required key 'target_std'"):
         checkpoint_meta({k: v for k, v in to_dict(meta).items() if k != "target_std"}, "x.ckpt")
     with pytest.raises(
-        FormatError, match="expected format 'prinet-checkpoint' version 6, found .* version 7"
+        FormatError, match="expected format 'prinet-checkpoint' version 7, found .* version 8"
     ):
-        checkpoint_meta({**to_dict(meta), "version": 7}, "x.ckpt")
+        checkpoint_meta({**to_dict(meta), "version": 8}, "x.ckpt")
 
 
 def test_eval_result_round_trips_and_is_strict(tmp_path):

@@ -7,6 +7,7 @@ import torch
 
 from prinet.train import TrainConfig, evaluate_run, stage1_roles, train_cv, train_stages
 from prinet.train.checkpoint import load_model
+from prinet.train.stages import fusion_train
 
 TINY = TrainConfig(n_folds=2, batch_size=4, max_epochs=1)
 
@@ -20,6 +21,15 @@ def test_stage1_roles_per_variant():
     assert stage1_roles("image_only") == () and stage1_roles("depth_only") == ()
 
 
+def test_stage_two_takes_the_fusion_point_dropout_and_step_budget():
+    cfg = TrainConfig(max_steps=3, fusion_max_steps=7, point_dropout=0.1, fusion_point_dropout=0.4)
+    fused = fusion_train(cfg)
+    assert (fused.max_steps, fused.point_dropout) == (7, 0.4)
+    assert fusion_train(fused) == fused  # applied twice, the same stage 2
+    with pytest.raises(ValueError, match="TrainConfig.fusion_max_steps: expected -1 .* found 0"):
+        TrainConfig(fusion_max_steps=0)
+
+
 def test_two_stage_copies_encoders_and_fine_tunes_them_slowly(tiny_cache, tmp_path):
     run = tmp_path / "prinet"
     cfg = TrainConfig(**{**TINY.__dict__, "lr_new": 1e-3, "lr_encoder": 1e-6, "freeze_copied": False})
@@ -31,6 +41,9 @@ def test_two_stage_copies_encoders_and_fine_tunes_them_slowly(tiny_cache, tmp_pa
     sources = config["init"]["sources"]
     assert sources["image"]["checkpoint"].endswith("stage1/image_only/best.ckpt")
     assert sources["depth"]["model"] == "depth_only"
+    assert config["train"]["max_steps"] == cfg.fusion_max_steps  # stage 2's own step budget
+    stage1 = json.loads((run / "stage1" / "depth_only" / "config.json").read_text())["train"]
+    assert stage1["max_steps"] == cfg.max_steps != cfg.fusion_max_steps
     fused = load_model(run / "last.ckpt").model
     groups = config["optimizer"]["groups"]
     encoder_params = sum(

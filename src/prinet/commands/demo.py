@@ -30,7 +30,8 @@ EXAMPLES = """
 log = logging.getLogger("prinet.demo")
 CAMERA_HZ, LABEL_HZ = 10.0, 5.0
 MODELS = (("Image Only", "stage1/image_only"), ("Depth Only", "stage1/depth_only"), ("PRI-Net", "."))
-DEMO_STEPS = 400
+# Steps of each stage-1 run (stage 2: twice as many, the recipe's ratio): 15 minutes on a slow 2-core CPU.
+DEMO_STEPS = 200
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--max-steps",
         type=positive,
         default=DEMO_STEPS,
-        help=f"optimiser steps per training stage (default {DEMO_STEPS})",
+        help=f"optimiser steps of each stage-1 run; stage 2 takes twice as many (default {DEMO_STEPS})",
     )
     p.add_argument(
         "--workers", type=positive, default=2, help="processes for simulate/preprocess (default 2)"
@@ -66,12 +67,13 @@ def check_sequences(sequences: int, train) -> None:
 
 
 def demo_train_config(max_steps: int, seed: int):
-    """The demo's TrainConfig: the default recipe (see docs/training.md) with ``max_steps`` per stage; 5 folds as
+    """The demo's TrainConfig: the default recipe (see docs/training.md) with ``max_steps`` per stage-1 run and
+    twice as many in stage 2 (the recipe's 400 / 800 at half the budget, to fit 15 minutes); 5 folds as
     in the paper (120 flights: 24 test, ~19 validate, ~77 train). The step budget, not the data size, sets the
     training time; on 40 flights the image branch overfits and PRI-Net's residual inherits it (docs/accuracy.md)."""
     from prinet.train import TrainConfig
 
-    return TrainConfig(max_steps=max_steps, seed=seed, log_every_n_steps=5)
+    return TrainConfig(max_steps=max_steps, fusion_max_steps=2 * max_steps, seed=seed, log_every_n_steps=5)
 
 
 def simulate_step(

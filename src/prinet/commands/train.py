@@ -71,6 +71,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         ("num-workers", non_negative),
         ("point-dropout", fraction),
         ("fusion-point-dropout", fraction),
+        ("fusion-max-steps", steps),
     ):
         p.add_argument(f"--{name}", type=tp, help=f"TrainConfig.{name.replace('-', '_')}")
     p.add_argument(
@@ -135,6 +136,7 @@ def train_config_from(args: argparse.Namespace):
         "num_workers",
         "point_dropout",
         "fusion_point_dropout",
+        "fusion_max_steps",
         "freeze_copied",
         "target",
         "optimizer",
@@ -171,10 +173,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--init-from and --stages auto both choose the stage-1 encoders; give one")
     train = train_config_from(args)
     if init_from:  # a stage-2 run by hand: the point dropout of `--stages auto`'s stage 2
-        if args.point_dropout is not None:
-            raise ValueError(
-                "--point-dropout is stage 1's; a run with --init-from is stage 2 and takes --fusion-point-dropout"
-            )
+        for stage1, stage2 in (("point_dropout", "fusion_point_dropout"), ("max_steps", "fusion_max_steps")):
+            if getattr(args, stage1) is not None:
+                flag, flag2 = (f"--{name.replace('_', '-')}" for name in (stage1, stage2))
+                raise ValueError(f"{flag} is stage 1's; a run with --init-from is stage 2 and takes {flag2}")
         train = fusion_train(train)
     hardware = hardware_from(args)
     request = RunRequest(

@@ -1,7 +1,8 @@
 """The planner: every distinct run the chosen experiments need, with an estimated time, before anything trains.
 
 Estimates are the measured seconds per stage of 400 steps on this 2-core CPU (idle machine, the quick
-profile's 64-px inputs, :data:`SECONDS_PER_400_STEPS`), scaled to the planned ``max_steps``, plus
+profile's 64-px inputs, :data:`SECONDS_PER_400_STEPS`), scaled to the planned ``max_steps`` (``fusion_max_steps``
+for the stage-2 runs), plus
 :data:`EVAL_S` per evaluation and the data steps; a run already finished in the store costs nothing.
 Variants marked *estimated* there were not timed on their own and are scaled from a timed relative.
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from prinet.experiments.store import RunSpec, RunStore, with_stage1
+from prinet.models import variant
 
 #: Seconds on the reference 2-core machine (the one that timed Image Only at 160 s), quick profile, 400 steps
 #: (docs/experiments.md). Stage 2 trains over frozen branches with the stereo encoder encoded once per sample:
@@ -56,11 +58,12 @@ def plan(names: list[str], settings, store: RunStore) -> list[PlannedRun]:
     for name in names:
         for s, noise in experiment(name).needs(settings):
             evals.setdefault(store.canonical(s), set()).add(noise)
-    steps = store.config.train.max_steps
-    folds = store.config.train.n_folds if store.config.cv else 1
+    train = store.config.train
+    folds = train.n_folds if store.config.cv else 1
     out = []
     for s in planned_runs(names, settings, store):
         done = store.finished(s)
+        steps = train.fusion_max_steps if variant(s.model).stage1 else train.max_steps
         cost = None if steps == -1 else SECONDS_PER_400_STEPS.get(s.model, 160.0) * steps / 400.0 * folds
         out.append(PlannedRun(s, store.key(s), len(evals.get(s, ())), done, 0.0 if done else cost))
     return out

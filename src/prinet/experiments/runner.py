@@ -37,7 +37,8 @@ class Settings:
       ``sweep_seeds``: of the k and beta sweeps (splat, ib-noise, rate). ``--seeds N`` sets all three. The
       quick defaults (3, 2, 1) are what fits the 2.5 h budget of ``all`` (docs/experiments.md).
     - ``sequences`` / ``duration_s``: the simulated quick dataset (the demo's: 120 flights x 6 s).
-    - ``max_steps``: a TrainConfig override for small runs (``None``: the profile's recipe).
+    - ``max_steps``: a TrainConfig override for small runs, the steps of every stage (``None``: the profile's
+      recipe).
     - ``cache``: an existing cache to use instead of simulating (required by the ``paper`` profile).
     """
 
@@ -62,7 +63,9 @@ class Settings:
         from prinet.profiles import profile
 
         train = profile(self.profile).train
-        return train if self.max_steps is None else dataclasses.replace(train, max_steps=self.max_steps)
+        if self.max_steps is None:
+            return train
+        return dataclasses.replace(train, max_steps=self.max_steps, fusion_max_steps=self.max_steps)
 
 
 QUICK = Settings()

@@ -33,6 +33,9 @@ class ModelConfig:
       boxes (``Batch.box_px``), so ``8 + 1 -> 64 -> 128``. Not in the paper: its per-view crops and left-only
       box drop the image branch's one depth cue beside the box size. On by default (Image Only 2.13 -> 1.31 m
       on the quick data, docs/accuracy.md), off in the ``paper`` profile (Table I).
+    - ``geo_stats``: the depth encoder's ``fc`` also reads the per-channel means of the geometric tensor over
+      its nonzero pixels (:func:`prinet.models.encoders.geo_channel_means`), so ``512 + C -> 128``. Not in the
+      paper; on by default (docs/accuracy.md), off in the ``paper`` profile (Table I).
     """
 
     variant: str | None = None
@@ -47,6 +50,7 @@ class ModelConfig:
     image_dropout: float = 0.3
     depth_dropout: float = 0.0
     stereo_box: bool = True
+    geo_stats: bool = True
 
     def __post_init__(self) -> None:
         if self.latent_dim < 1:

@@ -127,21 +127,53 @@ class DepthStem(nn.Module):
         return self.conv3(x)
 
 
+def geo_channel_means(geo: Tensor) -> Tensor:
+    """Per channel, the mean of the geometric tensor over the pixels where that channel is nonzero (0 if none).
+
+    For the ``depth`` channel this is the mean splatted depth over the covered pixels (with a splat radius that
+    covers the view, the nearest point's depth), for ``sparse_depth`` the mean depth of the LiDAR hits, for
+    ``u``, ``v`` the view's mean position. Shapes: (B, C, H, W) -> (B, C)
+    """
+    covered = (geo != 0).sum(dim=(2, 3)).clamp(min=1)
+    return geo.sum(dim=(2, 3)) / covered
+
+
 class DepthEncoder(nn.Module):
     """Depth feature ``x^l`` from the geometric tensor (Table I "Depth Encoder").
 
     ``ReLU(Stem_C->3 -> RN18 conv1..layer4 -> AvgPool -> Linear_512->128) -> Drop(0.2)``.
+    ``geo_stats=True`` (not in the paper) also hands ``fc`` the per-channel means of the geometric tensor
+    (:func:`geo_channel_means`), standardised by a ``BatchNorm1d(C)`` (``stats_norm``; the depth channels
+    arrive as depth / 100 m, a metre is 0.01), so ``Linear_(512+C)->128``: the depth level reaches the head
+    in one linear map instead of through 18 layers of batch-normalised convolutions.
 
     Shapes: (B, C, H, W) -> (B, 128)
     """
 
-    def __init__(self, in_channels: int = 5, pretrained: str | None = None, dropout: float = 0.2) -> None:
+    def __init__(
+        self,
+        in_channels: int = 5,
+        pretrained: str | None = None,
+        dropout: float = 0.2,
+        geo_stats: bool = False,
+    ) -> None:
         super().__init__()
         self.stem = DepthStem(in_channels)
+        self.stats_norm = nn.BatchNorm1d(in_channels) if geo_stats else None
         self.backbone = resnet18_backbone(pretrained)
-        self.fc = nn.Linear(FEATURE_DIM, D_FEATURE)
+        self.fc = nn.Linear(FEATURE_DIM + in_channels * geo_stats, D_FEATURE)
         self.drop = nn.Dropout(dropout)
 
     def forward(self, geo: Tensor) -> Tensor:
         x = self.backbone(self.stem(geo))  # (B, 512)
+        if self.stats_norm is not None:
+            x = torch.cat([x, self._normalised_stats(geo)], dim=1)  # (B, 512 + C)
         return self.drop(F.relu(self.fc(x)))  # (B, 128)
+
+    def _normalised_stats(self, geo: Tensor) -> Tensor:
+        stats, norm = geo_channel_means(geo), self.stats_norm
+        if self.training and len(stats) == 1:  # one sample has no batch statistics: use the running ones
+            return F.batch_norm(
+                stats, norm.running_mean, norm.running_var, norm.weight, norm.bias, eps=norm.eps
+            )
+        return norm(stats)

@@ -209,7 +209,9 @@ class PRINet(LocalizationModel):
             2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box
         )
         if depth_input == "geo":
-            self.depth_encoder = DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout)
+            self.depth_encoder = DepthEncoder(
+                cfg.geo_channels, cfg.pretrained, cfg.depth_dropout, cfg.geo_stats
+            )
         else:
             self.point_encoder = PointNetEncoder(cfg.point_scale_m, cfg.depth_dropout)
         self.image_head = ImageHead()
@@ -294,7 +296,7 @@ class DepthOnly(LocalizationModel):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__(cfg)
         self.latent_dim = D_FEATURE
-        self.depth_encoder = DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout)
+        self.depth_encoder = DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout, cfg.geo_stats)
         self.depth_head = MLPHead(D_FEATURE)
 
     def encode(self, batch: Batch) -> Latent:
@@ -318,7 +320,7 @@ class SimpleConcat(LocalizationModel):
         self.image_encoder = ImageEncoder(
             2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box
         )
-        self.depth_encoder = DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout)
+        self.depth_encoder = DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout, cfg.geo_stats)
         self.image_head = ImageHead()
         self.depth_head = MLPHead(D_FEATURE)
         self.regressor = MLPHead(2 * D_FEATURE)

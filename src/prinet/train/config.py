@@ -66,6 +66,9 @@ class TrainConfig:
       replaces it for the fusion run of two-stage training (stage 2). Default 0 and 0.5: Depth Only learns
       clean views (thinned ones cost it half its accuracy), and the fusion learns, over frozen branches, to
       rely on the image branch where the depth view is thinned or empty (docs/accuracy.md).
+    - ``fusion_max_steps``: ``max_steps`` of that fusion run (-1: epochs). Default 800, twice stage 1's: over
+      frozen branches a step costs a quarter of an Image Only step, and PRI-Net's residual was still
+      improving at 400 (0.208 -> 0.178 m on the quick data, docs/accuracy.md).
     - ``freeze_copied``: a run initialised from stage-1 runs (``init_from``, stage 2) keeps every module copied
       whole from them (the branch encoders and their heads) fixed: no gradient, batch norm and dropout in eval
       mode; only the new modules (fusion, bottleneck, regressor) train. Default ``True``; ``False`` is the
@@ -101,6 +104,7 @@ class TrainConfig:
     warmup_fraction: float = 0.15
     point_dropout: float = 0.0
     fusion_point_dropout: float = 0.5
+    fusion_max_steps: int = 800
     freeze_copied: bool = True
     split_by: Literal["sequence", "frame"] = "sequence"
 
@@ -147,8 +151,10 @@ class TrainConfig:
         for name, value in non_negative.items():
             if value < 0:
                 raise ValueError(f"TrainConfig.{name}: expected >= 0, found {value}")
-        if self.max_steps == 0 or self.max_steps < -1:
-            raise ValueError(f"TrainConfig.max_steps: expected -1 (no limit) or >= 1, found {self.max_steps}")
+        for name in ("max_steps", "fusion_max_steps"):
+            steps = getattr(self, name)
+            if steps == 0 or steps < -1:
+                raise ValueError(f"TrainConfig.{name}: expected -1 (no limit) or >= 1, found {steps}")
         for name, allowed in (
             ("target", ("ray", "lidar")),
             ("optimizer", ("adamw", "adam")),

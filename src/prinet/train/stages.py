@@ -63,8 +63,11 @@ def fit_stages(out: str | Path, request: RunRequest) -> dict:
 
 
 def fusion_train(train: TrainConfig) -> TrainConfig:
-    """The training config of stage 2: ``fusion_point_dropout`` replaces ``point_dropout``."""
-    return dataclasses.replace(train, point_dropout=train.fusion_point_dropout)
+    """The training config of stage 2: ``fusion_point_dropout`` and ``fusion_max_steps`` replace
+    ``point_dropout`` and ``max_steps``."""
+    return dataclasses.replace(
+        train, point_dropout=train.fusion_point_dropout, max_steps=train.fusion_max_steps
+    )
 
 
 def stage1_request(request: RunRequest, role: str, model_config: ModelConfig) -> RunRequest:
@@ -85,7 +88,7 @@ def stage2_request(
     request: RunRequest, model_config: ModelConfig, init: dict[str, Path], resume: bool
 ) -> RunRequest:
     """The fusion run of ``request`` from the stage-1 runs ``init`` (``{role: run dir}``): its training config
-    with ``fusion_point_dropout`` as the point dropout (the depth encoder learnt thinned views in stage 1)."""
+    with the fusion run's point dropout and step budget (:func:`fusion_train`)."""
     return dataclasses.replace(
         request,
         train=fusion_train(request.train),
