@@ -4,9 +4,9 @@
   Drop(0.3) / Drop(0.2), the box MLP on the left box vector alone, the depth fc on the ResNet feature alone;
   trained by epochs with early stopping (``max_steps`` -1), meant for a GPU.
 - ``quick``: the same modules and k at 64 x 64 (layer4 is 2 x 2), for the ``quick`` scenario on 2 CPU cores,
-  with the default training recipe (400 steps per stage), no dropout in the depth encoder, the boxes'
-  stereo disparity in the box MLP (``stereo_box``: 64 more parameters) and the geometric tensor's channel
-  means in the depth fc (``geo_stats``: 650 more; docs/accuracy.md).
+  with the default training recipe (400 steps per stage-1 run, 800 in stage 2), no dropout in the depth
+  encoder, the boxes' stereo disparity in the box MLP (``stereo_box``: 64 more parameters) and the geometric
+  tensor's channel means in the depth fc (``geo_stats``: 650 more; docs/accuracy.md).
 
 Every value is written once, in the cache part: the model part takes its input sizes from it
 (:func:`prinet.preprocess.cache.input_sizes`), exactly as ``prinet train`` takes them from a cache's
