@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from prinet.experiments.plan import describe_plan, plan, planned_runs
+from prinet.experiments.plan import SECONDS_PER_400_STEPS, describe_plan, plan, planned_runs
 from prinet.experiments.runner import QUICK, open_store
 from prinet.experiments.store import spec
 from tests.experiments.conftest import tiny_settings
@@ -40,6 +40,21 @@ def test_quick_all_plan_shares_runs_and_fits_the_budget(tmp_path):
     )
     assert "36 distinct runs (36 to train, 0 finished)" in text
     assert total < 2.5 * 3600 * 0.95  # the quick defaults leave a margin under 2.5 h
+
+
+def test_stage_two_runs_are_planned_at_their_own_steps(tmp_path):
+    import dataclasses
+
+    store = open_store(tmp_path, QUICK)
+    train = store.config.train
+    assert (train.max_steps, train.fusion_max_steps) == (400, 800)
+    costs = {p.spec.model: p.train_s for p in plan(["fusion"], QUICK, store)}
+    # s per 400 steps on the reference machine, scaled to each stage's steps
+    assert costs["prinet"] == SECONDS_PER_400_STEPS["prinet"] * 800 / 400
+    assert costs["image_only"] == SECONDS_PER_400_STEPS["image_only"]
+    small = dataclasses.replace(QUICK, max_steps=20)  # --max-steps: every stage of a small run
+    small_train = small.train_config()
+    assert (small_train.max_steps, small_train.fusion_max_steps) == (20, 20)
 
 
 def test_the_paper_profile_plans_cross_validation_without_a_time(tmp_path):
