@@ -173,6 +173,11 @@ class LocalizationModel(nn.Module):
         return geo
 
 
+def depth_encoder(cfg: ModelConfig) -> DepthEncoder:
+    """The depth encoder every geometric-tensor variant builds from ``cfg``."""
+    return DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout, cfg.geo_stats)
+
+
 class PRINet(LocalizationModel):
     """Stereo encoder + depth branch, RAF, bottleneck, residual regression (Table I, section IV).
 
@@ -209,9 +214,7 @@ class PRINet(LocalizationModel):
             2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box
         )
         if depth_input == "geo":
-            self.depth_encoder = DepthEncoder(
-                cfg.geo_channels, cfg.pretrained, cfg.depth_dropout, cfg.geo_stats
-            )
+            self.depth_encoder = depth_encoder(cfg)
         else:
             self.point_encoder = PointNetEncoder(cfg.point_scale_m, cfg.depth_dropout)
         self.image_head = ImageHead()
@@ -296,7 +299,7 @@ class DepthOnly(LocalizationModel):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__(cfg)
         self.latent_dim = D_FEATURE
-        self.depth_encoder = DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout, cfg.geo_stats)
+        self.depth_encoder = depth_encoder(cfg)
         self.depth_head = MLPHead(D_FEATURE)
 
     def encode(self, batch: Batch) -> Latent:
@@ -320,7 +323,7 @@ class SimpleConcat(LocalizationModel):
         self.image_encoder = ImageEncoder(
             2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box
         )
-        self.depth_encoder = DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout, cfg.geo_stats)
+        self.depth_encoder = depth_encoder(cfg)
         self.image_head = ImageHead()
         self.depth_head = MLPHead(D_FEATURE)
         self.regressor = MLPHead(2 * D_FEATURE)
