@@ -98,10 +98,20 @@ def test_profiles_differ_only_in_input_sizes_and_the_options_table1_lacks():
     diff = {
         f.name for f in dataclasses.fields(ModelConfig) if getattr(paper, f.name) != getattr(quick, f.name)
     }
-    assert diff == {"crop_hw", "depth_hw", "max_points", "depth_dropout", "stereo_box", "geo_stats"}
+    assert diff == {
+        "crop_hw",
+        "depth_hw",
+        "max_points",
+        "depth_dropout",
+        "stereo_box",
+        "geo_stats",
+        "depth_prior",
+        "gated_base",
+    }
     assert (paper.image_dropout, paper.depth_dropout) == (0.3, 0.2)  # Table I
-    assert not paper.stereo_box and not paper.geo_stats
+    assert not paper.stereo_box and not paper.geo_stats and not paper.depth_prior and not paper.gated_base
     assert quick.depth_dropout == 0.0 and quick.stereo_box and quick.geo_stats  # docs/accuracy.md
+    assert quick.depth_prior and quick.gated_base
     assert model_profile("quick", latent_dim=8).latent_dim == 8
     with pytest.raises(ValueError, match="unknown 'fast'"):
         model_profile("fast")

@@ -27,6 +27,7 @@ EXPECTED_LATENT = {
     "prinet_mlp": 32,
     "prinet_pointnet": 32,
     "simple_concat": 256,
+    "depth_only": 128 + 5,  # x^l and the channel means its depth prior reads (depth_prior)
 }
 
 

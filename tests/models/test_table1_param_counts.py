@@ -44,9 +44,11 @@ IMAGE_HEAD = linear(128, 3)
 DEPTH_HEAD = linear(128, 64) + linear(64, 3)
 # Not in Table I: the quick profile's stereo_box adds the boxes' disparity as a 9th box-MLP input.
 STEREO_BOX = linear(9, 64) - linear(8, 64)
-# Not in Table I: the quick profile's geo_stats hands the depth encoder's fc the 5 channel means too,
-# batch-normalised.
-GEO_STATS = linear(512 + 5, 128) - linear(512, 128) + bn(5)
+# Not in Table I: the quick profile's geo_stats hands the depth encoder's fc the 5 channel means too
+# (standardised without parameters), and its depth_prior maps them linearly into the depth head's estimate.
+GEO_STATS = linear(512 + 5, 128) - linear(512, 128) + linear(5, 3)
+# Not in Table I: prinet_gated's base gate, which the quick profile's gated_base gives every PRINet.
+BASE_GATE = linear(128, 3)
 POINTNET = linear(3, 64) + linear(64, 64) + linear(64, 128) + linear(128, 1024) + linear(1024, 128)
 
 
@@ -103,20 +105,20 @@ def test_stem_input_channels_follow_geo_channels():
 def test_latent_dim_sweep_changes_only_bottleneck_and_regressor(k):
     assert (
         count(build_model("prinet", model_profile("quick", latent_dim=k)))
-        == prinet(k) + STEREO_BOX + GEO_STATS
+        == prinet(k) + STEREO_BOX + GEO_STATS + BASE_GATE
     )
 
 
 def test_separate_resnets_add_one_resnet18():
     m = build_model("prinet", model_profile("quick", siamese=False))
-    assert count(m) == prinet(32) + RN18 + STEREO_BOX + GEO_STATS
+    assert count(m) == prinet(32) + RN18 + STEREO_BOX + GEO_STATS + BASE_GATE
 
 
 @pytest.mark.parametrize(
     ("name", "expected"),
     [
         ("prinet_mlp", prinet(32) - ib(32) + linear(128, 32)),
-        ("prinet_gated", prinet(32) + linear(128, 3)),
+        ("prinet_gated", prinet(32) + BASE_GATE),
         ("prinet_pointnet", prinet(32) - DEPTH + POINTNET),
         ("image_only", STEREO + IMAGE_HEAD),
         ("image_only_roi", RN18 + linear(1024, 256) + linear(256, 128) + IMAGE_HEAD),
@@ -127,12 +129,13 @@ def test_separate_resnets_add_one_resnet18():
 )
 def test_variant_totals(name, expected):
     # The profiles build the same modules at other input sizes; the quick one's box MLP has one more input
-    # and its depth encoder's fc five more.
+    # and its depth encoder's fc five more, its depth head a prior, its PRINets a base gate.
     assert count(build_model(name, model_profile("paper"))) == expected
     box_mlp = name not in ("image_only_roi", "image_only_masked_full", "depth_only")
     geo = name in ("prinet_mlp", "prinet_gated", "depth_only", "simple_concat")
+    gated = name in ("prinet_mlp", "prinet_pointnet")  # prinet_gated has its gate in both profiles
     assert (
         count(build_model(name, model_profile("quick")))
-        == expected + box_mlp * STEREO_BOX + geo * GEO_STATS
-        == (expected + box_mlp * 64 + geo * 650)
+        == expected + box_mlp * STEREO_BOX + geo * GEO_STATS + gated * BASE_GATE
+        == (expected + box_mlp * 64 + geo * 658 + gated * 387)
     )

@@ -74,7 +74,12 @@ def golden_curve(workdir: Path) -> dict:
         rec = Recorder()
         # Table I's Drop(0.2), its left-only box MLP and depth fc, as recorded (the defaults changed since)
         model = ModelConfig(
-            crop_hw=(64, 64), depth_hw=(64, 64), depth_dropout=0.2, stereo_box=False, geo_stats=False
+            crop_hw=(64, 64),
+            depth_hw=(64, 64),
+            depth_dropout=0.2,
+            stereo_box=False,
+            geo_stats=False,
+            depth_prior=False,
         )
         train_run(
             workdir / "run",

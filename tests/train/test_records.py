@@ -127,15 +127,18 @@ def test_a_version_6_run_and_checkpoint_read_without_geo_stats(run):
 
     def as_v6(d):
         d["version"] = 6
-        del d["model"]["config"]["geo_stats"], d["train"]["fusion_max_steps"]
+        del d["model"]["config"]["geo_stats"], d["model"]["config"]["depth_prior"]
+        del d["train"]["fusion_max_steps"]
 
     _edit(run / "config.json", as_v6)
     record = read_run_record(run)
-    assert record.model.config.geo_stats is False and record.model.config.stereo_box is True
+    config = record.model.config
+    assert not config.geo_stats and not config.depth_prior and config.stereo_box
     assert record.train.fusion_max_steps == 400 and record.version == RUN_VERSION
     meta = json.loads(json.dumps(read_checkpoint(run / "best.ckpt")["prinet"]))
-    del meta["model_config"]["geo_stats"]
-    assert checkpoint_meta({**meta, "version": 6}, "x.ckpt").model_config.geo_stats is False
+    del meta["model_config"]["geo_stats"], meta["model_config"]["depth_prior"]
+    old = checkpoint_meta({**meta, "version": 6}, "x.ckpt").model_config
+    assert not old.geo_stats and not old.depth_prior
 
 
 def test_a_run_of_another_version_is_refused_by_every_reader(run, tiny_cache):

@@ -36,6 +36,15 @@ class ModelConfig:
     - ``geo_stats``: the depth encoder's ``fc`` also reads the per-channel means of the geometric tensor over
       its nonzero pixels (:func:`prinet.models.encoders.geo_channel_means`), so ``512 + C -> 128``. Not in the
       paper; on by default (docs/accuracy.md), off in the ``paper`` profile (Table I).
+    - ``depth_prior``: the depth head adds a linear map of those channel means (``DepthHead``; ``3 C + 3``
+      parameters), set before training to the least-squares fit of the training targets on them
+      (:func:`prinet.train.prior.fit_depth_prior`). Needs ``geo_stats``. Not in the paper; on by default
+      (Depth Only 0.21 -> 0.08 m on the quick data, docs/accuracy.md), off in the ``paper`` profile.
+    - ``gated_base``: ``prinet``, ``prinet_mlp`` and ``prinet_pointnet`` add their residual to a learned
+      per-axis mix of y^c and y^l (``PRINet(base="gated")``, as ``prinet_gated`` always does; ``Linear_128->3``,
+      387 parameters) instead of to y^c alone (eq. (11)). Not in the paper; on by default, because with
+      ``depth_prior`` the depth estimate's precision lives in y^l, which eq. (11)'s residual never reads
+      (PRI-Net 1.25 m with it, 0.13 m gated; docs/accuracy.md); off in the ``paper`` profile.
     """
 
     variant: str | None = None
@@ -51,6 +60,8 @@ class ModelConfig:
     depth_dropout: float = 0.0
     stereo_box: bool = True
     geo_stats: bool = True
+    depth_prior: bool = True
+    gated_base: bool = True
 
     def __post_init__(self) -> None:
         if self.latent_dim < 1:
@@ -63,6 +74,8 @@ class ModelConfig:
                 raise ValueError(
                     f"ModelConfig.{name}: expected (H, W) with H, W >= 32 (ResNet18), found {hw}"
                 )
+        if self.depth_prior and not self.geo_stats:
+            raise ValueError("ModelConfig.depth_prior: needs geo_stats (the prior reads its channel means)")
         if self.max_points < 1:
             raise ValueError(f"ModelConfig.max_points: expected >= 1, found {self.max_points}")
         for name in ("image_dropout", "depth_dropout"):

@@ -138,14 +138,56 @@ def geo_channel_means(geo: Tensor) -> Tensor:
     return geo.sum(dim=(2, 3)) / covered
 
 
+class RunningStandardise(nn.Module):
+    """``(x - mean) / max(std, min_std)`` per feature, with ``mean`` and ``std`` those of every training sample
+    seen so far (Chan's pooled update of a running count, mean and variance), not of the current batch.
+
+    Unlike batch norm, a sample is standardised the same way in training and in evaluation: the network can
+    learn a value's absolute level (batch norm subtracts each batch's own mean in training, so a depth of
+    20 m means something else in every batch, and only in evaluation what it is). ``min_std`` keeps a feature
+    that is (nearly) constant in training, such as the hit flag's mean, from being divided by ~0. Parameter-free;
+    ``count``, ``mean``, ``var`` are buffers (saved, copied, and frozen with the module in ``eval()``).
+
+    Shapes: (B, C) -> (B, C)
+    """
+
+    def __init__(self, n: int, min_std: float = 0.05) -> None:
+        super().__init__()
+        self.min_std = min_std
+        self.register_buffer("count", torch.zeros((), dtype=torch.long))
+        self.register_buffer("mean", torch.zeros(n))
+        self.register_buffer("var", torch.ones(n))
+
+    def forward(self, x: Tensor) -> Tensor:
+        if self.training:
+            self._update(x.detach())
+        return (x - self.mean) / self.var.sqrt().clamp(min=self.min_std)
+
+    def _update(self, x: Tensor) -> None:
+        n_a, n_b = self.count.item(), len(x)
+        if n_b == 0:
+            return
+        mean_b, var_b = x.mean(dim=0), x.var(dim=0, unbiased=False)
+        n = n_a + n_b
+        if n_a == 0:  # the initial (0, 1) are placeholders, not a sample
+            self.mean.copy_(mean_b)
+            self.var.copy_(var_b)
+        else:
+            delta = mean_b - self.mean
+            self.mean.add_(delta * (n_b / n))
+            self.var.copy_((self.var * n_a + var_b * n_b + delta.square() * (n_a * n_b / n)) / n)
+        self.count.fill_(n)
+
+
 class DepthEncoder(nn.Module):
     """Depth feature ``x^l`` from the geometric tensor (Table I "Depth Encoder").
 
     ``ReLU(Stem_C->3 -> RN18 conv1..layer4 -> AvgPool -> Linear_512->128) -> Drop(0.2)``.
     ``geo_stats=True`` (not in the paper) also hands ``fc`` the per-channel means of the geometric tensor
-    (:func:`geo_channel_means`), standardised by a ``BatchNorm1d(C)`` (``stats_norm``; the depth channels
-    arrive as depth / 100 m, a metre is 0.01), so ``Linear_(512+C)->128``: the depth level reaches the head
-    in one linear map instead of through 18 layers of batch-normalised convolutions.
+    (:func:`geo_channel_means`; the depth channels arrive as depth / 100 m, a metre is 0.01), standardised
+    with the training set's running statistics (``stats_norm``, :class:`RunningStandardise`), so
+    ``Linear_(512+C)->128``: the depth level reaches the head in one linear map instead of through 18 layers
+    of batch-normalised convolutions.
 
     Shapes: (B, C, H, W) -> (B, 128)
     """
@@ -159,21 +201,20 @@ class DepthEncoder(nn.Module):
     ) -> None:
         super().__init__()
         self.stem = DepthStem(in_channels)
-        self.stats_norm = nn.BatchNorm1d(in_channels) if geo_stats else None
+        self.stats_norm = RunningStandardise(in_channels) if geo_stats else None
         self.backbone = resnet18_backbone(pretrained)
         self.fc = nn.Linear(FEATURE_DIM + in_channels * geo_stats, D_FEATURE)
         self.drop = nn.Dropout(dropout)
 
     def forward(self, geo: Tensor) -> Tensor:
-        x = self.backbone(self.stem(geo))  # (B, 512)
-        if self.stats_norm is not None:
-            x = torch.cat([x, self._normalised_stats(geo)], dim=1)  # (B, 512 + C)
-        return self.drop(F.relu(self.fc(x)))  # (B, 128)
+        return self.features(geo)[0]
 
-    def _normalised_stats(self, geo: Tensor) -> Tensor:
-        stats, norm = geo_channel_means(geo), self.stats_norm
-        if self.training and len(stats) == 1:  # one sample has no batch statistics: use the running ones
-            return F.batch_norm(
-                stats, norm.running_mean, norm.running_var, norm.weight, norm.bias, eps=norm.eps
-            )
-        return norm(stats)
+    def features(self, geo: Tensor) -> tuple[Tensor, Tensor | None]:
+        """``x^l`` and the standardised channel means it read (``None`` without ``geo_stats``), for a depth
+        head with a prior (:class:`prinet.models.heads.DepthHead`). Shapes: -> (B, 128), (B, C)"""
+        x = self.backbone(self.stem(geo))  # (B, 512)
+        stats = None
+        if self.stats_norm is not None:
+            stats = self.stats_norm(geo_channel_means(geo))  # (B, C)
+            x = torch.cat([x, stats], dim=1)  # (B, 512 + C)
+        return self.drop(F.relu(self.fc(x))), stats  # (B, 128)

@@ -19,7 +19,7 @@ from prinet.models.bottleneck import DeterministicBottleneck, VariationalBottlen
 from prinet.models.config import ModelConfig
 from prinet.models.encoders import D_FEATURE, DepthEncoder, ImageEncoder
 from prinet.models.fusion import ResidualAttentionFusion
-from prinet.models.heads import ImageHead, MLPHead, ResidualRegressor
+from prinet.models.heads import DepthHead, ImageHead, MLPHead, ResidualRegressor
 from prinet.models.pointnet import PointNetEncoder
 
 ImageStrategy = Literal["roi_bbox", "roi", "masked_full"]
@@ -178,6 +178,11 @@ def depth_encoder(cfg: ModelConfig) -> DepthEncoder:
     return DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout, cfg.geo_stats)
 
 
+def depth_head(cfg: ModelConfig) -> DepthHead:
+    """The depth head on the depth encoder's ``x^l``: with the channel means' prior under ``cfg.depth_prior``."""
+    return DepthHead(D_FEATURE, cfg.geo_channels if cfg.depth_prior else 0)
+
+
 class PRINet(LocalizationModel):
     """Stereo encoder + depth branch, RAF, bottleneck, residual regression (Table I, section IV).
 
@@ -218,7 +223,7 @@ class PRINet(LocalizationModel):
         else:
             self.point_encoder = PointNetEncoder(cfg.point_scale_m, cfg.depth_dropout)
         self.image_head = ImageHead()
-        self.depth_head = MLPHead(D_FEATURE)
+        self.depth_head = depth_head(cfg) if depth_input == "geo" else DepthHead(D_FEATURE)
         self.fusion = ResidualAttentionFusion()
         vib = bottleneck == "vib"
         self.bottleneck = (
@@ -233,12 +238,13 @@ class PRINet(LocalizationModel):
     def encode(self, batch: Batch) -> Latent:
         req = self._name
         x_c = self.image_feature(batch)  # (B, 128)
+        stats = None
         if self.depth_input == "geo":
-            x_l = self.depth_encoder(self._geo(batch))  # (B, 128)
+            x_l, stats = self.depth_encoder.features(self._geo(batch))  # (B, 128), (B, C) or None
         else:
             x_l = self.point_encoder(batch.require("points", req), batch.require("n_points", req))
         y_img = self.image_head(x_c)  # y^c = H_c(x^c), eq. (11)
-        y_depth = self.depth_head(x_l)  # auxiliary y^l, eq. (12)
+        y_depth = self.depth_head(x_l, stats)  # auxiliary y^l, eq. (12)
         x_pre = self.fusion(x_c, x_l)  # eqs. (9)-(10) and the pre-branch
         y_base = None
         if self.base_gate is not None:
@@ -289,7 +295,8 @@ class ImageOnly(LocalizationModel):
 
 
 class DepthOnly(LocalizationModel):
-    """Depth Only baseline: ``y = y^l = H_l(x^l)`` from the geometric tensor; ``z = x^l`` (128-d).
+    """Depth Only baseline: ``y = y^l = H_l(x^l)`` from the geometric tensor; ``z = x^l`` (128-d), with
+    ``depth_prior`` ``[x^l; s]`` (128 + C: the head's prior reads the channel means ``s`` too).
 
     Its ``Latent.y_img`` is ``None``: there is no image branch.
     """
@@ -298,16 +305,19 @@ class DepthOnly(LocalizationModel):
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__(cfg)
-        self.latent_dim = D_FEATURE
+        self.latent_dim = D_FEATURE + (cfg.geo_channels if cfg.depth_prior else 0)
         self.depth_encoder = depth_encoder(cfg)
-        self.depth_head = MLPHead(D_FEATURE)
+        self.depth_head = depth_head(cfg)
 
     def encode(self, batch: Batch) -> Latent:
-        x_l = self.depth_encoder(self._geo(batch))  # (B, 128)
-        return Latent(x_l, None, y_depth=self.depth_head(x_l))
+        x_l, stats = self.depth_encoder.features(self._geo(batch))  # (B, 128), (B, C) or None
+        z = x_l if self.depth_head.prior is None else torch.cat([x_l, stats], dim=1)
+        return Latent(z, None, y_depth=self.regress(Latent(z, None)))
 
     def regress(self, latent: Latent) -> Tensor:
-        return self.depth_head(latent.z)
+        if self.depth_head.prior is None:
+            return self.depth_head(latent.z)
+        return self.depth_head(latent.z[:, :D_FEATURE], latent.z[:, D_FEATURE:])
 
 
 class SimpleConcat(LocalizationModel):
@@ -325,14 +335,14 @@ class SimpleConcat(LocalizationModel):
         )
         self.depth_encoder = depth_encoder(cfg)
         self.image_head = ImageHead()
-        self.depth_head = MLPHead(D_FEATURE)
+        self.depth_head = depth_head(cfg)
         self.regressor = MLPHead(2 * D_FEATURE)
 
     def encode(self, batch: Batch) -> Latent:
         x_c = self.image_feature(batch)
-        x_l = self.depth_encoder(self._geo(batch))
+        x_l, stats = self.depth_encoder.features(self._geo(batch))
         x_f = torch.cat([x_c, x_l], dim=1)  # (B, 256)
-        return Latent(x_f, self.image_head(x_c), y_depth=self.depth_head(x_l))
+        return Latent(x_f, self.image_head(x_c), y_depth=self.depth_head(x_l, stats))
 
     def regress(self, latent: Latent) -> Tensor:
         return self.regressor(latent.z)

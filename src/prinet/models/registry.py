@@ -95,21 +95,28 @@ def build_model(name: str, cfg: ModelConfig | None = None) -> LocalizationModel:
     return model
 
 
+def base_of(cfg: ModelConfig) -> str:
+    """The base estimate of eq. (11) under ``cfg``: ``"gated"`` (``gated_base``) or the paper's ``"image"``."""
+    return "gated" if cfg.gated_base else "image"
+
+
 @register("prinet", stage1=("image", "depth"), auxiliary_losses=("img", "depth"))
 def prinet(cfg: ModelConfig) -> LocalizationModel:
-    """PRI-Net: stereo crops + box, 3DPCS depth, RAF fusion, variational IB, residual regression (Table I)."""
-    return PRINet(cfg, depth_input="geo", bottleneck="vib")
+    """PRI-Net: stereo crops + box, 3DPCS depth, RAF fusion, variational IB, residual regression (Table I);
+    the residual's base is gated under ``cfg.gated_base`` (the default; not in the paper)."""
+    return PRINet(cfg, depth_input="geo", bottleneck="vib", base=base_of(cfg))
 
 
 @register("prinet_mlp", stage1=("image", "depth"), auxiliary_losses=("img", "depth"))
 def prinet_mlp(cfg: ModelConfig) -> LocalizationModel:
     """PRI-Net with the deterministic MLP bottleneck (Table II "MLP")."""
-    return PRINet(cfg, depth_input="geo", bottleneck="mlp")
+    return PRINet(cfg, depth_input="geo", bottleneck="mlp", base=base_of(cfg))
 
 
 @register("prinet_gated", stage1=("image", "depth"), auxiliary_losses=("img", "depth"))
 def prinet_gated(cfg: ModelConfig) -> LocalizationModel:
-    """PRI-Net whose residual is added to a learned per-axis mix of y^c and y^l (not in the paper)."""
+    """PRI-Net whose residual is added to a learned per-axis mix of y^c and y^l (not in the paper), whatever
+    ``cfg.gated_base`` says."""
     return PRINet(cfg, depth_input="geo", bottleneck="vib", base="gated")
 
 
@@ -117,7 +124,7 @@ def prinet_gated(cfg: ModelConfig) -> LocalizationModel:
 @register("prinet_pointnet", stage1=("image",), auxiliary_losses=("img", "depth"))
 def prinet_pointnet(cfg: ModelConfig) -> LocalizationModel:
     """Point-cloud baseline (section V-C): PointNet on the ROI-frustum points replaces 3DPCS + depth encoder."""
-    return PRINet(cfg, depth_input="points", bottleneck="vib")
+    return PRINet(cfg, depth_input="points", bottleneck="vib", base=base_of(cfg))
 
 
 # The single-modality outputs *are* y^c / y^l: no auxiliary term counts them twice.

@@ -40,6 +40,7 @@ from prinet.train.config import DEFAULT_HARDWARE, DEFAULT_TRAIN, HardwareConfig,
 from prinet.train.data import CacheDataModule, part_indices, plan_split
 from prinet.train.hardware import check_hardware, check_loader_workers
 from prinet.train.module import LocalizationModule, describe_groups, optimizer_groups
+from prinet.train.prior import fit_depth_prior
 from prinet.train.records import (
     DataRecord,
     GroupRecord,
@@ -315,6 +316,8 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     torch.manual_seed(train.seed)  # initial weights
     module = LocalizationModule(req.model, model_config, train, space, pretrained_keys)
     sources: dict[str, Stage1Source] = {}
+    if state == "fresh" and "depth" not in req.init_from:  # a copied depth branch brings its own prior
+        fit_depth_prior(module.model, cache_obj, train_idx, space)
     if state == "fresh" and req.init_from:
         pretrained_keys, sources = copy_stage1(module, stage1)
         module.pretrained_keys = tuple(pretrained_keys)

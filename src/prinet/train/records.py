@@ -33,7 +33,7 @@ CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 7
 #: predate frame splits (they split by sequence; their RunSplit's ``by`` default says so); versions 1 to 4 fine-tuned
 #: every copied module (no ``freeze_copied``); versions 1 to 6 trained stage 2 for the default 400 steps of stage 1
 #: (no ``fusion_max_steps``). :data:`OLD_MODEL` does the same for the model config: versions 1 to 5
-#: predate ``stereo_box`` (their box MLP read the left box alone), versions 1 to 6 ``geo_stats``.
+#: predate ``stereo_box`` (their box MLP read the left box alone), versions 1 to 6 ``geo_stats``, ``depth_prior`` and ``gated_base``.
 OLD_TRAIN = {
     1: {"target": "lidar", "optimizer": "adam", "schedule": "constant"},
     2: {"point_dropout": 0.0, "fusion_point_dropout": 0.0},
@@ -42,7 +42,7 @@ OLD_TRAIN = {
     5: {},
     6: {"fusion_max_steps": 400},
 }
-OLD_MODEL = {5: {"stereo_box": False}, 6: {"geo_stats": False}}
+OLD_MODEL = {5: {"stereo_box": False}, 6: {"geo_stats": False, "depth_prior": False, "gated_base": False}}
 EVAL_FORMAT, EVAL_VERSION = "prinet-eval", 1
 CONFIG = "config.json"
 

@@ -1,0 +1,65 @@
+"""The depth head's prior (``ModelConfig.depth_prior``), fitted in closed form before the first step.
+
+A view's LiDAR hits measure the UAV's depth directly: on the quick data the mean depth of the hits is the
+depth to within ~0.1 m, and a line from it is what a depth branch should start from. Gradient descent draws that
+line badly in a CPU step budget: Adam moves each weight by at most about its learning rate per step, so from zero
+a few hundred steps at 1e-3 reach a slope of ~0.2 where the target needs ~1. :func:`fit_depth_prior` therefore sets
+the prior (:class:`prinet.models.heads.DepthHead`) to the least-squares fit of the standardised training targets on
+the standardised channel means, and the standardisation to those means' statistics; the network then learns what
+the line misses. Fitted on the samples whose view holds a point, like the depth loss (``L_depth``).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import torch
+
+from prinet.models.encoders import geo_channel_means
+from prinet.models.heads import DepthHead
+from prinet.models.network import LocalizationModel
+from prinet.preprocess.cache import Cache
+from prinet.train.targets import TargetSpace
+
+log = logging.getLogger(__name__)
+CHUNK = 256  # samples read per step: the geometric tensors of a large cache are never all in memory
+
+
+def fit_depth_prior(
+    model: LocalizationModel, cache: Cache, indices: np.ndarray, space: TargetSpace
+) -> float | None:
+    """Fit ``model.depth_head``'s prior on the samples ``indices`` of ``cache`` (targets in ``space``).
+
+    Sets the depth encoder's ``stats_norm`` to the channel means' statistics and the prior to the least-squares
+    solution; returns the fit's RMSE in standardised units, or ``None`` where the model has no prior.
+    """
+    head = getattr(model, "depth_head", None)
+    if not isinstance(head, DepthHead) or head.prior is None:
+        return None
+    seen = indices[cache.column("n_points")[indices] > 0]
+    if len(seen) == 0:
+        raise ValueError(f"{cache.root}: no training sample has a LiDAR point to fit the depth prior on")
+    stats = torch.cat(
+        [
+            geo_channel_means(torch.from_numpy(cache.read(seen[i : i + CHUNK], ("geo",))["geo"]).float())
+            for i in range(0, len(seen), CHUNK)
+        ]
+    ).double()  # (N, C)
+    norm = model.depth_encoder.stats_norm
+    with torch.no_grad():
+        norm.count.fill_(len(stats))
+        norm.mean.copy_(stats.mean(dim=0))
+        norm.var.copy_(stats.var(dim=0, unbiased=False))
+        s = (stats - norm.mean.double()) / norm.var.double().sqrt().clamp(min=norm.min_std)
+        y = space.encode(
+            torch.as_tensor(cache.target[seen], dtype=torch.float64),
+            torch.as_tensor(cache.column("bbox")[seen], dtype=torch.float64),
+        )  # (N, 3) standardised
+        design = torch.cat([s, torch.ones(len(s), 1, dtype=torch.float64)], dim=1)  # (N, C + 1)
+        solution = torch.linalg.lstsq(design, y, driver="gelsd").solution  # (C + 1, 3)
+        head.prior.weight.copy_(solution[:-1].T)
+        head.prior.bias.copy_(solution[-1])
+        rmse = float((design @ solution - y).square().mean().sqrt())
+    log.info("depth prior: least squares on %d training samples, RMSE %.4f (standardised)", len(seen), rmse)
+    return rmse

@@ -1,0 +1,68 @@
+"""``fit_depth_prior``: the depth head's prior is the least-squares line of the training targets on the
+standardised channel means, fitted before the first step."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from prinet.models import ModelConfig, build_model
+from prinet.preprocess.cache import Cache
+from prinet.preprocess.splat import CHANNELS
+from prinet.train.prior import fit_depth_prior
+from prinet.train.targets import TargetSpace
+
+CFG = ModelConfig(crop_hw=(64, 64), depth_hw=(64, 64), max_points=16)
+
+
+def space_of(cache: Cache, idx: np.ndarray) -> TargetSpace:
+    bbox = cache.column("bbox")[idx]
+    return TargetSpace.fit("ray", cache.target[idx], bbox, cache.rectified_left, cache.rect_from_lidar)
+
+
+def test_the_prior_is_the_least_squares_line_by_numpy(tiny_cache):
+    cache = Cache(tiny_cache)
+    idx = np.arange(len(cache))
+    space = space_of(cache, idx)
+    model = build_model("depth_only", dataclasses.replace(CFG, geo_channels=len(CHANNELS)))
+    rmse = fit_depth_prior(model, cache, idx, space)
+
+    seen = idx[cache.column("n_points") > 0]
+    geo = cache.read(seen, ("geo",))["geo"].astype(np.float64)  # (N, C, H, W)
+    covered = np.maximum((geo != 0).sum(axis=(2, 3)), 1)
+    means = geo.sum(axis=(2, 3)) / covered  # by hand: each channel over its nonzero pixels
+    norm = model.depth_encoder.stats_norm
+    assert norm.count.item() == len(seen)
+    assert np.allclose(norm.mean.numpy(), means.mean(axis=0), atol=1e-6)
+    assert np.allclose(norm.var.numpy(), means.var(axis=0), atol=1e-6)
+    s = (means - means.mean(axis=0)) / np.maximum(means.std(axis=0), norm.min_std)
+    y = space.encode(
+        torch.as_tensor(cache.target[seen], dtype=torch.float64),
+        torch.as_tensor(cache.column("bbox")[seen], dtype=torch.float64),
+    ).numpy()
+    design = np.hstack([s, np.ones((len(s), 1))])
+    solution, *_ = np.linalg.lstsq(design, y, rcond=None)
+    prior = model.depth_head.prior
+    assert np.allclose(prior.weight.detach().numpy(), solution[:-1].T, atol=1e-4)
+    assert np.allclose(prior.bias.detach().numpy(), solution[-1], atol=1e-4)
+    assert rmse == pytest.approx(np.sqrt(((design @ solution - y) ** 2).mean()), rel=1e-4)
+    # no worse than the training mean (0 in standardised units, RMSE ~1 per axis on these targets)
+    assert rmse < np.sqrt((y**2).mean())
+
+
+def test_models_without_a_prior_are_left_alone(tiny_cache):
+    cache = Cache(tiny_cache)
+    idx = np.arange(len(cache))
+    for name, cfg in (("image_only", CFG), ("depth_only", dataclasses.replace(CFG, depth_prior=False))):
+        model = build_model(name, cfg)
+        before = {k: v.clone() for k, v in model.state_dict().items()}
+        assert fit_depth_prior(model, cache, idx, space_of(cache, idx)) is None
+        assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
+
+
+def test_no_sample_with_a_point_is_one_clear_error(tiny_cache):
+    cache = Cache(tiny_cache)
+    empty = np.flatnonzero(cache.column("n_points") == 0)
+    with pytest.raises(ValueError, match="no training sample has a LiDAR point"):
+        fit_depth_prior(build_model("depth_only", CFG), cache, empty, space_of(cache, np.arange(len(cache))))
