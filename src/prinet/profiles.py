@@ -6,7 +6,9 @@
 - ``quick``: the same modules and k at 64 x 64 (layer4 is 2 x 2), for the ``quick`` scenario on 2 CPU cores,
   with the default training recipe (400 steps per stage-1 run, 800 in stage 2), no dropout in the depth
   encoder, the boxes' stereo disparity in the box MLP (``stereo_box``: 64 more parameters) and the geometric
-  tensor's channel means in the depth fc (``geo_stats``: 640 more; docs/accuracy.md).
+  tensor's channel means in the depth fc (``geo_stats``: 640 more), a least-squares line on them in the depth
+  head (``depth_prior``: 18 more) and PRI-Net's residual on a gated base (``gated_base``: 387 more;
+  docs/accuracy.md).
 
 Every value is written once, in the cache part: the model part takes its input sizes from it
 (:func:`prinet.preprocess.cache.input_sizes`), exactly as ``prinet train`` takes them from a cache's
@@ -74,7 +76,7 @@ PROFILES: dict[str, Profile] = {
             )
         ),
         # Table I exactly: its Drop(0.2) (the default is 0), the left box vector alone (no stereo_box) and
-        # the depth head on the ResNet feature alone (no geo_stats)
+        # the depth head on the ResNet feature alone (no geo_stats, no depth_prior), eq. (11)'s image base
         ModelConfig(
             latent_dim=32,
             depth_dropout=0.2,

@@ -14,11 +14,13 @@ B = 2
 VIB_VARIANTS = {"prinet", "prinet_gated", "prinet_pointnet"}
 # Modules trained only by an auxiliary loss of eq. (12): the output does not depend on them, or (prinet_gated's
 # base) reads them detached.
+# The heads the output does not reach: a gated base (prinet_gated; every PRINet under the default gated_base)
+# reads both branch estimates detached, so only their own auxiliary terms train them.
 AUX_ONLY = {
-    "prinet": ("depth_head.",),
+    "prinet": ("image_head.", "depth_head."),
     "prinet_gated": ("image_head.", "depth_head."),
-    "prinet_mlp": ("depth_head.",),
-    "prinet_pointnet": ("depth_head.",),
+    "prinet_mlp": ("image_head.", "depth_head."),
+    "prinet_pointnet": ("image_head.", "depth_head."),
     "simple_concat": ("image_head.", "depth_head."),
 }
 EXPECTED_LATENT = {

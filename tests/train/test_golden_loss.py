@@ -72,7 +72,8 @@ def golden_curve(workdir: Path) -> dict:
         )
         cache = make_synthetic_cache(workdir / "cache", n_sequences=3, per_sequence=8, seed=1, config=r2)
         rec = Recorder()
-        # Table I's Drop(0.2), its left-only box MLP and depth fc, as recorded (the defaults changed since)
+        # Table I's Drop(0.2), its left-only box MLP, depth fc and head, eq. (11)'s base, as recorded (the defaults
+        # changed since)
         model = ModelConfig(
             crop_hw=(64, 64),
             depth_hw=(64, 64),
@@ -80,6 +81,7 @@ def golden_curve(workdir: Path) -> dict:
             stereo_box=False,
             geo_stats=False,
             depth_prior=False,
+            gated_base=False,
         )
         train_run(
             workdir / "run",

@@ -18,7 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", required=True, help="run directory written by `prinet train`")
     p.add_argument("--out", help="folder for the graphs (default RUN/onnx)")
     p.add_argument(
-        "--atol", type=above(0.0), default=1e-5, help="largest ONNX vs PyTorch difference (default 1e-5)"
+        "--atol", type=above(0.0), default=1e-4, help="largest ONNX vs PyTorch difference (default 1e-4)"
     )
 
 
