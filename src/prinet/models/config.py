@@ -39,12 +39,13 @@ class ModelConfig:
     - ``depth_prior``: the depth head adds a linear map of those channel means (``DepthHead``; ``3 C + 3``
       parameters), set before training to the least-squares fit of the training targets on them
       (:func:`prinet.train.prior.fit_depth_prior`). Needs ``geo_stats``. Not in the paper; on by default
-      (Depth Only 0.21 -> 0.08 m on the quick data, docs/accuracy.md), off in the ``paper`` profile.
+      (Depth Only 0.185 -> 0.077 m over 3 seeds on the quick data, docs/accuracy.md), off in the ``paper``
+      profile.
     - ``gated_base``: ``prinet``, ``prinet_mlp`` and ``prinet_pointnet`` add their residual to a learned
       per-axis mix of y^c and y^l (``PRINet(base="gated")``, as ``prinet_gated`` always does; ``Linear_128->3``,
       387 parameters) instead of to y^c alone (eq. (11)). Not in the paper; on by default, because with
       ``depth_prior`` the depth estimate's precision lives in y^l, which eq. (11)'s residual never reads
-      (PRI-Net 1.25 m with it, 0.13 m gated; docs/accuracy.md); off in the ``paper`` profile.
+      (seed 1: PRI-Net 1.25 m with it, 0.13 m gated; docs/accuracy.md); off in the ``paper`` profile.
     """
 
     variant: str | None = None
