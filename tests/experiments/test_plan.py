@@ -14,11 +14,12 @@ from tests.experiments.conftest import tiny_settings
 def test_quick_all_plan_shares_runs_and_fits_the_budget(tmp_path):
     store = open_store(tmp_path, QUICK)
     runs = planned_runs(["input", "fusion", "splat", "ib-noise", "rate", "split"], QUICK, store)
-    assert len(runs) == len(set(runs)) == 36
+    assert len(runs) == len(set(runs)) == 42
     models = [r.model for r in runs]
-    # 3 seeds of Image Only (sequence split), shared by input and fusion; 2 more under the frame split
+    # 3 seeds of Image Only (sequence split), shared by input and fusion; 3 more under the frame split,
+    # with Depth Only, Simple Concat and PRI-Net
     assert sum(r.model == "image_only" and r.split_by == "sequence" for r in runs) == 3
-    assert sum(r.split_by == "frame" for r in runs) == 2 * 3
+    assert sum(r.split_by == "frame" for r in runs) == 3 * 4
     assert models.count("prinet_mlp") == 4 and models.count("prinet_pointnet") == 4
     # PRI-Net k=32 of seed 0 is fusion's, splat's, ib-noise's and rate's: one run, 5 distinct evaluations
     k32 = [
@@ -38,7 +39,7 @@ def test_quick_all_plan_shares_runs_and_fits_the_budget(tmp_path):
     text, total = describe_plan(
         ["input", "fusion", "splat", "ib-noise", "rate", "split"], QUICK, store, False
     )
-    assert "36 distinct runs (36 to train, 0 finished)" in text
+    assert "42 distinct runs (42 to train, 0 finished)" in text
     assert total < 2.5 * 3600 * 0.95  # the quick defaults leave a margin under 2.5 h
 
 

@@ -35,7 +35,7 @@ class Settings:
 
     - ``seeds``: seeds of the model comparisons (input, fusion); ``split_seeds``: of the split comparison;
       ``sweep_seeds``: of the k and beta sweeps (splat, ib-noise, rate). ``--seeds N`` sets all three. The
-      quick defaults (3, 2, 1) are what fits the 2.5 h budget of ``all`` (docs/experiments.md).
+      quick defaults (3, 3, 1) are what fits the 2.5 h budget of ``all`` (docs/experiments.md).
     - ``sequences`` / ``duration_s``: the simulated quick dataset (the demo's: 120 flights x 6 s).
     - ``max_steps``: a TrainConfig override for small runs, the steps of every stage (``None``: the profile's
       recipe).
@@ -44,7 +44,7 @@ class Settings:
 
     profile: str = "quick"
     seeds: int = 3
-    split_seeds: int = 2
+    split_seeds: int = 3
     sweep_seeds: int = 1
     sequences: int = 120
     duration_s: float = 6.0

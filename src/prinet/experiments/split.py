@@ -3,9 +3,8 @@ default) and by frame (random frames held out, so each test frame has near-dupli
 
 The paper's "8:2 split" does not say which it did. The ratio frame / sequence of each model's test RMSE shows
 how much a frame split flatters it (below 1: the frame split reports a lower error than the model has on
-flights it never saw). The sequence half is the ``fusion`` experiment's runs, shared. Simple Concat is left
-out and the quick profile runs 2 seeds (``split_seeds``): the frame half trains every model again, and the
-whole of ``all`` has to fit 2.5 h on 2 cores (docs/experiments.md).
+flights it never saw). The sequence half is the ``fusion`` experiment's runs, shared; the frame half trains
+every model again (``split_seeds``, 3 in the quick profile; docs/experiments.md has the budget).
 """
 
 from __future__ import annotations
@@ -27,7 +26,7 @@ from prinet.experiments.runner import (
 NAME = "split"
 TITLE = "Sequence split against frame split"
 SPLITS = ("sequence", "frame")
-MODELS = tuple(m for m in fusion.MODELS if m[0] != "Simple Concat")
+MODELS = fusion.MODELS
 FIGURE = "split.png"
 
 
