@@ -16,7 +16,7 @@ def test_export_parity_and_onnx_engines(deploy_run, deployment, test_frames, tmp
     out = tmp_path / "onnx"
     assert main(["export", "--run", str(deploy_run.run), "--out", str(out)]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    # within the command's tolerance (1e-4; this 18-sample run's depth prior, fitted on nearly collinear depth
+    # within the command's tolerance (1e-4; this tiny run's depth prior, fitted on nearly collinear depth
     # means, has weights of ~14, and the random check batch is far from its data: ~5e-5 on the edge)
     assert report["atol"] == 1e-4
     assert report["edge_max_abs_diff"] <= 1e-4 and report["server_max_abs_diff"] <= 1e-5

@@ -5,7 +5,7 @@ Both graphs take a dynamic batch axis. The check runs each graph through ONNX Ru
 (:func:`prinet.models.batch.example_batch`, another seed and size than the trace) and refuses graphs whose
 outputs differ from PyTorch's by more than ``atol`` (1e-4: positions in metres, latents of order 1). The random batch is
 far from training data, where the depth branch's standardised channel means (``geo_stats``) and its prior's line
-scale float rounding: the benchmark's PRI-Net differs by 3.1e-6, the test suite's 24-sample run by 4.7e-5.
+scale float rounding: the benchmark's PRI-Net differs by 3.1e-6, the test suite's tiny run (4 short flights) by 4.7e-5.
 Files are written to temporary names and renamed.
 """
 

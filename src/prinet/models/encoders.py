@@ -167,16 +167,22 @@ class RunningStandardise(nn.Module):
         n_a, n_b = self.count.item(), len(x)
         if n_b == 0:
             return
+        if n_a == 0:  # the initial (0, 1) are placeholders, not a sample
+            self.start_from(x)
+            return
         mean_b, var_b = x.mean(dim=0), x.var(dim=0, unbiased=False)
         n = n_a + n_b
-        if n_a == 0:  # the initial (0, 1) are placeholders, not a sample
-            self.mean.copy_(mean_b)
-            self.var.copy_(var_b)
-        else:
-            delta = mean_b - self.mean
-            self.mean.add_(delta * (n_b / n))
-            self.var.copy_((self.var * n_a + var_b * n_b + delta.square() * (n_a * n_b / n)) / n)
+        delta = mean_b - self.mean
+        self.mean.add_(delta * (n_b / n))
+        self.var.copy_((self.var * n_a + var_b * n_b + delta.square() * (n_a * n_b / n)) / n)
         self.count.fill_(n)
+
+    @torch.no_grad()
+    def start_from(self, x: Tensor) -> None:
+        """Forget what was seen and take the statistics of ``x`` (B, C) alone (any float dtype)."""
+        self.count.fill_(len(x))
+        self.mean.copy_(x.mean(dim=0))
+        self.var.copy_(x.var(dim=0, unbiased=False))
 
 
 class DepthEncoder(nn.Module):

@@ -47,10 +47,8 @@ def fit_depth_prior(
         ]
     ).double()  # (N, C)
     norm = model.depth_encoder.stats_norm
+    norm.start_from(stats)
     with torch.no_grad():
-        norm.count.fill_(len(stats))
-        norm.mean.copy_(stats.mean(dim=0))
-        norm.var.copy_(stats.var(dim=0, unbiased=False))
         s = (stats - norm.mean.double()) / norm.var.double().sqrt().clamp(min=norm.min_std)
         y = space.encode(
             torch.as_tensor(cache.target[seen], dtype=torch.float64),
