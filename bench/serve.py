@@ -1,10 +1,13 @@
-"""Load on the server: E concurrent edges over loopback, latents/s and p50/p99 latency, bytes per frame per dtype.
+"""Load on the server: E concurrent edges over loopback, latents/s, p50/p99 latency and bytes per frame, per wire
+version and dtype.
 
 The server (``prinet.deploy.server.serve``) runs in its own process with the quick-profile PRI-Net's server part
 (untrained: the cost does not depend on the weights); the edges are E DEALER sockets of this process, each
 keeping ``--window`` requests in flight, every request a fresh random latent, until ``--requests`` each are
 answered or ``--max-seconds`` pass. The baseline, measured in the same run, is one edge with one request in
-flight (no batching possible). Bytes per frame are the request messages' sizes at k = 32.
+flight (no batching possible). Bytes per frame are the mean request message size at k = 32 (whole msgpack
+message, v1 and v2; it grows with the seq's width, so with ``--requests``). The sigma the server returns
+is a stand-in lookup by the ``empty`` flag (a run's calibrated table costs the same order: one gather).
 
     python bench/serve.py                       # 8 edges x 2000 requests, window 8
 """
@@ -41,7 +44,12 @@ def server_engine():
         with torch.inference_mode():
             return part(torch.from_numpy(z), torch.from_numpy(y_img), torch.from_numpy(box)).numpy()
 
-    return lambda z, y_img, box: run_in_blocks(block, z, y_img, box), model.latent_dim
+    sigma_m = np.array([[0.1, 0.1, 0.1], [2.0, 2.0, 3.0]], np.float32)  # (points, no points) x axis
+
+    def engine(z, y_img, box, empty):
+        return run_in_blocks(block, z, y_img, box), sigma_m[empty.astype(np.intp)]
+
+    return engine, model.latent_dim
 
 
 def _serve(address: str, ready) -> None:
@@ -55,9 +63,11 @@ def _serve(address: str, ready) -> None:
     serve(engine, k, ServeConfig(address, log_every_s=3600), lambda: bool(stop), ready=lambda _: ready.set())
 
 
-def load(address: str, edges: int, window: int, requests: int, max_s: float, dtype: str, k: int) -> dict:
+def load(
+    address: str, edges: int, window: int, requests: int, max_s: float, dtype: str, k: int, version: int
+) -> dict:
     """Drive ``edges`` DEALERs; returns latents/s, latency percentiles and the mean request size."""
-    from prinet.deploy.codec import decode_reply, encode_request
+    from prinet.deploy.codec import SEQ_MODULUS, decode_reply, encode_request
 
     rng = np.random.default_rng(0)
     ctx = zmq.Context.instance()
@@ -72,15 +82,15 @@ def load(address: str, edges: int, window: int, requests: int, max_s: float, dty
         poller.register(s, zmq.POLLIN)
     sent = [0] * edges
     done = [0] * edges
-    t_sent: list[dict[int, float]] = [{} for _ in range(edges)]
+    t_sent: list[dict[int, float]] = [{} for _ in range(edges)]  # by wire seq (the reply's)
     latency, sizes = [], []
 
     def send(i: int) -> None:
         seq = sent[i]
-        msg = encode_request(
-            seq, time.time(), rng.normal(size=k).astype(np.float32), [1.0, 2.0, 20.0], [0.5, 0.5], dtype
-        )
-        t_sent[i][seq] = time.perf_counter()
+        z = rng.normal(size=k).astype(np.float32)
+        empty = version == 2 and seq % 10 == 0
+        msg = encode_request(seq, time.time(), z, [1.0, 2.0, 20.0], [0.5, 0.5], dtype, empty, version)
+        t_sent[i][seq % SEQ_MODULUS] = time.perf_counter()
         socks[i].send(msg)
         sizes.append(len(msg))
         sent[i] += 1
@@ -97,7 +107,7 @@ def load(address: str, edges: int, window: int, requests: int, max_s: float, dty
                     reply = decode_reply(sock.recv(zmq.NOBLOCK))
                 except zmq.Again:
                     break
-                assert reply.ok, reply.error
+                assert reply.ok and reply.version == version, reply.error
                 latency.append(time.perf_counter() - t_sent[i].pop(reply.seq))
                 done[i] += 1
                 if sent[i] < requests:
@@ -109,6 +119,7 @@ def load(address: str, edges: int, window: int, requests: int, max_s: float, dty
     return {
         "edges": edges,
         "window": window,
+        "version": version,
         "dtype": dtype,
         "answered": int(sum(done)),
         "latents_per_s": sum(done) / wall,
@@ -138,22 +149,24 @@ def main() -> None:
             raise SystemExit("bench.serve: server did not start in 120 s")
         k = 32
         rows = [
-            load(address, 1, 1, min(args.requests, 500), args.max_seconds, "f32", k) | {"case": "baseline"}
+            load(address, 1, 1, min(args.requests, 500), args.max_seconds, "f32", k, 2) | {"case": "baseline"}
         ]
-        for dtype in ("f32", "f16", "i8"):
-            r = load(address, args.edges, args.window, args.requests, args.max_seconds, dtype, k)
-            rows.append(
-                r
-                | {
-                    "case": f"{args.edges} edges",
-                    "vs_baseline": r["latents_per_s"] / rows[0]["latents_per_s"],
-                }
-            )
+        for version in (1, 2):
+            for dtype in ("f32", "f16", "i8"):
+                r = load(address, args.edges, args.window, args.requests, args.max_seconds, dtype, k, version)
+                rows.append(
+                    r
+                    | {
+                        "case": f"{args.edges} edges",
+                        "vs_baseline": r["latents_per_s"] / rows[0]["latents_per_s"],
+                    }
+                )
     finally:
         server.terminate()
         server.join(10)
     cols = [
         "case",
+        "version",
         "dtype",
         "edges",
         "window",
@@ -165,7 +178,7 @@ def main() -> None:
         "bytes_per_frame",
     ]
     print_table(rows, cols)
-    targets = {"latents_per_s": 5000, "p99_ms": 10.0, "i8_bytes_per_frame": 64}
+    targets = {"latents_per_s": 5000, "p99_ms": 10.0, "i8_bytes_per_frame": 64}  # the bytes: version 2
     path = write_results("serve", {"rows": rows, "targets": targets, "args": vars(args)})
     print(f"-> {path}")
 

@@ -80,7 +80,7 @@ def thread_server(deployment, auth_dir=None, engine=None, max_batch=256):
 
     thread = threading.Thread(
         target=serve,
-        args=(engine or TorchServer(deployment), deployment.k, config, stop.is_set),
+        args=(engine or TorchServer(deployment).locate, deployment.k, config, stop.is_set),
         kwargs={"ready": on_ready},
         daemon=True,
     )

@@ -1,8 +1,11 @@
-"""The v1 wire format: round trips per dtype, every validation rule, and 10 000 fuzzed messages at a live server."""
+"""The v1 wire format: round trips per dtype, every validation rule, and 10 000 fuzzed messages (v1 and v2) at a
+live server. Version 2 on its own: test_wire_v2.py."""
 
 from __future__ import annotations
 
+import contextlib
 import math
+import threading
 
 import msgpack
 import numpy as np
@@ -19,8 +22,9 @@ from prinet.deploy.codec import (
     encode_reply,
     encode_request,
     quantize,
+    wire_version,
 )
-from tests.deploy.conftest import request_reply, thread_server
+from tests.deploy.conftest import request_reply
 
 K = 32
 
@@ -29,23 +33,59 @@ def latent(seed: int = 0, k: int = K) -> np.ndarray:
     return (np.random.default_rng(seed).normal(size=k) * 3).astype(np.float32)
 
 
+def fake_engine(z, y_img, box, empty):
+    """A stand-in server part that uses every input: pos = y_img + z[:3] + (box, 0), sigma 0.25 (+1, 2, 3 when
+    empty). Shapes: z (B, k); y_img (B, 3); box (B, 2); empty (B,) -> pos, sigma (B, 3) float32."""
+    pos = y_img + z[:, :3] + np.pad(box, ((0, 0), (0, 1)))
+    sigma = 0.25 + empty[:, None] * np.array([1.0, 2.0, 3.0])
+    return pos.astype(np.float32), sigma.astype(np.float32)
+
+
+@contextlib.contextmanager
+def fake_server(engine=fake_engine, k: int = K):
+    """``serve`` with a stand-in engine in a thread on a free loopback port (no model, no torch import);
+    yields its address."""
+    from prinet.deploy.server import ServeConfig, serve
+
+    stop, bound = threading.Event(), []
+    ready = threading.Event()
+    config = ServeConfig("tcp://127.0.0.1:*")
+    thread = threading.Thread(
+        target=serve,
+        args=(engine, k, config, stop.is_set),
+        kwargs={"ready": lambda endpoint: (bound.append(endpoint), ready.set())},
+        daemon=True,
+    )
+    thread.start()
+    try:
+        assert ready.wait(10), "server thread did not bind in 10 s"
+        yield bound[0]
+    finally:
+        stop.set()
+        thread.join(10)
+        assert not thread.is_alive(), "server thread did not stop"
+
+
 def fields(dtype: str = "f32", seq: int = 7) -> dict:
-    """A valid request as a plain map (to mutate)."""
-    return msgpack.unpackb(encode_request(seq, 1706255000.25, latent(), [1.0, 2.0, 3.0], [0.5, 0.25], dtype))
+    """A valid v1 request as a plain map (to mutate)."""
+    msg = encode_request(seq, 1706255000.25, latent(), [1.0, 2.0, 3.0], [0.5, 0.25], dtype, version=1)
+    return msgpack.unpackb(msg)
 
 
 @pytest.mark.parametrize("dtype", list(DTYPES))
 def test_round_trip_per_dtype(dtype):
     z = latent(1)
     req = decode_request(
-        encode_request(12, 1706255000.123456, z, [1.5, -2.0, 3.25], [0.375, 0.625], dtype), K
+        encode_request(12, 1706255000.123456, z, [1.5, -2.0, 3.25], [0.375, 0.625], dtype, version=1), K
     )
-    assert (req.seq, req.t, req.dtype, req.y_img, req.box) == (
+    assert (req.seq, req.t, req.dtype, req.y_img, req.box, req.empty, req.version) == (
         12,
         1706255000.123456,
         dtype,
         (1.5, -2.0, 3.25),
         (0.375, 0.625),
+        False,
+        1,
     )
     err = np.abs(req.z - z)
     if dtype == "f32":
@@ -70,7 +110,7 @@ def test_i8_payload_and_scale():
 
 
 def test_float32_values_travel_as_msgpack_float32_and_time_as_float64():
-    msg = encode_request(0, 1706255000.123456, latent(), [1.1, 2.2, 3.3], [0.1, 0.2], "i8")
+    msg = encode_request(0, 1706255000.123456, latent(), [1.1, 2.2, 3.3], [0.1, 0.2], "i8", version=1)
     back = msgpack.unpackb(msg)
     assert back["t"] == 1706255000.123456  # float 64
     assert back["y_img"] == [float(np.float32(v)) for v in (1.1, 2.2, 3.3)]  # float 32
@@ -78,11 +118,16 @@ def test_float32_values_travel_as_msgpack_float32_and_time_as_float64():
 
 
 def test_replies_round_trip():
-    assert decode_reply(encode_reply(5, np.array([1.0, -2.5, 30.0], np.float32))).pos == (1.0, -2.5, 30.0)
+    reply = decode_reply(encode_reply(5, np.array([1.0, -2.5, 30.0], np.float32), version=1))
+    assert (reply.pos, reply.sigma, reply.version) == ((1.0, -2.5, 30.0), None, 1)
     err = decode_reply(encode_error(None, "k: expected 32"))
-    assert (err.ok, err.seq, err.error) == (False, None, "k: expected 32")
+    assert (err.ok, err.seq, err.error, err.version) == (False, None, "k: expected 32", 1)
     with pytest.raises(WireError, match="reply"):
         decode_reply(msgpack.packb({"v": 1, "seq": 1, "ok": True}))
+    with pytest.raises(ValueError, match="sigma: version 1 cannot carry it"):
+        encode_reply(5, [1.0, 2.0, 3.0], [0.1, 0.1, 0.1], version=1)
+    with pytest.raises(ValueError, match="empty: version 1 cannot carry it"):
+        encode_request(5, 0.0, latent(), [1.0, 2.0, 3.0], [0.5, 0.5], empty=True, version=1)
 
 
 MUTATIONS = {
@@ -161,13 +206,18 @@ def fuzz_messages(n: int, seed: int = 0) -> list[list[bytes]]:
     """``n`` malformed messages (multipart frame lists) of many kinds, none of them a valid request."""
     rng = np.random.default_rng(seed)
     valid = [
-        encode_request(i, 1.0 + i, latent(i), [1.0, 2.0, 3.0], [0.5, 0.5], d) for i, d in enumerate(DTYPES)
+        encode_request(i, 1.0 + i, latent(i), [1.0, 2.0, 3.0], [0.5, 0.5], d, version=1)
+        for i, d in enumerate(DTYPES)
+    ]
+    valid_v2 = [
+        encode_request(i, 0.0, latent(i), [1.0, 2.0, 3.0], [0.5, 0.5], d, empty=bool(i % 2))
+        for i, d in enumerate(DTYPES)
     ]
     junk_values = [None, True, -1, 2**63, 1.5, math.nan, -math.inf, "x" * 20, b"\xff" * 9, [1, 2], {"a": 1}]
     out: list[list[bytes]] = []
     while len(out) < n:
-        kind = int(rng.integers(7))
-        base = valid[int(rng.integers(len(valid)))]
+        kind = int(rng.integers(9))
+        base = (valid if kind < 7 else valid_v2)[int(rng.integers(len(valid)))]
         if kind == 0:  # truncated msgpack
             out.append([base[: int(rng.integers(0, len(base)))]])
         elif kind == 1:  # random bytes
@@ -203,24 +253,54 @@ def fuzz_messages(n: int, seed: int = 0) -> list[list[bytes]]:
                 msgpack.packb(msgpack.Timestamp(1, 2)),
             ][choice]
             out.append([body])
-        else:  # multipart garbage
+        elif kind == 6:  # multipart garbage
             out.append([base] + [rng.bytes(int(rng.integers(0, 20))) for _ in range(int(rng.integers(1, 4)))])
+        elif kind == 7:  # v2: one element replaced by junk, dropped, or one more
+            arr = msgpack.unpackb(base)
+            j = int(rng.integers(len(arr) + 1))
+            if j == len(arr):
+                arr.append(junk_values[int(rng.integers(len(junk_values)))])
+            elif rng.random() < 0.2:
+                del arr[j]
+            else:
+                arr[j] = junk_values[int(rng.integers(len(junk_values)))]
+                if _valid_v2(arr):  # junk that happens to fit (seq = 1.5 does not; flags = True does not)
+                    arr[2] = 0xE0
+            out.append([msgpack.packb(arr)])
+        else:  # v2: the blob cut, extended or given a NaN
+            arr = msgpack.unpackb(base)
+            blob = bytearray(arr[3])
+            choice = int(rng.integers(3))
+            if choice == 0:
+                blob = blob[: int(rng.integers(len(blob)))]
+            elif choice == 1:
+                blob += rng.bytes(int(rng.integers(1, 40)))
+            else:  # a quiet NaN in the last float (box v), which every dtype's blob ends with
+                blob[-4:] = np.array([np.nan], "<f4").tobytes()
+            arr[3] = bytes(blob)
+            out.append([msgpack.packb(arr)])
     return out
 
 
-def test_fuzz_then_a_valid_request_is_still_answered(deployment, test_frames):
-    import zmq
+def _valid_v2(arr: list) -> bool:
+    try:
+        decode_request(msgpack.packb(arr), K)
+    except WireError:
+        return False
+    return True
 
-    from prinet.deploy.engine import TorchServer
+
+def test_fuzz_then_a_valid_request_is_still_answered():
+    import zmq
 
     messages = fuzz_messages(10_000)
     for frames in messages:  # none of them is valid
         if len(frames) == 1:
             with pytest.raises(WireError):
                 decode_request(frames[0], K)
-    frame = test_frames[0]
-    expected = TorchServer(deployment)(frame.z[None], frame.y_img[None], frame.box[None])[0]
-    with thread_server(deployment) as address:
+    z, y_img, box = latent(3), np.array([1.5, -2.0, 30.0], np.float32), np.array([0.4, 0.6], np.float32)
+    expected, _ = fake_engine(z[None], y_img[None], box[None], np.zeros(1, bool))
+    with fake_server() as address:
         ctx = zmq.Context.instance()
         sock = ctx.socket(zmq.DEALER)
         sock.setsockopt(zmq.LINGER, 0)
@@ -238,9 +318,12 @@ def test_fuzz_then_a_valid_request_is_still_answered(deployment, test_frames):
         assert len(replies) == len(messages)  # every one answered (none could be dropped here)
         assert not any(r.ok for r in replies)
         assert all(r.error for r in replies)
+        # each error reply in the version the message claimed by its first byte (array: 2, else 1)
+        assert [r.version for r in replies] == [wire_version(frames[0]) for frames in messages]
+        assert 2000 < sum(r.version == 2 for r in replies) < 8000
         # Oversize frames: ZeroMQ drops them (and the sender's connection); the server lives on.
         assert request_reply(address, b"\x00" * (2 * MAX_MESSAGE_BYTES), timeout_s=1.0) is None
-        good = request_reply(address, encode_request(99, frame.t, frame.z, frame.y_img, frame.box))
+        good = request_reply(address, encode_request(99, 0.0, z, y_img, box, version=1))
     reply = decode_reply(good)
     assert reply.ok and reply.seq == 99
-    assert np.asarray(reply.pos, np.float32).tobytes() == expected.tobytes()
+    assert np.asarray(reply.pos, np.float32).tobytes() == expected[0].tobytes()

@@ -164,11 +164,11 @@ def test_figure_is_drawn_from_the_json_alone(data, cache, test_idx, tmp_path):
 
 
 def test_request_bytes_follow_the_sequence_numbers_width():
-    """msgpack widens seq at 128, 256 and 65536: a frame numbered past them costs more bytes on the wire."""
+    """msgpack widens seq at 128 and 256; wire version 2 sends it modulo 2^16, so 65536 costs a fixint again."""
     seqs = np.array([0, 127, 128, 255, 256, 65535, 65536])
     t, box = np.full(len(seqs), 1.7e9), np.zeros((len(seqs), 2))
     sizes = volume.request_bytes(32, "f16", seqs, t, box)
     z = np.ones(32, np.float32)
     want = [len(encode_request(int(s), 1.7e9, z, np.ones(3), np.zeros(2), "f16")) for s in seqs]
     assert sizes.tolist() == want
-    assert (np.array(want) - want[0]).tolist() == [0, 0, 1, 1, 2, 2, 4]  # fixint, uint8, uint16, uint32
+    assert (np.array(want) - want[0]).tolist() == [0, 0, 1, 1, 2, 2, 0]  # fixint, uint8, uint16, wrapped

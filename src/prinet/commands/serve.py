@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--auth {auth}: not a folder (make keys with `prinet keys --out DIR`)")
     config = ServeConfig(args.bind, args.max_batch, args.log_every, auth)
     deployment = load_deployment(args.run)
-    part = server_engine(deployment, args.engine, args.onnx)  # fails here, before binding, on a bad run
+    part = server_engine(deployment, args.engine, args.onnx).locate  # fails here, before binding, on a bad run
     stop = stop_on_signals()
 
     def ready(endpoint: str) -> None:

@@ -6,10 +6,19 @@ connects, and every pending request is sent again in order; a reply whose sequen
 pending (the first answer to a resent request came after all) is counted in ``duplicates`` and dropped, so
 each frame is answered exactly once. After ``retries`` resends in a row without any reply the client gives
 up with an ``OSError`` naming the address.
+
+The client sends the bytes it is given, in either wire version (it tells them apart by the first byte), and
+keeps ``pending`` and ``replies`` keyed by the caller's full sequence number. A version-2 message carries only
+that number mod 2^16, so a v2 reply is matched through ``_wire`` (wire seq -> full seq of the v2 requests in
+flight), and the reply stored in ``replies`` has its ``seq`` set back to the full number. That is unambiguous
+because two requests in flight never share a wire seq (``submit`` refuses the second; with consecutive
+numbers it cannot happen below 65 536 in flight), and a stale reply cannot reach a later request of the same
+wire seq: each socket carries each request once, and what was in flight on a closed socket is lost with it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections import OrderedDict
@@ -17,7 +26,7 @@ from pathlib import Path
 
 import zmq
 
-from prinet.deploy.codec import Reply, WireError, decode_reply
+from prinet.deploy.codec import SEQ_MODULUS, Reply, WireError, decode_reply, wire_version
 from prinet.deploy.keys import client_keys
 
 log = logging.getLogger(__name__)
@@ -47,6 +56,7 @@ class LatentClient:
         self.context = zmq.Context()
         self.socket: zmq.Socket | None = None
         self.pending: OrderedDict[int, tuple[bytes, float]] = OrderedDict()  # seq -> (message, last send)
+        self._wire: dict[int, int] = {}  # v2 requests in flight: seq mod 2^16 -> seq
         self.first_sent: dict[int, float] = {}
         self.replies: dict[int, Reply] = {}
         self.latency_s: dict[int, float] = {}
@@ -71,14 +81,23 @@ class LatentClient:
         return len(self.pending) >= self.window
 
     def submit(self, seq: int, message: bytes) -> None:
-        """Send request ``seq``, first waiting (and collecting replies) while ``window`` are in flight."""
+        """Send request ``seq`` (``message`` must carry it, mod 2^16 in version 2), first waiting (and
+        collecting replies) while ``window`` are in flight."""
         if seq in self.pending or seq in self.replies:
             raise ValueError(f"client: sequence number {seq} already used")
         while self.full:
             self.wait()
+        v2 = wire_version(message) == 2
+        if v2 and seq % SEQ_MODULUS in self._wire:
+            raise ValueError(
+                f"client: sequence number {seq} has the wire seq of {self._wire[seq % SEQ_MODULUS]}, still "
+                f"in flight (version 2 numbers in flight must differ mod {SEQ_MODULUS})"
+            )
         now = time.perf_counter()
         self.socket.send(message, copy=True)
         self.pending[seq] = (message, now)
+        if v2:
+            self._wire[seq % SEQ_MODULUS] = seq
         self.first_sent[seq] = now
         self.bytes_sent += len(message)
 
@@ -117,15 +136,28 @@ class LatentClient:
             reply = decode_reply(frames[-1])
         except WireError as exc:
             raise ServerError(f"--server {self.address}: unreadable reply ({exc})") from None
+        seq = self._pending_seq(reply)
         if not reply.ok:
-            raise ServerError(f"--server {self.address}: request {reply.seq} refused: {reply.error}")
-        if reply.seq not in self.pending:
+            which = reply.seq if seq is None else seq
+            raise ServerError(f"--server {self.address}: request {which} refused: {reply.error}")
+        if seq is None:
             self.duplicates += 1
             return
-        del self.pending[reply.seq]
-        self.replies[reply.seq] = reply
-        self.latency_s[reply.seq] = time.perf_counter() - self.first_sent[reply.seq]
+        del self.pending[seq]
+        if reply.version == 2:
+            del self._wire[reply.seq]
+        self.replies[seq] = dataclasses.replace(reply, seq=seq)
+        self.latency_s[seq] = time.perf_counter() - self.first_sent[seq]
         self._quiet_resends = 0
+
+    def _pending_seq(self, reply: Reply) -> int | None:
+        """The full sequence number of the pending request ``reply`` answers (None: none, a duplicate)."""
+        if reply.seq is None:
+            return None
+        if reply.version == 2:
+            return self._wire.get(reply.seq)
+        sent = self.pending.get(reply.seq)
+        return reply.seq if sent is not None and wire_version(sent[0]) == 1 else None
 
     def _resend(self) -> None:
         if self._quiet_resends >= self.retries:

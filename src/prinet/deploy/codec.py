@@ -1,14 +1,16 @@
-"""The edge -> server wire format, version 1: one msgpack map per request and per reply.
+"""The edge -> server wire format: version 1 (one msgpack map per message) and version 2 (one compact array).
 
 docs/wire-format.md is the specification (an independent client is written from it alone); this module is
 prinet's implementation of it. A request carries one frame's latent ``z`` (k values, sent as ``f32``, ``f16``
 or ``i8`` with one symmetric scale per vector), the image base estimate ``y_img`` and the detector box centre
-``box`` (the server needs it to map the ray-space output back to the LiDAR frame, :mod:`prinet.train.targets`).
+``box`` (the server needs it to map the ray-space output back to the LiDAR frame, :mod:`prinet.train.targets`);
+version 2 adds the ``empty`` flag (the depth view had no LiDAR point) and returns a per-axis ``sigma`` with the
+position. A map is version 1, an array version 2 or later, and each reply is in its request's version.
 Decoding checks every field's presence, type, size and value before anything is used, and raises
 :class:`WireError` (a ``ValueError``) with one line naming the field; the server turns that into an error
 reply. Nothing but msgpack's own types crosses the wire (no pickle, no ext types).
 
-Shapes: z (k,) float32; y_img (3,); box (2,); pos (3,)
+Shapes: z (k,) float32; y_img (3,); box (2,); pos (3,); sigma (3,)
 """
 
 from __future__ import annotations
@@ -19,7 +21,9 @@ from dataclasses import dataclass
 import msgpack
 import numpy as np
 
-WIRE_VERSION = 1
+#: Versions this module reads and writes; the last is the default for new requests.
+VERSIONS = (1, 2)
+WIRE_VERSION = VERSIONS[-1]
 #: Payload dtypes: name -> little-endian numpy dtype of one latent value.
 DTYPES = {"f32": np.dtype("<f4"), "f16": np.dtype("<f2"), "i8": np.dtype("i1")}
 #: The largest message (bytes) a server accepts; larger ones are dropped by ZeroMQ (``MAXMSGSIZE``).
@@ -27,6 +31,13 @@ MAX_MESSAGE_BYTES = 65536
 MAX_SEQ = 2**63 - 1
 REQUIRED = ("v", "seq", "t", "k", "dtype", "z", "y_img", "box")
 OPTIONAL = ("scale",)  # present exactly when dtype is i8
+#: Version 2: the wire seq is the client's counter modulo this (16 bits: at most 3 bytes of msgpack).
+SEQ_MODULUS = 1 << 16
+#: Version 2 ``flags``: bits 0-3 the dtype code, bit 4 ``empty``; bits 5-7 are reserved and must be 0.
+DTYPE_CODES = {"f32": 0, "f16": 1, "i8": 2}
+FLAG_DTYPE, FLAG_EMPTY = 0x0F, 0x10
+_CODE_DTYPES = {code: name for name, code in DTYPE_CODES.items()}
+_F4 = np.dtype("<f4")
 #: Bounds msgpack applies while unpacking, so a hostile message cannot make the server allocate much.
 _UNPACK_LIMITS = {
     "max_str_len": 1024,
@@ -38,33 +49,44 @@ _UNPACK_LIMITS = {
 
 
 class WireError(ValueError):
-    """A message that breaks the format; ``seq`` is the request's sequence number when it was readable."""
+    """A message that breaks the format; ``seq`` is the request's sequence number when it was readable and
+    ``version`` the version its error reply is written in (the request's, or 1 when that is unknown)."""
 
-    def __init__(self, message: str, seq: int | None = None) -> None:
+    def __init__(self, message: str, seq: int | None = None, version: int = 1) -> None:
         super().__init__(message)
         self.seq = seq
+        self.version = version
 
 
 @dataclass(frozen=True)
 class Request:
-    """A decoded, validated request: ``z`` already dequantised to float32. Shapes: z (k,)."""
+    """A decoded, validated request: ``z`` already dequantised to float32. Shapes: z (k,).
+
+    ``seq`` is the wire seq (version 2: the client's counter mod 2^16); ``t`` is None in version 2 (not sent);
+    ``empty`` is False in version 1 (it cannot say).
+    """
 
     seq: int
-    t: float
+    t: float | None
     dtype: str
     z: np.ndarray
     y_img: tuple[float, float, float]
     box: tuple[float, float]
+    empty: bool = False
+    version: int = 1
 
 
 @dataclass(frozen=True)
 class Reply:
-    """A decoded reply: ``pos`` (metres, LiDAR frame) when ``ok``, else ``error``."""
+    """A decoded reply: ``pos`` (metres, LiDAR frame) when ``ok``, else ``error``; ``sigma`` (metres, per
+    axis) in version 2, None in version 1. ``seq`` as it came on the wire."""
 
     seq: int | None
     ok: bool
     pos: tuple[float, float, float] | None = None
     error: str | None = None
+    sigma: tuple[float, float, float] | None = None
+    version: int = 1
 
 
 def quantize(z: np.ndarray, dtype: str) -> tuple[bytes, float | None]:
@@ -100,6 +122,14 @@ def dequantize(payload: bytes, dtype: str, scale: float | None) -> np.ndarray:
         return values * np.float32(scale)
 
 
+def wire_version(data: bytes) -> int:
+    """The version a message claims by its first byte: 2 for a msgpack array (v2 and later), else 1.
+
+    Used to answer even an unreadable message in a version its sender reads."""
+    first = data[0] if len(data) else 0
+    return 2 if 0x90 <= first <= 0x9F or first in (0xDC, 0xDD) else 1
+
+
 # Floats that are float32 values on the edge (y_img, box, scale, pos) travel as msgpack float 32, which
 # holds them exactly; the timestamp needs float 64.
 _PACK_64 = msgpack.Packer(use_single_float=False)
@@ -114,27 +144,67 @@ def _pack(fields: dict) -> bytes:
     return b"".join(parts)
 
 
+def _check_version(version: int) -> None:
+    if version not in VERSIONS:
+        raise ValueError(f"version: expected one of {list(VERSIONS)}, found {version!r}")
+
+
 def encode_request(
-    seq: int, t: float, z: np.ndarray, y_img: np.ndarray, box: np.ndarray, dtype: str = "f32"
+    seq: int,
+    t: float,
+    z: np.ndarray,
+    y_img: np.ndarray,
+    box: np.ndarray,
+    dtype: str = "f32",
+    empty: bool = False,
+    version: int = WIRE_VERSION,
 ) -> bytes:
-    """One request message. Shapes: z (k,); y_img (3,); box (2,) = bbox[4:6] of eq. (6)."""
+    """One request message. Shapes: z (k,); y_img (3,); box (2,) = bbox[4:6] of eq. (6).
+
+    Version 2 sends ``seq mod 2^16`` and no ``t`` (the server is stateless, so a time never has to travel);
+    version 1 sends both and cannot carry ``empty``.
+    """
+    _check_version(version)
     payload, scale = quantize(z, dtype)
-    fields = {"v": WIRE_VERSION, "seq": int(seq), "t": float(t), "k": int(np.asarray(z).shape[0])}
+    y_img, box = _floats(y_img, 3, "y_img"), _floats(box, 2, "box")
+    if not 0 <= int(seq) <= MAX_SEQ:
+        raise ValueError(f"seq: expected an integer in [0, 2^63), found {seq}")
+    if version == 2:
+        flags = DTYPE_CODES[dtype] | (FLAG_EMPTY if empty else 0)
+        tail = ([scale] if scale is not None else []) + y_img + box
+        blob = payload + np.asarray(tail, _F4).tobytes()
+        return msgpack.packb([2, int(seq) % SEQ_MODULUS, flags, blob])
+    if empty:
+        raise ValueError("empty: version 1 cannot carry it; send version 2")
+    fields = {"v": 1, "seq": int(seq), "t": float(t), "k": int(np.asarray(z).shape[0])}
     fields["dtype"] = dtype
     if scale is not None:
         fields["scale"] = scale
-    fields |= {"z": payload, "y_img": _floats(y_img, 3, "y_img"), "box": _floats(box, 2, "box")}
-    return _pack(fields)
+    return _pack(fields | {"z": payload, "y_img": y_img, "box": box})
 
 
-def encode_reply(seq: int, pos: np.ndarray) -> bytes:
-    """A success reply: ``pos`` (3,) metres in the LiDAR frame."""
-    return _pack({"v": WIRE_VERSION, "seq": int(seq), "ok": True, "pos": _floats(pos, 3, "pos")})
+def encode_reply(
+    seq: int, pos: np.ndarray, sigma: np.ndarray | None = None, version: int = WIRE_VERSION
+) -> bytes:
+    """A success reply: ``pos`` (3,) metres in the LiDAR frame; version 2 also ``sigma`` (3,) metres."""
+    _check_version(version)
+    pos = _floats(pos, 3, "pos")
+    if version == 1:
+        if sigma is not None:
+            raise ValueError("sigma: version 1 cannot carry it; send version 2")
+        return _pack({"v": 1, "seq": int(seq), "ok": True, "pos": pos})
+    if sigma is None:
+        raise ValueError("sigma: required in version 2")
+    body = np.asarray(pos + _floats(sigma, 3, "sigma"), _F4).tobytes()
+    return msgpack.packb([2, int(seq) % SEQ_MODULUS, body])
 
 
-def encode_error(seq: int | None, message: str) -> bytes:
+def encode_error(seq: int | None, message: str, version: int = 1) -> bytes:
     """An error reply (``seq`` None when the request's sequence number was unreadable)."""
-    return _pack({"v": WIRE_VERSION, "seq": seq, "ok": False, "error": str(message)[:512]})
+    _check_version(version)
+    if version == 2:
+        return msgpack.packb([2, None if seq is None else int(seq) % SEQ_MODULUS, str(message)[:512]])
+    return _pack({"v": 1, "seq": seq, "ok": False, "error": str(message)[:512]})
 
 
 def _floats(values, n: int, name: str) -> list[float]:
@@ -144,17 +214,21 @@ def _floats(values, n: int, name: str) -> list[float]:
     return out
 
 
-def _unpack(data: bytes) -> dict:
+def _unpack(data: bytes) -> dict | list:
     if not isinstance(data, bytes | bytearray | memoryview):
         raise WireError(f"message: expected bytes, found {type(data).__name__}")
+    version = wire_version(data)
     if len(data) > MAX_MESSAGE_BYTES:
-        raise WireError(f"message: {len(data)} bytes, more than the {MAX_MESSAGE_BYTES} allowed")
+        raise WireError(
+            f"message: {len(data)} bytes, more than the {MAX_MESSAGE_BYTES} allowed", None, version
+        )
     try:
         obj = msgpack.unpackb(data, raw=False, strict_map_key=True, timestamp=0, **_UNPACK_LIMITS)
     except (ValueError, TypeError, msgpack.UnpackException) as exc:  # ExtraData, FormatError, StackError...
-        raise WireError(f"message: not one msgpack value ({type(exc).__name__}: {exc})"[:200]) from None
-    if not isinstance(obj, dict):
-        raise WireError(f"message: expected a msgpack map, found {type(obj).__name__}")
+        text = f"message: not one msgpack value ({type(exc).__name__}: {exc})"[:200]
+        raise WireError(text, None, version) from None
+    if not isinstance(obj, dict | list):
+        raise WireError(f"message: expected a msgpack map (v1) or array (v2), found {type(obj).__name__}")
     return obj
 
 
@@ -184,18 +258,34 @@ def _show(x: object) -> str:
 
 
 def _check_header(obj: dict) -> int | None:
-    """The message's ``seq`` when valid (else None), after checking ``v``."""
+    """A v1 message's ``seq`` when valid (else None), after checking ``v``."""
     seq = obj.get("seq")
     seq = seq if _is_int(seq) and 0 <= seq <= MAX_SEQ else None
     v = obj.get("v")
-    if not _is_int(v) or v != WIRE_VERSION:
-        raise WireError(f"v: expected wire version {WIRE_VERSION}, found {_show(v)}", seq)
+    if not _is_int(v) or v != 1:
+        raise WireError(f"v: expected wire version 1 in a map (2 is an array), found {_show(v)}", seq)
+    return seq
+
+
+def _check_header_v2(arr: list, n: int, what: str) -> int | None:
+    """A v2 message's ``seq`` when valid (else None), after checking the version and the array's length."""
+    seq = arr[1] if len(arr) > 1 and _is_int(arr[1]) and 0 <= arr[1] < SEQ_MODULUS else None
+    v = arr[0] if arr else None
+    if not _is_int(v) or v < 2:
+        raise WireError(f"v: expected wire version 2 as an array's first element, found {_show(v)}", seq, 2)
+    if v not in VERSIONS:
+        raise WireError(f"v: wire version {v} is not spoken here (1: map, 2: array)", seq, 2)
+    if len(arr) != n:
+        raise WireError(f"message: expected an array of {n} ({what}), found {len(arr)} elements", seq, 2)
     return seq
 
 
 def decode_request(data: bytes, k: int) -> Request:
-    """Validate and decode one request for a model of latent size ``k``; raises :class:`WireError`."""
+    """Validate and decode one request (either version) for a model of latent size ``k``; raises
+    :class:`WireError` (its ``version`` is the one to answer in)."""
     obj = _unpack(data)
+    if isinstance(obj, list):
+        return _decode_request_v2(obj, k)
     seq = _check_header(obj)
     missing = [key for key in REQUIRED if key not in obj]
     unknown = sorted(str(key) for key in obj if key not in REQUIRED + OPTIONAL)
@@ -225,18 +315,65 @@ def decode_request(data: bytes, k: int) -> Request:
     want = k * DTYPES[dtype].itemsize
     if len(payload) != want:
         raise WireError(f"z: expected {want} bytes (k={k} x {dtype}), found {len(payload)}", seq)
-    z = dequantize(payload, dtype, scale)
-    bad = np.flatnonzero(~np.isfinite(z))
-    if bad.size:
-        raise WireError(f"z: value {bad[0]} is not finite ({z[bad[0]]})", seq)
+    z = _finite_latent(payload, dtype, scale, seq, 1)
     y_img = _numbers(obj, "y_img", 3, seq)
     box = _numbers(obj, "box", 2, seq)
     return Request(seq, t, dtype, z, y_img, box)  # type: ignore[arg-type]
 
 
+def _finite_latent(
+    payload: bytes, dtype: str, scale: float | None, seq: int | None, version: int
+) -> np.ndarray:
+    z = dequantize(payload, dtype, scale)
+    bad = np.flatnonzero(~np.isfinite(z))
+    if bad.size:
+        raise WireError(f"z: value {bad[0]} is not finite ({z[bad[0]]})", seq, version)
+    return z
+
+
+def _decode_request_v2(arr: list, k: int) -> Request:
+    """``[2, seq, flags, blob]``, blob = z ‖ scale (i8 only) ‖ y_img ‖ box, floats little-endian f32."""
+    seq = _check_header_v2(arr, 4, "v, seq, flags, blob")
+    if seq is None:
+        raise WireError(f"seq: expected an integer in [0, {SEQ_MODULUS - 1}], found {_show(arr[1])}", None, 2)
+    flags, blob = arr[2], arr[3]
+    if not _is_int(flags) or not 0 <= flags <= 0xFF:
+        raise WireError(f"flags: expected an integer in [0, 255], found {_show(flags)}", seq, 2)
+    if flags & ~(FLAG_DTYPE | FLAG_EMPTY):
+        raise WireError(
+            f"flags: reserved bits set in 0x{flags:02x} (defined: 0x0f dtype, 0x10 empty)", seq, 2
+        )
+    dtype = _CODE_DTYPES.get(flags & FLAG_DTYPE)
+    if dtype is None:
+        raise WireError(f"flags: dtype code {flags & FLAG_DTYPE} unknown (0 f32, 1 f16, 2 i8)", seq, 2)
+    if not isinstance(blob, bytes):
+        raise WireError(f"blob: expected bin, found {_show(blob)}", seq, 2)
+    n_z = k * DTYPES[dtype].itemsize
+    n_scale = 4 if dtype == "i8" else 0
+    if len(blob) != n_z + n_scale + 20:
+        layout = f"z {k} x {dtype}{' + scale 4' if n_scale else ''} + y_img 12 + box 8"
+        raise WireError(f"blob: expected {n_z + n_scale + 20} bytes ({layout}), found {len(blob)}", seq, 2)
+    tail = np.frombuffer(blob, _F4, offset=n_z)  # (scale,) + y_img (3,) + box (2,)
+    scale = None
+    if n_scale:
+        scale = float(tail[0])
+        if not (math.isfinite(scale) and scale > 0):
+            raise WireError(f"scale: expected a finite number > 0, found {scale!r}", seq, 2)
+    z = _finite_latent(blob[:n_z], dtype, scale, seq, 2)
+    y_img, box = tail[-5:-2], tail[-2:]
+    for name, values in (("y_img", y_img), ("box", box)):
+        if not np.isfinite(values).all():
+            raise WireError(f"{name}: expected {len(values)} finite numbers, found {values.tolist()}", seq, 2)
+    return Request(
+        seq, None, dtype, z, tuple(map(float, y_img)), tuple(map(float, box)), bool(flags & FLAG_EMPTY), 2
+    )  # type: ignore[arg-type]
+
+
 def decode_reply(data: bytes) -> Reply:
-    """Validate and decode one reply (the client side); raises :class:`WireError`."""
+    """Validate and decode one reply (either version; the client side); raises :class:`WireError`."""
     obj = _unpack(data)
+    if isinstance(obj, list):
+        return _decode_reply_v2(obj)
     seq = _check_header(obj)
     ok = obj.get("ok")
     if ok is True:
@@ -248,9 +385,32 @@ def decode_reply(data: bytes) -> Reply:
     raise WireError(f"reply: neither a position nor an error reply (keys {sorted(map(str, obj))})", seq)
 
 
+def _decode_reply_v2(arr: list) -> Reply:
+    """``[2, seq, bin(pos f32 x 3 ‖ sigma f32 x 3)]`` or ``[2, seq | nil, str]``."""
+    seq = _check_header_v2(arr, 3, "v, seq, body")
+    body = arr[2]
+    if isinstance(body, str) and (seq is not None or arr[1] is None):
+        return Reply(seq, False, error=body, version=2)
+    if not isinstance(body, bytes) or len(body) != 24 or seq is None:
+        raise WireError(
+            f"reply: expected [2, seq, bin 24 | str], found [2, {_show(arr[1])}, {_show(body)}]", seq, 2
+        )
+    values = np.frombuffer(body, _F4)  # pos (3,) + sigma (3,)
+    if not np.isfinite(values).all() or (values[3:] < 0).any():
+        raise WireError(
+            f"reply: expected a finite pos and a finite sigma >= 0, found {values.tolist()}", seq, 2
+        )
+    pos, sigma = tuple(map(float, values[:3])), tuple(map(float, values[3:]))
+    return Reply(seq, True, pos=pos, sigma=sigma, version=2)  # type: ignore[arg-type]
+
+
 __all__ = [
     "DTYPES",
+    "DTYPE_CODES",
+    "FLAG_EMPTY",
     "MAX_MESSAGE_BYTES",
+    "SEQ_MODULUS",
+    "VERSIONS",
     "WIRE_VERSION",
     "Reply",
     "Request",
@@ -262,4 +422,5 @@ __all__ = [
     "encode_reply",
     "encode_request",
     "quantize",
+    "wire_version",
 ]

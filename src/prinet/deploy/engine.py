@@ -1,5 +1,7 @@
 """The two halves of a trained model as deployed: the edge part (inputs -> ``z``, ``y_img``) and the server part
-(``z``, ``y_img``, box centre -> LiDAR-frame position), each runnable on PyTorch or ONNX Runtime.
+(``z``, ``y_img``, box centre -> LiDAR-frame position, and its per-axis sigma), each runnable on PyTorch or ONNX
+Runtime. The sigma is the run's calibrated table (:mod:`prinet.train.uncertainty`) applied to the position and
+the frame's ``empty`` flag (no LiDAR point in its depth view), outside the graphs.
 
 Both parts call the model's own ``encode`` / ``regress`` and the run's :class:`~prinet.train.targets.TargetSpace`
 (nothing is re-implemented), so the position a server returns is the one ``prinet evaluate`` computes.
@@ -9,7 +11,7 @@ Float32 results of a matrix product depend on how many rows share it, so the ser
 requests the server batched it with, and ``prinet predict`` (same blocks) gives the same CSV as ``prinet edge``.
 The edge part runs one frame at a time, as a live edge does.
 
-Shapes: z (B, k); y_img (B, 3); box (B, 2) = bbox[:, 4:6] of eq. (6); positions (B, 3) metres
+Shapes: z (B, k); y_img (B, 3); box (B, 2) = bbox[:, 4:6] of eq. (6); empty (B,) bool; positions, sigma (B, 3) m
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from prinet.storage import read_versioned_json
 from prinet.train.checkpoint import BEST, LoadedModel, load_model
 from prinet.train.records import read_run_record
 from prinet.train.targets import TargetSpace
+from prinet.train.uncertainty import SigmaTable, run_sigma_table
 
 Engine = Literal["torch", "onnx"]
 ENGINES = ("torch", "onnx")
@@ -77,12 +80,14 @@ class ServerPart(nn.Module):
 
 @dataclass(frozen=True)
 class Deployment:
-    """What the edge and the server take from a run: its best model and the cache config it was trained on
-    (``cache_config`` is ``None`` when that cache's manifest is gone; the server does not need it)."""
+    """What the edge and the server take from a run: its best model, the cache config it was trained on
+    (``cache_config`` is ``None`` when that cache's manifest is gone; the server does not need it) and its
+    per-frame sigma table."""
 
     run: Path
     loaded: LoadedModel
     cache_config: CacheConfig | None
+    sigma: SigmaTable
 
     @property
     def k(self) -> int:
@@ -109,7 +114,7 @@ def load_deployment(run: str | Path, cache: str | Path | None = None) -> Deploym
     if manifest.is_file():
         data = read_versioned_json(manifest, CACHE_FORMAT, CACHE_VERSION)
         config = from_dict(CacheConfig, data["config"], str(manifest))
-    return Deployment(run, loaded, config)
+    return Deployment(run, loaded, config, run_sigma_table(run, cache))
 
 
 class TorchEdge:
@@ -129,6 +134,7 @@ class TorchServer:
 
     def __init__(self, deployment: Deployment) -> None:
         self.part = ServerPart(deployment.loaded.model, deployment.loaded.target_space).eval()
+        self.sigma = deployment.sigma
 
     def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
@@ -136,6 +142,11 @@ class TorchServer:
 
     def __call__(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
         return run_in_blocks(self._block, z, y_img, box)
+
+    def locate(self, z, y_img, box, empty) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (B, 3) and their sigma (B, 3); ``empty`` (B,): the frames without a LiDAR point."""
+        pos = self(z, y_img, box)
+        return pos, self.sigma(pos, empty)
 
 
 def run_in_blocks(block, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
@@ -183,12 +194,15 @@ class OnnxServer:
 
     def __init__(self, deployment: Deployment, onnx_dir: str | Path) -> None:
         self.session = onnx_session(Path(onnx_dir) / SERVER_ONNX)
+        self.sigma = deployment.sigma
 
     def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
         return self.session.run(["pos"], {"z": z, "y_img": y_img, "box": box})[0]
 
     def __call__(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
         return run_in_blocks(self._block, z, y_img, box)
+
+    locate = TorchServer.locate
 
 
 def edge_engine(deployment: Deployment, engine: Engine = "torch", onnx_dir: str | Path | None = None):

@@ -1,11 +1,12 @@
 """The server: a ZeroMQ ROUTER that regresses positions from the latents edges send (section II).
 
 Each turn of the loop takes every request waiting (up to ``max_batch``), validates each
-(:func:`prinet.deploy.codec.decode_request`), runs the valid ones through the server part in one batch, and
-sends the replies in arrival order, so each client gets its replies in the order it asked. A malformed
-message gets an error reply (or, when it cannot even be routed back, is dropped) and the server carries on;
-messages over :data:`~prinet.deploy.codec.MAX_MESSAGE_BYTES` are refused by ZeroMQ itself. With
-``auth_dir``, only clients holding a key pair whose public key is in that folder are heard (CURVE).
+(:func:`prinet.deploy.codec.decode_request`; wire versions 1 and 2 may be mixed), runs the valid ones through
+the server part in one batch, and sends the replies in arrival order, each in its request's version, so each
+client gets its replies in the order it asked. A malformed message gets an error reply (or, when it cannot
+even be routed back, is dropped) and the server carries on; messages over
+:data:`~prinet.deploy.codec.MAX_MESSAGE_BYTES` are refused by ZeroMQ itself. With ``auth_dir``, only clients
+holding a key pair whose public key is in that folder are heard (CURVE).
 
 :func:`serve_workers` puts several server processes behind one address: the parent binds the address and
 forwards each request to the worker chosen by its client's identity, so one client is always served by the
@@ -29,7 +30,14 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from prinet.deploy.codec import MAX_MESSAGE_BYTES, WireError, decode_request, encode_error, encode_reply
+from prinet.deploy.codec import (
+    MAX_MESSAGE_BYTES,
+    WireError,
+    decode_request,
+    encode_error,
+    encode_reply,
+    wire_version,
+)
 from prinet.deploy.keys import server_keys
 
 log = logging.getLogger(__name__)
@@ -86,8 +94,9 @@ def handle_messages(engine, k: int, messages: list[list[bytes]], hops: int = 1) 
     """Replies (multipart, in order) to ``messages`` as a ROUTER received them, and how many were malformed.
 
     ``hops``: routing frames before the payload (1: a client's identity; 2: a forwarding parent's identity
-    and the client's). One empty delimiter frame after them (a REQ client) is kept in the reply.
-    Shapes: engine(z (B, k), y_img (B, 3), box (B, 2)) -> (B, 3).
+    and the client's). One empty delimiter frame after them (a REQ client) is kept in the reply. Each reply is
+    in its request's wire version (v1 requests go in with ``empty`` False and get no sigma back).
+    Shapes: engine(z (B, k), y_img (B, 3), box (B, 2), empty (B,) bool) -> pos (B, 3), sigma (B, 3).
     """
     replies: list = [None] * len(messages)
     valid, errors = [], 0
@@ -100,25 +109,36 @@ def handle_messages(engine, k: int, messages: list[list[bytes]], hops: int = 1) 
             prefix, body = prefix + [b""], body[1:]
         try:
             if len(body) != 1:
-                raise WireError(f"message: expected one payload frame, found {len(body)}")
+                raise WireError(
+                    f"message: expected one payload frame, found {len(body)}", None, wire_version(body[0])
+                )
             valid.append((i, decode_request(body[0], k)))
             replies[i] = prefix
         except WireError as exc:
-            replies[i], errors = prefix + [encode_error(exc.seq, str(exc))], errors + 1
+            replies[i], errors = prefix + [encode_error(exc.seq, str(exc), exc.version)], errors + 1
     if valid:
-        pos = engine(
-            np.stack([r.z for _, r in valid]),
-            np.asarray([r.y_img for _, r in valid], np.float32),
-            np.asarray([r.box for _, r in valid], np.float32),
+        requests = [r for _, r in valid]
+        pos, sigma = engine(
+            np.stack([r.z for r in requests]),
+            np.asarray([r.y_img for r in requests], np.float32),
+            np.asarray([r.box for r in requests], np.float32),
+            np.asarray([r.empty for r in requests], bool),
         )
-        for (i, request), p in zip(valid, pos):
-            if np.isfinite(p).all():
-                replies[i] = replies[i] + [encode_reply(request.seq, p)]
+        pos, sigma = np.asarray(pos, np.float32), np.asarray(sigma, np.float32)
+        if pos.shape != (len(valid), 3) or sigma.shape != pos.shape:
+            raise ValueError(
+                f"engine: expected pos and sigma ({len(valid)}, 3), found {pos.shape}, {sigma.shape}"
+            )
+        for (i, request), p, s in zip(valid, pos, sigma):
+            v2 = request.version == 2
+            problem = "position: not finite" if not np.isfinite(p).all() else None
+            if v2 and problem is None and not (np.isfinite(s).all() and (s >= 0).all()):
+                problem = "sigma: expected 3 finite values >= 0"
+            if problem is None:
+                message = encode_reply(request.seq, p, s if v2 else None, request.version)
             else:
-                replies[i], errors = (
-                    replies[i] + [encode_error(request.seq, "position: not finite")],
-                    errors + 1,
-                )
+                message, errors = encode_error(request.seq, problem, request.version), errors + 1
+            replies[i] = replies[i] + [message]
     return [r for r in replies if r], errors
 
 
@@ -219,7 +239,7 @@ def _worker_main(
     stop = stop_on_signals()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     deployment = load_deployment(run)
-    part = server_engine(deployment, engine, onnx_dir)  # type: ignore[arg-type]
+    part = server_engine(deployment, engine, onnx_dir).locate  # type: ignore[arg-type]
     worker = ServeConfig(address, config.max_batch, config.log_every_s, None)
     serve(part, deployment.k, worker, stop.is_set, hops=2, ready=lambda _: bound.set())
 

@@ -1,0 +1,188 @@
+"""Per-frame uncertainty: a per-axis standard deviation for every estimate, calibrated on the validation flights.
+
+A frame's error depends mostly on two things the deployed edge and server both know: whether its depth view
+held a LiDAR point (with one the depth branch measures the range, 0.1 m; without, only the image speaks, metres)
+and how far the drone is (the box shrinks and the LiDAR thins with range). So the sigma of an estimate is a
+table over those regimes, filled from the run's own validation predictions (flights it never trained on):
+``points`` / ``no_points`` x range bins of the *predicted* range (the truth is not known at run time).
+
+The per-bin scale is chosen so that the fractions of errors within 1 and 2 sigma are those of a Gaussian where
+possible: ``max(q68, q95 / 2)`` of ``|error|`` per axis, with q68 / q95 the 68.27 / 95.45 % quantiles. The RMS
+would be the Kalman filter's textbook choice, but the errors are heavy-tailed (a few wrong boxes), so the RMS
+puts 80-90 % of the errors inside 1 sigma; the quantile pair keeps the core calibrated and the tails covered,
+which is what the tracker's gate and its weights need (measured in docs/accuracy.md, "Uncertainty").
+A bin with fewer than :data:`MIN_BIN` samples takes its regime's pooled value; a regime with none (a run trained
+on a cache that skipped the no-point samples) takes the validation RMS of predicting the training mean, the
+ceiling: an honest "I do not know" rather than a confident guess. The same pair (the training mean position,
+that RMS) is the table's ``prior``: the answer for a flight in which no frame could be answered at all.
+
+The table is written to ``RUN/uncertainty.json`` the first time a run is deployed or evaluated (atomically)
+and read back after.
+
+Shapes: pos (B, 3) m; empty (B,) bool; sigma (B, 3) m
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from prinet.storage import read_versioned_json, write_json
+
+log = logging.getLogger(__name__)
+
+UNCERTAINTY_FILE = "uncertainty.json"
+FORMAT, VERSION = "prinet-uncertainty", 1
+RANGE_EDGES_M = (0.0, 10.0, 20.0, 30.0, float("inf"))
+MIN_BIN = 20
+REGIMES = ("points", "no_points")
+
+
+def sigma_scale(err: np.ndarray) -> np.ndarray:
+    """The per-axis scale ``max(q68, q95 / 2)`` of errors ``err`` (N, 3) (see the module docstring) -> (3,)."""
+    a = np.abs(np.asarray(err, np.float64))
+    q68, q95 = np.quantile(a, [0.6827, 0.9545], axis=0)
+    return np.maximum(q68, q95 / 2.0)
+
+
+@dataclass(frozen=True)
+class SigmaTable:
+    """Per-axis sigma [m] per regime and range bin; ``counts`` the validation samples behind each cell;
+    ``prior_m`` / ``prior_sigma_m`` the answer where nothing was estimated (the training mean, the ceiling)."""
+
+    edges_m: tuple[float, ...]
+    sigma_m: dict[str, tuple[tuple[float, float, float], ...]]  # regime -> one (3,) per bin
+    counts: dict[str, tuple[int, ...]]
+    prior_m: tuple[float, float, float]
+    prior_sigma_m: tuple[float, float, float]
+    source: str = ""
+
+    def __call__(self, pos: np.ndarray, empty: np.ndarray) -> np.ndarray:
+        """Sigma (B, 3) of estimates ``pos`` (B, 3) whose depth views were ``empty`` (B,)."""
+        pos = np.asarray(pos, np.float64).reshape(-1, 3)
+        empty = np.asarray(empty, bool).reshape(-1)
+        if len(empty) != len(pos):
+            raise ValueError(f"sigma: {len(pos)} positions but {len(empty)} empty flags")
+        rng = np.linalg.norm(pos, axis=1)
+        b = np.clip(np.searchsorted(self.edges_m, rng, side="right") - 1, 0, len(self.edges_m) - 2)
+        out = np.empty((len(pos), 3), np.float64)
+        for regime, mask in (("points", ~empty), ("no_points", empty)):
+            table = np.asarray(self.sigma_m[regime], np.float64)  # (bins, 3)
+            out[mask] = table[b[mask]]
+        return out.astype(np.float32)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["edges_m"] = [e if np.isfinite(e) else None for e in self.edges_m]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str) -> SigmaTable:
+        try:
+            edges = tuple(float("inf") if e is None else float(e) for e in d["edges_m"])
+            n = len(edges) - 1
+            sigma = {r: tuple(tuple(float(v) for v in row) for row in d["sigma_m"][r]) for r in REGIMES}
+            counts = {r: tuple(int(c) for c in d["counts"][r]) for r in REGIMES}
+            prior = tuple(float(v) for v in d["prior_m"])
+            prior_sigma = tuple(float(v) for v in d["prior_sigma_m"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: not an uncertainty table ({type(exc).__name__}: {exc})") from None
+        for r in REGIMES:
+            rows = np.asarray(sigma[r])
+            if rows.shape != (n, 3) or not (np.isfinite(rows).all() and (rows > 0).all()):
+                raise ValueError(f"{where}: sigma_m.{r}: expected {n} rows of 3 positive numbers")
+        if len(prior) != 3 or len(prior_sigma) != 3 or not all(v > 0 for v in prior_sigma):
+            raise ValueError(f"{where}: prior_m / prior_sigma_m: expected 3 numbers each, sigmas > 0")
+        return cls(edges, sigma, counts, prior, prior_sigma, str(d.get("source", "")))  # type: ignore[arg-type]
+
+
+def calibrate_sigma(
+    pred: np.ndarray,
+    target: np.ndarray,
+    empty: np.ndarray,
+    prior_m: np.ndarray,
+    fallback_m: np.ndarray,
+    edges_m: tuple[float, ...] = RANGE_EDGES_M,
+    source: str = "",
+) -> SigmaTable:
+    """The :class:`SigmaTable` of predictions ``pred`` (N, 3) against ``target`` (N, 3), regimes by ``empty`` (N,);
+    ``prior_m`` (3,) the training mean and ``fallback_m`` (3,) the RMS of predicting it, which stands in for a
+    regime without samples (see the module docstring)."""
+    pred, target = np.asarray(pred, np.float64), np.asarray(target, np.float64)
+    empty = np.asarray(empty, bool)
+    err = pred - target
+    rng = np.linalg.norm(pred, axis=1)
+    b = np.clip(np.searchsorted(edges_m, rng, side="right") - 1, 0, len(edges_m) - 2)
+    sigma, counts = {}, {}
+    for regime, mask in (("points", ~empty), ("no_points", empty)):
+        pooled = sigma_scale(err[mask]) if mask.sum() >= MIN_BIN else np.asarray(fallback_m, np.float64)
+        rows, ns = [], []
+        for i in range(len(edges_m) - 1):
+            cell = mask & (b == i)
+            ns.append(int(cell.sum()))
+            value = sigma_scale(err[cell]) if cell.sum() >= MIN_BIN else pooled
+            rows.append(tuple(float(max(v, 1e-3)) for v in value))
+        sigma[regime], counts[regime] = tuple(rows), tuple(ns)
+    prior = tuple(float(v) for v in prior_m)
+    prior_sigma = tuple(float(max(v, 1e-3)) for v in fallback_m)
+    return SigmaTable(tuple(edges_m), sigma, counts, prior, prior_sigma, source)  # type: ignore[arg-type]
+
+
+def coverage(pred: np.ndarray, target: np.ndarray, sigma: np.ndarray) -> dict:
+    """Fractions of errors within 1 and 2 sigma, per axis, and the count: the calibration figures."""
+    z = np.abs(np.asarray(pred, np.float64) - np.asarray(target, np.float64)) / np.asarray(sigma, np.float64)
+    out = {"count": int(len(z))}
+    for k in (1, 2):
+        within = (z <= k).mean(axis=0) if len(z) else np.full(3, np.nan)
+        out[f"within_{k}sigma"] = {a: float(v) for a, v in zip("xyz", within)}
+    return out
+
+
+def run_sigma_table(run: str | Path, cache: str | Path | None = None, write: bool = True) -> SigmaTable:
+    """The run's :class:`SigmaTable`: ``RUN/uncertainty.json``, or calibrated now on the run's validation flights
+    (of ``cache``, default the run's training cache) and written there."""
+    run = Path(run)
+    path = run / UNCERTAINTY_FILE
+    if path.is_file():
+        return SigmaTable.from_dict(read_versioned_json(path, FORMAT, VERSION), str(path))
+    from prinet.preprocess.cache import Cache
+    from prinet.train.checkpoint import BEST, load_model
+    from prinet.train.data import part_indices
+    from prinet.train.evaluate import predict_m
+    from prinet.train.records import read_run_record
+
+    record = read_run_record(run)
+    cache_root = Path(cache) if cache is not None else Path(record.data.cache)
+    if not (cache_root / "manifest.json").is_file():
+        raise ValueError(
+            f"--run {run}: no {UNCERTAINTY_FILE} and its cache {cache_root} is gone; pass --cache with a cache "
+            "built by the same config, to calibrate the per-frame sigma on the validation flights"
+        )
+    cache_obj = Cache(cache_root)
+    part = "val" if record.split.sequences("val") else "test"
+    indices = part_indices(cache_obj, record.split, part)
+    target = cache_obj.target[indices].astype(np.float64)
+    pred = predict_m(load_model(run / BEST), cache_obj, indices)
+    empty = cache_obj.column("n_points")[indices] == 0
+    train_mean = cache_obj.target[part_indices(cache_obj, record.split, "train")].astype(np.float64).mean(0)
+    fallback = np.sqrt(np.mean((target - train_mean) ** 2, axis=0))
+    table = calibrate_sigma(pred, target, empty, train_mean, fallback, source=f"{part} split of {cache_root}")
+    if part != "val":
+        log.warning("%s: no validation flights; sigma calibrated on the %s split", run, part)
+    if write:
+        write_json(path, {"format": FORMAT, "version": VERSION, **table.to_dict()})
+    return table
+
+
+__all__ = [
+    "RANGE_EDGES_M",
+    "UNCERTAINTY_FILE",
+    "SigmaTable",
+    "calibrate_sigma",
+    "coverage",
+    "run_sigma_table",
+    "sigma_scale",
+]
