@@ -3,17 +3,17 @@ on a simulated quick dataset, beside the geometric baselines, under LiDAR signal
 whose depth view holds no LiDAR point.
 
 Steps (each reused when a rerun finds it finished, like ``prinet demo``): simulate ``--sequences`` quick
-flights, preprocess them twice (the default cache, and one that keeps the no-point samples), train the three
+flights, preprocess them (the default cache keeps the no-point samples, flagged), train the three
 models for every seed with ``TrainConfig(seed=s, max_steps=--max-steps)`` (``train_stages``: Image Only and
-Depth Only first, then PRI-Net from their encoders), evaluate each run with ``mask_ratio`` 0 / 0.5 / 0.9 and on
-the keep-no-points cache. Writes ``bench/results/accuracy.json`` (every number, training wall times),
+Depth Only first, then PRI-Net from their encoders), evaluate each run with ``mask_ratio`` 0 / 0.5 / 0.9 (the
+no-point samples apart in each). Writes ``bench/results/accuracy.json`` (every number, training wall times),
 ``accuracy_curves.png`` (validation RMSE against step, baselines as horizontal lines) and
 ``accuracy_noise.png`` (mean RMSE against ``mask_ratio``), and prints the table.
 
 Run: .venv/bin/python bench/accuracy.py [--seeds 3] [--sequences 48] [--max-steps 600] [--out DIR]
      [--set point_dropout=0.5 --tag pd50]  (a TrainConfig change: runs under runs-<tag>/, accuracy-<tag>.json)
      [--fusion prinet_gated simple_concat]  (more fusion variants from the same stage-1 runs)
-     [--cache-config configs/cache/quick-r2.yaml --tag r2]  (another cache: cache-<tag>/, cache_all-<tag>/)
+     [--cache-config configs/cache/quick-r2.yaml --tag r2]  (another cache: cache-<tag>/)
 """
 
 from __future__ import annotations
@@ -133,7 +133,6 @@ def main() -> int:
     cache_config = load_yaml(CacheConfig, args.cache_config) if args.cache_config else None
     cache_suffix = suffix if cache_config else ""
     cache = preprocess_step(data, out, args.workers, True, config=cache_config, suffix=cache_suffix)
-    cache_all = preprocess_step(data, out, args.workers, True, True, cache_config, cache_suffix)
 
     models = MODELS + tuple((FUSION_NAMES[v], v) for v in args.fusion)
     runs, walls = {}, {}
@@ -162,7 +161,7 @@ def main() -> int:
                 )
                 for r in MASK_RATIOS
             }
-            evals["keep_no_points"] = evaluation(run, cache_all, NoiseConfig(), "test_keep_no_points")
+            evals["keep_no_points"] = evaluation(run, cache, NoiseConfig(), "test_keep_no_points")
             per_seed.append(evals)
             if seed == 0:
                 curves[name] = val_curve(run)

@@ -1,12 +1,17 @@
 """Simulator throughput: paired frames per minute of the ``quick`` scenario, disk per frame, memory vs length.
 
     .venv/bin/python bench/simulate.py [--scenario quick] [--sequences 2] [--workers 2] [--duration 30]
+                                       [--short 24] [--short-duration 6]
 
-Runs the scenario twice in the same process tree: a baseline with one worker on one sequence, then
-``--workers`` processes on ``--sequences`` sequences (the 2-core setting of the issue's bar: >= 1000 paired
-frames per minute). "Paired" counts ground-truth times that pair with an image and an Avia frame within
-50 ms (``prinet inspect``'s figure). Also measures the peak memory of one sequence at two durations in
-fresh processes (streaming: it must not grow with length). Prints a table, writes bench/results/simulate.json.
+Runs the scenario in the same process tree: a baseline with one worker on one sequence, then ``--workers``
+processes on ``--sequences`` sequences (the 2-core setting of the issue's bar: >= 1000 paired frames per
+minute). Then many short flights as ``prinet demo`` simulates them (``--short`` x ``--short-duration`` s,
+cameras at 10 Hz, labels at 5 Hz): one worker building every flight's set-up afresh (what each flight did
+before the SetupCache), one worker sharing a SetupCache (``simulate``'s path), and ``--workers`` processes.
+"Paired" counts ground-truth times that pair with an image and an Avia frame within 50 ms (``prinet
+inspect``'s figure); image pairs (stereo PNGs) are counted too, as the demo's labels come at 5 Hz only.
+Also measures the peak memory of one sequence at two durations in fresh processes (streaming: it must not
+grow with length). Prints a table, writes bench/results/simulate.json.
 """
 
 from __future__ import annotations
@@ -22,8 +27,11 @@ import tempfile
 import time
 from pathlib import Path
 
+from prinet.commands.demo import CAMERA_HZ, LABEL_HZ
+from prinet.data.calib import write_calib
 from prinet.data.mmaud import open_dataset
-from prinet.data.sim.simulator import load_scenario, simulate
+from prinet.data.sim.setup_cache import SetupCache
+from prinet.data.sim.simulator import load_scenario, simulate, simulate_sequence
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -37,13 +45,28 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 """
 
 
-def _measure(cfg, sequences: int, workers: int) -> dict:
+def _simulate_with(setup: str):
+    """A runner writing ``sequences`` flights in this process: ``fresh`` (each flight builds its set-up, as
+    before the SetupCache) or ``cached`` (one SetupCache for all, as ``simulate`` with one worker)."""
+
+    def run(cfg, d, sequences, seed, workers):
+        write_calib(Path(d) / "calib.yaml", cfg.calib())
+        cache = SetupCache() if setup == "cached" else None
+        for i in range(sequences):
+            simulate_sequence(cfg, i, seed, d, cache=cache)
+
+    return run
+
+
+def _measure(cfg, sequences: int, workers: int, runner=simulate) -> dict:
     with tempfile.TemporaryDirectory(prefix="prinet-bench-") as d:
-        t0 = time.perf_counter()
-        simulate(cfg, d, sequences=sequences, seed=0, workers=workers)
-        wall = time.perf_counter() - t0
+        t0, cpu0 = time.perf_counter(), time.process_time()
+        runner(cfg, d, sequences=sequences, seed=0, workers=workers)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
         ds = open_dataset(d)
-        paired = sum(s.pair().n_paired for s in ds.sequences())
+        seqs = ds.sequences()
+        paired = sum(s.pair().n_paired for s in seqs)
+        images = sum(len(s.frames("Image")) for s in seqs)
         by_mod: dict[str, int] = {}
         n_files = 0
         for p in Path(d).rglob("*"):
@@ -54,10 +77,15 @@ def _measure(cfg, sequences: int, workers: int) -> dict:
         total = sum(by_mod.values())
     return {
         "sequences": sequences,
+        "duration_s": cfg.duration_s,
         "workers": workers,
         "wall_s": wall,
+        "cpu_s_this_process": cpu if workers == 1 else None,  # the workers' time is not this process's
+        "wall_s_per_flight": wall / sequences,
         "paired_frames": paired,
         "paired_per_min": paired / wall * 60,
+        "image_pairs": images,
+        "image_pairs_per_min": images / wall * 60,
         "files": n_files,
         "bytes_total": total,
         "bytes_per_paired_frame": total / max(paired, 1),
@@ -83,6 +111,8 @@ def main() -> int:
     parser.add_argument(
         "--duration", type=float, default=None, help="seconds per sequence (default: the scenario's)"
     )
+    parser.add_argument("--short", type=int, default=24, help="short flights of the demo's kind (0: skip)")
+    parser.add_argument("--short-duration", type=float, default=6.0, help="seconds per short flight")
     parser.add_argument("--no-memory", action="store_true", help="skip the memory-vs-length check")
     args = parser.parse_args()
     cfg = load_scenario(args.scenario)
@@ -91,6 +121,15 @@ def main() -> int:
     load = os.getloadavg()[0]
     base = _measure(cfg, 1, 1)
     par = _measure(cfg, args.sequences, args.workers)
+    short = {}
+    if args.short > 0:
+        clocks = dataclasses.replace(cfg.clocks, camera_hz=CAMERA_HZ, label_hz=LABEL_HZ)
+        demo = dataclasses.replace(cfg, duration_s=args.short_duration, clocks=clocks)
+        short = {
+            "fresh_setup_1_worker": _measure(demo, args.short, 1, _simulate_with("fresh")),
+            "cached_setup_1_worker": _measure(demo, args.short, 1, _simulate_with("cached")),
+            f"simulate_{args.workers}_workers": _measure(demo, args.short, args.workers),
+        }
     mem = {}
     if not args.no_memory:
         short, long = max(cfg.duration_s / 4, 2.0), cfg.duration_s
@@ -109,17 +148,30 @@ def main() -> int:
         "speedup_vs_baseline": par["paired_per_min"] / base["paired_per_min"],
         "bar_paired_per_min": 1000,
         "ratio_to_bar": par["paired_per_min"] / 1000,
+        "short_flights": short,
+        "short_cached_speedup_1_worker": {
+            k: short["fresh_setup_1_worker"][k] / short["cached_setup_1_worker"][k]
+            for k in ("wall_s", "cpu_s_this_process")
+        }
+        if short
+        else None,
         "peak_rss_mb_by_duration": mem,
     }
     print(
         f"scenario {cfg.name}: {cfg.duration_s:g} s sequences, views {result['image_hw'][1]}x{result['image_hw'][0]}, "
         f"{os.cpu_count()} cores, load {load:.2f}"
     )
-    print(f"{'run':<22}{'seqs':>5}{'wall s':>9}{'paired':>8}{'paired/min':>12}{'MB/frame':>10}")
-    for name, r in (("baseline (1 worker)", base), (f"{args.workers} workers", par)):
+    print(
+        f"{'run':<34}{'seqs':>5}{'s/seq':>6}{'wall s':>8}{'cpu s':>7}{'paired':>7}{'paired/min':>11}"
+        f"{'pairs/min':>10}{'MB/frame':>9}"
+    )
+    rows = [("baseline (1 worker)", base), (f"{args.workers} workers", par)]
+    rows += [(f"short {k.replace('_', ' ')}", r) for k, r in short.items()]
+    for name, r in rows:
+        cpu = f"{r['cpu_s_this_process']:>7.1f}" if r["cpu_s_this_process"] is not None else f"{'-':>7}"
         print(
-            f"{name:<22}{r['sequences']:>5}{r['wall_s']:>9.1f}{r['paired_frames']:>8}{r['paired_per_min']:>12.0f}"
-            f"{r['bytes_per_paired_frame'] / 1e6:>10.3f}"
+            f"{name:<34}{r['sequences']:>5}{r['duration_s']:>6g}{r['wall_s']:>8.1f}{cpu}{r['paired_frames']:>7}"
+            f"{r['paired_per_min']:>11.0f}{r['image_pairs_per_min']:>10.0f}{r['bytes_per_paired_frame'] / 1e6:>9.3f}"
         )
     print(
         f"speedup {result['speedup_vs_baseline']:.2f}x; vs the 1000 frames/min bar: {result['ratio_to_bar']:.2f}x"
@@ -128,6 +180,15 @@ def main() -> int:
         "disk per paired frame (kB): "
         + ", ".join(f"{k} {v / 1e3:.2f}" for k, v in par["bytes_per_paired_frame_by_modality"].items())
     )
+    if short:
+        speedup = result["short_cached_speedup_1_worker"]
+        print(
+            f"short flights, 1 worker: the cached set-up runs {speedup['wall_s']:.2f}x as fast as the fresh one "
+            f"(wall), {speedup['cpu_s_this_process']:.2f}x (CPU); 120 such flights would take "
+            + ", ".join(
+                f"{k.replace('_', ' ')} {120 * r['wall_s_per_flight']:.0f} s" for k, r in short.items()
+            )
+        )
     if mem:
         print("peak RSS of one sequence (MB): " + ", ".join(f"{k}: {v:.0f}" for k, v in mem.items()))
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -29,6 +29,7 @@ COMMANDS = (
     "keys",
     "edge",
     "predict",
+    "score",
     "demo",
     "experiment",
 )

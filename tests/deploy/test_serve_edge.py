@@ -76,9 +76,10 @@ def test_read_ahead_threads_change_nothing(deploy_run, deployment):
         assert a.z.tobytes() == b.z.tobytes() and a.y_img.tobytes() == b.y_img.tobytes()
 
 
-def test_edge_csv_equals_predict_csv(deploy_run, deployment, tmp_path, capsys):
+def test_edge_csv_equals_predict_csv(deploy_run, deployment, test_frames, tmp_path, capsys):
+    """With the same (causal) track, the edge over the wire and predict in one process write the same bytes."""
     common = deploy_run.test_args
-    assert main(["predict", *common, "--out", str(tmp_path / "p.csv")]) == 0
+    assert main(["predict", *common, "--track", "causal", "--out", str(tmp_path / "p.csv")]) == 0
     with thread_server(deployment) as address:
         summary = tmp_path / "edge.json"
         argv = [
@@ -93,10 +94,14 @@ def test_edge_csv_equals_predict_csv(deploy_run, deployment, tmp_path, capsys):
         ]
         assert main(argv) == 0
     assert (tmp_path / "e.csv").read_bytes() == (tmp_path / "p.csv").read_bytes()
+    assert (tmp_path / "e.detail.csv").read_bytes() == (tmp_path / "p.detail.csv").read_bytes()
     rows = read_results_csv(tmp_path / "e.csv")
     s = json.loads(summary.read_text())
-    assert len(rows) == s["frames"] > 3 and rows[0].sequence.startswith("seq")
-    assert s["bytes_per_frame"] > 190 and s["latency_p50_ms"] > 0 and s["rmse_m"]["mean"] > 0
+    assert len(rows) == sum(s["answers"].values()) >= s["frames"] > 3 and rows[0].sequence.startswith("seq")
+    f = test_frames[0]  # a v2 request's size depends only on its dtype and seq
+    sizes = [len(encode_request(i, f.t, f.z, f.y_img, f.box)) for i in range(s["frames"])]
+    assert s["bytes_per_frame"] == np.mean(sizes) < 160  # f32, version 2 (v1: > 200)
+    assert s["latency_p50_ms"] > 0 and s["rmse_m"]["mean"] > 0
     assert "bytes/frame on the wire" in capsys.readouterr().out
     assert main(["predict", *common, "--out", str(tmp_path / "p.csv")]) == 1  # exists: refused
 

@@ -110,24 +110,18 @@ def preprocess_step(
     out: Path,
     workers: int,
     progress: bool,
-    keep_no_points: bool = False,
     config=None,
     suffix: str = "",
 ) -> Path:
-    """The quick-profile cache of ``data`` in ``out/cache`` (``out/cache_all`` with ``keep_no_points``: the
-    samples whose depth view holds no LiDAR point are kept, with an empty depth view); ``config`` (a
-    ``CacheConfig``) replaces the profile's, into ``out/cache<suffix>``."""
-    import dataclasses
-
+    """The quick-profile cache of ``data`` in ``out/cache`` (samples whose depth view holds no LiDAR point kept,
+    flagged, as by default); ``config`` (a ``CacheConfig``) replaces the profile's, into ``out/cache<suffix>``."""
     from prinet.config import config_hash
     from prinet.preprocess.build import build_cache
     from prinet.preprocess.cache import Cache
     from prinet.profiles import cache_profile
 
-    cache = out / (("cache_all" if keep_no_points else "cache") + suffix)
+    cache = out / ("cache" + suffix)
     config = config or cache_profile("quick")
-    if keep_no_points:
-        config = dataclasses.replace(config, sample=dataclasses.replace(config.sample, require_points=False))
     if (cache / "manifest.json").is_file() and Cache(cache).manifest.get("config_hash") == config_hash(
         config
     ):

@@ -7,7 +7,7 @@ import argparse
 from prinet.commands.options import above, non_negative, positive
 from prinet.commands.predict import add_pipeline_arguments
 
-HELP = "preprocess + encode each frame, stream latents to a server, write its positions as mmaud_results.csv"
+HELP = "preprocess + encode each frame, stream latents to a server, track its positions -> mmaud_results.csv"
 EXAMPLES = """
   prinet edge --run runs/prinet --data /mmaud/val --server tcp://127.0.0.1:5555 --out mmaud_results.csv
   prinet edge --run runs/prinet --data data/quick --split test --server tcp://gpu-box:5555 --dtype i8 --out e.csv
@@ -16,7 +16,7 @@ EXAMPLES = """
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_pipeline_arguments(p)
+    add_pipeline_arguments(p, track="causal")
     p.add_argument("--server", required=True, help="server address, e.g. tcp://127.0.0.1:5555")
     p.add_argument(
         "--dtype", choices=["f32", "f16", "i8"], default="f32", help="latent payload (default f32)"
@@ -36,7 +36,9 @@ def run(args: argparse.Namespace) -> int:
     from prinet.deploy.pipeline import open_pipeline
 
     check_out(args)
-    _, pipeline, samples = open_pipeline(args.run, args.data, args.cache, args.engine, args.onnx, args.split)
+    deployment, pipeline, queries = open_pipeline(
+        args.run, args.data, args.cache, args.engine, args.onnx, args.split, args.template, args.every_frame
+    )
     with LatentClient(args.server, args.window, args.timeout, args.retries, args.auth) as client:
-        result = run_edge(pipeline, progress(samples, args, "edge"), client, args.dtype)
-    return finish(args, result)
+        result = run_edge(pipeline, progress(queries.samples, args, "edge"), client, args.dtype)
+    return finish(args, result, queries, deployment)

@@ -70,6 +70,21 @@ def format_table(result) -> str:
             f"{name:>22s} {axes} {r['rmse_mean_m']:8.4f} {r['rmse_3d_m']:8.4f} "
             f"{r['error_median_m']:8.4f} {r['error_p95_m']:8.4f}"
         )
+    parts = [(k, getattr(result, k)) for k in ("with_points", "no_points")]
+    for name, part in parts:
+        if part and part.get("model"):
+            r = part["model"]
+            lines.append(
+                f"{name.replace('_', ' ') + ' [' + str(part['count']) + ']':>22s} "
+                + " ".join(f"{r['rmse_m'][a]:8.4f}" for a in "xyz")
+                + f" {r['rmse_mean_m']:8.4f} {r['rmse_3d_m']:8.4f}"
+            )
+    if result.uncertainty:
+        cal = result.uncertainty["all"]
+        lines.append(
+            "within 1 / 2 sigma: "
+            + ", ".join(f"{a} {cal['within_1sigma'][a]:.2f} / {cal['within_2sigma'][a]:.2f}" for a in "xyz")
+        )
     for key, s in (result.folds_summary or {}).items():
         lines.append(f"{'folds ' + key:>22s} {s['mean']:.4f} ± {s['std']:.4f} (n={s['n']})")
     return "\n".join(lines)

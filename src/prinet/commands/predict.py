@@ -1,4 +1,10 @@
-"""prinet predict: a dataset folder -> MMAUD ``mmaud_results.csv``, edge and server parts in one process."""
+"""prinet predict: a dataset folder -> MMAUD ``mmaud_results.csv``, edge and server parts in one process.
+
+Every paired frame goes through the model (one without a LiDAR point in its depth view too, flagged), and a
+track per sequence (:mod:`prinet.track`, offline smoothing by default) answers every instant asked about: the
+rows of ``--template``, every labelled instant, or ``--every-frame``. Beside the CSV, ``OUT.detail.csv`` holds
+each answer's sigma, its source (frame / track / extrapolated / none) and the frame's own estimate.
+"""
 
 from __future__ import annotations
 
@@ -8,16 +14,21 @@ from pathlib import Path
 
 from prinet.commands.options import positive
 
-HELP = "positions for every paired frame of a dataset folder -> MMAUD mmaud_results.csv (no network)"
+HELP = (
+    "a position (and its sigma) at every instant of a dataset folder -> MMAUD mmaud_results.csv (no network)"
+)
 EXAMPLES = """
-  prinet predict --run runs/prinet --data /mmaud/val --out mmaud_results.csv     # labels withheld: fine
-  prinet predict --run runs/prinet --data data/quick --split test --out test.csv  # the run's test flights
+  prinet predict --run runs/prinet --data /mmaud/val --template val.csv --out mmaud_results.csv  # the template's rows
+  prinet predict --run runs/prinet --data data/quick --split test --out test.csv  # every label of the test flights
+  prinet predict --run runs/prinet --data data/quick --every-frame --out frames.csv  # every camera frame
+  prinet predict --run runs/prinet --data data/quick --no-track --out per_frame.csv  # the frames' own answers
   prinet predict --run runs/prinet --data data/quick --engine onnx --out onnx.csv  # graphs of `prinet export`
 """
 
 
-def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
-    """The options ``predict`` and ``edge`` share: the run, the data, what of it, the edge engine, the CSV."""
+def add_pipeline_arguments(p: argparse.ArgumentParser, track: str = "smooth") -> None:
+    """The options ``predict`` and ``edge`` share: the run, the data, what of it, the edge engine, the CSV, the
+    instants to answer and the track (``track``: its default mode)."""
     p.add_argument("--run", required=True, help="run directory written by `prinet train`")
     p.add_argument(
         "--data", required=True, help="dataset folder (MMAUD layout + calib.yaml), split or sequence"
@@ -40,6 +51,21 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
         default=1,
         help="torch threads (default 1: on a busy CPU two spin-waiting threads made a quick frame 9x slower)",
     )
+    asked = p.add_mutually_exclusive_group()
+    asked.add_argument(
+        "--template", help="a challenge template CSV (Sequence, Timestamp): answer exactly its rows, in order"
+    )
+    asked.add_argument("--every-frame", action="store_true", help="answer every camera frame")
+    modes = p.add_mutually_exclusive_group()
+    modes.add_argument(
+        "--track",
+        choices=["smooth", "causal", "none"],
+        default=track,
+        help=f"smooth: forward filter + RTS (looks ahead); causal: the online filter; none: the frames' own "
+        f"answers only (default {track})",
+    )
+    modes.add_argument("--no-track", dest="track", action="store_const", const="none", help="= --track none")
+    p.add_argument("--motion", choices=["cv", "ca"], default="cv", help="track motion model (default cv)")
     p.add_argument("--summary", help="also write the summary as JSON here")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out")
     p.add_argument("--no-progress", action="store_true")
@@ -66,17 +92,26 @@ def progress(samples: list, args: argparse.Namespace, desc: str):
     return tqdm(samples, desc=desc, unit="frame", disable=args.no_progress, dynamic_ncols=True)
 
 
-def finish(args: argparse.Namespace, result) -> int:
-    """Write the CSV (and the summary JSON), print the summary."""
+def finish(args: argparse.Namespace, result, queries, deployment) -> int:
+    """Answer the queries from the frames' estimates, write the CSV, its side file (and the summary JSON), print
+    the summary."""
     from prinet.data.results import write_results_csv
     from prinet.deploy.edge import format_summary
+    from prinet.deploy.instants import detail_path, order_as_template, track_answers, write_detail_csv
     from prinet.storage import write_json
 
-    write_results_csv(args.out, result.rows)
+    answers = track_answers(result, queries, deployment, args.track, args.motion)
+    if queries.rows is not None and args.track != "none":
+        answers = order_as_template(answers, queries.rows)
+    summary = result.summary | {"answers": answers.counts(), "track": args.track, "motion": args.motion}
+    write_results_csv(args.out, answers.rows())
+    write_detail_csv(detail_path(args.out), answers)
     if args.summary:
-        write_json(args.summary, result.summary)
-    print(format_summary(result.summary))
-    print(json.dumps({"out": args.out, "frames": result.summary["frames"]}))
+        write_json(args.summary, summary)
+    print(format_summary(summary))
+    counts = ", ".join(f"{k} {v}" for k, v in summary["answers"].items())
+    print(f"{len(answers)} answers ({counts}) -> {args.out}, sigma and sources in {detail_path(args.out)}")
+    print(json.dumps({"out": args.out, "frames": summary["frames"], "answers": summary["answers"]}))
     return 0
 
 
@@ -86,8 +121,9 @@ def run(args: argparse.Namespace) -> int:
     from prinet.deploy.pipeline import open_pipeline
 
     check_out(args)
-    deployment, pipeline, samples = open_pipeline(
-        args.run, args.data, args.cache, args.engine, args.onnx, args.split
+    deployment, pipeline, queries = open_pipeline(
+        args.run, args.data, args.cache, args.engine, args.onnx, args.split, args.template, args.every_frame
     )
     server = server_engine(deployment, args.engine, args.onnx)
-    return finish(args, run_predict(pipeline, progress(samples, args, "predict"), server))
+    result = run_predict(pipeline, progress(queries.samples, args, "predict"), server)
+    return finish(args, result, queries, deployment)

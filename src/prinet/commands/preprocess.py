@@ -27,11 +27,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--detector", help="truth (simulator boxes) or onnx:PATH (a YOLOv7 export)")
     p.add_argument("--workers", type=positive, default=2, help="processes (default 2)")
     p.add_argument("--strict", action="store_true", help="stop at the first sample that would be skipped")
-    p.add_argument(
-        "--keep-no-points",
+    points = p.add_mutually_exclusive_group()
+    points.add_argument(
+        "--require-points",
         action="store_true",
-        help="keep samples whose depth view holds no LiDAR point (empty depth view, n_points = 0)",
+        help="skip samples whose depth view holds no LiDAR point (default: keep them, empty view, n_points = 0)",
     )
+    points.add_argument("--keep-no-points", action="store_true", help="keep them (the default; kept for old scripts)")
     p.add_argument("--skip-bad", action="store_true", help="skip files whose names do not parse (counted)")
     p.add_argument("--no-progress", action="store_true")
     mode = p.add_mutually_exclusive_group()
@@ -65,8 +67,9 @@ def run(args: argparse.Namespace) -> int:
     config = load_yaml(CacheConfig, args.config) if args.config else cache_profile(args.profile)
     if args.detector:
         config = dataclasses.replace(config, detector=config.detector.parse(args.detector))
-    if args.keep_no_points:
-        config = dataclasses.replace(config, sample=dataclasses.replace(config.sample, require_points=False))
+    if args.require_points or args.keep_no_points:
+        keep = dataclasses.replace(config.sample, require_points=bool(args.require_points))
+        config = dataclasses.replace(config, sample=keep)
     common = dict(
         workers=args.workers, strict=args.strict, skip_bad=args.skip_bad, progress=not args.no_progress
     )

@@ -33,12 +33,13 @@ def _rmse(positions: np.ndarray, targets: np.ndarray) -> dict:
 def deploy_step(run: Path, data: Path, onnx_dir: Path, progress: bool = False) -> dict:
     """Export, serve, stream the run's test flights in every dtype; returns bytes/frame and RMSE per dtype."""
     export = export_onnx(load_deployment(run), onnx_dir)
-    deployment, pipeline, samples = open_pipeline(run, data, None, "onnx", onnx_dir, "test")
+    deployment, pipeline, queries = open_pipeline(run, data, None, "onnx", onnx_dir, "test")
+    samples = queries.samples
     stop, ready, bound = threading.Event(), threading.Event(), []
     config = ServeConfig("tcp://127.0.0.1:*", log_every_s=3600)
     server = threading.Thread(
         target=serve,
-        args=(server_engine(deployment, "onnx", onnx_dir), deployment.k, config, stop.is_set),
+        args=(server_engine(deployment, "onnx", onnx_dir).locate, deployment.k, config, stop.is_set),
         kwargs={"ready": lambda endpoint: (bound.append(endpoint), ready.set())},
         daemon=True,
     )

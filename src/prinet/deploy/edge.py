@@ -26,17 +26,22 @@ from prinet.deploy.pipeline import EdgeFrame, EdgePipeline
 
 @dataclass
 class RunResult:
-    """Result rows in frame order, the frames' labels (NaN when withheld), the run's summary numbers and the
-    encoded frames themselves."""
+    """Per-frame result rows in frame order, their sigma (N, 3), the frames' labels (NaN when withheld), the run's
+    summary numbers and the encoded frames themselves (``frame.empty``: no LiDAR point in its depth view)."""
 
     rows: list[ResultRow]
     targets: np.ndarray
     summary: dict = field(default_factory=dict)
     frames: list[EdgeFrame] = field(default_factory=list)
+    sigma: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
     def positions(self) -> np.ndarray:
         return np.asarray([r.position for r in self.rows], np.float64).reshape(-1, 3)
+
+    @property
+    def empty(self) -> np.ndarray:
+        return np.asarray([f.empty for f in self.frames], bool)
 
 
 def _rows(frames: list[EdgeFrame], positions: np.ndarray) -> list[ResultRow]:
@@ -51,23 +56,35 @@ def _percentiles_ms(values_s: Iterable[float]) -> dict:
     return {"latency_p50_ms": float(p50), "latency_p99_ms": float(p99)}
 
 
+def per_axis_rmse(err: np.ndarray) -> dict | None:
+    """``{x, y, z, mean}`` RMSE [m] of errors (N, 3); None for none."""
+    if not len(err):
+        return None
+    rmse = {a: float(np.sqrt(np.mean(err[:, i] ** 2))) for i, a in enumerate("xyz")}
+    return rmse | {"mean": float(np.mean(list(rmse.values())))}
+
+
 def _summary(
-    pipeline: EdgePipeline, n: int, wall_s: float, targets: np.ndarray, positions: np.ndarray
+    pipeline: EdgePipeline, frames: list[EdgeFrame], wall_s: float, targets: np.ndarray, positions: np.ndarray
 ) -> dict:
+    n = len(frames)
     labelled = np.isfinite(targets).all(axis=1)
-    rmse = None
-    if labelled.any():
-        err = positions[labelled] - targets[labelled]
-        rmse = {a: float(np.sqrt(np.mean(err[:, i] ** 2))) for i, a in enumerate("xyz")}
-        rmse["mean"] = float(np.mean(list(rmse.values())))
+    empty = np.asarray([f.empty for f in frames], bool)
+    rmse = per_axis_rmse(positions[labelled] - targets[labelled])
+    parts = {
+        part: per_axis_rmse(positions[labelled & mask] - targets[labelled & mask])
+        for part, mask in (("with_points", ~empty), ("no_points", empty))
+    }
     return {
         "frames": n,
+        "empty_frames": int(empty.sum()),
         "skipped": dict(pipeline.skipped),
         "wall_s": wall_s,
         "frames_per_s": n / wall_s if wall_s > 0 else None,
         "seconds": dict(pipeline.seconds),
         "labelled": int(labelled.sum()),
         "rmse_m": rmse,
+        "rmse_parts_m": parts,
     }
 
 
@@ -76,18 +93,21 @@ def run_predict(pipeline: EdgePipeline, samples: list, server) -> RunResult:
     t0 = time.perf_counter()
     frames = list(pipeline.frames(samples))
     if not frames:
-        return RunResult([], np.zeros((0, 3)), _summary(pipeline, 0, 0.0, np.zeros((0, 3)), np.zeros((0, 3))))
+        return RunResult(
+            [], np.zeros((0, 3)), _summary(pipeline, [], 0.0, np.zeros((0, 3)), np.zeros((0, 3)))
+        )
     t1 = time.perf_counter()
-    positions = server(
+    positions, sigma = server.locate(
         np.stack([f.z for f in frames]),
         np.stack([f.y_img for f in frames]),
         np.stack([f.box for f in frames]),
+        np.asarray([f.empty for f in frames], bool),
     )
     pipeline.seconds["regress"] += time.perf_counter() - t1
     targets = np.stack([f.target for f in frames]).astype(np.float64)
     positions = positions.astype(np.float64)
-    summary = _summary(pipeline, len(frames), time.perf_counter() - t0, targets, positions)
-    return RunResult(_rows(frames, positions), targets, summary, frames)
+    summary = _summary(pipeline, frames, time.perf_counter() - t0, targets, positions)
+    return RunResult(_rows(frames, positions), targets, summary, frames, sigma.astype(np.float64))
 
 
 def run_edge(pipeline: EdgePipeline, samples: list, client: LatentClient, dtype: str = "f32") -> RunResult:
@@ -113,7 +133,10 @@ def run_edge(pipeline: EdgePipeline, samples: list, client: LatentClient, dtype:
                     return
                 seq = len(frames)
                 frames.append(frame)
-                messages.put((seq, encode_request(seq, frame.t, frame.z, frame.y_img, frame.box, dtype)))
+                request = encode_request(
+                    seq, frame.t, frame.z, frame.y_img, frame.box, dtype, empty=frame.empty
+                )
+                messages.put((seq, request))
                 ping.send(b"", zmq.NOBLOCK)
         except BaseException as exc:  # handed to the sending thread, which re-raises it
             failure.append(exc)
@@ -146,9 +169,11 @@ def run_edge(pipeline: EdgePipeline, samples: list, client: LatentClient, dtype:
         producer.join(timeout=30)
         wake.close(linger=0)
     wall = time.perf_counter() - t0
-    positions = np.asarray([client.replies[i].pos for i in range(len(frames))], np.float64).reshape(-1, 3)
+    replies = [client.replies[i] for i in range(len(frames))]
+    positions = np.asarray([r.pos for r in replies], np.float64).reshape(-1, 3)
+    sigma = np.asarray([r.sigma for r in replies], np.float64).reshape(-1, 3)
     targets = np.stack([f.target for f in frames]).astype(np.float64) if frames else np.zeros((0, 3))
-    summary = _summary(pipeline, len(frames), wall, targets, positions)
+    summary = _summary(pipeline, frames, wall, targets, positions)
     summary |= {
         "dtype": dtype,
         "bytes_per_frame": client.bytes_sent / max(len(frames), 1),
@@ -156,14 +181,17 @@ def run_edge(pipeline: EdgePipeline, samples: list, client: LatentClient, dtype:
         "duplicates_dropped": client.duplicates,
         **_percentiles_ms(client.latency_s.values()),
     }
-    return RunResult(_rows(frames, positions), targets, summary, frames)
+    return RunResult(_rows(frames, positions), targets, summary, frames, sigma)
 
 
 def format_summary(summary: dict) -> str:
     """The human-readable lines of a run's summary."""
     skipped = ", ".join(f"{k} {v}" for k, v in summary["skipped"].items()) or "none"
     fps = summary["frames_per_s"]
-    lines = [f"{summary['frames']} frames ({skipped} skipped) at {fps or 0:.1f} frames/s"]
+    lines = [
+        f"{summary['frames']} frames ({summary['empty_frames']} without a LiDAR point; {skipped} skipped) at "
+        f"{fps or 0:.1f} frames/s"
+    ]
     if "bytes_per_frame" in summary:
         lines.append(
             f"{summary['dtype']} latents: {summary['bytes_per_frame']:.1f} bytes/frame on the wire, latency "
@@ -173,7 +201,12 @@ def format_summary(summary: dict) -> str:
     if summary["rmse_m"]:
         r = summary["rmse_m"]
         lines.append(
-            f"RMSE on {summary['labelled']} labelled frames [m]: x {r['x']:.4f} y {r['y']:.4f} z {r['z']:.4f} "
-            f"mean {r['mean']:.4f}"
+            f"per-frame RMSE on {summary['labelled']} labelled frames [m]: x {r['x']:.4f} y {r['y']:.4f} "
+            f"z {r['z']:.4f} mean {r['mean']:.4f}"
+            + "".join(
+                f"; {part.replace('_', ' ')} {p['mean']:.4f}"
+                for part, p in summary["rmse_parts_m"].items()
+                if p is not None
+            )
         )
     return "\n".join(lines)

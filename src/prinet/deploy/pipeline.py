@@ -3,20 +3,23 @@
 Pair (nearest timestamp) -> rectify, detect, crop, 3DPCS (:class:`~prinet.preprocess.sample.SampleProcessor`,
 the code that builds the training cache, with the run's cache config) -> the fields as the cache stores them
 -> the edge part of the model. A frame therefore reaches the model exactly as its cached copy did in
-training and in ``prinet evaluate``. Frames with no detection (or no LiDAR point in the ROI, when the run's
-cache required one) are skipped and counted by reason, never zero-filled.
+training and in ``prinet evaluate``. A frame whose depth view holds no LiDAR point is encoded like any other
+and flagged ``empty`` (whatever the run's cache did with such frames: the user asks for that instant too);
+frames with no detection are skipped and counted by reason, never zero-filled (the tracker answers them).
 
 Shapes: EdgeFrame.z (k,); y_img (3,); box (2,); target (3,) metres, NaN when unlabelled
 """
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections import Counter, deque
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -34,7 +37,8 @@ PARTS = ("all", "train", "val", "test")
 
 @dataclass(frozen=True)
 class EdgeFrame:
-    """One encoded frame: the results-CSV identity (sequence name, time) and what goes on the wire."""
+    """One encoded frame: the results-CSV identity (sequence name, time), what goes on the wire (``empty``: no
+    LiDAR point in its depth view) and its label."""
 
     sequence: str
     t: float
@@ -42,14 +46,14 @@ class EdgeFrame:
     y_img: np.ndarray
     box: np.ndarray
     target: np.ndarray
+    empty: bool = False
 
 
-def select_samples(ds: Dataset, deployment: Deployment, part: str = "all") -> list[Sample]:
-    """The paired samples of ``ds`` in sequence and time order; ``part`` keeps only the sequences of that part
-    of the run's split (``test``: the flights the run never trained on)."""
+def select_sequences(ds: Dataset, deployment: Deployment, part: str = "all") -> list:
+    """The sequences of ``ds``; ``part`` keeps only those of that part of the run's split (``test``: the flights
+    the run never trained on)."""
     if part not in PARTS:
         raise ValueError(f"--split: expected one of {list(PARTS)}, found {part!r}")
-    config = _cache_config(deployment)
     sequences = ds.sequences()
     if part != "all":
         split = read_run_record(deployment.run).split
@@ -62,7 +66,91 @@ def select_samples(ds: Dataset, deployment: Deployment, part: str = "all") -> li
         sequences = [s for s in sequences if s.key in wanted]
         if not sequences:
             raise ValueError(f"--data {ds.root}: none of the run's {part} sequences is here")
+    return sequences
+
+
+def select_samples(ds: Dataset, deployment: Deployment, part: str = "all") -> list[Sample]:
+    """The paired samples of :func:`select_sequences` in sequence and time order."""
+    config = _cache_config(deployment)
+    sequences = select_sequences(ds, deployment, part)
     return [sample for seq in sequences for sample in seq.samples(config=config.pairing)]
+
+
+#: A template row may lie this far outside its flight's sensor time span (beyond it, it is the wrong flight).
+OUTSIDE_S = 60.0
+
+
+@dataclass
+class Queries:
+    """What to answer: the samples to run the model on, the query times per sequence name, and for a template
+    its rows in order (the sequence's folder name, the time, the name as the template wrote it)."""
+
+    samples: list[Sample]
+    times: dict[str, np.ndarray]
+    rows: list[tuple[str, float, str]] | None = None
+
+
+def plan_queries(
+    ds: Dataset, deployment: Deployment, part: str = "all", template=None, every_frame: bool = False
+) -> Queries:
+    """The :class:`Queries` of a ``predict`` / ``edge`` run.
+
+    - ``template`` (a results CSV path): exactly its rows; each sequence's samples are paired on its rows' times.
+    - ``every_frame``: every camera frame of the chosen sequences (samples paired on the image times).
+    - otherwise every labelled instant (ground-truth times; a sequence without labels: its paired frames).
+    """
+    from prinet.data.frames import IMAGE, LABEL
+
+    pairing = _cache_config(deployment).pairing
+    if template is not None:
+        return _template_queries(ds, Path(template), pairing)
+    samples, times = [], {}
+    for seq in select_sequences(ds, deployment, part):
+        ref_t = seq.timestamps(IMAGE) if every_frame else None
+        found = seq.samples(config=pairing, ref_t=ref_t)
+        samples += found
+        if every_frame:
+            times[seq.name] = ref_t
+        elif seq.has_labels:
+            times[seq.name] = seq.timestamps(LABEL)
+        else:
+            times[seq.name] = np.asarray([x.t for x in found], np.float64)
+    return Queries(samples, times)
+
+
+def _template_queries(ds: Dataset, path: Path, pairing) -> Queries:
+    from prinet.data.frames import IMAGE
+    from prinet.data.results import read_results_csv
+
+    rows = read_results_csv(path)
+    if not rows:
+        raise ValueError(f"--template {path}: no rows (expected Sequence, Timestamp rows to answer)")
+    by_name = {s.name: s for s in ds.sequences()}
+    by_number = {s.number: s for s in ds.sequences() if s.number >= 0}
+    seen: dict[tuple[str, float], int] = {}
+    wanted: dict[str, list[float]] = {}
+    for line, row in enumerate(rows, start=2):
+        where = f"--template {path}:{line}"
+        seq = by_name.get(row.sequence)
+        if seq is None and row.sequence.startswith("seq") and row.sequence[3:].isdigit():
+            seq = by_number.get(int(row.sequence[3:]))
+        if seq is None:
+            raise ValueError(f"{where}: sequence {row.sequence!r} is not in --data {ds.root}")
+        key = (seq.name, row.timestamp)
+        if key in seen:
+            raise ValueError(f"{where}: duplicate of row {seen[key]} ({row.sequence} @ {row.timestamp!r})")
+        seen[key] = line
+        span = seq.timestamps(IMAGE)
+        if not len(span) or row.timestamp < span[0] - OUTSIDE_S or row.timestamp > span[-1] + OUTSIDE_S:
+            what = f"{span[0]!r}..{span[-1]!r}" if len(span) else "no image"
+            raise ValueError(f"{where}: time {row.timestamp!r} is far outside flight {seq.name} ({what})")
+        wanted.setdefault(seq.name, []).append(row.timestamp)
+    samples, times = [], {}
+    for name, ts in wanted.items():
+        times[name] = np.asarray(ts, np.float64)
+        samples += by_name[name].samples(config=pairing, ref_t=np.unique(times[name]))
+    order = [(seq_name, t, row.sequence) for (seq_name, t), row in zip(seen, rows)]
+    return Queries(samples, times, order)
 
 
 def _cache_config(deployment: Deployment):
@@ -85,7 +173,8 @@ class EdgePipeline:
     def __init__(self, deployment: Deployment, calib, encoder, read_ahead: int = 2) -> None:
         config = _cache_config(deployment)
         _check_calib(deployment, calib)
-        self.processor = SampleProcessor(calib, config.sample, config.detector)
+        every_frame = dataclasses.replace(config.sample, require_points=False)
+        self.processor = SampleProcessor(calib, every_frame, config.detector)
         shapes = fields_of(config.sample)
         self.shapes = {f.name: shapes[f.name] for f in BATCH_FIELDS}
         self.encoder = encoder
@@ -116,7 +205,8 @@ class EdgePipeline:
         z, y_img = self.encoder(batch_from_fields(fields))
         self.seconds["encode"] += time.perf_counter() - t1
         name = sample.sequence.rsplit("/", 1)[-1]
-        return EdgeFrame(name, record.t, z[0], y_img[0], record.bbox[4:6].copy(), record.target)
+        box = record.bbox[4:6].copy()
+        return EdgeFrame(name, record.t, z[0], y_img[0], box, record.target, record.n_points == 0)
 
     def frames(self, samples: list[Sample]) -> Iterator[EdgeFrame]:
         """The encoded frames of ``samples`` in order (skipped ones counted in ``skipped``)."""
@@ -167,14 +257,22 @@ def _check_calib(deployment: Deployment, calib) -> None:
 
 
 def open_pipeline(
-    run, data, cache=None, engine: str = "torch", onnx_dir=None, part: str = "all"
-) -> tuple[Deployment, EdgePipeline, list[Sample]]:
-    """The run's deployment, an edge pipeline on ``engine`` for dataset ``data``, and its samples to process."""
+    run,
+    data,
+    cache=None,
+    engine: str = "torch",
+    onnx_dir=None,
+    part: str = "all",
+    template=None,
+    every_frame: bool = False,
+) -> tuple[Deployment, EdgePipeline, Queries]:
+    """The run's deployment, an edge pipeline on ``engine`` for dataset ``data``, and what to answer
+    (:func:`plan_queries`: its samples to process and the instants asked about)."""
     from prinet.data.mmaud import open_dataset
     from prinet.deploy.engine import edge_engine
 
     deployment = load_deployment(run, cache)
     ds = open_dataset(data)
-    samples = select_samples(ds, deployment, part)
+    queries = plan_queries(ds, deployment, part, template, every_frame)
     pipeline = EdgePipeline(deployment, ds.calib, edge_engine(deployment, engine, onnx_dir))
-    return deployment, pipeline, samples
+    return deployment, pipeline, queries

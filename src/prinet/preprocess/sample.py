@@ -37,9 +37,10 @@ class SampleConfig:
     - ``lidars``: cloud folders merged into one cloud (in the LiDAR frame L).
     - ``max_points``: ROI-frustum points kept (nearest-first spread over depth), for the point-cloud baseline
       and for depth signal loss at evaluation.
-    - ``require_points``: skip a sample whose cloud has no point in the depth view (counted as
-      ``no_points_in_roi``); ``False`` keeps it with an empty depth view and ``n_points = 0`` (its flag), the
-      case where only the image can localise (``prinet preprocess --keep-no-points``).
+    - ``require_points``: ``False`` (default) keeps a sample whose cloud has no point in the depth view, with an
+      empty depth view and ``n_points = 0`` (its flag): there only the image can localise, and a user asks for
+      a position at that instant all the same. ``True`` skips it (counted as ``no_points_in_roi``; caches built
+      before the default changed, and ``prinet preprocess --require-points``).
     """
 
     roi: RoiConfig = RoiConfig()
@@ -48,7 +49,7 @@ class SampleConfig:
     depth_hw: tuple[int, int] = (224, 224)
     lidars: tuple[str, ...] = ("livox_avia",)
     max_points: int = 1024
-    require_points: bool = True
+    require_points: bool = False
 
     def __post_init__(self) -> None:
         if len(self.depth_hw) != 2 or min(self.depth_hw) < 1:

@@ -27,6 +27,7 @@ from prinet.train.data import NO_NOISE, part_indices
 from prinet.train.hardware import check_device
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics, mean_std
 from prinet.train.records import EvalResult, read_run_record
+from prinet.train.uncertainty import coverage, run_sigma_table
 
 log = logging.getLogger(__name__)
 
@@ -81,8 +82,9 @@ def evaluate_run(
     (per-axis RMSE, mean, 3D RMSE, median/p95 error, range bins, count), ``baseline_train_mean`` (the
     same for predicting the training mean), ``baselines`` (the geometric floor: ``lidar_cluster`` with its
     fallback counts, ``box_fit``; :mod:`prinet.train.baselines`), ``rmse_mean_vs_floor`` (the model's mean RMSE
-    over ``lidar_cluster``'s), ``no_points`` (all of it on the samples left without a LiDAR point), ``noise``,
-    and for a CV run ``folds`` and ``folds_summary``.
+    over ``lidar_cluster``'s), ``no_points`` / ``with_points`` (all of it on the samples left without a LiDAR
+    point, and on the others), ``uncertainty`` (the fractions of errors within 1 and 2 of the run's calibrated
+    sigma), ``noise``, and for a CV run ``folds`` and ``folds_summary``.
     """
     from prinet.train.fit import resolve_model_config
 
@@ -117,11 +119,14 @@ def evaluate_run(
     # Where fusion should pay off: samples whose depth view holds no LiDAR point (kept by a cache built with
     # require_points: false, or emptied by --mask-ratio); lidar_cluster falls back to box_fit on all of them.
     empty = geometric_pred["n_points"] == 0
-    no_points = {"count": int(empty.sum())}
+    no_points, with_points = _part(empty, pred, target, geometric_pred, edges_m), None
     if empty.any():
-        no_points["model"] = localization_metrics(pred[empty], target[empty], edges_m)
-        for name in BASELINES:
-            no_points[name] = localization_metrics(geometric_pred[name][empty], target[empty], edges_m)
+        with_points = _part(~empty, pred, target, geometric_pred, edges_m)
+    table = run_sigma_table(run, cache_root)
+    uncertainty = {"all": coverage(pred, target, table(pred, empty))}
+    for part, mask in (("with_points", ~empty), ("no_points", empty)):
+        if mask.any():
+            uncertainty[part] = coverage(pred[mask], target[mask], table(pred[mask], empty[mask]))
     result = EvalResult(
         run=str(run.resolve()),
         model=record.model.name,
@@ -137,6 +142,8 @@ def evaluate_run(
         baselines=geometric,
         rmse_mean_vs_floor=metrics["rmse_mean_m"] / geometric["lidar_cluster"]["metrics"]["rmse_mean_m"],
         no_points=no_points,
+        with_points=with_points,
+        uncertainty=uncertainty,
     )
     cv = record.cv
     if cv:
@@ -153,3 +160,13 @@ def evaluate_run(
         summary = {k: mean_std([f(m) for m in folds]) for k, f in keys.items()}
         result = replace(result, folds=tuple(folds), folds_summary=summary, selected_fold=cv.selected)
     return result
+
+
+def _part(mask: np.ndarray, pred, target, geometric_pred: dict, edges_m) -> dict:
+    """The count, and the model's and the baselines' metrics, on the samples of ``mask``."""
+    out: dict = {"count": int(mask.sum())}
+    if mask.any():
+        out["model"] = localization_metrics(pred[mask], target[mask], edges_m)
+        for name in BASELINES:
+            out[name] = localization_metrics(geometric_pred[name][mask], target[mask], edges_m)
+    return out

@@ -169,7 +169,9 @@ class EvalResult:
     ``metrics`` and ``baseline_train_mean`` are :func:`prinet.train.metrics.localization_metrics` results;
     ``baselines`` the geometric floor on the same samples (:func:`prinet.train.baselines.evaluate_baselines`),
     ``rmse_mean_vs_floor`` the model's mean RMSE over ``lidar_cluster``'s, ``no_points`` the samples left
-    without a LiDAR point (their count, and the model's and the baselines' metrics on them);
+    without a LiDAR point (their count, and the model's and the baselines' metrics on them), ``with_points`` the
+    others (None when no sample is empty), ``uncertainty`` the calibration of the per-frame sigma (fractions of
+    errors within 1 and 2 sigma per axis, all samples and per part);
     a cross-validation run adds every fold's ``folds``, their ``folds_summary`` and the ``selected_fold``.
     """
 
@@ -187,6 +189,8 @@ class EvalResult:
     baselines: dict[str, Any] | None = None
     rmse_mean_vs_floor: float | None = None
     no_points: dict[str, Any] | None = None
+    with_points: dict[str, Any] | None = None
+    uncertainty: dict[str, Any] | None = None
     folds: tuple[dict[str, Any], ...] | None = None
     folds_summary: dict[str, dict[str, Any]] | None = None
     selected_fold: int | None = None

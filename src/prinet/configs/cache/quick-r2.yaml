@@ -42,7 +42,7 @@ sample:
   lidars:
   - livox_avia
   max_points: 256
-  require_points: true
+  require_points: false
   roi:
     context: 2.0
     crop_hw:

@@ -1,0 +1,339 @@
+"""A position at every instant asked about: per-frame estimates -> one track per sequence -> one answer per query.
+
+The queries are the instants a user wants answered (a challenge template's rows, every labelled instant, or every
+camera frame); the estimates are the frames the model answered, with their sigma (:mod:`prinet.train.uncertainty`).
+The track (:mod:`prinet.track`) weighs each estimate by its sigma, gates outliers, and answers any query time:
+``smooth`` looks ahead (forward filter + Rauch-Tung-Striebel, for ``prinet predict``), ``causal`` answers each
+query from the frames up to it (the online filter of ``prinet edge``: one track per sequence, on the edge, which
+holds the timestamps), ``none`` answers only the frames themselves. Every answer says where it came from
+(:data:`SOURCES`); a sequence with no estimate at all gets the run's prior (the training mean, with the ceiling's
+sigma), flagged ``none``.
+
+Shapes: positions, sigma (N, 3) m; times (N,) s
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from prinet.data.files import write_text
+from prinet.data.results import ResultRow
+from prinet.track import OnlineTracker, TrackConfig, smooth
+
+SOURCES = ("frame", "track", "extrapolated", "none")
+MODES = ("smooth", "causal", "none")
+#: Two timestamps closer than this are one instant (results CSVs write ``repr`` floats; labels parse from names).
+SAME_INSTANT_S = 1e-4
+DETAIL_COLUMNS = (
+    "Sequence",
+    "Timestamp",
+    "x",
+    "y",
+    "z",
+    "sigma_x",
+    "sigma_y",
+    "sigma_z",
+    "source",
+    "track",
+    "gap_s",
+    "frame_x",
+    "frame_y",
+    "frame_z",
+    "frame_sigma_x",
+    "frame_sigma_y",
+    "frame_sigma_z",
+    "empty",
+    "gated",
+)
+
+
+@dataclass
+class Answers:
+    """One answer per query: the position and its sigma, where it came from, and the frame's own estimate at that
+    instant (NaN where no frame answered it; ``empty``: its depth view held no point; ``gated``: the track
+    rejected it as an outlier)."""
+
+    sequence: list[str]
+    t: np.ndarray
+    position: np.ndarray
+    sigma: np.ndarray
+    source: np.ndarray
+    track: np.ndarray
+    gap_s: np.ndarray
+    frame_position: np.ndarray
+    frame_sigma: np.ndarray
+    empty: np.ndarray
+    gated: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def rows(self) -> list[ResultRow]:
+        return [
+            ResultRow(s, float(t), tuple(float(v) for v in p), None)
+            for s, t, p in zip(self.sequence, self.t, self.position)
+        ]
+
+    def counts(self) -> dict[str, int]:
+        found = Counter(self.source.tolist())
+        return {s: int(found.get(s, 0)) for s in SOURCES}
+
+
+def answer_instants(
+    frames: list,
+    positions: np.ndarray,
+    sigma: np.ndarray,
+    queries: dict[str, np.ndarray] | None,
+    mode: str = "smooth",
+    config: TrackConfig | None = None,
+    prior: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Answers:
+    """Answers at ``queries`` (sequence name -> times; ``None``: the frames' own times) from the per-frame
+    estimates ``positions`` / ``sigma`` (N, 3) of ``frames`` (``EdgeFrame``: ``sequence``, ``t``, ``empty``).
+
+    ``mode`` is one of :data:`MODES`; with ``none`` only the instants a frame answered get an answer (the rest of
+    ``queries`` is dropped). ``prior``: (position (3,), sigma (3,)) for a sequence without any estimate.
+    """
+    if mode not in MODES:
+        raise ValueError(f"--track: expected one of {list(MODES)}, found {mode!r}")
+    config = config or TrackConfig()
+    positions = np.asarray(positions, np.float64).reshape(-1, 3)
+    sigma = np.asarray(sigma, np.float64).reshape(-1, 3)
+    by_seq: dict[str, list[int]] = {}
+    for i, f in enumerate(frames):
+        by_seq.setdefault(f.sequence, []).append(i)
+    if queries is None or mode == "none":
+        queries = {s: np.asarray([frames[i].t for i in idx], np.float64) for s, idx in by_seq.items()}
+    parts = []
+    for name, query_t in queries.items():
+        idx = np.asarray(by_seq.get(name, []), np.int64)
+        t_f = np.asarray([frames[i].t for i in idx], np.float64)
+        empty_f = np.asarray([frames[i].empty for i in idx], bool)
+        parts.append(
+            _answer_sequence(
+                name,
+                t_f,
+                positions[idx],
+                sigma[idx],
+                empty_f,
+                np.asarray(query_t, np.float64),
+                mode,
+                config,
+                prior,
+            )
+        )
+    return _concat(parts)
+
+
+def track_answers(result, queries, deployment, mode: str = "smooth", motion: str = "cv") -> Answers:
+    """:func:`answer_instants` of a ``predict`` / ``edge`` run: ``result`` (its ``RunResult``), ``queries`` (its
+    ``Queries``), the run's prior (``deployment.sigma``)."""
+    table = deployment.sigma
+    prior = (np.asarray(table.prior_m, np.float64), np.asarray(table.prior_sigma_m, np.float64))
+    config = TrackConfig(motion=motion)
+    return answer_instants(result.frames, result.positions, result.sigma, queries.times, mode, config, prior)
+
+
+def order_as_template(answers: Answers, rows: list[tuple[str, float, str]]) -> Answers:
+    """``answers`` in the order of template ``rows`` (folder name, time, name as written), under the written names."""
+    index = {(s, float(t)): i for i, (s, t) in enumerate(zip(answers.sequence, answers.t))}
+    try:
+        order = np.asarray([index[(name, float(t))] for name, t, _ in rows], np.int64)
+    except KeyError as exc:
+        raise ValueError(
+            f"template row {exc.args[0]} has no answer (a bug: every query is answered)"
+        ) from None
+    fields = {k: getattr(answers, k)[order] for k in _ARRAYS}
+    return Answers([written for _, _, written in rows], **fields)
+
+
+_ARRAYS = (
+    "t",
+    "position",
+    "sigma",
+    "source",
+    "track",
+    "gap_s",
+    "frame_position",
+    "frame_sigma",
+    "empty",
+    "gated",
+)
+
+
+def _answer_sequence(name, t_f, pos_f, sig_f, empty_f, query_t, mode, config, prior) -> Answers:
+    n = len(query_t)
+    order = np.argsort(t_f, kind="stable")
+    t_f, pos_f, sig_f, empty_f = t_f[order], pos_f[order], sig_f[order], empty_f[order]
+    # the frame answering each query (its index in t_f), -1 for none
+    at = np.full(n, -1, np.int64)
+    if len(t_f):
+        j = np.clip(np.searchsorted(t_f, query_t), 0, len(t_f) - 1)
+        for cand in (j, np.maximum(j - 1, 0)):
+            hit = (np.abs(t_f[cand] - query_t) <= SAME_INSTANT_S) & (at < 0)
+            at[hit] = cand[hit]
+    has = at >= 0
+    frame_pos = np.full((n, 3), np.nan)
+    frame_sig = np.full((n, 3), np.nan)
+    frame_pos[has], frame_sig[has] = pos_f[at[has]], sig_f[at[has]]
+    empty = np.zeros(n, bool)
+    empty[has] = empty_f[at[has]]
+    gated = np.zeros(n, bool)
+    if mode == "none" or not len(t_f):
+        if not len(t_f):  # nothing estimated in this flight: the prior (below), flagged
+            pos, sig, source = np.full((n, 3), np.nan), np.full((n, 3), np.nan), np.full(n, "none", object)
+        else:
+            pos, sig, source = frame_pos, frame_sig, np.full(n, "frame", object)
+        track, gap = np.zeros(n, np.int64), _gaps(t_f, query_t)
+    elif mode == "smooth":
+        ans = smooth(t_f, pos_f, sig_f, query_t, config)
+        pos, sig, source, track, gap = ans.position, ans.sigma, ans.source, ans.track_id, ans.gap_s
+        gated[has] = ans.rejected[at[has]]
+    else:
+        pos, sig, source, track, gap, rejected = _causal(t_f, pos_f, sig_f, query_t, config)
+        gated[has] = rejected[at[has]]
+    pos, sig, source = np.array(pos, np.float64), np.array(sig, np.float64), np.asarray(source, object)
+    unanswered = ~np.isfinite(pos).all(axis=1)  # before a flight's first estimate online: the prior
+    if unanswered.any() and prior is not None:
+        pos[unanswered], sig[unanswered], source[unanswered] = prior[0], prior[1], "none"
+    return Answers(
+        [name] * n,
+        query_t,
+        np.asarray(pos, np.float64),
+        np.asarray(sig, np.float64),
+        np.asarray(source, object),
+        np.asarray(track, np.int64),
+        np.asarray(gap, np.float64),
+        frame_pos,
+        frame_sig,
+        empty,
+        gated,
+    )
+
+
+def _gaps(t_f: np.ndarray, query_t: np.ndarray) -> np.ndarray:
+    if not len(t_f):
+        return np.full(len(query_t), np.inf)
+    j = np.clip(np.searchsorted(t_f, query_t), 1, max(len(t_f) - 1, 1))
+    return np.minimum(np.abs(query_t - t_f[j - 1]), np.abs(query_t - t_f[np.minimum(j, len(t_f) - 1)]))
+
+
+def _causal(t_f, pos_f, sig_f, query_t, config):
+    """The online filter as a live edge runs it: each query answered from the frames up to its time."""
+    n = len(query_t)
+    pos, sig = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
+    source = np.full(n, "none", object)
+    track, gap = np.zeros(n, np.int64), np.full(n, np.inf)
+    rejected = np.zeros(len(t_f), bool)
+    tracker = OnlineTracker(config)
+    q_order = np.argsort(query_t, kind="stable")
+    j = 0
+    for q in q_order:
+        while j < len(t_f) and t_f[j] <= query_t[q] + SAME_INSTANT_S:
+            rejected[j] = bool(tracker.update(t_f[j], pos_f[j], sig_f[j]).rejected[0])
+            j += 1
+        if j == 0:
+            continue  # before the flight's first estimate: nothing to answer from yet
+        a = tracker.answer(max(query_t[q], t_f[j - 1]))  # a frame up to SAME_INSTANT_S late is this instant's
+        pos[q], sig[q], source[q] = a.position[0], a.sigma[0], a.source[0]
+        track[q], gap[q] = a.track_id[0], a.gap_s[0]
+    return pos, sig, source, track, gap, rejected
+
+
+def _concat(parts: list[Answers]) -> Answers:
+    if not parts:
+        e3 = np.zeros((0, 3))
+        return Answers([], np.zeros(0), e3, e3, np.zeros(0, object), np.zeros(0, np.int64), np.zeros(0), e3, e3,
+                       np.zeros(0, bool), np.zeros(0, bool))  # fmt: skip
+    cat = {k: np.concatenate([getattr(p, k) for p in parts]) for k in _ARRAYS}
+    return Answers([s for p in parts for s in p.sequence], **cat)
+
+
+def write_detail_csv(path: str | Path, answers: Answers) -> None:
+    """The results CSV's side file: every answer with its sigma, source and the frame's own estimate (atomic)."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(DETAIL_COLUMNS)
+    for i in range(len(answers)):
+        writer.writerow(
+            [answers.sequence[i], repr(float(answers.t[i]))]
+            + [_num(v) for v in answers.position[i]]
+            + [_num(v) for v in answers.sigma[i]]
+            + [answers.source[i], int(answers.track[i]), _num(answers.gap_s[i])]
+            + [_num(v) for v in answers.frame_position[i]]
+            + [_num(v) for v in answers.frame_sigma[i]]
+            + [int(answers.empty[i]), int(answers.gated[i])]
+        )
+    write_text(path, buf.getvalue())
+
+
+def read_detail_csv(path: str | Path) -> Answers:
+    """Read a side file written by :func:`write_detail_csv`; a malformed row is an error naming file and row."""
+    path = Path(path)
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
+    if not rows or tuple(rows[0]) != DETAIL_COLUMNS:
+        raise ValueError(
+            f"{path}: not a prinet detail file (expected the header {', '.join(DETAIL_COLUMNS)})"
+        )
+    cols: dict[str, list] = {c: [] for c in DETAIL_COLUMNS}
+    for line, row in enumerate(rows[1:], start=2):
+        if len(row) != len(DETAIL_COLUMNS):
+            raise ValueError(f"{path}:{line}: {len(row)} fields, expected {len(DETAIL_COLUMNS)}")
+        try:
+            for c, v in zip(DETAIL_COLUMNS, row):
+                cols[c].append(v if c in ("Sequence", "source") else float(v) if v else np.nan)
+        except ValueError:
+            raise ValueError(f"{path}:{line}: a number field does not parse ({row})") from None
+        if cols["source"][-1] not in SOURCES:
+            raise ValueError(f"{path}:{line}: source {cols['source'][-1]!r} is not one of {list(SOURCES)}")
+
+    def xyz(prefix: str) -> np.ndarray:
+        return np.asarray([cols[f"{prefix}{a}"] for a in "xyz"], np.float64).T.reshape(-1, 3)
+
+    return Answers(
+        cols["Sequence"],
+        np.asarray(cols["Timestamp"], np.float64),
+        xyz(""),
+        xyz("sigma_"),
+        np.asarray(cols["source"], object),
+        np.asarray(cols["track"], np.int64),
+        np.asarray(cols["gap_s"], np.float64),
+        xyz("frame_"),
+        xyz("frame_sigma_"),
+        np.asarray(cols["empty"], float).astype(bool),
+        np.asarray(cols["gated"], float).astype(bool),
+    )
+
+
+def _num(v: float) -> str:
+    return "" if not np.isfinite(v) else repr(float(v))
+
+
+def detail_path(out: str | Path) -> Path:
+    """The side file of results CSV ``out``: ``test.csv`` -> ``test.detail.csv``."""
+    out = Path(out)
+    return out.with_name(out.stem + ".detail.csv")
+
+
+__all__ = [
+    "DETAIL_COLUMNS",
+    "order_as_template",
+    "track_answers",
+    "MODES",
+    "SOURCES",
+    "Answers",
+    "answer_instants",
+    "detail_path",
+    "read_detail_csv",
+    "write_detail_csv",
+]

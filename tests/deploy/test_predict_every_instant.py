@@ -1,0 +1,111 @@
+"""`prinet predict` answers every instant asked (a template row for row, every label), `prinet score` scores it
+against every label and agrees with `prinet evaluate` on the frames both cover; bad templates are one line."""
+
+import json
+
+import numpy as np
+import pytest
+
+from prinet.cli import main
+from prinet.data.mmaud import open_dataset
+from prinet.data.results import read_results_csv
+from prinet.deploy.instants import read_detail_csv
+
+
+def _test_flight(deploy_run):
+    from prinet.train.records import read_run_record
+
+    (key,) = read_run_record(deploy_run.run).split.sequences("test")
+    return open_dataset(deploy_run.data).sequence(key)
+
+
+def _template(path, rows):
+    path.write_text(
+        "Sequence,Timestamp,Position,Classification\n" + "".join(f"{s},{t!r},,\n" for s, t in rows)
+    )
+    return path
+
+
+def test_a_template_is_answered_row_for_row(deploy_run, tmp_path):
+    seq = _test_flight(deploy_run)
+    labels = seq.timestamps("ground_truth")
+    rows = [(seq.name, float(t)) for t in labels[::-1]] + [(seq.name, float(labels[0] + 0.13))]
+    template = _template(tmp_path / "template.csv", rows)
+    out = tmp_path / "r.csv"
+    argv = ["predict", "--run", str(deploy_run.run), "--data", str(deploy_run.data), "--no-progress"]
+    assert (
+        main([*argv, "--template", str(template), "--out", str(out), "--summary", str(tmp_path / "s.json")])
+        == 0
+    )
+    got = read_results_csv(out)
+    assert [(r.sequence, r.timestamp) for r in got] == rows
+    assert all(np.isfinite(r.position).all() for r in got)
+    counts = json.loads((tmp_path / "s.json").read_text())["answers"]
+    # each row is paired on its own time, so the row between two labels has a camera frame of its own
+    assert sum(counts.values()) == len(rows) and counts["frame"] >= len(rows) - 1
+    detail = read_detail_csv(tmp_path / "r.detail.csv")
+    assert (detail.sigma > 0).all() and np.isfinite(detail.frame_position[-1]).all()
+
+
+@pytest.mark.parametrize(
+    "rows, message",
+    [
+        ([("seq9999", 0.0)], "template.csv:2: sequence 'seq9999' is not in --data"),
+        ([("SEQ", 1.0), ("SEQ", 1.0)], "template.csv:3: duplicate of row 2"),
+        ([("SEQ", 1.0e6)], "template.csv:2: time 1000000.0 is far outside flight"),
+    ],
+)
+def test_a_bad_template_is_one_line_naming_the_row(deploy_run, tmp_path, capsys, rows, message):
+    seq = _test_flight(deploy_run)
+    t0 = float(seq.timestamps("ground_truth")[0])
+    rows = [(seq.name if s == "SEQ" else s, t0 + t if t < 1e5 else t) for s, t in rows]
+    template = _template(tmp_path / "template.csv", rows)
+    argv = ["predict", "--run", str(deploy_run.run), "--data", str(deploy_run.data), "--no-progress"]
+    assert main([*argv, "--template", str(template), "--out", str(tmp_path / "r.csv")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0].replace(str(tmp_path) + "/", ""), err
+    assert not (tmp_path / "r.csv").exists()
+
+
+def test_malformed_and_empty_files_are_one_line(deploy_run, tmp_path, capsys):
+    bad = tmp_path / "template.csv"
+    bad.write_text("Sequence,Timestamp\nseq0001,noon\n")
+    argv = ["predict", "--run", str(deploy_run.run), "--data", str(deploy_run.data), "--no-progress"]
+    assert main([*argv, "--template", str(bad), "--out", str(tmp_path / "r.csv")]) == 1
+    assert "template.csv:2: Timestamp 'noon' is not a number" in capsys.readouterr().err
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")
+    assert main(["score", "--results", str(empty), "--data", str(deploy_run.data)]) == 1
+    assert "empty.csv: empty file" in capsys.readouterr().err
+
+
+def test_every_label_answered_and_score_agrees_with_evaluate(deploy_run, tmp_path):
+    from prinet.preprocess.dataset import NoiseConfig
+    from prinet.train import evaluate_run
+
+    common = [
+        "--run",
+        str(deploy_run.run),
+        "--data",
+        str(deploy_run.data),
+        "--split",
+        "test",
+        "--no-progress",
+    ]
+    assert main(["predict", *common, "--no-track", "--out", str(tmp_path / "frames.csv")]) == 0
+    assert main(["predict", *common, "--out", str(tmp_path / "track.csv")]) == 0
+    seq = _test_flight(deploy_run)
+    tracked = read_results_csv(tmp_path / "track.csv")
+    assert [r.timestamp for r in tracked] == seq.timestamps("ground_truth").tolist()  # every label, in order
+    score_args = ["--data", str(deploy_run.data), "--run", str(deploy_run.run), "--split", "test"]
+    assert main(["score", "--results", str(tmp_path / "frames.csv"), *score_args]) == 0
+    assert main(["score", "--results", str(tmp_path / "track.csv"), *score_args]) == 0
+    frames = json.loads((tmp_path / "frames.score.json").read_text())
+    track = json.loads((tmp_path / "track.score.json").read_text())
+    assert track["coverage"] == 1.0 and track["answered"] == track["labels"] == len(tracked)
+    ev = evaluate_run(deploy_run.run, deploy_run.cache, NoiseConfig(), "test")
+    assert frames["answered_labels"]["count"] == ev.metrics["count"]
+    for axis in "xyz":
+        assert abs(frames["answered_labels"]["rmse_m"][axis] - ev.metrics["rmse_m"][axis]) <= 1e-6
+    assert (tmp_path / "track.plots" / f"{seq.name}.png").stat().st_size > 10_000
+    assert ev.uncertainty["all"]["count"] == ev.metrics["count"]
