@@ -215,10 +215,10 @@ def run(args: argparse.Namespace) -> int:
     )
     import torch
 
-    from prinet.deploy.demo import deploy_step, dtype_table
+    from prinet.deploy.demo import deploy_step, dtype_table, track_table
 
     torch.set_num_threads(1)  # the edge and the server share this process and the CPU (see `prinet edge`)
-    deploy = deploy_step(runs, data, runs / "onnx", progress)
+    deploy = deploy_step(runs, data, runs / "onnx", progress, plot=out / "flight.png")
     walls["deploy_s"] = time.perf_counter() - t
     table, numbers = rmse_table(results)
     plot_rmse(numbers["rmse_m"], out / "rmse.png", "prinet demo: per-axis test RMSE (log scale)")
@@ -235,7 +235,9 @@ def run(args: argparse.Namespace) -> int:
     )
     print(table)
     print(dtype_table(deploy, results["PRI-Net"].metrics["rmse_mean_m"]))
+    print(track_table(deploy["every_label"]))
     print(
-        f"chart: {out / 'rmse.png'}   numbers: {out / 'demo.json'}   this run: {walls['total_s'] / 60:.1f} min"
+        f"chart: {out / 'rmse.png'}   one flight: {out / 'flight.png'}   numbers: {out / 'demo.json'}   "
+        f"this run: {walls['total_s'] / 60:.1f} min"
     )
     return 0

@@ -3,7 +3,9 @@ the test-RMSE cost of each payload dtype (f32 / f16 / i8) beside the offline eva
 
 The edge (ONNX edge part) encodes every frame once; the f32 pass streams the latents through a server (ONNX
 server part) in a thread of this process, and the f16 / i8 passes send the same latents again, so the three
-RMSEs differ only by the payload's quantisation.
+RMSEs differ only by the payload's quantisation. Then the answers at every labelled instant of the test flights,
+scored as the challenge does (:mod:`prinet.score`): the frames alone (an unanswered label takes the nearest
+answer), the edge's online track, and the offline track of ``prinet predict``, with one flight's plot.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 
 from prinet.deploy.client import LatentClient
 from prinet.deploy.codec import encode_request
-from prinet.deploy.edge import run_edge
+from prinet.deploy.edge import per_axis_rmse, run_edge
 from prinet.deploy.engine import load_deployment, server_engine
 from prinet.deploy.export import export_onnx
 from prinet.deploy.pipeline import open_pipeline
@@ -24,14 +26,16 @@ from prinet.deploy.server import ServeConfig, serve
 DTYPE_ORDER = ("f32", "f16", "i8")
 
 
-def _rmse(positions: np.ndarray, targets: np.ndarray) -> dict:
-    err = positions - targets
-    rmse = {a: float(np.sqrt(np.mean(err[:, i] ** 2))) for i, a in enumerate("xyz")}
-    return rmse | {"mean": float(np.mean(list(rmse.values())))}
+TRACKS = (
+    ("per-frame (nearest)", "none"),
+    ("online track (edge)", "causal"),
+    ("offline track (predict)", "smooth"),
+)
 
 
-def deploy_step(run: Path, data: Path, onnx_dir: Path, progress: bool = False) -> dict:
-    """Export, serve, stream the run's test flights in every dtype; returns bytes/frame and RMSE per dtype."""
+def deploy_step(run: Path, data: Path, onnx_dir: Path, progress: bool = False, plot=None) -> dict:
+    """Export, serve, stream the run's test flights in every dtype; returns bytes/frame and RMSE per dtype, and
+    the scores over every labelled instant per answer (``plot``: where to draw the first test flight)."""
     export = export_onnx(load_deployment(run), onnx_dir)
     deployment, pipeline, queries = open_pipeline(run, data, None, "onnx", onnx_dir, "test")
     samples = queries.samples
@@ -65,12 +69,58 @@ def deploy_step(run: Path, data: Path, onnx_dir: Path, progress: bool = False) -
                 pos = np.asarray([client.replies[i].pos for i in range(len(frames))], np.float64)
                 dtypes[dtype] = {
                     "bytes_per_frame": client.bytes_sent / len(frames),
-                    "rmse_m": _rmse(pos, targets),
+                    "rmse_m": per_axis_rmse(pos - targets),
                 }
     finally:
         stop.set()
         server.join(10)
-    return {"export": export, "edge": result.summary, "dtypes": dtypes}
+    return {
+        "export": export,
+        "edge": result.summary,
+        "dtypes": dtypes,
+        "every_label": track_step(result, queries, deployment, data, plot),
+    }
+
+
+def track_step(result, queries, deployment, data: Path, plot=None) -> dict:
+    """Scores over every labelled instant of the test flights of the frames alone and of both tracks."""
+    from prinet.data.mmaud import open_dataset
+    from prinet.deploy.instants import track_answers
+    from prinet.score import labels_of_dataset, score_results
+    from prinet.score_plots import plot_flight
+
+    labels = labels_of_dataset(open_dataset(data), list(queries.times))
+    out = {}
+    for name, mode in TRACKS:
+        answers = track_answers(result, queries, deployment, mode)
+        score = score_results(answers.rows(), labels, answers)
+        out[name] = {k: score[k] for k in ("labels", "answered", "coverage", "all_labels", "by_gap_s")}
+        out[name]["sources"] = answers.counts()
+        if mode == "smooth" and plot is not None:
+            name, lab = max(labels.items(), key=lambda item: len(item[1].t))
+            plot_flight(name, answers.rows(), lab, answers, plot)
+    return out
+
+
+def track_table(every: dict) -> str:
+    """Printed lines: coverage and RMSE over every labelled instant for the frames alone and the two tracks."""
+    first = next(iter(every.values()))
+    lines = [
+        f"every labelled instant of the test flights ({first['labels']} labels):",
+        f"{'answer':<24s} {'answered':>9s} {'x':>7s} {'y':>7s} {'z':>7s} {'mean':>7s}  by gap to a frame [m]",
+    ]
+    for name, e in every.items():
+        m = e["all_labels"]
+        gaps = " ".join(f"{b['rmse_mean_m']:.2f}" if b["count"] else "-" for b in e["by_gap_s"] or [])
+        lines.append(
+            f"{name:<24s} {100 * e['coverage']:8.1f}% "
+            + " ".join(f"{m['rmse_m'][a]:7.3f}" for a in "xyz")
+            + f" {m['rmse_mean_m']:7.3f}  {gaps}"
+        )
+    lines.append(
+        "(gap bins 0-0.5, 0.5-1, 1-3, 3+ s; per-frame: an unanswered label takes the nearest answer)"
+    )
+    return "\n".join(lines)
 
 
 def dtype_table(deploy: dict, offline_rmse_mean: float) -> str:

@@ -1,0 +1,190 @@
+"""Every labelled instant of a trained run's test flights: the frames alone against the tracks (offline smoothing,
+online filter; constant velocity, constant acceleration), by gap to the nearest frame, by sigma strategy; the
+per-frame sigma's calibration; the tracker's cost per frame against the edge's.
+
+The frames go through the model once (``run_predict``, every paired frame, the no-point ones too); each answer is
+scored against every label as ``prinet score`` does (an unanswered label takes the nearest answer). Beside the
+default (the run's calibrated sigma table): ``points only`` tracks only the frames with a LiDAR point (what the
+library answered before no-point frames went through the model), ``one sigma`` gives every frame the with-point
+sigma (the track trusts an image-only frame as much as a LiDAR one), ``learned sigma`` takes the sigma of a small
+heteroscedastic head (an MLP over the latent z, the empty flag and the estimate's range) trained with the Gaussian
+negative log-likelihood on the validation flights' errors of the frozen model, the alternative to the calibrated
+table. ``near LiDAR`` are the labels within 1 s of a frame with points; ``at LiDAR frames`` the labels a frame with
+points answered.
+
+Run: .venv/bin/python bench/instants.py --run RUN --data DATA [--split test] [--name instants]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.timing import print_table, write_results  # noqa: E402
+from prinet.data.mmaud import open_dataset  # noqa: E402
+from prinet.deploy.edge import run_predict  # noqa: E402
+from prinet.deploy.engine import server_engine  # noqa: E402
+from prinet.deploy.instants import answer_instants  # noqa: E402
+from prinet.deploy.pipeline import open_pipeline  # noqa: E402
+from prinet.score import labels_of_dataset, score_results  # noqa: E402
+from prinet.track import TrackConfig  # noqa: E402
+from prinet.train.uncertainty import coverage  # noqa: E402
+
+
+def _per_axis_mean(err: np.ndarray) -> float | None:
+    return float(np.mean(np.sqrt(np.mean(err**2, axis=0)))) if len(err) else None
+
+
+def _lidar_parts(answers, frames, labels) -> dict:
+    """RMSE over the labels within 1 s of a frame with points, and at those frames (answer and frame)."""
+    near, at_ans, at_frame = [], [], []
+    for name, lab in labels.items():
+        t_pts = np.sort([f.t for f in frames if f.sequence == name and not f.empty])
+        mine = np.flatnonzero(np.asarray(answers.sequence, object) == name)
+        if not len(t_pts) or not len(mine):
+            continue
+        t_a, p_a = answers.t[mine], answers.position[mine]
+        fp, src, empty = answers.frame_position[mine], answers.source[mine], answers.empty[mine]
+        for t, truth in zip(lab.t, lab.position):
+            j = np.argmin(np.abs(t_a - t))
+            if abs(t_a[j] - t) > 1e-4:
+                continue
+            if np.min(np.abs(t_pts - t)) <= 1.0:
+                near.append(p_a[j] - truth)
+            if src[j] == "frame" and not empty[j] and np.isfinite(fp[j]).all():
+                at_ans.append(p_a[j] - truth)
+                at_frame.append(fp[j] - truth)
+    return {
+        "near_lidar_rmse_mean_m": _per_axis_mean(np.asarray(near).reshape(-1, 3)),
+        "near_lidar_labels": len(near),
+        "at_lidar_frames_rmse_mean_m": _per_axis_mean(np.asarray(at_ans).reshape(-1, 3)),
+        "at_lidar_frames_per_frame_rmse_mean_m": _per_axis_mean(np.asarray(at_frame).reshape(-1, 3)),
+    }
+
+
+def _features(result) -> np.ndarray:
+    z = np.stack([f.z for f in result.frames]).astype(np.float32)
+    rng = np.linalg.norm(result.positions, axis=1, keepdims=True) / 40.0
+    return np.concatenate([z, result.empty[:, None].astype(np.float32), rng.astype(np.float32)], axis=1)
+
+
+def learned_sigma(val, test, steps: int = 1500, seed: int = 0) -> np.ndarray:
+    """Per-axis sigma of the test frames from an MLP trained by Gaussian NLL on the validation frames' errors."""
+    import torch
+
+    torch.manual_seed(seed)
+    x_val = torch.from_numpy(_features(val))
+    labelled = np.isfinite(val.targets).all(axis=1)
+    err = torch.from_numpy((val.positions - val.targets)[labelled]).float()
+    x_val = x_val[torch.from_numpy(labelled)]
+    mu, sd = x_val.mean(0), x_val.std(0).clamp_min(1e-3)
+    head = torch.nn.Sequential(torch.nn.Linear(x_val.shape[1], 32), torch.nn.ReLU(), torch.nn.Linear(32, 3))
+    opt = torch.optim.Adam(head.parameters(), lr=3e-3, weight_decay=1e-4)
+    for _ in range(steps):
+        log_var = head((x_val - mu) / sd)
+        loss = 0.5 * (log_var + err**2 / log_var.exp()).mean()  # Gaussian NLL, up to a constant
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        return head((torch.from_numpy(_features(test)) - mu) / sd).mul(0.5).exp().double().numpy()
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--run", required=True)
+    p.add_argument("--data", required=True)
+    p.add_argument("--split", default="test")
+    p.add_argument("--name", default="instants", help="bench/results/<name>.json")
+    args = p.parse_args()
+    import torch
+
+    torch.set_num_threads(1)  # as `prinet predict` (two spin-waiting threads on a busy CPU: 9x slower)
+    deployment, pipeline, queries = open_pipeline(args.run, args.data, part=args.split)
+    t0 = time.perf_counter()
+    result = run_predict(pipeline, queries.samples, server_engine(deployment))
+    edge_s_per_frame = (time.perf_counter() - t0) / max(len(result.frames), 1)
+    labels = labels_of_dataset(open_dataset(args.data), list(queries.times))
+    table = deployment.sigma
+    prior = (np.asarray(table.prior_m), np.asarray(table.prior_sigma_m))
+    frames, pos, sig = result.frames, result.positions, result.sigma
+    empty = result.empty
+    points_sigma = table(pos, np.zeros(len(pos), bool))
+    keep = [i for i, f in enumerate(frames) if not f.empty]
+    cases = [("per-frame", "none", "cv", frames, pos, sig)]
+    for motion in ("cv", "ca"):
+        cases += [(f"online {motion}", "causal", motion, frames, pos, sig)]
+        cases += [(f"offline {motion}", "smooth", motion, frames, pos, sig)]
+    cases += [("offline cv, points only", "smooth", "cv", [frames[i] for i in keep], pos[keep], sig[keep])]
+    cases += [("offline cv, one sigma", "smooth", "cv", frames, pos, points_sigma)]
+    _, _, val_queries = open_pipeline(args.run, args.data, part="val")
+    val = run_predict(pipeline, val_queries.samples, server_engine(deployment))
+    learned = learned_sigma(val, result)
+    cases += [("offline cv, learned sigma", "smooth", "cv", frames, pos, learned)]
+    rows, out = [], {}
+    for name, mode, motion, fr, p_, s_ in cases:
+        t1 = time.perf_counter()
+        answers = answer_instants(fr, p_, s_, queries.times, mode, TrackConfig(motion=motion), prior)
+        track_s = time.perf_counter() - t1
+        score = score_results(answers.rows(), labels, answers)
+        m = score["all_labels"]
+        entry = {
+            "coverage": score["coverage"],
+            "rmse_m": m["rmse_m"],
+            "rmse_mean_m": m["rmse_mean_m"],
+            "by_gap_s": score.get("by_gap_s"),
+            "sources": answers.counts(),
+            "us_per_frame": 1e6 * track_s / max(len(fr), 1),
+            **_lidar_parts(answers, frames, labels),
+        }
+        out[name] = entry
+        gaps = {f"gap {b['lo_s']:g}+": b.get("rmse_mean_m") for b in entry["by_gap_s"] or []}
+        rows.append(
+            {"answer": name, "answered %": 100 * entry["coverage"], "mean": m["rmse_mean_m"]}
+            | {a: m["rmse_m"][a] for a in "xyz"}
+            | {
+                "near LiDAR": entry["near_lidar_rmse_mean_m"],
+                "at LiDAR frames": entry["at_lidar_frames_rmse_mean_m"],
+            }
+            | gaps
+            | {"us/frame": entry["us_per_frame"]}
+        )
+    labelled = np.isfinite(result.targets).all(axis=1)
+    parts = (("all", np.ones(len(pos), bool)), ("with_points", ~empty), ("no_points", empty))
+    cal = {
+        f"{how} {part}": coverage(pos[labelled & mask], result.targets[labelled & mask], s_[labelled & mask])
+        for how, s_ in (("calibrated", sig), ("learned", learned))
+        for part, mask in parts
+    }
+    print(f"{len(frames)} frames ({int(empty.sum())} without a LiDAR point) of {len(labels)} test flights, "
+          f"{sum(len(v.t) for v in labels.values())} labels; edge {1e3 * edge_s_per_frame:.1f} ms/frame")  # fmt: skip
+    print_table(rows, list(rows[0]))
+    for part, c in cal.items():
+        print(
+            f"sigma calibration, {part} [{c['count']}]: within 1 sigma "
+            + " ".join(f"{a} {c['within_1sigma'][a]:.2f}" for a in "xyz")
+            + ", within 2 sigma "
+            + " ".join(f"{a} {c['within_2sigma'][a]:.2f}" for a in "xyz")
+        )
+    write_results(
+        args.name,
+        {
+            "args": vars(args),
+            "frames": len(frames),
+            "empty_frames": int(empty.sum()),
+            "edge_ms_per_frame": 1e3 * edge_s_per_frame,
+            "answers": out,
+            "calibration": cal,
+            "sigma_table": table.to_dict(),
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()
