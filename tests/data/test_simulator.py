@@ -14,7 +14,8 @@ from prinet.config import ConfigError
 from prinet.data import files
 from prinet.data.calib import read_calib
 from prinet.data.mmaud import open_dataset
-from prinet.data.sim.simulator import RigConfig, load_scenario, simulate, stream_times
+from prinet.data.sim.setup_cache import SetupCache
+from prinet.data.sim.simulator import RigConfig, load_scenario, simulate, simulate_sequence, stream_times
 from prinet.data.sim.trajectory import TrajectoryConfig
 
 
@@ -161,6 +162,28 @@ def test_seed_reproduces_bit_for_bit_whatever_the_workers(tmp_path):
     a_seq1 = sorted(p.name for p in (tmp_path / "a/train/seq0001/Image").iterdir())
     assert a_seq1 != sorted(p.name for p in (tmp_path / "c/train/seq0001/Image").iterdir())
     assert not list(tmp_path.rglob(".*.tmp"))  # no temporaries left behind
+
+
+def test_cached_setup_writes_the_same_files_as_a_fresh_one(tmp_path):
+    """Sequence 2 simulated alone (its set-up built afresh) equals sequence 2 of a run whose SetupCache the
+    sequences before it filled, and of a run whose beam budget holds only part of a flight's frames."""
+    cfg = tiny(duration_s=1.0)
+    simulate_sequence(cfg, 2, 5, tmp_path / "alone")
+    simulate(cfg, tmp_path / "run", sequences=3, seed=5)  # one worker: one SetupCache for the three
+    avia_frame = 24000 * 3 * 8  # bytes of one Avia frame's beams (float64)
+    tight = SetupCache(beam_budget_bytes=12 * avia_frame)
+    for i in range(3):
+        simulate_sequence(cfg, i, 5, tmp_path / "tight", cache=tight)
+    digests = {_digest(tmp_path / d / "train/seq0003") for d in ("alone", "run", "tight")}
+    assert len(digests) == 1
+    # the budget: the Avia's 10 frames of a 1 s flight, then 2 Mid-360 frames (20 000 beams), then no more
+    assert tight.beam_bytes == 10 * avia_frame + 2 * 20000 * 3 * 8
+    beams = tight.beams(cfg.lidars[0])
+    assert beams(3) is beams(3) and not beams(3).flags.writeable  # shared between flights, so read-only
+    assert beams(11) is not beams(11)  # past the budget: computed per call
+    np.testing.assert_array_equal(beams(11), beams(11))
+    rays = tight.pixel_rays(cfg.calib().left)
+    assert rays is tight.pixel_rays(cfg.calib().left) and not rays.chunks[0][1].flags.writeable
 
 
 def test_simulate_cli(tmp_path, capsys):

@@ -2,7 +2,8 @@
 
 ``simulator`` (scenarios, the rig, one sequence per worker) builds on ``trajectory`` (smooth flight paths),
 ``uav`` and ``scene`` (primitive shapes), ``raycast`` (ray/primitive intersection), ``render`` (fisheye images)
-and ``sensors`` (LiDAR scan patterns, radar). Nothing outside this subpackage imports them except tests.
+and ``sensors`` (LiDAR scan patterns, radar); ``setup_cache`` keeps what every flight of a process computes alike
+(pixel rays, LiDAR beams). Nothing outside this subpackage imports them except tests and the benchmark.
 """
 
 from __future__ import annotations

@@ -61,10 +61,53 @@ class Exposure:
         return float(self.lo + (self.hi - self.lo) * (0.5 + 0.5 * np.clip(s / 0.6, -1, 1)))
 
 
-class CameraSim:
-    """One fisheye camera of the rig, with the static background rendered once."""
+@dataclass(frozen=True)
+class PixelRays:
+    """Every raw pixel's ray through one mounted camera: what rendering its background needs of the rig.
 
-    def __init__(self, calib: CameraCalib, scene: Scene, cfg: ImageConfig, rng: np.random.Generator):
+    ``chunks`` splits the valid pixels' flat indices into the chunks the scene is rendered in, each with the
+    rays' directions in L (computed per chunk, as the renderer always has: a matmul's last bits may depend on
+    how many rows it gets). ``off_axis``: angle between each pixel's ray and the optical axis.
+
+    Shapes: valid (H, W) bool; chunks: ((M_i,) int64, (M_i, 3) float64) pairs; off_axis (H, W) rad.
+    """
+
+    valid: np.ndarray
+    chunks: tuple[tuple[np.ndarray, np.ndarray], ...]
+    off_axis: np.ndarray
+
+
+def pixel_rays(calib: CameraCalib) -> PixelRays:
+    """Unproject every raw pixel of ``calib``'s lens (the model's exact inverse) and mount the rays in L."""
+    cam = calib.camera
+    rot_lidar_from_cam = invert(calib.cam_from_lidar)[:3, :3]
+    h, w = cam.height, cam.width
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    rays_cam, valid = cam.unproject(np.stack([u, v], axis=-1).reshape(-1, 2))  # (H*W, 3)
+    idx = np.flatnonzero(valid)
+    chunks = tuple(
+        (sel, rays_cam[sel] @ rot_lidar_from_cam.T)
+        for sel in (idx[s : s + _CHUNK] for s in range(0, idx.size, _CHUNK))
+    )
+    off_axis = np.arccos(np.clip(rays_cam[:, 2], -1, 1)).reshape(h, w)
+    return PixelRays(valid.reshape(h, w), chunks, off_axis)
+
+
+class CameraSim:
+    """One fisheye camera of the rig, with the static background rendered once.
+
+    ``rays``: this camera's :func:`pixel_rays`, when the caller keeps them across flights (computed here
+    otherwise; the image is the same either way).
+    """
+
+    def __init__(
+        self,
+        calib: CameraCalib,
+        scene: Scene,
+        cfg: ImageConfig,
+        rng: np.random.Generator,
+        rays: PixelRays | None = None,
+    ):
         self.calib = calib
         self.cam = calib.camera
         self.cfg = cfg
@@ -74,23 +117,17 @@ class CameraSim:
         lidar_from_cam = invert(calib.cam_from_lidar)
         self.rot_lidar_from_cam = lidar_from_cam[:3, :3]
         self.centre = lidar_from_cam[:3, 3]  # camera centre in L
+        rays = pixel_rays(calib) if rays is None else rays
         h, w = self.cam.height, self.cam.width
-        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-        rays_cam, valid = self.cam.unproject(np.stack([u, v], axis=-1).reshape(-1, 2))  # (H*W, 3)
-        self.valid = valid.reshape(h, w)
+        self.valid = rays.valid
         rad = np.zeros((h * w, 3))
         depth = np.full(h * w, np.inf)
-        idx = np.flatnonzero(valid)
         culling = scene.culling(self.centre)
-        for s in range(0, idx.size, _CHUNK):
-            sel = idx[s : s + _CHUNK]
-            rad[sel], depth[sel] = scene.radiance(
-                self.centre, rays_cam[sel] @ self.rot_lidar_from_cam.T, culling
-            )
+        for sel, dirs_lidar in rays.chunks:
+            rad[sel], depth[sel] = scene.radiance(self.centre, dirs_lidar, culling)
         self.background = rad.reshape(h, w, 3).astype(np.float32)
         self.depth = depth.reshape(h, w)
-        off_axis = np.arccos(np.clip(rays_cam[:, 2], -1, 1)).reshape(h, w)
-        vig = 1.0 - cfg.vignetting * (off_axis / (np.pi / 2)) ** 2
+        vig = 1.0 - cfg.vignetting * (rays.off_axis / (np.pi / 2)) ** 2
         self.vignette = np.where(self.valid, vig, 0.0).astype(np.float32)[:, :, None]
         self._bank = None
         if cfg.noise_bank_frames > 0:

@@ -16,6 +16,7 @@ noisy points; otherwise the frame is empty (shape ``(0,)``, as in the release); 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -68,12 +69,23 @@ class ScanResult:
     part: np.ndarray
 
 
-class LidarSim:
-    """Simulates frames of one LiDAR against a scene and a drone flying a trajectory."""
+def beam_directions(cfg: LidarConfig, pattern: lidar_geom.ScanPattern, frame_index: int) -> np.ndarray:
+    """Unit directions in L of the beams of frame ``frame_index`` of ``pattern`` (``cfg.scan_pattern()``),
+    mounted by ``cfg.lidar_from_sensor``. Shapes: -> (N, 3) float64, firing order."""
+    return pattern.directions(frame_index) @ cfg.lidar_from_sensor[:3, :3].T
 
-    def __init__(self, cfg: LidarConfig, scene: Scene):
+
+class LidarSim:
+    """Simulates frames of one LiDAR against a scene and a drone flying a trajectory.
+
+    ``beams``: ``frame_index -> beam_directions(...)`` when the caller keeps them across flights (a
+    :class:`~prinet.data.sim.setup_cache.SetupCache`); computed per frame otherwise, with the same result.
+    """
+
+    def __init__(self, cfg: LidarConfig, scene: Scene, beams: Callable[[int], np.ndarray] | None = None):
         self.cfg = cfg
         self.pattern = cfg.scan_pattern()
+        self._beams = beams or (lambda k: beam_directions(cfg, self.pattern, k))
         self.scene = scene
         mount = cfg.lidar_from_sensor
         self.rot = mount[:3, :3]
@@ -96,7 +108,7 @@ class LidarSim:
         rng: np.random.Generator,
     ) -> ScanResult:
         """Simulate frame ``frame_index`` stamped ``t_frame`` (its first beam)."""
-        dirs = self.pattern.directions(frame_index) @ self.rot.T  # (N, 3) in L
+        dirs = self._beams(frame_index)  # (N, 3) in L
         n = len(dirs)
         t_beam = t_frame + np.arange(n) * (self.period / n)
         t_hit, part_scene = self.scene.intersect(self.origin, dirs, self.culling)
@@ -202,4 +214,14 @@ def radar_frame(
     return np.concatenate(pts) if pts else np.zeros((0,))
 
 
-__all__ = ["DRONE", "LidarConfig", "LidarSim", "NONE", "RadarConfig", "SCENE", "ScanResult", "radar_frame"]
+__all__ = [
+    "DRONE",
+    "LidarConfig",
+    "LidarSim",
+    "NONE",
+    "RadarConfig",
+    "SCENE",
+    "ScanResult",
+    "beam_directions",
+    "radar_frame",
+]

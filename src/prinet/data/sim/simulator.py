@@ -34,6 +34,7 @@ from prinet.data.results import ResultRow, write_results_csv
 from prinet.data.sim.render import CameraSim, ImageConfig
 from prinet.data.sim.scene import Scene, SceneConfig
 from prinet.data.sim.sensors import LidarConfig, LidarSim, RadarConfig, radar_frame
+from prinet.data.sim.setup_cache import BEAM_BUDGET_BYTES, SetupCache
 from prinet.data.sim.trajectory import Trajectory, TrajectoryConfig
 from prinet.data.sim.uav import DRONE_TYPES, build_drone
 from prinet.geometry.camera import MeiCamera
@@ -211,11 +212,14 @@ def simulate_sequence(
     seed: int,
     root: str | Path,
     progress: Callable[[int], None] | None = None,
+    cache: SetupCache | None = None,
 ) -> dict:
     """Write sequence ``index`` of a run with ``seed`` under ``root/<split>/``; returns its summary.
 
-    The sequence is written into a hidden ``.<name>.partial`` folder (ignored by the reader) that replaces
-    ``<name>`` when complete, so a crash leaves no half sequence and a rerun never mixes two runs' files.
+    ``cache`` keeps the rig's pixel rays and LiDAR beams for the process's next sequences (the files are the
+    same with or without it). The sequence is written into a hidden ``.<name>.partial`` folder (ignored by
+    the reader) that replaces ``<name>`` when complete, so a crash leaves no half sequence and a rerun never
+    mixes two runs' files.
     With ``withhold_labels`` the summary carries the labels as ``withheld_labels`` (rows for the CSV).
     """
     import cv2
@@ -242,12 +246,12 @@ def simulate_sequence(
     tick = progress or (lambda n: None)
     calib = cfg.calib()
     cams = [
-        CameraSim(calib.left, scene, cfg.image, rng_left),
-        CameraSim(calib.right, scene, cfg.image, rng_right),
+        CameraSim(cam, scene, cfg.image, rng, cache.pixel_rays(cam) if cache else None)
+        for cam, rng in ((calib.left, rng_left), (calib.right, rng_right))
     ]
     _write_images(cfg, seq_dir, cams, drone, traj, t_start, rng_clock, counts, tick)
     for lc, rng in zip(cfg.lidars, rngs[8:]):
-        sim = LidarSim(lc, scene)
+        sim = LidarSim(lc, scene, cache.beams(lc) if cache else None)
         times, frame_idx = stream_times(
             t_start, cfg.duration_s, sim.pattern.rate_hz, lc.jitter_ms, c.drop_probability, rng
         )
@@ -334,22 +338,34 @@ def frames_per_sequence(cfg: ScenarioConfig) -> int:
     return int(cfg.duration_s * rates)
 
 
+# One per worker process (set by _start_worker), so a worker's sequences share the rig's arrays.
+_WORKER_CACHE: SetupCache | None = None
+
+
+def _start_worker() -> None:
+    global _WORKER_CACHE
+    ignore_sigint()
+    _WORKER_CACHE = SetupCache()
+
+
 def _run_one(args: tuple) -> dict:
-    return simulate_sequence(*args)
+    return simulate_sequence(*args, cache=_WORKER_CACHE)
 
 
 # Measured peak memory of one simulating process: a base, plus per pixel of a view (render buffers of both
-# cameras) and per pixel and frame of the noise bank (both cameras, 3 float32 channels).
+# cameras) and per pixel and frame of the noise bank (both cameras, 3 float32 channels); plus, computed, what
+# its SetupCache keeps: the beams' budget and both cameras' pixel rays (float64 ray + index + angle + mask).
 _BASE_BYTES, _BYTES_PER_PX, _BANK_BYTES_PER_PX = 128 * 2**20, 320, 24
+_CACHE_BYTES, _CACHE_BYTES_PER_PX = BEAM_BUDGET_BYTES, 2 * (24 + 8 + 8 + 1)
 
 
 def check_scenario_memory(cfg: ScenarioConfig, workers: int) -> None:
     """Refuse a scenario whose rendering would not fit in this machine's memory (``workers`` processes)."""
     lens = cfg.rig.cameras()["left"].camera
     w, h = lens.width, lens.height
-    per_px = _BYTES_PER_PX + _BANK_BYTES_PER_PX * cfg.image.noise_bank_frames
+    per_px = _BYTES_PER_PX + _CACHE_BYTES_PER_PX + _BANK_BYTES_PER_PX * cfg.image.noise_bank_frames
     check_memory(
-        workers * (_BASE_BYTES + per_px * w * h),
+        workers * (_BASE_BYTES + _CACHE_BYTES + per_px * w * h),
         f"rig.lens_scale {cfg.rig.lens_scale:g} ({w} x {h} px views, {workers} process(es))",
         "lower rig.lens_scale (1.0 is MMAUD's 1280 x 960), image.noise_bank_frames or --workers",
     )
@@ -357,14 +373,15 @@ def check_scenario_memory(cfg: ScenarioConfig, workers: int) -> None:
 
 def _simulate_all(jobs: list[tuple], workers: int, progress: Callable[[int], None] | None) -> list[dict]:
     if workers == 1:
-        return [simulate_sequence(*job, progress=progress) for job in jobs]
+        cache = SetupCache()
+        return [simulate_sequence(*job, progress=progress, cache=cache) for job in jobs]
     import multiprocessing as mp
 
     summaries = []
     # a Pool, not a ProcessPoolExecutor: on an error or a signal its workers are stopped at once (terminate)
     # instead of the executor's shutdown waiting for every running sequence to finish
     with starting_workers():
-        pool = mp.get_context("spawn").Pool(workers, initializer=ignore_sigint)
+        pool = mp.get_context("spawn").Pool(workers, initializer=_start_worker)
     try:
         for summary in pool.imap(_run_one, jobs):
             summaries.append(summary)
