@@ -10,7 +10,8 @@ sigma (the track trusts an image-only frame as much as a LiDAR one), ``learned s
 heteroscedastic head (an MLP over the latent z, the empty flag and the estimate's range) trained with the Gaussian
 negative log-likelihood on the validation flights' errors of the frozen model, the alternative to the calibrated
 table. ``near LiDAR`` are the labels within 1 s of a frame with points; ``at LiDAR frames`` the labels a frame with
-points answered.
+points answered. With ``--split val`` (to choose settings without looking at the test flights) the learned head is
+left out: it trains on those flights.
 
 Run: .venv/bin/python bench/instants.py --run RUN --data DATA [--split test] [--name instants]
 """
@@ -117,20 +118,27 @@ def main() -> None:
     empty = result.empty
     points_sigma = table(pos, np.zeros(len(pos), bool))
     keep = [i for i, f in enumerate(frames) if not f.empty]
-    cases = [("per-frame", "none", "cv", frames, pos, sig)]
+    cases = [("per-frame", "none", "cv", frames, pos, sig, {})]
     for motion in ("cv", "ca"):
-        cases += [(f"online {motion}", "causal", motion, frames, pos, sig)]
-        cases += [(f"offline {motion}", "smooth", motion, frames, pos, sig)]
-    cases += [("offline cv, points only", "smooth", "cv", [frames[i] for i in keep], pos[keep], sig[keep])]
-    cases += [("offline cv, one sigma", "smooth", "cv", frames, pos, points_sigma)]
-    _, _, val_queries = open_pipeline(args.run, args.data, part="val")
-    val = run_predict(pipeline, val_queries.samples, server_engine(deployment))
-    learned = learned_sigma(val, result)
-    cases += [("offline cv, learned sigma", "smooth", "cv", frames, pos, learned)]
+        cases += [(f"online {motion}", "causal", motion, frames, pos, sig, {})]
+        cases += [(f"offline {motion}", "smooth", motion, frames, pos, sig, {})]
+    for gap in (1.0, 10.0):
+        cases += [(f"offline cv, max_gap_s {gap:g}", "smooth", "cv", frames, pos, sig, {"max_gap_s": gap})]
+    cases += [
+        ("offline cv, points only", "smooth", "cv", [frames[i] for i in keep], pos[keep], sig[keep], {})
+    ]
+    cases += [("offline cv, one sigma", "smooth", "cv", frames, pos, points_sigma, {})]
+    sigmas = {"calibrated": sig}
+    if args.split != "val":  # the learned head trains on the validation flights
+        _, _, val_queries = open_pipeline(args.run, args.data, part="val")
+        val = run_predict(pipeline, val_queries.samples, server_engine(deployment))
+        sigmas["learned"] = learned_sigma(val, result)
+        cases += [("offline cv, learned sigma", "smooth", "cv", frames, pos, sigmas["learned"], {})]
     rows, out = [], {}
-    for name, mode, motion, fr, p_, s_ in cases:
+    for name, mode, motion, fr, p_, s_, changes in cases:
+        config = TrackConfig(motion=motion, **changes)
         t1 = time.perf_counter()
-        answers = answer_instants(fr, p_, s_, queries.times, mode, TrackConfig(motion=motion), prior)
+        answers = answer_instants(fr, p_, s_, queries.times, mode, config, prior)
         track_s = time.perf_counter() - t1
         score = score_results(answers.rows(), labels, answers)
         m = score["all_labels"]
@@ -159,7 +167,7 @@ def main() -> None:
     parts = (("all", np.ones(len(pos), bool)), ("with_points", ~empty), ("no_points", empty))
     cal = {
         f"{how} {part}": coverage(pos[labelled & mask], result.targets[labelled & mask], s_[labelled & mask])
-        for how, s_ in (("calibrated", sig), ("learned", learned))
+        for how, s_ in sigmas.items()
         for part, mask in parts
     }
     print(f"{len(frames)} frames ({int(empty.sum())} without a LiDAR point) of {len(labels)} test flights, "

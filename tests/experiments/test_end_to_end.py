@@ -76,6 +76,6 @@ def test_the_rate_path_in_f32_equals_evaluate(fusion_done):
     assert k == 32 and rates["frames"] == offline["count"]
     # payload: k values of 4 / 2 / 1 bytes (+ the i8 scale) in a message of fixed overhead
     f32, f16, i8 = (rates[d]["bytes_per_frame"] for d in ("f32", "f16", "i8"))
-    # i8 adds the "scale" key (6 bytes) and its float32 (5), and "i8" is 1 byte shorter than "f16"
-    assert f32 - f16 == 2 * k and f16 - i8 == k - 10
+    # wire version 2: one blob of z, the i8 scale (4 bytes, i8 only), y_img and box; the dtype is a flag
+    assert f32 - f16 == 2 * k and f16 - i8 == k - 4
     assert rates["i8"]["rmse_m"]["mean"] != rates["f32"]["rmse_m"]["mean"]

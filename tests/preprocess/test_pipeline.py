@@ -74,6 +74,9 @@ def test_lidar_hits_on_the_drone_land_in_its_crop_at_the_predicted_depth(cache, 
         rec = cache.record(i)
         sparse = rec["geo"][4].astype(np.float32) * max_depth  # sparse_depth channel, metres
         hits = np.argwhere(sparse > 0)
+        if rec["n_points"] == 0:  # kept, flagged: no LiDAR point in this view
+            assert not len(hits)
+            continue
         target_rect = transform_points(calib.left.rect_from_lidar, rec["target"][None].astype(np.float64))[0]
         # the depth the camera model predicts: the prism's z in the rectified frame, to within the drone's size
         assert abs(float(np.median(sparse[sparse > 0])) - target_rect[2]) < 1.0
@@ -152,7 +155,8 @@ def test_bad_input_is_skipped_and_counted_or_fatal_under_strict(sim_data, tmp_pa
     manifest = build.build_cache(root, tmp_path / "c", exact_config(), workers=1, progress=False)
     counts = manifest["counts"]
     assert counts["skipped"]["bad_file"] == paired_broken
-    assert counts["skipped"]["no_points_in_roi"] >= 6
+    assert counts["skipped"]["no_points_in_roi"] == 0  # kept with an empty depth view, flagged
+    assert counts["empty_views"] >= 6 and (Cache(tmp_path / "c").column("n_points") == 0).sum() >= 6
     assert counts["points_dropped"]["non_finite"] > 1000
     cache = Cache(tmp_path / "c")
     assert np.isfinite(cache.column("geo").astype(np.float32)).all()

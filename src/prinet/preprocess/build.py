@@ -120,6 +120,7 @@ def _run_job(job: Job) -> tuple[str, dict]:
         "config_hash": config_hash(config),
         "skipped": {r: skipped[r] for r in SKIP_REASONS},
         "points_dropped": {r: dropped[r] for r in DROP_REASONS},
+        "empty_views": sum(r.n_points == 0 for r in records),
     }
     write_shard(_WORKER["out"], job.name, records, meta, config.sample)
     return job.name, {**meta, "n": len(records)}
@@ -228,9 +229,15 @@ def finish_cache(
         {"name": j.name, "sequence": j.sequence, "split": j.split, "n": metas[j.name]["n"]} for j in jobs
     ]
     counts = _counts([metas[j.name] for j in jobs], pairing)
+    hint = ""
+    if counts["samples"] and counts["empty_views"] == counts["samples"]:
+        # kept samples may lack a point (the image still localises), but all of them is a broken LiDAR input
+        dropped = ", ".join(f"{r} {n}" for r, n in counts["points_dropped"].items() if n) or "none"
+        hint = f" (no depth view holds a LiDAR point; points dropped: {dropped}; check the clouds and cam_from_lidar)"
+        counts["skipped"] = dict(counts["skipped"]) | {"no_points_in_roi": counts["samples"]}
+        counts["samples"] = 0
     if counts["samples"] == 0:
         skipped = ", ".join(f"{r} {n}" for r, n in counts["skipped"].items() if n)
-        hint = ""
         if config.detector.is_truth and counts["skipped"].get("no_detection_left"):
             hint = " (the truth detector reads the simulator's bbox/ folders; real data needs --detector onnx:PATH)"
         for job in jobs:  # empty shards: nothing worth keeping, nothing to reuse by mistake
@@ -309,6 +316,7 @@ def _counts(metas: list[dict], pairing: dict) -> dict:
         "paired_frames": frames,
         "skipped": {r: skipped[r] for r in SKIP_REASONS},
         "points_dropped": {r: dropped[r] for r in DROP_REASONS},
+        "empty_views": sum(m.get("empty_views", 0) for m in metas),
         "per_sequence": dict(per_sequence),
         "pairing": pairing,
     }
