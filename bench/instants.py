@@ -31,7 +31,7 @@ from bench.timing import print_table, write_results  # noqa: E402
 from prinet.data.mmaud import open_dataset  # noqa: E402
 from prinet.deploy.edge import run_predict  # noqa: E402
 from prinet.deploy.engine import server_engine  # noqa: E402
-from prinet.deploy.instants import answer_instants  # noqa: E402
+from prinet.deploy.instants import LIDAR_REACH_S, answer_instants  # noqa: E402
 from prinet.deploy.pipeline import open_pipeline  # noqa: E402
 from prinet.score import labels_of_dataset, score_results  # noqa: E402
 from prinet.track import TrackConfig  # noqa: E402
@@ -124,6 +124,13 @@ def main() -> None:
         cases += [(f"offline {motion}", "smooth", motion, frames, pos, sig, {})]
     for gap in (1.0, 10.0):
         cases += [(f"offline cv, max_gap_s {gap:g}", "smooth", "cv", frames, pos, sig, {"max_gap_s": gap})]
+    for reach in (0.0, 0.5, 1.0, 2.0, 5.0):
+        cases += [
+            (f"offline cv, reach {reach:g} s", "smooth", "cv", frames, pos, sig, {"lidar_reach_s": reach})
+        ]
+        cases += [
+            (f"online cv, reach {reach:g} s", "causal", "cv", frames, pos, sig, {"lidar_reach_s": reach})
+        ]
     cases += [
         ("offline cv, points only", "smooth", "cv", [frames[i] for i in keep], pos[keep], sig[keep], {})
     ]
@@ -136,9 +143,10 @@ def main() -> None:
         cases += [("offline cv, learned sigma", "smooth", "cv", frames, pos, sigmas["learned"], {})]
     rows, out = [], {}
     for name, mode, motion, fr, p_, s_, changes in cases:
+        reach = changes.pop("lidar_reach_s", LIDAR_REACH_S)
         config = TrackConfig(motion=motion, **changes)
         t1 = time.perf_counter()
-        answers = answer_instants(fr, p_, s_, queries.times, mode, config, prior)
+        answers = answer_instants(fr, p_, s_, queries.times, mode, config, prior, reach)
         track_s = time.perf_counter() - t1
         score = score_results(answers.rows(), labels, answers)
         m = score["all_labels"]

@@ -66,10 +66,15 @@ def test_frames(deploy_run, deployment):
 
 
 @contextlib.contextmanager
-def thread_server(deployment, auth_dir=None, engine=None, max_batch=256):
-    """``serve`` in a thread of this process on a free loopback port; yields its address, stops it after."""
-    from prinet.deploy.engine import TorchServer
+def thread_server(deployment=None, auth_dir=None, engine=None, max_batch=256, k=None):
+    """``serve`` in a thread of this process on a free loopback port; yields its address, stops it after.
+    ``engine`` and ``k`` default to the deployment's (a stand-in engine needs no model, nor torch)."""
     from prinet.deploy.server import ServeConfig, serve
+
+    if engine is None:
+        from prinet.deploy.engine import TorchServer
+
+        engine = TorchServer(deployment).locate
 
     stop, ready, bound = threading.Event(), threading.Event(), []
     config = ServeConfig("tcp://127.0.0.1:*", max_batch=max_batch, auth_dir=auth_dir)
@@ -80,7 +85,7 @@ def thread_server(deployment, auth_dir=None, engine=None, max_batch=256):
 
     thread = threading.Thread(
         target=serve,
-        args=(engine or TorchServer(deployment).locate, deployment.k, config, stop.is_set),
+        args=(engine, k or deployment.k, config, stop.is_set),
         kwargs={"ready": on_ready},
         daemon=True,
     )

@@ -3,9 +3,7 @@ live server. Version 2 on its own: test_wire_v2.py."""
 
 from __future__ import annotations
 
-import contextlib
 import math
-import threading
 
 import msgpack
 import numpy as np
@@ -24,7 +22,7 @@ from prinet.deploy.codec import (
     quantize,
     wire_version,
 )
-from tests.deploy.conftest import request_reply
+from tests.deploy.conftest import request_reply, thread_server
 
 K = 32
 
@@ -41,29 +39,9 @@ def fake_engine(z, y_img, box, empty):
     return pos.astype(np.float32), sigma.astype(np.float32)
 
 
-@contextlib.contextmanager
 def fake_server(engine=fake_engine, k: int = K):
-    """``serve`` with a stand-in engine in a thread on a free loopback port (no model, no torch import);
-    yields its address."""
-    from prinet.deploy.server import ServeConfig, serve
-
-    stop, bound = threading.Event(), []
-    ready = threading.Event()
-    config = ServeConfig("tcp://127.0.0.1:*")
-    thread = threading.Thread(
-        target=serve,
-        args=(engine, k, config, stop.is_set),
-        kwargs={"ready": lambda endpoint: (bound.append(endpoint), ready.set())},
-        daemon=True,
-    )
-    thread.start()
-    try:
-        assert ready.wait(10), "server thread did not bind in 10 s"
-        yield bound[0]
-    finally:
-        stop.set()
-        thread.join(10)
-        assert not thread.is_alive(), "server thread did not stop"
+    """``serve`` with a stand-in engine in a thread on a free loopback port (no model, no torch import)."""
+    return thread_server(engine=engine, k=k)
 
 
 def fields(dtype: str = "f32", seq: int = 7) -> dict:

@@ -104,3 +104,14 @@ def test_the_side_file_round_trips_and_template_order(tmp_path):
 def test_an_unknown_mode_is_refused():
     with pytest.raises(ValueError, match="--track: expected one of"):
         answer_instants([], np.zeros((0, 3)), np.zeros((0, 3)), None, "kalman")
+
+
+def test_a_no_point_frame_enters_the_track_only_beyond_the_lidar_reach():
+    from prinet.deploy.instants import in_track
+
+    t = np.arange(10) * 0.5  # points at 0 and 4.5 s only
+    empty = np.ones(10, bool)
+    empty[[0, 9]] = False
+    assert in_track(t, empty, 1.0).tolist() == [1, 0, 0, 1, 1, 1, 1, 0, 0, 1]
+    assert in_track(t, empty, 1.0, causal=True).tolist() == [1, 0, 0, 1, 1, 1, 1, 1, 1, 1]
+    assert in_track(t, empty, 0.0).all() and in_track(t, np.ones(10, bool), 9.0).all()  # no LiDAR frame: all

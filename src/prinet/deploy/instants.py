@@ -27,6 +27,13 @@ from prinet.data.results import ResultRow
 from prinet.track import OnlineTracker, TrackConfig, smooth
 
 SOURCES = ("frame", "track", "extrapolated", "none")
+#: How far (s) from every frame with a LiDAR point a frame without one must be to enter the track: its image-only
+#: error is biased per flight, so near LiDAR frames the track does better bridging them. One value for both
+#: modes, chosen on the validation flights of a held-out scenario (bench/instants.py --split val; docs/accuracy.md,
+#: "Every instant"): reach 0 / 0.5 / 1 / 2 / 5 s -> offline 0.810 / 0.741 / 0.733 / 0.745 / 0.745 m, online
+#: 1.029 / 0.972 / 0.938 / 0.828 / 0.758 m (mean per-axis RMSE over every label): the best online, 1.6 % from the
+#: best offline.
+LIDAR_REACH_S = 5.0
 MODES = ("smooth", "causal", "none")
 #: Two timestamps closer than this are one instant (results CSVs write ``repr`` floats; labels parse from names).
 SAME_INSTANT_S = 1e-4
@@ -93,15 +100,18 @@ def answer_instants(
     mode: str = "smooth",
     config: TrackConfig | None = None,
     prior: tuple[np.ndarray, np.ndarray] | None = None,
+    lidar_reach_s: float | None = None,
 ) -> Answers:
     """Answers at ``queries`` (sequence name -> times; ``None``: the frames' own times) from the per-frame
     estimates ``positions`` / ``sigma`` (N, 3) of ``frames`` (``EdgeFrame``: ``sequence``, ``t``, ``empty``).
 
     ``mode`` is one of :data:`MODES`; with ``none`` only the instants a frame answered get an answer (the rest of
     ``queries`` is dropped). ``prior``: (position (3,), sigma (3,)) for a sequence without any estimate.
+    ``lidar_reach_s`` (default :data:`LIDAR_REACH_S`): see :func:`in_track`.
     """
     if mode not in MODES:
         raise ValueError(f"--track: expected one of {list(MODES)}, found {mode!r}")
+    lidar_reach_s = LIDAR_REACH_S if lidar_reach_s is None else lidar_reach_s
     config = config or TrackConfig()
     positions = np.asarray(positions, np.float64).reshape(-1, 3)
     sigma = np.asarray(sigma, np.float64).reshape(-1, 3)
@@ -126,6 +136,7 @@ def answer_instants(
                 mode,
                 config,
                 prior,
+                lidar_reach_s,
             )
         )
     return _concat(parts)
@@ -167,7 +178,21 @@ _ARRAYS = (
 )
 
 
-def _answer_sequence(name, t_f, pos_f, sig_f, empty_f, query_t, mode, config, prior) -> Answers:
+def in_track(t: np.ndarray, empty: np.ndarray, reach_s: float, causal: bool = False) -> np.ndarray:
+    """Which estimates (times ``t`` (M,) sorted, ``empty`` (M,)) the track takes: every frame with a LiDAR point,
+    and a frame without one only farther than ``reach_s`` from any frame with one (``causal``: from the latest
+    earlier one). Shapes: -> (M,) bool."""
+    t_pts = t[~empty]
+    if not len(t_pts):
+        return np.ones(len(t), bool)
+    j = np.searchsorted(t_pts, t, side="right")
+    before = np.where(j > 0, t - t_pts[np.maximum(j - 1, 0)], np.inf)
+    after = np.where(j < len(t_pts), t_pts[np.minimum(j, len(t_pts) - 1)] - t, np.inf)
+    dist = before if causal else np.minimum(before, after)
+    return ~empty | (dist > reach_s)
+
+
+def _answer_sequence(name, t_f, pos_f, sig_f, empty_f, query_t, mode, config, prior, reach_s) -> Answers:
     n = len(query_t)
     order = np.argsort(t_f, kind="stable")
     t_f, pos_f, sig_f, empty_f = t_f[order], pos_f[order], sig_f[order], empty_f[order]
@@ -191,12 +216,17 @@ def _answer_sequence(name, t_f, pos_f, sig_f, empty_f, query_t, mode, config, pr
         else:
             pos, sig, source = frame_pos, frame_sig, np.full(n, "frame", object)
         track, gap = np.zeros(n, np.int64), _gaps(t_f, query_t)
-    elif mode == "smooth":
-        ans = smooth(t_f, pos_f, sig_f, query_t, config)
-        pos, sig, source, track, gap = ans.position, ans.sigma, ans.source, ans.track_id, ans.gap_s
-        gated[has] = ans.rejected[at[has]]
     else:
-        pos, sig, source, track, gap, rejected = _causal(t_f, pos_f, sig_f, query_t, config)
+        use = in_track(t_f, empty_f, reach_s, causal=mode == "causal")
+        rejected = np.zeros(len(t_f), bool)
+        if mode == "smooth":
+            ans = smooth(t_f[use], pos_f[use], sig_f[use], query_t, config)
+            pos, sig, source, track, gap = ans.position, ans.sigma, ans.source, ans.track_id, ans.gap_s
+            rejected[use] = ans.rejected
+        else:
+            pos, sig, source, track, gap, rejected[use] = _causal(
+                t_f[use], pos_f[use], sig_f[use], query_t, config
+            )
         gated[has] = rejected[at[has]]
     pos, sig, source = np.array(pos, np.float64), np.array(sig, np.float64), np.asarray(source, object)
     unanswered = ~np.isfinite(pos).all(axis=1)  # before a flight's first estimate online: the prior
