@@ -108,3 +108,23 @@ def test_frame_split_shares_flights_between_parts_and_sequence_split_never_does(
     assert plan_split(cache, TrainConfig(n_folds=3, split_by="frame").split) == by_frame  # seeded
     other = plan_split(cache, TrainConfig(n_folds=3, split_by="frame", split_seed=1).split)
     assert other.test_frames != by_frame.test_frames
+
+
+def test_empty_views_stay_out_of_training_and_validation_but_not_the_test(tmp_path):
+    from prinet.train.data import training_indices
+
+    root = make_synthetic_cache(tmp_path, n_sequences=10, per_sequence=6)
+    for shard in (root / "shards").iterdir():  # every other sample of every flight: no LiDAR point
+        n = np.load(shard / "n_points.npy")
+        n[::2] = 0
+        np.save(shard / "n_points.npy", n)
+    cache = Cache(root)
+    split = plan_split(cache, TrainConfig(n_folds=5).split, fold=0)
+    empty = cache.column("n_points") == 0
+    kept = training_indices(cache, split)
+    every = training_indices(cache, split, empty_views=True)
+    for part in ("train", "val"):
+        assert not empty[kept[part]].any() and len(kept[part]) == (~empty[every[part]]).sum()
+        assert empty[every[part]].sum() == len(every[part]) // 2
+    np.testing.assert_array_equal(kept["test"], part_indices(cache, split, "test"))
+    assert empty[kept["test"]].any()

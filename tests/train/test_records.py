@@ -50,12 +50,12 @@ def test_a_run_record_round_trips_and_reads_typed(run):
         (lambda d: d["data"].pop("cache_hash"), r"config.json: missing required key 'data.cache_hash'"),
         (lambda d: d["train"].update(lr_new="fast"), r"config.json: train.lr_new: expected a number"),
         (
-            lambda d: d.update(version=8),
-            r"config.json: expected format 'prinet-run' version 7, found format 'prinet-run' version 8",
+            lambda d: d.update(version=9),
+            r"config.json: expected format 'prinet-run' version 8, found format 'prinet-run' version 9",
         ),
         (
             lambda d: d.update(format="prinet-eval"),
-            r"config.json: expected format 'prinet-run' version 7, found format 'prinet-eval'",
+            r"config.json: expected format 'prinet-run' version 8, found format 'prinet-eval'",
         ),
     ],
 )
@@ -143,7 +143,7 @@ def test_a_version_6_run_and_checkpoint_read_without_geo_stats(run):
 
 def test_a_run_of_another_version_is_refused_by_every_reader(run, tiny_cache):
     _edit(run / "config.json", lambda d: d.update(version=0))
-    with pytest.raises(ValueError, match="version 7, found format 'prinet-run' version 0"):
+    with pytest.raises(ValueError, match="version 8, found format 'prinet-run' version 0"):
         evaluate_run(run, tiny_cache)
     with pytest.raises(FormatError, match="not a prinet run directory"):
         read_run_record(run / "nothing")
@@ -159,9 +159,9 @@ def test_checkpoint_metadata_is_typed_and_strict(run):
     with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): missing required key 'target_std'"):
         checkpoint_meta({k: v for k, v in to_dict(meta).items() if k != "target_std"}, "x.ckpt")
     with pytest.raises(
-        FormatError, match="expected format 'prinet-checkpoint' version 7, found .* version 8"
+        FormatError, match="expected format 'prinet-checkpoint' version 8, found .* version 9"
     ):
-        checkpoint_meta({**to_dict(meta), "version": 8}, "x.ckpt")
+        checkpoint_meta({**to_dict(meta), "version": 9}, "x.ckpt")
 
 
 def test_eval_result_round_trips_and_is_strict(tmp_path):
@@ -213,3 +213,16 @@ def test_records_written_before_the_typed_records_still_load(tmp_path):
     assert meta.target_space is None and record.optimizer.schedule == "constant"
     cv = read_eval(GOLDEN / "eval_v1_cv.json")
     assert cv.selected_fold == 0 and len(cv.folds) == 2 and cv.noise == NoiseConfig()
+
+
+def test_a_version_7_run_reads_as_trained_on_its_empty_views(run):
+    """Version 7 trained on every sample of its cache (no empty_views key): it reads empty_views True."""
+
+    def as_v7(d):
+        d["version"] = 7
+        del d["train"]["empty_views"]
+
+    _edit(run / "config.json", as_v7)
+    record = read_run_record(run)
+    assert record.train.empty_views is True and record.version == RUN_VERSION
+    assert TrainConfig().empty_views is False

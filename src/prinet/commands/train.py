@@ -84,6 +84,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="TrainConfig.freeze_copied: stage 2 keeps the modules copied from the stage-1 runs fixed",
     )
     p.add_argument(
+        "--empty-views",
+        action=argparse.BooleanOptionalAction,
+        help="TrainConfig.empty_views: train and validate on the samples without a LiDAR point too (default no)",
+    )
+    p.add_argument(
         "--split-by",
         choices=["sequence", "frame"],
         help="TrainConfig.split_by: hold out whole flights (sequence, default) or random frames (frame: "
@@ -138,6 +143,7 @@ def train_config_from(args: argparse.Namespace):
         "fusion_point_dropout",
         "fusion_max_steps",
         "freeze_copied",
+        "empty_views",
         "target",
         "optimizer",
         "schedule",

@@ -129,6 +129,7 @@ def _template_queries(ds: Dataset, path: Path, pairing) -> Queries:
     by_number = {s.number: s for s in ds.sequences() if s.number >= 0}
     seen: dict[tuple[str, float], int] = {}
     wanted: dict[str, list[float]] = {}
+    spans: dict[str, np.ndarray] = {}
     for line, row in enumerate(rows, start=2):
         where = f"--template {path}:{line}"
         seq = by_name.get(row.sequence)
@@ -140,7 +141,9 @@ def _template_queries(ds: Dataset, path: Path, pairing) -> Queries:
         if key in seen:
             raise ValueError(f"{where}: duplicate of row {seen[key]} ({row.sequence} @ {row.timestamp!r})")
         seen[key] = line
-        span = seq.timestamps(IMAGE)
+        if seq.name not in spans:
+            spans[seq.name] = seq.timestamps(IMAGE)
+        span = spans[seq.name]
         if not len(span) or row.timestamp < span[0] - OUTSIDE_S or row.timestamp > span[-1] + OUTSIDE_S:
             what = f"{span[0]!r}..{span[-1]!r}" if len(span) else "no image"
             raise ValueError(f"{where}: time {row.timestamp!r} is far outside flight {seq.name} ({what})")

@@ -66,6 +66,11 @@ class TrainConfig:
       replaces it for the fusion run of two-stage training (stage 2). Default 0 and 0.5: Depth Only learns
       clean views (thinned ones cost it half its accuracy), and the fusion learns, over frozen branches, to
       rely on the image branch where the depth view is thinned or empty (docs/accuracy.md).
+    - ``empty_views``: train and validate on the samples whose depth view holds no LiDAR point too (caches keep
+      them, flagged, so that evaluation and deployment answer them). Default ``False``: trained on them, Depth
+      Only's error on the samples with points grew from 0.072 to 0.372 m and PRI-Net's from 0.156 to 0.399 m on the
+      demo's data (8 % of its samples empty; docs/accuracy.md, "Every instant"); an empty view carries no depth,
+      and point dropout already teaches the fusion to fall back to the image where the view is thinned or emptied.
     - ``fusion_max_steps``: ``max_steps`` of that fusion run (-1: epochs). Default 800, twice stage 1's: over
       frozen branches a step costs a quarter of an Image Only step, and PRI-Net's residual was still
       improving at 400 (0.208 -> 0.178 m on the quick data, docs/accuracy.md).
@@ -106,6 +111,7 @@ class TrainConfig:
     fusion_point_dropout: float = 0.5
     fusion_max_steps: int = 800
     freeze_copied: bool = True
+    empty_views: bool = False
     split_by: Literal["sequence", "frame"] = "sequence"
 
     @property

@@ -113,6 +113,16 @@ def part_indices(cache: Cache, split: RunSplit, part: str) -> np.ndarray:
     return np.flatnonzero(sel)
 
 
+def training_indices(cache: Cache, split: RunSplit, empty_views: bool = False) -> dict[str, np.ndarray]:
+    """:func:`part_indices` of every part; without ``empty_views`` (``TrainConfig.empty_views``) the train and val
+    parts leave out the samples whose depth view holds no LiDAR point (the test part keeps them)."""
+    indices = {part: part_indices(cache, split, part) for part in PARTS}
+    if not empty_views:
+        n_points = cache.column("n_points")
+        indices |= {part: indices[part][n_points[indices[part]] > 0] for part in ("train", "val")}
+    return indices
+
+
 class EpochBatchSampler(Sampler[list[int]]):
     """Batches of positions ``0..n-1``; the order depends only on ``(seed, epoch)`` (Lightning calls ``set_epoch``).
 

@@ -37,7 +37,7 @@ from prinet.storage import read_json, write_json
 from prinet.train import run as rundir
 from prinet.train.checkpoint import LAST, RunCheckpoint, model_state, read_checkpoint, read_meta
 from prinet.train.config import DEFAULT_HARDWARE, DEFAULT_TRAIN, HardwareConfig, TrainConfig
-from prinet.train.data import CacheDataModule, part_indices, plan_split
+from prinet.train.data import CacheDataModule, plan_split, training_indices
 from prinet.train.hardware import check_hardware, check_loader_workers
 from prinet.train.module import LocalizationModule, describe_groups, optimizer_groups
 from prinet.train.prior import fit_depth_prior
@@ -301,7 +301,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         split = plan_split(cache_obj, train.split, req.fold)
         pretrained_keys = []
         stage1 = read_stage1(req.init_from)
-    indices = {part: part_indices(cache_obj, split, part) for part in PARTS}
+    indices = training_indices(cache_obj, split, train.empty_views)
     for part in ("train", "val"):
         if len(indices[part]) == 0:
             raise ValueError(f"{cache_obj.root}: the {part} part of fold {req.fold} has no labelled samples")
