@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +98,45 @@ def learned_sigma(val, test, steps: int = 1500, seed: int = 0) -> np.ndarray:
         return head((torch.from_numpy(_features(test)) - mu) / sd).mul(0.5).exp().double().numpy()
 
 
+@dataclass
+class _Estimate:
+    sequence: str
+    t: float
+    empty: bool
+
+
+def baseline_cases(run: str, split: str) -> list:
+    """``lidar_cluster`` and ``box_fit`` on the run's cache, with their own sigma tables (calibrated on the
+    validation flights like the model's), per frame and tracked offline, as cases for :func:`main`."""
+    from prinet.preprocess.cache import Cache
+    from prinet.preprocess.dataset import NoiseConfig
+    from prinet.train.baselines import fit_baselines, predict_baselines
+    from prinet.train.data import part_indices
+    from prinet.train.records import read_run_record
+    from prinet.train.uncertainty import calibrate_sigma
+
+    record = read_run_record(run)
+    cache = Cache(record.data.cache)
+    parts = {k: part_indices(cache, record.split, k) for k in ("train", "val", split)}
+    fitted = fit_baselines(cache, parts["train"])
+    pred = {k: predict_baselines(fitted, cache, parts[k], NoiseConfig()) for k in ("val", split)}
+    target_val = cache.target[parts["val"]].astype(np.float64)
+    mean = cache.target[parts["train"]].astype(np.float64).mean(0)
+    ceiling = np.sqrt(np.mean((target_val - mean) ** 2, axis=0))
+    names = [str(key).rsplit("/", 1)[-1] for key in cache.sequences[parts[split]]]
+    empty = pred[split]["n_points"] == 0
+    frames = [_Estimate(n, float(t), bool(e)) for n, t, e in zip(names, cache.t[parts[split]], empty)]
+    cases = []
+    for name in ("lidar_cluster", "box_fit"):
+        table = calibrate_sigma(pred["val"][name], target_val, pred["val"]["n_points"] == 0, mean, ceiling)
+        est = pred[split][name].astype(np.float64)
+        sig = table(est, empty)
+        cases += [(f"{name}, per-frame", "none", "cv", frames, est, sig, {})]
+        cases += [(f"{name}, offline cv", "smooth", "cv", frames, est, sig, {})]
+        cases += [(f"{name}, online cv", "causal", "cv", frames, est, sig, {})]
+    return cases
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", required=True)
@@ -141,6 +181,7 @@ def main() -> None:
         val = run_predict(pipeline, val_queries.samples, server_engine(deployment))
         sigmas["learned"] = learned_sigma(val, result)
         cases += [("offline cv, learned sigma", "smooth", "cv", frames, pos, sigmas["learned"], {})]
+    cases += baseline_cases(args.run, args.split)
     rows, out = [], {}
     for name, mode, motion, fr, p_, s_, changes in cases:
         reach = changes.pop("lidar_reach_s", LIDAR_REACH_S)
