@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prinet.data.results import ResultRow
-from prinet.deploy.instants import SAME_INSTANT_S, Answers
+from prinet.deploy.instants import Answers, same_instant
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics
 
 GAP_EDGES_S = (0.0, 0.5, 1.0, 3.0, float("inf"))
@@ -59,18 +59,6 @@ def labels_of_rows(rows: list[ResultRow], where: str) -> dict[str, Labels]:
     return out
 
 
-def _match(t_rows: np.ndarray, t_labels: np.ndarray) -> np.ndarray:
-    """For each label the index of the row at its time (sorted ``t_rows``), -1 for none."""
-    out = np.full(len(t_labels), -1, np.int64)
-    if not len(t_rows):
-        return out
-    j = np.clip(np.searchsorted(t_rows, t_labels), 0, len(t_rows) - 1)
-    for cand in (j, np.maximum(j - 1, 0)):
-        hit = (np.abs(t_rows[cand] - t_labels) <= SAME_INSTANT_S) & (out < 0)
-        out[hit] = cand[hit]
-    return out
-
-
 def _nearest(t_rows: np.ndarray, t: np.ndarray) -> np.ndarray:
     j = np.clip(np.searchsorted(t_rows, t), 1, max(len(t_rows) - 1, 1))
     lo = np.maximum(j - 1, 0)
@@ -104,7 +92,7 @@ def score_results(
         seq_rows = sorted(by_seq.get(name, []), key=lambda r: r.timestamp)
         t_rows = np.asarray([r.timestamp for r in seq_rows], np.float64)
         pos_rows = np.asarray([r.position for r in seq_rows], np.float64).reshape(-1, 3)
-        at = _match(t_rows, lab.t)
+        at = same_instant(t_rows, lab.t)
         if not len(t_rows):
             uncovered += len(lab.t)
             per_seq[name] = {"labels": int(len(lab.t)), "answered": 0}
@@ -172,7 +160,7 @@ def _lookup(det, name: str, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if det is None or name not in det:
         return src, gap
     t_d, s_d, g_d = det[name]
-    at = _match(t_d, t)
+    at = same_instant(t_d, t)
     src[at >= 0], gap[at >= 0] = s_d[at[at >= 0]], g_d[at[at >= 0]]
     return src, gap
 

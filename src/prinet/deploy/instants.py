@@ -178,6 +178,19 @@ _ARRAYS = (
 )
 
 
+def same_instant(t_sorted: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """For each time of ``t`` (N,) the index of the element of ``t_sorted`` (M,) at the same instant (within
+    :data:`SAME_INSTANT_S`), -1 for none. Shapes: -> (N,) int64."""
+    out = np.full(len(t), -1, np.int64)
+    if not len(t_sorted):
+        return out
+    j = np.clip(np.searchsorted(t_sorted, t), 0, len(t_sorted) - 1)
+    for cand in (j, np.maximum(j - 1, 0)):
+        hit = (np.abs(t_sorted[cand] - t) <= SAME_INSTANT_S) & (out < 0)
+        out[hit] = cand[hit]
+    return out
+
+
 def in_track(t: np.ndarray, empty: np.ndarray, reach_s: float, causal: bool = False) -> np.ndarray:
     """Which estimates (times ``t`` (M,) sorted, ``empty`` (M,)) the track takes: every frame with a LiDAR point,
     and a frame without one only farther than ``reach_s`` from any frame with one (``causal``: from the latest
@@ -196,13 +209,7 @@ def _answer_sequence(name, t_f, pos_f, sig_f, empty_f, query_t, mode, config, pr
     n = len(query_t)
     order = np.argsort(t_f, kind="stable")
     t_f, pos_f, sig_f, empty_f = t_f[order], pos_f[order], sig_f[order], empty_f[order]
-    # the frame answering each query (its index in t_f), -1 for none
-    at = np.full(n, -1, np.int64)
-    if len(t_f):
-        j = np.clip(np.searchsorted(t_f, query_t), 0, len(t_f) - 1)
-        for cand in (j, np.maximum(j - 1, 0)):
-            hit = (np.abs(t_f[cand] - query_t) <= SAME_INSTANT_S) & (at < 0)
-            at[hit] = cand[hit]
+    at = same_instant(t_f, query_t)  # the frame answering each query
     has = at >= 0
     frame_pos = np.full((n, 3), np.nan)
     frame_sig = np.full((n, 3), np.nan)
