@@ -262,3 +262,11 @@ def test_rerun_replaces_a_sequence_without_mixing(tmp_path):
     names = sorted(p.name for p in (tmp_path / "train/seq0001/Image").iterdir())
     assert names == sorted(p.name for p in (fresh / "train/seq0001/Image").iterdir())
     assert not list((tmp_path / "train").glob(".*"))  # no partial folder left
+
+
+def test_the_held_out_scenario_differs_from_quick_in_drones_and_trees_only_where_stated():
+    from prinet.data.sim.simulator import load_scenario
+
+    held, quick = load_scenario("heldout"), load_scenario("quick")
+    assert held.drones == ("mavic2", "avata", "phantom4", "m300") and held.scene.n_trees == (6, 14)
+    assert (held.clocks.camera_hz, held.clocks.label_hz, held.rig) == (10.0, 5.0, quick.rig)
