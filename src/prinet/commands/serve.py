@@ -26,6 +26,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--onnx", help="folder of `prinet export` (default RUN/onnx)")
     p.add_argument(
+        "--cache",
+        help="cache whose validation flights calibrate the sigma when RUN/uncertainty.json is missing",
+    )
+    p.add_argument(
         "--workers", type=positive, default=1, help="server processes behind the address (default 1)"
     )
     p.add_argument("--max-batch", type=positive, default=256, help="requests regressed together at most")
@@ -43,8 +47,10 @@ def run(args: argparse.Namespace) -> int:
     if auth is not None and not auth.is_dir():
         raise ValueError(f"--auth {auth}: not a folder (make keys with `prinet keys --out DIR`)")
     config = ServeConfig(args.bind, args.max_batch, args.log_every, auth)
-    deployment = load_deployment(args.run)
-    part = server_engine(deployment, args.engine, args.onnx).locate  # fails here, before binding, on a bad run
+    deployment = load_deployment(args.run, args.cache)
+    part = server_engine(
+        deployment, args.engine, args.onnx
+    ).locate  # fails here, before binding, on a bad run
     stop = stop_on_signals()
 
     def ready(endpoint: str) -> None:
