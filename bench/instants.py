@@ -30,43 +30,46 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.timing import print_table, write_results  # noqa: E402
 from prinet.data.mmaud import open_dataset  # noqa: E402
-from prinet.deploy.edge import run_predict  # noqa: E402
+from prinet.deploy.edge import per_axis_rmse, run_predict  # noqa: E402
 from prinet.deploy.engine import server_engine  # noqa: E402
-from prinet.deploy.instants import LIDAR_REACH_S, answer_instants  # noqa: E402
+from prinet.deploy.instants import LIDAR_REACH_S, answer_instants, nearest, same_instant  # noqa: E402
 from prinet.deploy.pipeline import open_pipeline  # noqa: E402
 from prinet.score import labels_of_dataset, score_results  # noqa: E402
 from prinet.track import TrackConfig  # noqa: E402
 from prinet.train.uncertainty import coverage  # noqa: E402
 
 
-def _per_axis_mean(err: np.ndarray) -> float | None:
-    return float(np.mean(np.sqrt(np.mean(err**2, axis=0)))) if len(err) else None
+def _per_axis_mean(err: list) -> float | None:
+    rmse = per_axis_rmse(np.concatenate(err).reshape(-1, 3)) if err else None
+    return rmse["mean"] if rmse else None
 
 
 def _lidar_parts(answers, frames, labels) -> dict:
     """RMSE over the labels within 1 s of a frame with points, and at those frames (answer and frame)."""
     near, at_ans, at_frame = [], [], []
+    names = np.asarray(answers.sequence, object)
     for name, lab in labels.items():
         t_pts = np.sort([f.t for f in frames if f.sequence == name and not f.empty])
-        mine = np.flatnonzero(np.asarray(answers.sequence, object) == name)
+        mine = np.flatnonzero(names == name)
         if not len(t_pts) or not len(mine):
             continue
-        t_a, p_a = answers.t[mine], answers.position[mine]
-        fp, src, empty = answers.frame_position[mine], answers.source[mine], answers.empty[mine]
-        for t, truth in zip(lab.t, lab.position):
-            j = np.argmin(np.abs(t_a - t))
-            if abs(t_a[j] - t) > 1e-4:
-                continue
-            if np.min(np.abs(t_pts - t)) <= 1.0:
-                near.append(p_a[j] - truth)
-            if src[j] == "frame" and not empty[j] and np.isfinite(fp[j]).all():
-                at_ans.append(p_a[j] - truth)
-                at_frame.append(fp[j] - truth)
+        mine = mine[np.argsort(answers.t[mine], kind="stable")]
+        j = same_instant(answers.t[mine], lab.t)
+        ok = j >= 0
+        a, truth = mine[j[ok]], lab.position[ok]
+        err = answers.position[a] - truth
+        close = np.abs(t_pts[nearest(t_pts, lab.t[ok])] - lab.t[ok]) <= 1.0
+        at = (
+            (answers.source[a] == "frame") & ~answers.empty[a] & np.isfinite(answers.frame_position[a]).all(1)
+        )
+        near.append(err[close])
+        at_ans.append(err[at])
+        at_frame.append(answers.frame_position[a][at] - truth[at])
     return {
-        "near_lidar_rmse_mean_m": _per_axis_mean(np.asarray(near).reshape(-1, 3)),
-        "near_lidar_labels": len(near),
-        "at_lidar_frames_rmse_mean_m": _per_axis_mean(np.asarray(at_ans).reshape(-1, 3)),
-        "at_lidar_frames_per_frame_rmse_mean_m": _per_axis_mean(np.asarray(at_frame).reshape(-1, 3)),
+        "near_lidar_rmse_mean_m": _per_axis_mean(near),
+        "near_lidar_labels": int(sum(len(e) for e in near)),
+        "at_lidar_frames_rmse_mean_m": _per_axis_mean(at_ans),
+        "at_lidar_frames_per_frame_rmse_mean_m": _per_axis_mean(at_frame),
     }
 
 

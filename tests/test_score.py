@@ -58,3 +58,12 @@ def test_bad_results_are_refused_with_the_row():
         score_results([ResultRow("seq1", 100.0, None, None)], labels, where="r.csv")
     with pytest.raises(ValueError, match=r"l.csv:2: no Position"):
         labels_of_rows([ResultRow("seq1", 1.0, None, None)], "l.csv")
+
+
+def test_a_sequence_answered_once_fills_every_label_with_that_answer():
+    labels = {"seq1": _labels()["seq1"]}
+    t = labels["seq1"].t
+    s = score_results([ResultRow("seq1", float(t[2]), (2.0, 0.0, 10.0), None)], labels)
+    x_err = np.array([2.0, 1.0, 0.0, 1.0, 2.0, 3.0])
+    assert s["answered"] == 1 and s["all_labels"]["count"] == 6
+    assert s["all_labels"]["rmse_m"]["x"] == pytest.approx(np.sqrt(np.mean(x_err**2)), abs=1e-12)

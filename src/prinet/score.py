@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prinet.data.results import ResultRow
-from prinet.deploy.instants import Answers, same_instant
+from prinet.deploy.instants import Answers, nearest, same_instant
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics
 
 GAP_EDGES_S = (0.0, 0.5, 1.0, 3.0, float("inf"))
@@ -59,12 +59,6 @@ def labels_of_rows(rows: list[ResultRow], where: str) -> dict[str, Labels]:
     return out
 
 
-def _nearest(t_rows: np.ndarray, t: np.ndarray) -> np.ndarray:
-    j = np.clip(np.searchsorted(t_rows, t), 1, max(len(t_rows) - 1, 1))
-    lo = np.maximum(j - 1, 0)
-    return np.where(np.abs(t - t_rows[lo]) <= np.abs(t_rows[j] - t), lo, j)
-
-
 def score_results(
     rows: list[ResultRow],
     labels: dict[str, Labels],
@@ -97,7 +91,7 @@ def score_results(
             uncovered += len(lab.t)
             per_seq[name] = {"labels": int(len(lab.t)), "answered": 0}
             continue
-        filled = np.where(at >= 0, at, _nearest(t_rows, lab.t))
+        filled = np.where(at >= 0, at, nearest(t_rows, lab.t))
         pred = pos_rows[filled]
         src, gap = _lookup(det, name, lab.t)
         all_pred.append(pred)

@@ -144,7 +144,7 @@ CASES = [
         "all clouds NaN",
         DAMAGED,
         1,
-        "paired frames (skipped: no_points_in_roi ",
+        "samples kept have an empty depth view (points dropped: non_finite ",
         ("out",),
         damaged(lambda root: each(root, "livox_avia", nan_cloud)),
     ),

@@ -50,7 +50,9 @@ def deploy_run(tmp_path_factory) -> DeployRun:
 def deployment(deploy_run):
     from prinet.deploy.engine import load_deployment
 
-    return load_deployment(deploy_run.run)
+    deployment = load_deployment(deploy_run.run)
+    _ = deployment.sigma  # calibrated once here, not inside a server thread at its first request
+    return deployment
 
 
 @pytest.fixture(scope="session")

@@ -22,6 +22,7 @@ from prinet.data.results import ResultRow
 from prinet.deploy.client import LatentClient
 from prinet.deploy.codec import encode_request
 from prinet.deploy.pipeline import EdgeFrame, EdgePipeline
+from prinet.train.metrics import rmse_per_axis
 
 
 @dataclass
@@ -60,7 +61,7 @@ def per_axis_rmse(err: np.ndarray) -> dict | None:
     """``{x, y, z, mean}`` RMSE [m] of errors (N, 3); None for none."""
     if not len(err):
         return None
-    rmse = {a: float(np.sqrt(np.mean(err[:, i] ** 2))) for i, a in enumerate("xyz")}
+    rmse = dict(zip("xyz", map(float, rmse_per_axis(err, np.zeros_like(err)))))
     return rmse | {"mean": float(np.mean(list(rmse.values())))}
 
 

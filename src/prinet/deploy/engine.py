@@ -17,6 +17,7 @@ Shapes: z (B, k); y_img (B, 3); box (B, 2) = bbox[:, 4:6] of eq. (6); empty (B,)
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Literal
 
@@ -81,13 +82,18 @@ class ServerPart(nn.Module):
 @dataclass(frozen=True)
 class Deployment:
     """What the edge and the server take from a run: its best model, the cache config it was trained on
-    (``cache_config`` is ``None`` when that cache's manifest is gone; the server does not need it) and its
-    per-frame sigma table."""
+    (``cache_config`` is ``None`` when that cache's manifest is gone; the server does not need it) and where
+    that cache now is (``cache``, default the path the run recorded), for its per-frame sigma table."""
 
     run: Path
     loaded: LoadedModel
     cache_config: CacheConfig | None
-    sigma: SigmaTable
+    cache: str | Path | None = None
+
+    @cached_property
+    def sigma(self) -> SigmaTable:
+        """The run's sigma table, read (or calibrated) on first use: only the server part needs it."""
+        return run_sigma_table(self.run, self.cache)
 
     @property
     def k(self) -> int:
@@ -114,7 +120,7 @@ def load_deployment(run: str | Path, cache: str | Path | None = None) -> Deploym
     if manifest.is_file():
         data = read_versioned_json(manifest, CACHE_FORMAT, CACHE_VERSION)
         config = from_dict(CacheConfig, data["config"], str(manifest))
-    return Deployment(run, loaded, config, run_sigma_table(run, cache))
+    return Deployment(run, loaded, config, cache)
 
 
 class TorchEdge:
@@ -134,7 +140,7 @@ class TorchServer:
 
     def __init__(self, deployment: Deployment) -> None:
         self.part = ServerPart(deployment.loaded.model, deployment.loaded.target_space).eval()
-        self.sigma = deployment.sigma
+        self.deployment = deployment
 
     def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
@@ -146,7 +152,7 @@ class TorchServer:
     def locate(self, z, y_img, box, empty) -> tuple[np.ndarray, np.ndarray]:
         """Positions (B, 3) and their sigma (B, 3); ``empty`` (B,): the frames without a LiDAR point."""
         pos = self(z, y_img, box)
-        return pos, self.sigma(pos, empty)
+        return pos, self.deployment.sigma(pos, empty)
 
 
 def run_in_blocks(block, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
@@ -194,7 +200,7 @@ class OnnxServer:
 
     def __init__(self, deployment: Deployment, onnx_dir: str | Path) -> None:
         self.session = onnx_session(Path(onnx_dir) / SERVER_ONNX)
-        self.sigma = deployment.sigma
+        self.deployment = deployment
 
     def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
         return self.session.run(["pos"], {"z": z, "y_img": y_img, "box": box})[0]
@@ -213,7 +219,12 @@ def edge_engine(deployment: Deployment, engine: Engine = "torch", onnx_dir: str 
 
 
 def server_engine(deployment: Deployment, engine: Engine = "torch", onnx_dir: str | Path | None = None):
-    """The server part on ``engine`` (``onnx_dir`` default ``RUN/onnx``)."""
-    if engine == "torch":
-        return TorchServer(deployment)
-    return OnnxServer(deployment, onnx_dir or deployment.run / "onnx")
+    """The server part on ``engine`` (``onnx_dir`` default ``RUN/onnx``), its sigma table resolved now: a run
+    that cannot be calibrated fails here, before serving, not at its first request."""
+    server = (
+        TorchServer(deployment)
+        if engine == "torch"
+        else OnnxServer(deployment, onnx_dir or deployment.run / "onnx")
+    )
+    _ = deployment.sigma
+    return server

@@ -178,17 +178,22 @@ _ARRAYS = (
 )
 
 
+def nearest(t_sorted: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """For each time of ``t`` (N,) the index of the nearest element of the non-empty ``t_sorted`` (M,).
+    Shapes: -> (N,) int64."""
+    m = len(t_sorted)
+    j = np.searchsorted(t_sorted, t)
+    lo, hi = np.clip(j - 1, 0, m - 1), np.clip(j, 0, m - 1)
+    return np.where(np.abs(t - t_sorted[lo]) <= np.abs(t_sorted[hi] - t), lo, hi).astype(np.int64)
+
+
 def same_instant(t_sorted: np.ndarray, t: np.ndarray) -> np.ndarray:
     """For each time of ``t`` (N,) the index of the element of ``t_sorted`` (M,) at the same instant (within
     :data:`SAME_INSTANT_S`), -1 for none. Shapes: -> (N,) int64."""
-    out = np.full(len(t), -1, np.int64)
     if not len(t_sorted):
-        return out
-    j = np.clip(np.searchsorted(t_sorted, t), 0, len(t_sorted) - 1)
-    for cand in (j, np.maximum(j - 1, 0)):
-        hit = (np.abs(t_sorted[cand] - t) <= SAME_INSTANT_S) & (out < 0)
-        out[hit] = cand[hit]
-    return out
+        return np.full(len(t), -1, np.int64)
+    idx = nearest(t_sorted, t)
+    return np.where(np.abs(t_sorted[idx] - t) <= SAME_INSTANT_S, idx, -1)
 
 
 def in_track(t: np.ndarray, empty: np.ndarray, reach_s: float, causal: bool = False) -> np.ndarray:
@@ -257,8 +262,7 @@ def _answer_sequence(name, t_f, pos_f, sig_f, empty_f, query_t, mode, config, pr
 def _gaps(t_f: np.ndarray, query_t: np.ndarray) -> np.ndarray:
     if not len(t_f):
         return np.full(len(query_t), np.inf)
-    j = np.clip(np.searchsorted(t_f, query_t), 1, max(len(t_f) - 1, 1))
-    return np.minimum(np.abs(query_t - t_f[j - 1]), np.abs(query_t - t_f[np.minimum(j, len(t_f) - 1)]))
+    return np.abs(query_t - t_f[nearest(t_f, query_t)])
 
 
 def _causal(t_f, pos_f, sig_f, query_t, config):
@@ -364,6 +368,7 @@ def detail_path(out: str | Path) -> Path:
 
 __all__ = [
     "DETAIL_COLUMNS",
+    "nearest",
     "order_as_template",
     "track_answers",
     "MODES",

@@ -229,26 +229,27 @@ def finish_cache(
         {"name": j.name, "sequence": j.sequence, "split": j.split, "n": metas[j.name]["n"]} for j in jobs
     ]
     counts = _counts([metas[j.name] for j in jobs], pairing)
-    hint = ""
-    if counts["samples"] and counts["empty_views"] == counts["samples"]:
-        # kept samples may lack a point (the image still localises), but all of them is a broken LiDAR input
-        dropped = ", ".join(f"{r} {n}" for r, n in counts["points_dropped"].items() if n) or "none"
-        hint = f" (no depth view holds a LiDAR point; points dropped: {dropped}; check the clouds and cam_from_lidar)"
-        counts["skipped"] = dict(counts["skipped"]) | {"no_points_in_roi": counts["samples"]}
-        counts["samples"] = 0
-    if counts["samples"] == 0:
-        skipped = ", ".join(f"{r} {n}" for r, n in counts["skipped"].items() if n)
-        if config.detector.is_truth and counts["skipped"].get("no_detection_left"):
-            hint = " (the truth detector reads the simulator's bbox/ folders; real data needs --detector onnx:PATH)"
+    # a kept sample may lack a point (the image still localises), but all of them is a broken LiDAR input
+    all_empty = counts["samples"] > 0 and counts["empty_views"] == counts["samples"]
+    if counts["samples"] == 0 or all_empty:
+        if all_empty:
+            dropped = ", ".join(f"{r} {n}" for r, n in counts["points_dropped"].items() if n) or "none"
+            what = (
+                f"all {counts['samples']} samples kept have an empty depth view (points dropped: {dropped}; "
+                "check the clouds and cam_from_lidar)"
+            )
+        else:
+            skipped = ", ".join(f"{r} {n}" for r, n in counts["skipped"].items() if n)
+            hint = ""
+            if config.detector.is_truth and counts["skipped"].get("no_detection_left"):
+                hint = " (the truth detector reads the simulator's bbox/ folders; real data needs --detector onnx:PATH)"
+            what = f"no sample kept of {counts['paired_frames']} paired frames (skipped: {skipped}){hint}"
         for job in jobs:  # empty shards: nothing worth keeping, nothing to reuse by mistake
             shutil.rmtree(out / SHARDS / job.name, ignore_errors=True)
         for folder in (out / SHARDS, out):
             if folder.is_dir() and not any(folder.iterdir()):
                 folder.rmdir()
-        raise ValueError(
-            f"{data_root}: no sample kept of {counts['paired_frames']} paired frames (skipped: {skipped}){hint}; "
-            f"no cache written to {out}"
-        )
+        raise ValueError(f"{data_root}: {what}; no cache written to {out}")
     rectified = ds.calib.left.rectified
     versions = {
         "prinet": prinet.__version__,
