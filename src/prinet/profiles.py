@@ -7,8 +7,9 @@
   with the default training recipe (400 steps per stage-1 run, 800 in stage 2), no dropout in the depth
   encoder, the boxes' stereo disparity in the box MLP (``stereo_box``: 64 more parameters) and the geometric
   tensor's channel means in the depth fc (``geo_stats``: 640 more), a least-squares line on them in the depth
-  head (``depth_prior``: 18 more) and PRI-Net's residual on a gated base (``gated_base``: 387 more;
-  docs/accuracy.md).
+  head (``depth_prior``: 18 more), PRI-Net's switch on the depth view's point count in place of eq. (11)'s image
+  base (``gated_base`` with ``empty_fallback``: no parameters) and a box-size line in the image head (``box_prior``:
+  buffers, no parameters; docs/accuracy.md).
 
 Every value is written once, in the cache part: the model part takes its input sizes from it
 (:func:`prinet.preprocess.cache.input_sizes`), exactly as ``prinet train`` takes them from a cache's
@@ -84,6 +85,8 @@ PROFILES: dict[str, Profile] = {
             geo_stats=False,
             depth_prior=False,
             gated_base=False,
+            empty_fallback=False,
+            box_prior=False,
         ),
         # epochs with early stopping in both stages: MMAUD-sized data on a GPU
         TrainConfig(max_steps=-1, fusion_max_steps=-1),

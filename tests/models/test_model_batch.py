@@ -64,8 +64,9 @@ def test_batch_rejects_bad_fields(field, value, message):
 
 
 def test_batch_pairs_and_stereo_shapes():
-    with pytest.raises(ValueError, match="points and Batch.n_points"):
+    with pytest.raises(ValueError, match="Batch.points: needs Batch.n_points"):
         Batch(points=torch.rand(2, 5, 3))
+    assert Batch(n_points=torch.tensor([0, 3])).batch_size == 2  # the count alone: the empty-view flag
     with pytest.raises(ValueError, match="Batch.right: expected the shape of Batch.left"):
         Batch(left=torch.rand(2, 3, 8, 8), right=torch.rand(2, 3, 8, 9))
     with pytest.raises(ValueError, match="every field is None"):
@@ -107,11 +108,14 @@ def test_profiles_differ_only_in_input_sizes_and_the_options_table1_lacks():
         "geo_stats",
         "depth_prior",
         "gated_base",
+        "empty_fallback",
+        "box_prior",
     }
     assert (paper.image_dropout, paper.depth_dropout) == (0.3, 0.2)  # Table I
     assert not paper.stereo_box and not paper.geo_stats and not paper.depth_prior and not paper.gated_base
     assert quick.depth_dropout == 0.0 and quick.stereo_box and quick.geo_stats  # docs/accuracy.md
-    assert quick.depth_prior and quick.gated_base
+    assert quick.depth_prior and quick.gated_base and quick.empty_fallback and quick.box_prior
+    assert not paper.empty_fallback and not paper.box_prior
     assert model_profile("quick", latent_dim=8).latent_dim == 8
     with pytest.raises(ValueError, match="unknown 'fast'"):
         model_profile("fast")

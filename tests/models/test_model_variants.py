@@ -20,7 +20,9 @@ AUX_ONLY = {
     "prinet": ("image_head.", "depth_head."),
     "prinet_gated": ("image_head.", "depth_head."),
     "prinet_mlp": ("image_head.", "depth_head."),
-    "prinet_pointnet": ("image_head.", "depth_head."),
+    # the switch (empty_fallback) answers y^l where the view holds a point, so the output reads the PointNet only
+    # on the empty view, whose pooled feature is zero: its bias alone reaches the output
+    "prinet_pointnet": ("image_head.", "depth_head.", "point_encoder.point_mlp.", "point_encoder.fc.weight"),
     "simple_concat": ("image_head.", "depth_head."),
 }
 EXPECTED_LATENT = {
@@ -41,7 +43,10 @@ def model(request):
 
 @pytest.fixture(scope="module")
 def batch():
-    return example_batch(CFG, batch_size=B, seed=0)
+    """Two samples, the second with an empty depth view: under ``empty_fallback`` (the quick profile's) PRI-Net
+    answers y^l on the first and y^c plus its residual on the second, so both paths are exercised."""
+    full = example_batch(CFG, batch_size=B, seed=0)
+    return dataclasses.replace(full, n_points=torch.tensor([full.n_points[0].item(), 0]))
 
 
 def training_loss(latent: Latent, y: torch.Tensor) -> torch.Tensor:
@@ -115,15 +120,15 @@ def test_eval_mode_is_deterministic(model, batch):
     assert torch.equal(a, b)
 
 
-def test_regress_needs_only_z_and_y_img(model, batch):
-    """The server-side contract: a Latent stripped to (z, y_img = the base estimate) regresses to the same output."""
+def test_regress_needs_only_z_y_img_and_the_empty_flag(model, batch):
+    """The server-side contract: a Latent stripped to (z, y_img = the base estimate, the wire's empty flag)
+    regresses to the same output."""
     model.eval()
     with torch.no_grad():
         full = model.encode(batch)
         y = model.regress(full)
-        y_wire = model.regress(
-            Latent(z=full.z.clone(), y_img=None if full.base is None else full.base.clone())
-        )
+        base = None if full.base is None else full.base.clone()
+        y_wire = model.regress(Latent(z=full.z.clone(), y_img=base, seen=batch.n_points > 0))
     assert torch.equal(y, y_wire)
 
 
@@ -178,9 +183,10 @@ def test_missing_input_field_is_named(model, batch):
     for name in model.input_fields:
         fields = {f.name: getattr(batch, f.name) for f in dataclasses.fields(batch)}
         fields[name] = None
-        if name in ("points", "n_points"):
-            fields["points"] = fields["n_points"] = None
-        with pytest.raises(ValueError, match=f"Batch.{name if name != 'n_points' else 'points'} is None"):
+        if name == "n_points":  # points without their count is refused by Batch itself
+            fields["points"] = None
+        missing = "points" if name == "n_points" and "points" in model.input_fields else name
+        with pytest.raises(ValueError, match=f"Batch.{missing} is None"):
             model(Batch(**fields))
 
 

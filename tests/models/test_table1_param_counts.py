@@ -1,5 +1,7 @@
 """Parameter counts of every module and variant, derived here from Table I's layer arithmetic."""
 
+import dataclasses
+
 import pytest
 from torch import nn
 
@@ -47,7 +49,8 @@ STEREO_BOX = linear(9, 64) - linear(8, 64)
 # Not in Table I: the quick profile's geo_stats hands the depth encoder's fc the 5 channel means too
 # (standardised without parameters), and its depth_prior maps them linearly into the depth head's estimate.
 GEO_STATS = linear(512 + 5, 128) - linear(512, 128) + linear(5, 3)
-# Not in Table I: prinet_gated's base gate, which the quick profile's gated_base gives every PRINet.
+# Not in Table I: prinet_gated's base gate. The quick profile's gated_base with empty_fallback switches on the
+# depth view's point count instead (no parameters), so only prinet_gated has it.
 BASE_GATE = linear(128, 3)
 POINTNET = linear(3, 64) + linear(64, 64) + linear(64, 128) + linear(128, 1024) + linear(1024, 128)
 
@@ -105,13 +108,13 @@ def test_stem_input_channels_follow_geo_channels():
 def test_latent_dim_sweep_changes_only_bottleneck_and_regressor(k):
     assert (
         count(build_model("prinet", model_profile("quick", latent_dim=k)))
-        == prinet(k) + STEREO_BOX + GEO_STATS + BASE_GATE
+        == prinet(k) + STEREO_BOX + GEO_STATS
     )
 
 
 def test_separate_resnets_add_one_resnet18():
     m = build_model("prinet", model_profile("quick", siamese=False))
-    assert count(m) == prinet(32) + RN18 + STEREO_BOX + GEO_STATS + BASE_GATE
+    assert count(m) == prinet(32) + RN18 + STEREO_BOX + GEO_STATS
 
 
 @pytest.mark.parametrize(
@@ -129,13 +132,15 @@ def test_separate_resnets_add_one_resnet18():
 )
 def test_variant_totals(name, expected):
     # The profiles build the same modules at other input sizes; the quick one's box MLP has one more input
-    # and its depth encoder's fc five more, its depth head a prior, its PRINets a base gate.
+    # and its depth encoder's fc five more, its depth head a prior (the box prior is buffers, the switch has none).
     assert count(build_model(name, model_profile("paper"))) == expected
     box_mlp = name not in ("image_only_roi", "image_only_masked_full", "depth_only")
     geo = name in ("prinet_mlp", "prinet_gated", "depth_only", "simple_concat")
-    gated = name in ("prinet_mlp", "prinet_pointnet")  # prinet_gated has its gate in both profiles
     assert (
         count(build_model(name, model_profile("quick")))
-        == expected + box_mlp * STEREO_BOX + geo * GEO_STATS + gated * BASE_GATE
-        == (expected + box_mlp * 64 + geo * 658 + gated * 387)
+        == expected + box_mlp * STEREO_BOX + geo * GEO_STATS
+        == (expected + box_mlp * 64 + geo * 658)
     )
+    learned = dataclasses.replace(model_profile("quick"), empty_fallback=False)  # a learned gate instead
+    gated = name in ("prinet_mlp", "prinet_pointnet")  # prinet_gated has its gate whatever the profile
+    assert count(build_model(name, learned)) == expected + box_mlp * 64 + geo * 658 + gated * 387

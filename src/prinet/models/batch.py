@@ -81,8 +81,8 @@ class Batch:
             sizes[name] = int(value.shape[0])
         if len(set(sizes.values())) > 1:
             raise ValueError(f"Batch: fields disagree on the batch size B: {sizes}")
-        if (self.points is None) != (self.n_points is None):
-            raise ValueError("Batch.points and Batch.n_points: give both or neither")
+        if self.points is not None and self.n_points is None:  # n_points alone is the empty-view flag
+            raise ValueError("Batch.points: needs Batch.n_points (how many of the P points are real)")
         if self.left is not None and self.right is not None and self.left.shape != self.right.shape:
             raise ValueError(
                 f"Batch.right: expected the shape of Batch.left {tuple(self.left.shape)}, found {tuple(self.right.shape)}"

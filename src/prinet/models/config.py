@@ -46,6 +46,20 @@ class ModelConfig:
       387 parameters) instead of to y^c alone (eq. (11)). Not in the paper; on by default, because with
       ``depth_prior`` the depth estimate's precision lives in y^l, which eq. (11)'s residual never reads
       (seed 1: PRI-Net 1.25 m with it, 0.13 m gated; docs/accuracy.md); off in the ``paper`` profile.
+    - ``empty_fallback``: a model knows whether its depth view holds a LiDAR point (``Batch.n_points``; 0: none in
+      the view, or all dropped by signal loss) and switches on it. ``prinet`` / ``prinet_mlp`` /
+      ``prinet_pointnet`` (with ``gated_base``) answer y^l, the depth branch's estimate, where the view holds a
+      point, and y^c plus the residual where it does not (``PRINet(base="switch")``: the learned gate of
+      ``gated_base`` is not built; ``prinet_gated`` keeps it); the server takes the flag from the wire. Depth
+      Only answers the training mean along the box's ray (0 in the standardised target space) on an empty view
+      instead of what its head makes of it (12-15 m off on held-out flights). Not in the paper (its data has no empty views); on by default (docs/accuracy.md, "Regimes"),
+      off in the ``paper`` profile.
+    - ``box_prior``: the image head adds a fixed linear map of the box's size features ``[1/s, log s]``
+      (``s`` the geometric mean of the box's normalised width and height), set before training to the
+      least-squares fit of the training targets on them (:func:`prinet.train.prior.fit_box_prior`): the
+      closed form ``box_fit`` draws, which the network then corrects. The head is then computed on the edge
+      for Image Only too (the server needs the box size it does not receive). Not in the paper; on by default,
+      off in the ``paper`` profile.
     """
 
     variant: str | None = None
@@ -63,6 +77,8 @@ class ModelConfig:
     geo_stats: bool = True
     depth_prior: bool = True
     gated_base: bool = True
+    empty_fallback: bool = True
+    box_prior: bool = True
 
     def __post_init__(self) -> None:
         if self.latent_dim < 1:

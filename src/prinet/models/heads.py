@@ -2,24 +2,63 @@
 
 from __future__ import annotations
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from prinet.models.encoders import D_FEATURE
 
+CLAMP_STD = 8.0  # BoxPrior: standardised features are clamped to +-CLAMP_STD
 
-class ImageHead(nn.Module):
-    """``H_c`` of eq. (11): the image base estimate ``y^c = Linear_128->3(x^c)``.
 
-    Shapes: (B, 128) -> (B, 3)
+def box_size_features(bbox: Tensor) -> Tensor:
+    """``[1/s, log s]`` of box vectors ``bbox`` (eq. (6)), ``s`` the geometric mean of the normalised width and
+    height (at least 1e-4): a pinhole images a drone of one size at depth z at ``f * size / z``, so ``1/s`` is
+    linear in the depth. Shapes: (B, 8) -> (B, 2)"""
+    s = (bbox[:, 6] * bbox[:, 7]).abs().sqrt().clamp(min=1e-4)  # (B,)
+    return torch.stack([1.0 / s, s.log()], dim=1)
+
+
+class BoxPrior(nn.Module):
+    """``W f + b`` on the standardised box size features ``f`` (:func:`box_size_features`): the image head's
+    prior under ``ModelConfig.box_prior``. Buffers, not parameters: set once before training to the
+    least-squares fit of the training targets (:func:`prinet.train.prior.fit_box_prior`), zero until then.
+
+    Shapes: bbox (B, 8) -> (B, 3)
     """
 
-    def __init__(self, d: int = D_FEATURE) -> None:
+    def __init__(self) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(2))
+        self.register_buffer("std", torch.ones(2))
+        self.register_buffer("weight", torch.zeros(3, 2))
+        self.register_buffer("bias", torch.zeros(3))
+
+    def forward(self, bbox: Tensor) -> Tensor:
+        # a line is trusted near the sizes it was fitted on: beyond 8 standard deviations it stays flat
+        f = ((box_size_features(bbox) - self.mean) / self.std).clamp(-CLAMP_STD, CLAMP_STD)
+        return f @ self.weight.T + self.bias
+
+
+class ImageHead(nn.Module):
+    """``H_c`` of eq. (11): the image base estimate ``y^c = Linear_128->3(x^c)``, plus with ``box_prior``
+    (``ModelConfig.box_prior``, not in the paper) the fixed :class:`BoxPrior` of the box vector.
+
+    Shapes: x_c (B, 128), bbox (B, 8) -> (B, 3)
+    """
+
+    def __init__(self, d: int = D_FEATURE, box_prior: bool = False) -> None:
         super().__init__()
         self.fc = nn.Linear(d, 3)
+        self.prior = BoxPrior() if box_prior else None
 
-    def forward(self, x_c: Tensor) -> Tensor:
-        return self.fc(x_c)
+    def forward(self, x_c: Tensor, bbox: Tensor | None = None) -> Tensor:
+        y = self.fc(x_c)
+        if self.prior is None:
+            return y
+        if bbox is None:
+            raise ValueError("ImageHead: a head with a box prior needs the box vector (bbox)")
+        return y + self.prior(bbox)
 
 
 class MLPHead(nn.Module):

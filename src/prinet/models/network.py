@@ -49,6 +49,8 @@ STAGE1_ROLES = {
 #: The Latent estimates that can carry an auxiliary loss (eq. (12)): ``img`` is y^c, ``depth`` is y^l.
 AUXILIARY_LOSSES = ("img", "depth")
 GATE_BIAS_INIT = 3.0  # prinet_gated's base gate starts at sigmoid(3) = 0.95 towards y^l
+#: The switch's residual output layer starts this small (not zero, so that its first layer gets a gradient).
+RESIDUAL_INIT_STD = 1e-3
 
 
 @dataclass
@@ -63,8 +65,10 @@ class Latent:
     - ``kl``: per-sample KL of eq. (15), 1/2 included, beta not applied (VIB variants only, else ``None``).
     - ``y_base``: the base estimate the residual is added to, where it is not ``y_img`` (the gated-base
       variant's mix of ``y_img`` and ``y_depth``); read it through :attr:`base`.
+    - ``seen``: whether each sample's depth view holds a LiDAR point (``ModelConfig.empty_fallback``; ``None``
+      where the model does not ask). ``regress`` reads it (the wire carries it as the frame's ``empty`` flag).
 
-    Shapes: z (B, latent_dim); y_img, y_depth, y_base (B, 3); mu, logvar (B, k); kl (B,)
+    Shapes: z (B, latent_dim); y_img, y_depth, y_base (B, 3); mu, logvar (B, k); kl (B,); seen (B,) bool
     """
 
     z: Tensor
@@ -74,6 +78,7 @@ class Latent:
     y_depth: Tensor | None = None
     kl: Tensor | None = None
     y_base: Tensor | None = None
+    seen: Tensor | None = None
 
     @property
     def base(self) -> Tensor | None:
@@ -163,6 +168,10 @@ class LocalizationModel(nn.Module):
             return batch.image_feature
         return self.image_encoder(*(batch.require(name, self._name) for name in self._image_fields()))
 
+    def _seen(self, batch: Batch) -> Tensor:
+        """Whether each sample's depth view holds a LiDAR point (``n_points > 0``). Shapes: -> (B,) bool"""
+        return batch.require("n_points", self._name) > 0
+
     def _geo(self, batch: Batch) -> Tensor:
         geo = batch.require("geo", self._name)
         if geo.shape[1] != self.cfg.geo_channels:
@@ -192,6 +201,12 @@ class PRINet(LocalizationModel):
     ``base="image"`` adds the residual to y^c as eq. (11) does; ``"gated"`` (not in the paper) adds it to
     ``y^c + g * (y^l - y^c)``, a per-axis gate ``g = sigmoid(Linear_128->3(x^n))`` on the fused feature, so
     the residual need not cancel the image branch's error where the depth branch already has the answer.
+    ``"switch"`` (not in the paper; ``ModelConfig.empty_fallback``) lets the depth view's point count
+    (``n_points``) decide instead of a gate: where the view holds a point the answer is y^l, the depth branch's
+    estimate, untouched; where it holds none it is y^c plus the residual, which therefore trains on such views
+    alone (empty, or emptied by point dropout). Measured on held-out flights, the learned gate kept 3-21 % of the
+    image's metres-large error on every view with points and the residual added 0.05 m there (docs/accuracy.md,
+    "Regimes"); with centimetre and metre accuracies this far apart, inverse-variance weighting is this switch.
     """
 
     def __init__(
@@ -199,21 +214,24 @@ class PRINet(LocalizationModel):
         cfg: ModelConfig,
         depth_input: Literal["geo", "points"] = "geo",
         bottleneck: Literal["vib", "mlp"] = "vib",
-        base: Literal["image", "gated"] = "image",
+        base: Literal["image", "gated", "switch"] = "image",
     ) -> None:
         super().__init__(cfg)
         if (
             depth_input not in ("geo", "points")
             or bottleneck not in ("vib", "mlp")
-            or base not in ("image", "gated")
+            or base not in ("image", "gated", "switch")
         ):
             raise ValueError(
                 f"PRINet: expected depth_input in ['geo', 'points'], bottleneck in ['vib', 'mlp'] and base in "
-                f"['image', 'gated'], found {depth_input!r}, {bottleneck!r}, {base!r}"
+                f"['image', 'gated', 'switch'], found {depth_input!r}, {bottleneck!r}, {base!r}"
             )
         self.depth_input, self.latent_dim = depth_input, cfg.latent_dim
+        self.fallback = base == "switch"
         self.input_fields = self._image_fields() + (
-            ("geo",) if depth_input == "geo" else ("points", "n_points")
+            (("geo", "n_points") if self.fallback else ("geo",))
+            if depth_input == "geo"
+            else ("points", "n_points")
         )
         self.image_encoder = ImageEncoder(
             2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box
@@ -222,7 +240,7 @@ class PRINet(LocalizationModel):
             self.depth_encoder = depth_encoder(cfg)
         else:
             self.point_encoder = PointNetEncoder(cfg.point_scale_m, cfg.depth_dropout)
-        self.image_head = ImageHead()
+        self.image_head = ImageHead(box_prior=cfg.box_prior)
         self.depth_head = depth_head(cfg) if depth_input == "geo" else DepthHead(D_FEATURE)
         self.fusion = ResidualAttentionFusion()
         vib = bottleneck == "vib"
@@ -230,6 +248,9 @@ class PRINet(LocalizationModel):
             VariationalBottleneck(cfg.latent_dim) if vib else DeterministicBottleneck(cfg.latent_dim)
         )
         self.regressor = ResidualRegressor(cfg.latent_dim)
+        if self.fallback:  # starts (nearly) at its image base; training keeps only what helps
+            nn.init.normal_(self.regressor.residual.fc2.weight, std=RESIDUAL_INIT_STD)
+            nn.init.zeros_(self.regressor.residual.fc2.bias)
         self.base_gate = None
         if base == "gated":  # starts at g = 0.95: trusting y^l, the better one where the LiDAR sees the drone
             self.base_gate = nn.Linear(D_FEATURE, 3)
@@ -243,21 +264,27 @@ class PRINet(LocalizationModel):
             x_l, stats = self.depth_encoder.features(self._geo(batch))  # (B, 128), (B, C) or None
         else:
             x_l = self.point_encoder(batch.require("points", req), batch.require("n_points", req))
-        y_img = self.image_head(x_c)  # y^c = H_c(x^c), eq. (11)
+        y_img = self.image_head(x_c, batch.bbox)  # y^c = H_c(x^c), eq. (11)
         y_depth = self.depth_head(x_l, stats)  # auxiliary y^l, eq. (12)
         x_pre = self.fusion(x_c, x_l)  # eqs. (9)-(10) and the pre-branch
-        y_base = None
-        if self.base_gate is not None:
-            # The branch estimates enter the base detached: their own terms of eq. (12) train them, so the
-            # fusion loss on an empty depth view cannot pull the depth head (only the gate, and the residual).
+        y_base, seen = None, None
+        # The branch estimates enter the base detached: their own terms of eq. (12) train them, so the fusion
+        # loss on an empty depth view cannot pull the depth head (only the gate, and the residual).
+        if self.fallback:  # y^l where the depth view holds a point, y^c where it has nothing to say
+            seen = self._seen(batch)
+            y_base = torch.where(seen.unsqueeze(1), y_depth.detach(), y_img.detach())
+        elif self.base_gate is not None:
             y_c, y_l = y_img.detach(), y_depth.detach()
             y_base = y_c + torch.sigmoid(self.base_gate(x_pre)) * (y_l - y_c)
         if isinstance(self.bottleneck, VariationalBottleneck):
             z, mu, logvar = self.bottleneck(x_pre)  # eqs. (13)-(14)
-            return Latent(z, y_img, mu, logvar, y_depth, kl_divergence(mu, logvar), y_base)  # eq. (15)
-        return Latent(self.bottleneck(x_pre), y_img, y_depth=y_depth, y_base=y_base)
+            kl = kl_divergence(mu, logvar)  # eq. (15)
+            return Latent(z, y_img, mu, logvar, y_depth, kl, y_base, seen)
+        return Latent(self.bottleneck(x_pre), y_img, y_depth=y_depth, y_base=y_base, seen=seen)
 
     def regress(self, latent: Latent) -> Tensor:
+        if self.fallback and latent.seen is not None:  # the residual corrects the image base only
+            return latent.base + self.regressor.residual(latent.z) * (~latent.seen).unsqueeze(1)
         return self.regressor(latent.z, latent.base)  # eq. (11): y^c + H_F(z)
 
 
@@ -283,14 +310,16 @@ class ImageOnly(LocalizationModel):
         self.image_encoder = ImageEncoder(
             views, with_box, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box and with_box
         )
-        self.image_head = ImageHead()
+        self.image_head = ImageHead(box_prior=cfg.box_prior and with_box)
 
     def encode(self, batch: Batch) -> Latent:
         inputs = [batch.require(name, self._name) for name in self.input_fields]
         x_c = self.image_encoder(*inputs)  # (B, 128)
-        return Latent(x_c, self.image_head(x_c))
+        return Latent(x_c, self.image_head(x_c, batch.bbox))
 
     def regress(self, latent: Latent) -> Tensor:
+        if self.image_head.prior is not None:  # the head read the box size, which only the edge has
+            return latent.y_img
         return self.image_head(latent.z)  # H_c(x^c)
 
 
@@ -298,26 +327,30 @@ class DepthOnly(LocalizationModel):
     """Depth Only baseline: ``y = y^l = H_l(x^l)`` from the geometric tensor; ``z = x^l`` (128-d), with
     ``depth_prior`` ``[x^l; s]`` (128 + C: the head's prior reads the channel means ``s`` too).
 
-    Its ``Latent.y_img`` is ``None``: there is no image branch.
+    Its ``Latent.y_img`` is ``None``: there is no image branch. With ``cfg.empty_fallback`` a sample whose depth
+    view holds no point answers 0 in the standardised target space (the training mean along the box's ray):
+    an empty view says nothing, and the calibrated sigma of that regime says how little that is.
     """
-
-    input_fields = ("geo",)
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__(cfg)
         self.latent_dim = D_FEATURE + (cfg.geo_channels if cfg.depth_prior else 0)
+        self.input_fields = ("geo", "n_points") if cfg.empty_fallback else ("geo",)
         self.depth_encoder = depth_encoder(cfg)
         self.depth_head = depth_head(cfg)
 
     def encode(self, batch: Batch) -> Latent:
         x_l, stats = self.depth_encoder.features(self._geo(batch))  # (B, 128), (B, C) or None
         z = x_l if self.depth_head.prior is None else torch.cat([x_l, stats], dim=1)
-        return Latent(z, None, y_depth=self.regress(Latent(z, None)))
+        seen = self._seen(batch) if self.cfg.empty_fallback else None
+        return Latent(z, None, y_depth=self.regress(Latent(z, None, seen=seen)), seen=seen)
 
     def regress(self, latent: Latent) -> Tensor:
         if self.depth_head.prior is None:
-            return self.depth_head(latent.z)
-        return self.depth_head(latent.z[:, :D_FEATURE], latent.z[:, D_FEATURE:])
+            y = self.depth_head(latent.z)
+        else:
+            y = self.depth_head(latent.z[:, :D_FEATURE], latent.z[:, D_FEATURE:])
+        return y if latent.seen is None else y * latent.seen.unsqueeze(1)
 
 
 class SimpleConcat(LocalizationModel):
@@ -334,7 +367,7 @@ class SimpleConcat(LocalizationModel):
             2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box
         )
         self.depth_encoder = depth_encoder(cfg)
-        self.image_head = ImageHead()
+        self.image_head = ImageHead(box_prior=cfg.box_prior)
         self.depth_head = depth_head(cfg)
         self.regressor = MLPHead(2 * D_FEATURE)
 
@@ -342,7 +375,7 @@ class SimpleConcat(LocalizationModel):
         x_c = self.image_feature(batch)
         x_l, stats = self.depth_encoder.features(self._geo(batch))
         x_f = torch.cat([x_c, x_l], dim=1)  # (B, 256)
-        return Latent(x_f, self.image_head(x_c), y_depth=self.depth_head(x_l, stats))
+        return Latent(x_f, self.image_head(x_c, batch.bbox), y_depth=self.depth_head(x_l, stats))
 
     def regress(self, latent: Latent) -> Tensor:
         return self.regressor(latent.z)

@@ -33,19 +33,26 @@ class Variant:
       encoders from in two-stage training; ``()`` trains in one stage.
     - ``auxiliary_losses``: the branch estimates (of ``AUXILIARY_LOSSES``) that get their own term of
       eq. (12) because they are heads separate from the output.
+    - ``reads_image``: whether it reads an image (so trains on the samples with an empty depth view,
+      ``TrainConfig.empty_views``).
     """
 
     name: str
     builder: Builder
     stage1: tuple[str, ...] = ()
     auxiliary_losses: tuple[str, ...] = ()
+    reads_image: bool = True
 
 
 _REGISTRY: dict[str, Variant] = {}
 
 
 def register(
-    name: str, *, stage1: tuple[str, ...] = (), auxiliary_losses: tuple[str, ...] = ()
+    name: str,
+    *,
+    stage1: tuple[str, ...] = (),
+    auxiliary_losses: tuple[str, ...] = (),
+    reads_image: bool = True,
 ) -> Callable[[Builder], Builder]:
     """Decorator adding a builder under ``name`` with its declarations; a name can be registered once."""
     unknown = [r for r in stage1 if r not in STAGE1_ROLES] + [
@@ -60,7 +67,7 @@ def register(
     def add(builder: Builder) -> Builder:
         if name in _REGISTRY:
             raise ValueError(f"register: model {name!r} is already registered")
-        _REGISTRY[name] = Variant(name, builder, tuple(stage1), tuple(auxiliary_losses))
+        _REGISTRY[name] = Variant(name, builder, tuple(stage1), tuple(auxiliary_losses), reads_image)
         return builder
 
     return add
@@ -96,8 +103,11 @@ def build_model(name: str, cfg: ModelConfig | None = None) -> LocalizationModel:
 
 
 def base_of(cfg: ModelConfig) -> str:
-    """The base estimate of eq. (11) under ``cfg``: ``"gated"`` (``gated_base``) or the paper's ``"image"``."""
-    return "gated" if cfg.gated_base else "image"
+    """The base estimate of eq. (11) under ``cfg``: ``"switch"`` (``gated_base`` and ``empty_fallback``),
+    ``"gated"`` (``gated_base`` alone) or the paper's ``"image"``."""
+    if cfg.gated_base:
+        return "switch" if cfg.empty_fallback else "gated"
+    return "image"
 
 
 @register("prinet", stage1=("image", "depth"), auxiliary_losses=("img", "depth"))
@@ -116,7 +126,7 @@ def prinet_mlp(cfg: ModelConfig) -> LocalizationModel:
 @register("prinet_gated", stage1=("image", "depth"), auxiliary_losses=("img", "depth"))
 def prinet_gated(cfg: ModelConfig) -> LocalizationModel:
     """PRI-Net whose residual is added to a learned per-axis mix of y^c and y^l (not in the paper), whatever
-    ``cfg.gated_base`` says."""
+    ``cfg.gated_base`` and ``cfg.empty_fallback`` say."""
     return PRINet(cfg, depth_input="geo", bottleneck="vib", base="gated")
 
 
@@ -146,7 +156,7 @@ def image_only_masked_full(cfg: ModelConfig) -> LocalizationModel:
     return ImageOnly(cfg, strategy="masked_full")
 
 
-@register("depth_only")
+@register("depth_only", reads_image=False)
 def depth_only(cfg: ModelConfig) -> LocalizationModel:
     """Depth Only: geometric tensor -> depth encoder -> depth head."""
     return DepthOnly(cfg)
