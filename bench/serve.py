@@ -40,14 +40,14 @@ def server_engine():
     model = build_model("prinet", model_profile("quick")).eval()
     part = ServerPart(model, TargetSpace("ray", (0.0, 0.0, 20.0), (5.0, 5.0, 5.0))).eval()
 
-    def block(z, y_img, box):
+    def block(z, y_img, box, empty):
         with torch.inference_mode():
-            return part(torch.from_numpy(z), torch.from_numpy(y_img), torch.from_numpy(box)).numpy()
+            return part(*(torch.from_numpy(a) for a in (z, y_img, box, empty))).numpy()
 
     sigma_m = np.array([[0.1, 0.1, 0.1], [2.0, 2.0, 3.0]], np.float32)  # (points, no points) x axis
 
     def engine(z, y_img, box, empty):
-        return run_in_blocks(block, z, y_img, box), sigma_m[empty.astype(np.intp)]
+        return run_in_blocks(block, z, y_img, box, empty), sigma_m[empty.astype(np.intp)]
 
     return engine, model.latent_dim
 

@@ -23,10 +23,12 @@ def test_export_parity_and_onnx_engines(deploy_run, deployment, test_frames, tmp
     assert json.loads((out / "export.json").read_text()) == report
 
     stack = stacked(test_frames)
-    np.testing.assert_allclose(
-        OnnxServer(deployment, out)(*stack), TorchServer(deployment)(*stack), atol=1e-5
-    )
-    assert OnnxEdge(deployment, out).fields == ("left", "right", "bbox", "box_px", "geo")  # stereo_box
+    for empty in (None, np.ones(len(test_frames), bool)):  # y^l, and the image base plus the residual
+        np.testing.assert_allclose(
+            OnnxServer(deployment, out)(*stack, empty), TorchServer(deployment)(*stack, empty), atol=1e-5
+        )
+    # stereo_box, and empty_fallback's point count
+    assert OnnxEdge(deployment, out).fields == ("left", "right", "bbox", "box_px", "geo", "n_points")
 
     common = deploy_run.test_args
     assert main(["predict", *common, "--out", str(tmp_path / "t.csv")]) == 0

@@ -26,10 +26,11 @@ from tests.deploy.conftest import request_reply, stacked, thread_server
 TOLERANCE_M = {"f32": 0.0, "f16": 1e-3, "i8": 0.05}
 
 
-def served(address: str, frames, dtype: str, window: int) -> np.ndarray:
+def served(address: str, frames, dtype: str, window: int, empty: bool = False) -> np.ndarray:
+    """Positions of ``frames`` served at ``address`` (each sent as ``empty``: the residual's path, which reads z)."""
     with LatentClient(address, window=window, timeout_s=5.0) as client:
         for i, f in enumerate(frames):
-            client.submit(i, encode_request(i, f.t, f.z, f.y_img, f.box, dtype))
+            client.submit(i, encode_request(i, f.t, f.z, f.y_img, f.box, dtype, empty=empty))
         client.drain()
         assert client.resends == 0 and client.duplicates == 0
         return np.asarray([client.replies[i].pos for i in range(len(frames))], np.float32)
@@ -37,9 +38,13 @@ def served(address: str, frames, dtype: str, window: int) -> np.ndarray:
 
 @pytest.mark.parametrize("dtype", ["f32", "f16", "i8"])
 def test_server_equals_in_process_model(deployment, test_frames, dtype):
-    expected = TorchServer(deployment)(*stacked(test_frames))  # all rows in one call
+    # every frame sent as empty: the answer is then the image base plus the residual of z, which the dtype rounds
+    empty = np.ones(len(test_frames), bool)
+    expected = TorchServer(deployment)(*stacked(test_frames), empty)  # all rows in one call
     with thread_server(deployment) as address:
-        got = served(address, test_frames, dtype, window=5)  # batches of whatever arrived together
+        got = served(
+            address, test_frames, dtype, window=5, empty=True
+        )  # batches of whatever arrived together
     if dtype == "f32":
         assert got.tobytes() == expected.tobytes()  # bit for bit
     else:
@@ -55,7 +60,7 @@ def test_positions_equal_prinet_evaluate(deploy_run, deployment, test_frames):
     assert len(test_frames) == len(cache)  # the same frames survive preprocessing (same skips)
     assert np.array_equal([f.t for f in test_frames], cache.t)
     offline = predict_m(deployment.loaded, cache, np.arange(len(cache)))
-    online = TorchServer(deployment)(*stacked(test_frames))
+    online = TorchServer(deployment)(*stacked(test_frames), [f.empty for f in test_frames])
     np.testing.assert_allclose(online, offline, rtol=0, atol=1e-4)  # float32 rounding of other batch sizes
 
 

@@ -78,4 +78,6 @@ def test_the_rate_path_in_f32_equals_evaluate(fusion_done):
     f32, f16, i8 = (rates[d]["bytes_per_frame"] for d in ("f32", "f16", "i8"))
     # wire version 2: one blob of z, the i8 scale (4 bytes, i8 only), y_img and box; the dtype is a flag
     assert f32 - f16 == 2 * k and f16 - i8 == k - 4
-    assert rates["i8"]["rmse_m"]["mean"] != rates["f32"]["rmse_m"]["mean"]
+    # under the switch (empty_fallback) a view with points is answered by y^l, which the latent's dtype cannot
+    # move; every synthetic test view holds points
+    assert rates["i8"]["rmse_m"]["mean"] == rates["f32"]["rmse_m"]["mean"]

@@ -11,6 +11,9 @@ Float32 results of a matrix product depend on how many rows share it, so the ser
 requests the server batched it with, and ``prinet predict`` (same blocks) gives the same CSV as ``prinet edge``.
 The edge part runs one frame at a time, as a live edge does.
 
+The server part also takes the ``empty`` flag: a model with ``ModelConfig.empty_fallback`` adds its residual
+only where the depth view held no point (a version-1 request carries no flag and goes in as not empty).
+
 Shapes: z (B, k); y_img (B, 3); box (B, 2) = bbox[:, 4:6] of eq. (6); empty (B,) bool; positions, sigma (B, 3) m
 """
 
@@ -67,15 +70,15 @@ class EdgePart(nn.Module):
 
 
 class ServerPart(nn.Module):
-    """``regress`` then the target space's ``decode``: ``(z, y_img, box) -> position`` (LiDAR frame, m)."""
+    """``regress`` then the target space's ``decode``: ``(z, y_img, box, empty) -> position`` (LiDAR frame, m)."""
 
     def __init__(self, model: LocalizationModel, target_space: TargetSpace) -> None:
         super().__init__()
         self.model = model
         self.target_space = target_space
 
-    def forward(self, z: Tensor, y_img: Tensor, box: Tensor) -> Tensor:
-        y = self.model.regress(Latent(z, y_img))  # (B, 3) in the target space
+    def forward(self, z: Tensor, y_img: Tensor, box: Tensor, empty: Tensor) -> Tensor:
+        y = self.model.regress(Latent(z, y_img, seen=~empty))  # (B, 3) in the target space
         return self.target_space.decode(y, bbox_from_centre(box))  # (B, 3) metres
 
 
@@ -142,28 +145,32 @@ class TorchServer:
         self.part = ServerPart(deployment.loaded.model, deployment.loaded.target_space).eval()
         self.deployment = deployment
 
-    def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
+    def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray, empty: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
-            return self.part(torch.from_numpy(z), torch.from_numpy(y_img), torch.from_numpy(box)).numpy()
+            return self.part(*(torch.from_numpy(a) for a in (z, y_img, box, empty))).numpy()
 
-    def __call__(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
-        return run_in_blocks(self._block, z, y_img, box)
+    def __call__(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray, empty=None) -> np.ndarray:
+        """Positions (B, 3); ``empty`` (B,) bool, default none."""
+        return run_in_blocks(self._block, z, y_img, box, empty)
 
     def locate(self, z, y_img, box, empty) -> tuple[np.ndarray, np.ndarray]:
         """Positions (B, 3) and their sigma (B, 3); ``empty`` (B,): the frames without a LiDAR point."""
-        pos = self(z, y_img, box)
+        pos = self(z, y_img, box, empty)
         return pos, self.deployment.sigma(pos, empty)
 
 
-def run_in_blocks(block, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
-    """``block`` over :data:`PAD_ROWS`-row zero-padded chunks of the rows; returns (B, 3) float32."""
+def run_in_blocks(block, z: np.ndarray, y_img: np.ndarray, box: np.ndarray, empty=None) -> np.ndarray:
+    """``block(z, y_img, box, empty)`` over :data:`PAD_ROWS`-row zero-padded chunks of the rows (``empty`` (B,)
+    bool, default none); returns (B, 3) float32."""
     n = len(z)
+    empty = np.zeros(n, bool) if empty is None else np.asarray(empty, bool).reshape(n)
     out = np.empty((n, 3), np.float32)
     for start in range(0, n, PAD_ROWS):
         rows = slice(start, min(start + PAD_ROWS, n))
         m = rows.stop - rows.start
-        padded = [np.zeros((PAD_ROWS, a.shape[1]), np.float32) for a in (z, y_img, box)]
-        for p, a in zip(padded, (z, y_img, box)):
+        arrays = (z, y_img, box, empty)
+        padded = [np.zeros((PAD_ROWS, *a.shape[1:]), np.float32 if a.dtype != bool else bool) for a in arrays]
+        for p, a in zip(padded, arrays):
             p[:m] = a[rows]
         out[rows] = block(*padded)[:m]
     return out
@@ -201,12 +208,13 @@ class OnnxServer:
     def __init__(self, deployment: Deployment, onnx_dir: str | Path) -> None:
         self.session = onnx_session(Path(onnx_dir) / SERVER_ONNX)
         self.deployment = deployment
+        self.inputs = {i.name for i in self.session.get_inputs()}  # the exporter drops inputs a graph ignores
 
-    def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
-        return self.session.run(["pos"], {"z": z, "y_img": y_img, "box": box})[0]
+    def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray, empty: np.ndarray) -> np.ndarray:
+        feeds = {"z": z, "y_img": y_img, "box": box, "empty": empty}
+        return self.session.run(["pos"], {k: v for k, v in feeds.items() if k in self.inputs})[0]
 
-    def __call__(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray) -> np.ndarray:
-        return run_in_blocks(self._block, z, y_img, box)
+    __call__ = TorchServer.__call__
 
     locate = TorchServer.locate
 

@@ -46,7 +46,8 @@ def _export(module: torch.nn.Module, inputs: tuple, names: list[str], outputs: l
 
 
 def _max_diff(session, feeds: dict, expected: tuple) -> float:
-    got = session.run(None, {k: v.numpy() for k, v in feeds.items()})
+    inputs = {i.name for i in session.get_inputs()}  # the exporter drops inputs a graph ignores
+    got = session.run(None, {k: v.numpy() for k, v in feeds.items() if k in inputs})
     return max(float(np.abs(g - e.numpy()).max()) for g, e in zip(got, expected))
 
 
@@ -62,13 +63,25 @@ def export_onnx(deployment: Deployment, out: str | Path, atol: float = 1e-4) -> 
     with torch.no_grad():
         z, y_img = edge(*(getattr(trace, f) for f in fields))
     _export(edge, tuple(getattr(trace, f) for f in fields), fields, ["z", "y_img"], out / EDGE_ONNX)
-    _export(server, (z, y_img, trace.bbox[:, 4:6]), ["z", "y_img", "box"], ["pos"], out / SERVER_ONNX)
+    trace_empty = torch.tensor([False, True])  # one of each, so that a graph that reads the flag keeps it
+    _export(
+        server,
+        (z, y_img, trace.bbox[:, 4:6], trace_empty),
+        ["z", "y_img", "box", "empty"],
+        ["pos"],
+        out / SERVER_ONNX,
+    )
 
     check = example_batch(loaded.config, 5, seed=1, with_target=False)
     edge_feeds = {f: getattr(check, f) for f in fields}
     with torch.no_grad():
         z, y_img = edge(*edge_feeds.values())
-        server_feeds = {"z": z, "y_img": y_img, "box": check.bbox[:, 4:6].contiguous()}
+        server_feeds = {
+            "z": z,
+            "y_img": y_img,
+            "box": check.bbox[:, 4:6].contiguous(),
+            "empty": torch.tensor([False, True, False, True, True]),
+        }
         pos = server(*server_feeds.values())
     report = {
         "model": loaded.name,

@@ -78,12 +78,13 @@ def payload_rmse(run: Path, cache: Path, batch_size: int = 64) -> dict:
         ys.append(y_img)
         boxes.append(batch.bbox[:, 4:6].numpy())
     z, y_img, box = (np.concatenate(a).astype(np.float32) for a in (zs, ys, boxes))
+    empty = cache_obj.column("n_points")[indices] == 0  # the wire's flag: where the latent's residual applies
     target = cache_obj.target[indices].astype(np.float64)
     out: dict = {"k": int(deployment.k), "frames": int(len(indices))}
     for dtype in DTYPES:
-        sent = [encode_request(i, 0.0, z[i], y_img[i], box[i], dtype) for i in range(len(z))]
+        sent = [encode_request(i, 0.0, z[i], y_img[i], box[i], dtype, empty[i]) for i in range(len(z))]
         received = np.stack([dequantize(*_payload(z[i], dtype)) for i in range(len(z))])
-        err = server(received.astype(np.float32), y_img, box).astype(np.float64) - target
+        err = server(received.astype(np.float32), y_img, box, empty).astype(np.float64) - target
         rmse = {a: float(np.sqrt(np.mean(err[:, i] ** 2))) for i, a in enumerate("xyz")}
         out[dtype] = {
             "bytes_per_frame": float(np.mean([len(m) for m in sent])),
