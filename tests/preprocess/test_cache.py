@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from prinet.preprocess.cache import Cache, check_compatible, write_shard
-from prinet.preprocess.dataset import CacheDataset, NoiseConfig, PointDropout, collate_batches
+from prinet.preprocess.dataset import CacheDataset, NoiseConfig, Occlusion, PointDropout, collate_batches
 from prinet.profiles import cache_profile
 from tests.fixtures.synthetic_cache import make_synthetic_cache, synthetic_records
 
@@ -102,6 +102,35 @@ def test_point_dropout_depends_on_seed_epoch_and_sample_only(tmp_path):
     torch.testing.assert_close(none.geo, clean.geo)
     with pytest.raises(ValueError, match="PointDropout.fraction"):
         PointDropout(fraction=1.5)
+
+
+def test_training_occlusion_is_the_evaluation_square_drawn_per_sample_and_epoch(tmp_path):
+    make_synthetic_cache(tmp_path, n_sequences=2, per_sequence=10)
+    cache = Cache(tmp_path)
+    clean = CacheDataset(cache).__getitems__(list(range(20)))
+    assert clean.index is not None
+    ds = CacheDataset(cache, occlusion=Occlusion(fraction=1.0, seed=5))
+    e0 = ds.__getitems__([(i, 0) for i in range(20)])
+    again = ds.__getitems__([(i, 0) for i in reversed(range(20))])
+    torch.testing.assert_close(e0.left, again.left.flip(0))  # per sample, not per call order
+    assert e0.index is None  # crops no longer as cached: no reuse of a frozen encoder's output
+    blacked = ((e0.left == 0) & (clean.left != 0)).flatten(1).any(1)
+    assert blacked.float().mean() > 0.5  # U(0, 40) px at 224 px: most squares cover a pixel at 64 px
+    changed = e0.left != clean.left
+    assert (e0.left[changed] == 0).all()  # only blacked out, nothing else touched
+    torch.testing.assert_close(e0.geo, clean.geo)  # the depth view is left alone
+    e1 = ds.__getitems__([(i, 1) for i in range(20)])
+    assert not torch.equal(e0.left, e1.left)  # a fresh draw each epoch
+    # the squares are the evaluation's: the same side and rng give the same square
+    rng = np.random.default_rng([5, 0, 3, 1])
+    side = Occlusion(fraction=1.0, seed=5).side_px(rng)
+    fields = cache.read(np.array([3]))
+    CacheDataset._occlude(0, fields, rng, side, 1)
+    torch.testing.assert_close(torch.from_numpy(fields["left"][0]).float() / 255, e0.left[3])
+    none = CacheDataset(cache, occlusion=Occlusion(fraction=0.0)).__getitems__([(i, 3) for i in range(20)])
+    torch.testing.assert_close(none.left, clean.left)
+    with pytest.raises(ValueError, match="Occlusion"):
+        Occlusion(fraction=-0.1)
 
 
 def test_refuses_foreign_or_broken_caches(tmp_path):

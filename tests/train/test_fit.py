@@ -14,6 +14,7 @@ from prinet.preprocess.cache import Cache
 from prinet.train import TrainConfig, read_checkpoint, train_run
 from prinet.train.checkpoint import load_model
 from prinet.train.data import part_indices
+from tests.fixtures.synthetic_cache import make_synthetic_cache
 
 TINY = TrainConfig(n_folds=2, batch_size=4, max_epochs=1, log_every_n_steps=1)
 
@@ -143,3 +144,26 @@ def test_resume_continues_exactly_and_a_kill_during_a_write_keeps_the_old_checkp
     for (name, x), y in zip(a.state_dict().items(), b.state_dict().values()):
         torch.testing.assert_close(x, y, rtol=0, atol=0, msg=name)  # bit-identical to the uninterrupted run
     assert resumed["best_val_loss"] == pytest.approx(ref["best_val_loss"], rel=1e-6)
+
+
+def test_by_default_only_the_models_that_read_an_image_train_on_empty_views(tmp_path):
+    root = make_synthetic_cache(tmp_path / "cache", n_sequences=3, per_sequence=8, seed=1)
+    for shard in (root / "shards").iterdir():  # every other sample: no LiDAR point
+        n = np.load(shard / "n_points.npy")
+        n[::2] = 0
+        np.save(shard / "n_points.npy", n)
+    cache = Cache(root)
+    counts, norms, split = {}, {}, None
+    for model in ("image_only", "depth_only"):
+        run = tmp_path / model
+        train_run(run, root, model, train=TrainConfig(n_folds=2, batch_size=4, max_steps=1), progress=False)
+        config = json.loads((run / "config.json").read_text())
+        counts[model] = config["data"]["counts"]["train"]
+        norms[model] = json.loads((run / "normalisation.json").read_text())
+        split = from_dict(RunSplit, config["split"])
+    train_idx = part_indices(cache, split, "train")
+    empty = cache.column("n_points")[train_idx] == 0
+    assert 0 < empty.sum() < len(train_idx)
+    assert counts == {"image_only": len(train_idx), "depth_only": int((~empty).sum())}
+    # one standardisation for the split, so that stage 2 reads both heads in its own units
+    assert norms["image_only"] == norms["depth_only"] and norms["depth_only"]["samples"] == len(train_idx)

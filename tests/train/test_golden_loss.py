@@ -82,6 +82,8 @@ def golden_curve(workdir: Path) -> dict:
             geo_stats=False,
             depth_prior=False,
             gated_base=False,
+            empty_fallback=False,
+            box_prior=False,
         )
         train_run(
             workdir / "run",

@@ -1,5 +1,5 @@
-"""``fit_depth_prior``: the depth head's prior is the least-squares line of the training targets on the
-standardised channel means, fitted before the first step."""
+"""``fit_depth_prior`` / ``fit_box_prior``: the heads' priors are the least-squares lines of the training targets on
+the standardised channel means / box size features, fitted before the first step."""
 
 import dataclasses
 
@@ -10,7 +10,7 @@ import torch
 from prinet.models import ModelConfig, build_model
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.splat import CHANNELS
-from prinet.train.prior import fit_depth_prior
+from prinet.train.prior import fit_box_prior, fit_depth_prior
 from prinet.train.targets import TargetSpace
 
 CFG = ModelConfig(crop_hw=(64, 64), depth_hw=(64, 64), max_points=16)
@@ -66,3 +66,42 @@ def test_no_sample_with_a_point_is_one_clear_error(tiny_cache):
     empty = np.flatnonzero(cache.column("n_points") == 0)
     with pytest.raises(ValueError, match="no training sample has a LiDAR point"):
         fit_depth_prior(build_model("depth_only", CFG), cache, empty, space_of(cache, np.arange(len(cache))))
+
+
+def test_the_box_prior_is_the_least_squares_line_on_the_box_size(tiny_cache):
+    cache = Cache(tiny_cache)
+    idx = np.arange(len(cache))
+    space = space_of(cache, idx)
+    model = build_model("image_only", CFG)
+    rmse = fit_box_prior(model, cache, idx, space)
+
+    bbox = cache.column("bbox").astype(np.float64)
+    s = np.sqrt(bbox[:, 6] * bbox[:, 7])  # by hand: the geometric mean of the normalised width and height
+    f = np.stack([1 / s, np.log(s)], axis=1)
+    f = (f - f.mean(0)) / f.std(0, ddof=1)
+    y = space.encode(torch.as_tensor(cache.target, dtype=torch.float64), torch.as_tensor(bbox)).numpy()
+    design = np.hstack([f, np.ones((len(f), 1))])
+    solution, *_ = np.linalg.lstsq(design, y, rcond=None)
+    assert rmse == pytest.approx(np.sqrt(((design @ solution - y) ** 2).mean()), rel=1e-4)
+    assert rmse < np.sqrt((y**2).mean())
+    # the head adds exactly that line to its own output: with the linear layer zeroed, the head is the line
+    head = model.image_head
+    with torch.no_grad():
+        head.fc.weight.zero_()
+        head.fc.bias.zero_()
+        out = head(torch.zeros(len(bbox), 128), torch.as_tensor(bbox, dtype=torch.float32)).numpy()
+    assert np.allclose(out, design @ solution, atol=1e-4)
+
+
+def test_models_without_a_box_prior_are_left_alone(tiny_cache):
+    cache = Cache(tiny_cache)
+    idx = np.arange(len(cache))
+    for name, cfg in (
+        ("depth_only", CFG),
+        ("image_only", dataclasses.replace(CFG, box_prior=False)),
+        ("image_only_roi", CFG),  # no box vector, no box prior
+    ):
+        model = build_model(name, cfg)
+        before = {k: v.clone() for k, v in model.state_dict().items()}
+        assert fit_box_prior(model, cache, idx, space_of(cache, idx)) is None
+        assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())

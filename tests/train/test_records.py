@@ -50,12 +50,12 @@ def test_a_run_record_round_trips_and_reads_typed(run):
         (lambda d: d["data"].pop("cache_hash"), r"config.json: missing required key 'data.cache_hash'"),
         (lambda d: d["train"].update(lr_new="fast"), r"config.json: train.lr_new: expected a number"),
         (
-            lambda d: d.update(version=9),
-            r"config.json: expected format 'prinet-run' version 8, found format 'prinet-run' version 9",
+            lambda d: d.update(version=10),
+            r"config.json: expected format 'prinet-run' version 9, found format 'prinet-run' version 10",
         ),
         (
             lambda d: d.update(format="prinet-eval"),
-            r"config.json: expected format 'prinet-run' version 8, found format 'prinet-eval'",
+            r"config.json: expected format 'prinet-run' version 9, found format 'prinet-eval'",
         ),
     ],
 )
@@ -143,7 +143,7 @@ def test_a_version_6_run_and_checkpoint_read_without_geo_stats(run):
 
 def test_a_run_of_another_version_is_refused_by_every_reader(run, tiny_cache):
     _edit(run / "config.json", lambda d: d.update(version=0))
-    with pytest.raises(ValueError, match="version 8, found format 'prinet-run' version 0"):
+    with pytest.raises(ValueError, match="version 9, found format 'prinet-run' version 0"):
         evaluate_run(run, tiny_cache)
     with pytest.raises(FormatError, match="not a prinet run directory"):
         read_run_record(run / "nothing")
@@ -159,9 +159,9 @@ def test_checkpoint_metadata_is_typed_and_strict(run):
     with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): missing required key 'target_std'"):
         checkpoint_meta({k: v for k, v in to_dict(meta).items() if k != "target_std"}, "x.ckpt")
     with pytest.raises(
-        FormatError, match="expected format 'prinet-checkpoint' version 8, found .* version 9"
+        FormatError, match="expected format 'prinet-checkpoint' version 9, found .* version 10"
     ):
-        checkpoint_meta({**to_dict(meta), "version": 9}, "x.ckpt")
+        checkpoint_meta({**to_dict(meta), "version": 10}, "x.ckpt")
 
 
 def test_eval_result_round_trips_and_is_strict(tmp_path):
@@ -225,4 +225,18 @@ def test_a_version_7_run_reads_as_trained_on_its_empty_views(run):
     _edit(run / "config.json", as_v7)
     record = read_run_record(run)
     assert record.train.empty_views is True and record.version == RUN_VERSION
-    assert TrainConfig().empty_views is False
+    assert TrainConfig().empty_views is None  # version 9: the models that read an image
+
+
+def test_a_version_8_run_reads_without_the_fallback_the_box_prior_and_occlusion(run):
+    """Version 8 predates empty_fallback, box_prior and training-time occlusion: it reads them off."""
+
+    def as_v8(d):
+        d["version"] = 8
+        del d["model"]["config"]["empty_fallback"], d["model"]["config"]["box_prior"]
+        del d["train"]["occlusion"], d["train"]["fusion_occlusion"]
+
+    _edit(run / "config.json", as_v8)
+    record = read_run_record(run)
+    assert not record.model.config.empty_fallback and not record.model.config.box_prior
+    assert record.train.occlusion == record.train.fusion_occlusion == 0.0 and record.version == RUN_VERSION

@@ -66,8 +66,13 @@ def test_two_stage_copies_encoders_and_fine_tunes_them_slowly(tiny_cache, tmp_pa
         if k in params and k.startswith(("image_encoder.", "depth_encoder."))
     )
     head_shift = max(
-        (params[k] - v).abs().max().item() for k, v in image.items() if k.startswith("image_head.")
+        (params[k] - v).abs().max().item()
+        for k, v in image.items()
+        if k.startswith("image_head.") and k in params
     )
+    # the box prior's buffers come with the head, as fitted in stage 1
+    buffers = dict(fused.named_buffers())
+    assert all(torch.equal(buffers[k], v) for k, v in image.items() if k.startswith("image_head.prior."))
     assert 0 < enc_shift <= 3e-6 and head_shift > 5e-4
     # rerunning reuses every finished stage; without --resume an existing run is refused
     assert train_stages(run, tiny_cache, "prinet", train=cfg, resume=True, progress=False) == summary

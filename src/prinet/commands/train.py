@@ -71,6 +71,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         ("num-workers", non_negative),
         ("point-dropout", fraction),
         ("fusion-point-dropout", fraction),
+        ("occlusion", fraction),
+        ("fusion-occlusion", fraction),
         ("fusion-max-steps", steps),
     ):
         p.add_argument(f"--{name}", type=tp, help=f"TrainConfig.{name.replace('-', '_')}")
@@ -86,7 +88,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--empty-views",
         action=argparse.BooleanOptionalAction,
-        help="TrainConfig.empty_views: train and validate on the samples without a LiDAR point too (default no)",
+        help="TrainConfig.empty_views: train and validate every model on the samples without a LiDAR point "
+        "too / no model (default: the models that read an image)",
     )
     p.add_argument(
         "--split-by",
@@ -141,6 +144,8 @@ def train_config_from(args: argparse.Namespace):
         "num_workers",
         "point_dropout",
         "fusion_point_dropout",
+        "occlusion",
+        "fusion_occlusion",
         "fusion_max_steps",
         "freeze_copied",
         "empty_views",
@@ -179,7 +184,12 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--init-from and --stages auto both choose the stage-1 encoders; give one")
     train = train_config_from(args)
     if init_from:  # a stage-2 run by hand: the point dropout of `--stages auto`'s stage 2
-        for stage1, stage2 in (("point_dropout", "fusion_point_dropout"), ("max_steps", "fusion_max_steps")):
+        pairs = (
+            ("point_dropout", "fusion_point_dropout"),
+            ("occlusion", "fusion_occlusion"),
+            ("max_steps", "fusion_max_steps"),
+        )
+        for stage1, stage2 in pairs:
             if getattr(args, stage1) is not None:
                 flag, flag2 = (f"--{name.replace('_', '-')}" for name in (stage1, stage2))
                 raise ValueError(f"{flag} is stage 1's; a run with --init-from is stage 2 and takes {flag2}")

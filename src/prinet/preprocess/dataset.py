@@ -11,9 +11,10 @@ crop size); ``mask_ratio`` drops each LiDAR point of the depth view with that pr
 geometric tensor from the points that are left and keeps only those in ``points`` / ``n_points``.
 
 Training-time LiDAR signal loss (:class:`PointDropout`): a fraction of the samples lose their depth-view points
-at a ratio drawn per sample and epoch, so a model sees thinned and empty depth views while it learns. Its
-batches are lists of ``(position, epoch)`` pairs (:class:`~prinet.train.data.EpochBatchSampler` with
-``with_epoch``), so the draw is a function of ``(seed, epoch, sample)`` only, in DataLoader workers too.
+at a ratio drawn per sample and epoch, so a model sees thinned and empty depth views while it learns; training-time
+occlusion (:class:`Occlusion`) does the same for the crops with the evaluation's squares. Their batches are lists
+of ``(position, epoch)`` pairs (:class:`~prinet.train.data.EpochBatchSampler` with ``with_epoch``), so the draw
+is a function of ``(seed, epoch, sample)`` only, in DataLoader workers too.
 """
 
 from __future__ import annotations
@@ -76,10 +77,30 @@ class PointDropout:
         return min(1.0, 1.25 * r) if thinned < self.fraction else 0.0
 
 
+@dataclass(frozen=True)
+class Occlusion:
+    """Training-time image occlusion: each sample, with probability ``fraction``, gets one square per crop (as
+    ``NoiseConfig.mask_size_px`` does) of side ``U(0, max_px)`` px at 224-px crops, drawn per sample and epoch."""
+
+    fraction: float = 0.0
+    max_px: float = 40.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.fraction <= 1.0 or self.max_px < 0:
+            raise ValueError(f"Occlusion: expected a fraction in [0, 1] and max_px >= 0, found {self}")
+
+    def side_px(self, rng: np.random.Generator) -> float:
+        """A sample's square side at 224 px (0: untouched), drawn from ``rng``."""
+        occluded, u = rng.random(2)
+        return self.max_px * u if occluded < self.fraction else 0.0
+
+
 class CacheDataset(Dataset):
     """Samples ``indices`` of ``cache`` (all by default) as model inputs; see the module docstring.
 
-    ``items`` are positions into ``indices``, or ``(position, epoch)`` pairs when ``dropout`` is given.
+    ``items`` are positions into ``indices``, or ``(position, epoch)`` pairs when ``dropout`` or ``occlusion``
+    is given.
     """
 
     def __init__(
@@ -88,12 +109,13 @@ class CacheDataset(Dataset):
         indices: np.ndarray | None = None,
         noise: NoiseConfig = NoiseConfig(),
         dropout: PointDropout | None = None,
+        occlusion: Occlusion | None = None,
     ):
         self.cache = cache
         self.indices = np.arange(len(cache)) if indices is None else np.asarray(indices, np.int64)
         if len(self.indices) and (self.indices.min() < 0 or self.indices.max() >= len(cache)):
             raise ValueError(f"CacheDataset: indices outside 0..{len(cache) - 1}")
-        self.noise, self.dropout = noise, dropout
+        self.noise, self.dropout, self.occlusion = noise, dropout, occlusion
         self.sample_config = from_dict(SampleConfig, cache.config["sample"], f"{cache.root}/manifest.json")
 
     def __len__(self) -> int:
@@ -103,7 +125,7 @@ class CacheDataset(Dataset):
         return self.__getitems__([i])
 
     def __getitems__(self, items: list[int] | list[tuple[int, int]]) -> Batch:
-        if self.dropout is None:
+        if self.dropout is None and self.occlusion is None:
             idx = self.indices[np.asarray(items, np.int64)]
         else:
             pos, epochs = np.asarray(items, np.int64).reshape(-1, 2).T
@@ -117,8 +139,19 @@ class CacheDataset(Dataset):
                 ratio = self.dropout.ratio(rng)
                 if ratio > 0:
                     self._drop_points(row, fields, rng, ratio)
+        occluding = self.occlusion is not None and self.occlusion.fraction > 0
+        if occluding:
+            for row, (index, epoch) in enumerate(zip(idx.tolist(), epochs.tolist())):
+                rng = np.random.default_rng(
+                    [self.occlusion.seed, epoch, index, 1]
+                )  # apart from the dropout's
+                side = self.occlusion.side_px(rng)
+                if side > 0:
+                    self._occlude(row, fields, rng, side, 1)
         batch = batch_from_fields(fields)
-        if self.noise.mask_size_px == 0:  # crops as cached: a frozen image encoder's output is per sample
+        if (
+            self.noise.mask_size_px == 0 and not occluding
+        ):  # crops as cached: an encoder's output is per sample
             batch = dataclasses.replace(batch, index=torch.from_numpy(idx))
         return batch
 
@@ -127,12 +160,16 @@ class CacheDataset(Dataset):
         for row, index in enumerate(idx):
             rng = np.random.default_rng([noise.seed, int(index)])
             if noise.mask_size_px > 0:
-                for name in ("left", "right"):
-                    img = fields[name][row]  # (3, H, W)
-                    mask = occlusion_squares(img.shape[1:], noise.mask_size_px, noise.n_masks, rng)
-                    img[:, mask] = 0
+                self._occlude(row, fields, rng, noise.mask_size_px, noise.n_masks)
             if noise.mask_ratio > 0:
                 self._drop_points(row, fields, rng, noise.mask_ratio)
+
+    @staticmethod
+    def _occlude(row: int, fields: dict[str, np.ndarray], rng: np.random.Generator, side_px: float, n: int):
+        """Black out ``n`` random squares of side ``side_px`` (at 224 px) in each crop of batch row ``row``."""
+        for name in ("left", "right"):
+            img = fields[name][row]  # (3, H, W)
+            img[:, occlusion_squares(img.shape[1:], side_px, n, rng)] = 0
 
     def _drop_points(self, row: int, fields: dict[str, np.ndarray], rng: np.random.Generator, ratio: float):
         """Drop each depth-view point of batch row ``row`` with probability ``ratio``; re-splat ``geo``."""

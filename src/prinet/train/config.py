@@ -66,11 +66,18 @@ class TrainConfig:
       replaces it for the fusion run of two-stage training (stage 2). Default 0 and 0.5: Depth Only learns
       clean views (thinned ones cost it half its accuracy), and the fusion learns, over frozen branches, to
       rely on the image branch where the depth view is thinned or empty (docs/accuracy.md).
+    - ``occlusion``: training-time image occlusion, the fraction of training samples whose crops get one black
+      square of side ``U(0, 40)`` px at 224 px (:class:`~prinet.preprocess.dataset.Occlusion`, the squares of the
+      evaluation's ``--mask-size``; 0: off). ``fusion_occlusion`` replaces it in stage 2 (where it costs the reuse
+      of the frozen image encoder's output). Default 0 in both: with the box prior, Image Only trained with 0.5 lost
+      more clean than it gained occluded on held-out flights (1.84 -> 2.46 m over all test samples, 2.27 -> 2.25 m
+      under Table II's 40 px squares; docs/accuracy.md, "Regimes").
     - ``empty_views``: train and validate on the samples whose depth view holds no LiDAR point too (caches keep
-      them, flagged, so that evaluation and deployment answer them). Default ``False``: trained on them, Depth
-      Only's error on the samples with points grew from 0.072 to 0.372 m and PRI-Net's from 0.156 to 0.399 m on the
-      demo's data (8 % of its samples empty; docs/accuracy.md, "Every instant"); an empty view carries no depth,
-      and point dropout already teaches the fusion to fall back to the image where the view is thinned or emptied.
+      them, flagged, so that evaluation and deployment answer them). ``None`` (default): the models that read an
+      image do (Image Only, and the fusion, which must learn to answer there), the depth-only ones do not (an
+      empty view carries no depth: trained on them, Depth Only's error on the samples with points grew from 0.072
+      to 0.372 m on the demo's data; docs/accuracy.md, "Every instant"). ``True`` / ``False``: every model / none
+      (``False`` was the default of version-8 runs).
     - ``fusion_max_steps``: ``max_steps`` of that fusion run (-1: epochs). Default 800, twice stage 1's: over
       frozen branches a step costs a quarter of an Image Only step, and PRI-Net's residual was still
       improving at 400 (0.208 -> 0.178 m on the quick data, docs/accuracy.md).
@@ -109,9 +116,11 @@ class TrainConfig:
     warmup_fraction: float = 0.15
     point_dropout: float = 0.0
     fusion_point_dropout: float = 0.5
+    occlusion: float = 0.0
+    fusion_occlusion: float = 0.0
     fusion_max_steps: int = 800
     freeze_copied: bool = True
-    empty_views: bool = False
+    empty_views: bool | None = None
     split_by: Literal["sequence", "frame"] = "sequence"
 
     @property
@@ -174,7 +183,7 @@ class TrainConfig:
             raise ValueError(
                 f"TrainConfig.warmup_fraction: expected a value in (0, 1), found {self.warmup_fraction}"
             )
-        for name in ("point_dropout", "fusion_point_dropout"):
+        for name in ("point_dropout", "fusion_point_dropout", "occlusion", "fusion_occlusion"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(
                     f"TrainConfig.{name}: expected a fraction in [0, 1], found {getattr(self, name)}"

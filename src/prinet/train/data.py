@@ -21,7 +21,7 @@ from torch.utils.data import DataLoader, Sampler
 
 from prinet.data.splits import PARTS, RunSplit, SplitConfig, frame_split, kfold, train_test_split
 from prinet.preprocess.cache import Cache
-from prinet.preprocess.dataset import CacheDataset, NoiseConfig, PointDropout, collate_batches
+from prinet.preprocess.dataset import CacheDataset, NoiseConfig, Occlusion, PointDropout, collate_batches
 
 NO_NOISE = NoiseConfig()
 
@@ -181,7 +181,8 @@ class CacheDataModule(pl.LightningDataModule):
 
     Batches come whole from :class:`CacheDataset` (one read per shard and field); targets stay in metres
     (the LightningModule standardises them). ``noise`` applies to val/test only, ``point_dropout`` (the
-    fraction of training samples thinned, :class:`~prinet.preprocess.dataset.PointDropout`) to train only.
+    fraction of training samples thinned, :class:`~prinet.preprocess.dataset.PointDropout`) and ``occlusion``
+    (the fraction occluded, :class:`~prinet.preprocess.dataset.Occlusion`) to train only.
     """
 
     def __init__(
@@ -193,6 +194,7 @@ class CacheDataModule(pl.LightningDataModule):
         seed: int = 0,
         noise: NoiseConfig = NO_NOISE,
         point_dropout: float = 0.0,
+        occlusion: float = 0.0,
     ) -> None:
         super().__init__()
         self.cache_root, self.indices = (
@@ -200,7 +202,7 @@ class CacheDataModule(pl.LightningDataModule):
             {k: np.asarray(v, np.int64) for k, v in indices.items()},
         )
         self.batch_size, self.num_workers, self.seed, self.noise = batch_size, num_workers, seed, noise
-        self.point_dropout = point_dropout
+        self.point_dropout, self.occlusion = point_dropout, occlusion
         self.cache: Cache | None = None
         self.samplers: dict[str, EpochBatchSampler] = {}
 
@@ -221,6 +223,7 @@ class CacheDataModule(pl.LightningDataModule):
         train = part == "train"
         noise = NoiseConfig() if train else self.noise
         dropout = PointDropout(self.point_dropout, self.seed) if train and self.point_dropout > 0 else None
+        occlusion = Occlusion(self.occlusion, seed=self.seed) if train and self.occlusion > 0 else None
         rank, world = self._rank()
         sampler = EpochBatchSampler(
             len(idx),
@@ -230,12 +233,12 @@ class CacheDataModule(pl.LightningDataModule):
             rank=rank,
             world_size=world,
             even=train,
-            with_epoch=dropout is not None,
+            with_epoch=dropout is not None or occlusion is not None,
         )
         self.samplers[part] = sampler
         workers = self.num_workers
         return DataLoader(
-            CacheDataset(self.cache, idx, noise=noise, dropout=dropout),
+            CacheDataset(self.cache, idx, noise=noise, dropout=dropout, occlusion=occlusion),
             batch_sampler=sampler,
             collate_fn=collate_batches,
             num_workers=workers,

@@ -37,10 +37,10 @@ from prinet.storage import read_json, write_json
 from prinet.train import run as rundir
 from prinet.train.checkpoint import LAST, RunCheckpoint, model_state, read_checkpoint, read_meta
 from prinet.train.config import DEFAULT_HARDWARE, DEFAULT_TRAIN, HardwareConfig, TrainConfig
-from prinet.train.data import CacheDataModule, plan_split, training_indices
+from prinet.train.data import CacheDataModule, part_indices, plan_split, training_indices
 from prinet.train.hardware import check_hardware, check_loader_workers
 from prinet.train.module import LocalizationModule, describe_groups, optimizer_groups
-from prinet.train.prior import fit_depth_prior
+from prinet.train.prior import fit_box_prior, fit_depth_prior
 from prinet.train.records import (
     DataRecord,
     GroupRecord,
@@ -301,15 +301,19 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         split = plan_split(cache_obj, train.split, req.fold)
         pretrained_keys = []
         stage1 = read_stage1(req.init_from)
-    indices = training_indices(cache_obj, split, train.empty_views)
+    empty_views = variant(req.model).reads_image if train.empty_views is None else train.empty_views
+    indices = training_indices(cache_obj, split, empty_views)
     for part in ("train", "val"):
         if len(indices[part]) == 0:
             raise ValueError(f"{cache_obj.root}: the {part} part of fold {req.fold} has no labelled samples")
     train_idx = indices["train"]
+    # The standardisation is the split's, over every training sample whichever a model trains on (empty views
+    # or not), so that a stage-1 head copied into stage 2 answers in the fusion's units.
+    space_idx = part_indices(cache_obj, split, "train")
     space = TargetSpace.fit(
         train.target,
-        cache_obj.target[train_idx],
-        cache_obj.column("bbox")[train_idx],
+        cache_obj.target[space_idx],
+        cache_obj.column("bbox")[space_idx],
         cache_obj.rectified_left,
         cache_obj.rect_from_lidar,
     )
@@ -318,6 +322,8 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     sources: dict[str, Stage1Source] = {}
     if state == "fresh" and "depth" not in req.init_from:  # a copied depth branch brings its own prior
         fit_depth_prior(module.model, cache_obj, train_idx, space)
+    if state == "fresh" and "image" not in req.init_from:  # so does a copied image branch
+        fit_box_prior(module.model, cache_obj, train_idx, space)
     if state == "fresh" and req.init_from:
         pretrained_keys, sources = copy_stage1(module, stage1)
         module.pretrained_keys = tuple(pretrained_keys)
@@ -356,7 +362,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
             {
                 "mean_m": list(space.mean),
                 "std_m": list(space.std),
-                "samples": int(len(train_idx)),
+                "samples": int(len(space_idx)),
                 "target_space": to_dict(space),
             },
         )
@@ -376,6 +382,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         train.num_workers,
         train.seed,
         point_dropout=train.point_dropout,
+        occlusion=train.occlusion,
     )
     data.cache = cache_obj
     t0 = time.perf_counter()

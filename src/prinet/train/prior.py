@@ -1,4 +1,4 @@
-"""The depth head's prior (``ModelConfig.depth_prior``), fitted in closed form before the first step.
+"""The branch heads' priors (``ModelConfig.depth_prior``, ``box_prior``), fitted in closed form before the first step.
 
 A view's LiDAR hits measure the UAV's depth directly: on the quick data the mean depth of the hits is the
 depth to within ~0.1 m, and a line from it is what a depth branch should start from. Gradient descent draws that
@@ -7,6 +7,11 @@ a few hundred steps at 1e-3 reach a slope of ~0.2 where the target needs ~1. :fu
 the prior (:class:`prinet.models.heads.DepthHead`) to the least-squares fit of the standardised training targets on
 the standardised channel means, and the standardisation to those means' statistics; the network then learns what
 the line misses. Fitted on the samples whose view holds a point, like the depth loss (``L_depth``).
+
+The image head's box prior (:class:`prinet.models.heads.BoxPrior`) is the same idea for the box: the closed form
+``box_fit`` draws (depth from the box size), as a least-squares line of the standardised targets on the box size
+features, fitted on every training sample (:func:`fit_box_prior`). Without it Image Only, trained by MSE, pulls
+the far (small-box) drones towards the mean range and loses to ``box_fit`` there (docs/accuracy.md, "Regimes").
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ import numpy as np
 import torch
 
 from prinet.models.encoders import geo_channel_means
-from prinet.models.heads import DepthHead
+from prinet.models.heads import DepthHead, ImageHead, box_size_features
 from prinet.models.network import LocalizationModel
 from prinet.preprocess.cache import Cache
 from prinet.train.targets import TargetSpace
@@ -60,4 +65,31 @@ def fit_depth_prior(
         head.prior.bias.copy_(solution[-1])
         rmse = float((design @ solution - y).square().mean().sqrt())
     log.info("depth prior: least squares on %d training samples, RMSE %.4f (standardised)", len(seen), rmse)
+    return rmse
+
+
+def fit_box_prior(
+    model: LocalizationModel, cache: Cache, indices: np.ndarray, space: TargetSpace
+) -> float | None:
+    """Fit ``model.image_head``'s box prior on the samples ``indices`` of ``cache`` (targets in ``space``);
+    returns the fit's RMSE in standardised units, or ``None`` where the model has no box prior."""
+    head = getattr(model, "image_head", None)
+    if not isinstance(head, ImageHead) or head.prior is None:
+        return None
+    if len(indices) < 3:
+        raise ValueError(f"{cache.root}: {len(indices)} training samples; the box prior needs at least 3")
+    bbox = torch.as_tensor(cache.column("bbox")[indices], dtype=torch.float64)  # (N, 8)
+    f = box_size_features(bbox)  # (N, 2)
+    mean, std = f.mean(dim=0), f.std(dim=0).clamp(min=1e-6)
+    y = space.encode(torch.as_tensor(cache.target[indices], dtype=torch.float64), bbox)  # (N, 3) standardised
+    design = torch.cat([(f - mean) / std, torch.ones(len(f), 1, dtype=torch.float64)], dim=1)  # (N, 3)
+    solution = torch.linalg.lstsq(design, y, driver="gelsd").solution  # (3, 3)
+    prior = head.prior
+    with torch.no_grad():
+        prior.mean.copy_(mean)
+        prior.std.copy_(std)
+        prior.weight.copy_(solution[:-1].T)
+        prior.bias.copy_(solution[-1])
+    rmse = float((design @ solution - y).square().mean().sqrt())
+    log.info("box prior: least squares on %d training samples, RMSE %.4f (standardised)", len(indices), rmse)
     return rmse

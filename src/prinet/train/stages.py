@@ -63,10 +63,13 @@ def fit_stages(out: str | Path, request: RunRequest) -> dict:
 
 
 def fusion_train(train: TrainConfig) -> TrainConfig:
-    """The training config of stage 2: ``fusion_point_dropout`` and ``fusion_max_steps`` replace
-    ``point_dropout`` and ``max_steps``."""
+    """The training config of stage 2: ``fusion_point_dropout``, ``fusion_occlusion`` and ``fusion_max_steps``
+    replace ``point_dropout``, ``occlusion`` and ``max_steps``."""
     return dataclasses.replace(
-        train, point_dropout=train.fusion_point_dropout, max_steps=train.fusion_max_steps
+        train,
+        point_dropout=train.fusion_point_dropout,
+        occlusion=train.fusion_occlusion,
+        max_steps=train.fusion_max_steps,
     )
 
 
