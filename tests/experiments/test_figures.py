@@ -59,6 +59,10 @@ METRICS = {
             lab: {"IB": {str(k): 0.16 for k in K}, "MLP": {str(k): 0.15 for k in K}}
             for lab in ("none", "mask_size=20, mask_ratio=0.1")
         },
+        "branches": {
+            lab: {"Image Only": s(2.0), "Depth Only": s(0.1)}
+            for lab in ("none", "mask_size=20, mask_ratio=0.1")
+        },
         "baselines": {
             lab: {"lidar_cluster": 0.12, "box_fit": 2.5, "train_mean": 7.0}
             for lab in ("none", "mask_size=20, mask_ratio=0.1")
@@ -140,3 +144,14 @@ def test_data_volume_reads_the_xn_to_z_reduction_of_the_volume_module():
     assert (
         volume_claims({"reduction_xn_to_z_pct": xn_to_z_pct(metrics16)})[0].verdict != HOLDS
     )  # 75 % at k=64
+
+
+def test_table2_summary_puts_the_branches_beside_the_baselines():
+    from prinet.experiments.ibnoise import summary
+
+    text = summary(METRICS["ib-noise"])
+    assert "| noise | Image Only | Depth Only | lidar_cluster | box_fit | train_mean |" in text
+    assert "| none | 2.000 ± 0.010 | 0.100 ± 0.010 | 0.120 | 2.500 | 7.000 |" in text
+    old = {**METRICS["ib-noise"]}
+    del old["branches"]  # measured before the branches were: dashes, not an error
+    assert "| none | - | - | 0.120 | 2.500 | 7.000 |" in summary(old)

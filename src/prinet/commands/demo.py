@@ -6,7 +6,9 @@ for the same CPU time more, shorter flights give the models more diverse positio
 preprocess them into a cache (``DIR/cache``), train Image Only and Depth Only (stage 1), then PRI-Net from
 their encoders (stage 2, ``DIR/runs/prinet``), evaluate the three on the held-out test sequences, and print
 per-axis RMSE per model beside the geometric floor (``lidar_cluster``, ``box_fit``) and the train-mean
-ceiling, with PRI-Net's Z-axis change against Image Only; then deploy PRI-Net (ONNX export, a loopback server,
+ceiling, with PRI-Net's Z-axis change against Image Only, and the regime table (every estimator clean, under
+Table II's interference, under LiDAR signal loss, on the samples without a point; :mod:`prinet.train.regimes`);
+then deploy PRI-Net (ONNX export, a loopback server,
 the edge over the test flights: bytes per frame and test RMSE per payload dtype, the edge's RMSE beside the
 offline one, :mod:`prinet.deploy.demo`). ``DIR/rmse.png`` is the bar chart and ``DIR/demo.json`` the numbers
 (and the wall time of each step).
@@ -171,6 +173,7 @@ def run(args: argparse.Namespace) -> int:
     from prinet.storage import write_json
     from prinet.train import evaluate_run, train_stages
     from prinet.train.records import read_eval, write_eval
+    from prinet.train.regimes import format_table, run_regimes
 
     out, progress = Path(args.out), not args.no_progress
     train = demo_train_config(args.max_steps, args.seed)  # every value is checked before any work
@@ -208,6 +211,7 @@ def run(args: argparse.Namespace) -> int:
             path.parent.mkdir(parents=True, exist_ok=True)
             write_eval(path, evaluate_run(runs / sub, cache, NoiseConfig(), progress=progress))
         results[name] = read_eval(path)
+    regimes = run_regimes(runs, cache)
     walls["evaluate_s"] = time.perf_counter() - t
     t = time.perf_counter()
     log.info(
@@ -228,12 +232,14 @@ def run(args: argparse.Namespace) -> int:
         out / "demo.json",
         {
             **numbers,
+            "regimes": regimes,
             "deploy": deploy,
             "wall": walls,
             "args": {k: v for k, v in vars(args).items() if not k.startswith("_")},
         },
     )
     print(table)
+    print(format_table(regimes, "test mean per-axis RMSE [m] by regime (ratio: PRI-Net over the best other)"))
     print(dtype_table(deploy, results["PRI-Net"].metrics["rmse_mean_m"]))
     print(track_table(deploy["every_label"]))
     print(

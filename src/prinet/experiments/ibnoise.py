@@ -1,13 +1,14 @@
 """Table II (paper section V-D): the variational IB against the deterministic MLP bottleneck for k in
 {8, 16, 32, 64}, clean and under the table's four interference settings (image occlusion squares of
 ``mask_size`` px at 224 px, LiDAR signal loss ``mask_ratio``), printed in the paper's layout with the better of
-each pair in bold and the paper's numbers beside ours."""
+each pair in bold and the paper's numbers beside ours; beside them, under the same interference, the two
+single-branch runs PRI-Net's branches come from (Image Only, Depth Only) and the geometric baselines."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from prinet.experiments.runner import Context, Settings, fmt, spread
+from prinet.experiments.runner import Context, Settings, fmt, pm, spread
 from prinet.experiments.store import spec
 from prinet.preprocess.dataset import NoiseConfig
 from prinet.storage import atomic_write
@@ -16,6 +17,7 @@ NAME = "ib-noise"
 TITLE = "Table II: IB against the MLP bottleneck under interference"
 K = (8, 16, 32, 64)
 MODELS = (("IB", "prinet"), ("MLP", "prinet_mlp"))
+BRANCHES = (("Image Only", "image_only"), ("Depth Only", "depth_only"))
 #: The table's rows: label -> test-time interference.
 NOISES = {
     "none": NoiseConfig(),
@@ -49,19 +51,19 @@ FIGURE = "table2_ib_noise.png"
 
 
 def needs(settings: Settings) -> list:
-    return [
-        (spec(m, s, k), noise)
-        for _, m in MODELS
-        for k in K
-        for s in range(settings.sweep_seeds)
-        for noise in NOISES.values()
-    ]
+    seeds, noises = range(settings.sweep_seeds), NOISES.values()
+    fused = [(spec(m, s, k), noise) for _, m in MODELS for k in K for s in seeds for noise in noises]
+    return fused + [(spec(m, s), noise) for _, m in BRANCHES for s in seeds for noise in noises]
 
 
 def measure(ctx: Context) -> dict:
     seeds = ctx.settings.sweep_seeds
-    table, baselines = {}, {}
+    table, branches, baselines = {}, {}, {}
     for label, noise in NOISES.items():
+        branches[label] = {
+            name: spread([ctx.evaluate(spec(model, s), noise).metrics["rmse_mean_m"] for s in range(seeds)])
+            for name, model in BRANCHES
+        }
         table[label] = {}
         for name, model in MODELS:
             table[label][name] = {}
@@ -78,6 +80,7 @@ def measure(ctx: Context) -> dict:
         "seeds": seeds,
         "table": table,
         "paper": paper,
+        "branches": branches,
         "baselines": baselines,
         "count": int(first.metrics["count"]),
     }
@@ -128,14 +131,15 @@ def summary(metrics: dict) -> str:
         "",
         table_markdown(metrics),
         "",
-        "Baselines under the same interference (mean per-axis RMSE [m]):",
+        "The single-branch runs and the baselines under the same interference (mean per-axis RMSE [m]):",
         "",
-        "| noise | lidar_cluster | box_fit | train_mean |",
-        "|---|---|---|---|",
+        "| noise | Image Only | Depth Only | lidar_cluster | box_fit | train_mean |",
+        "|---|---|---|---|---|---|",
     ]
     for label, b in metrics["baselines"].items():
-        lines.append(
-            f"| {label} | {fmt(b.get('lidar_cluster'))} | {fmt(b.get('box_fit'))} | {fmt(b['train_mean'])} |"
-        )
+        branch = metrics.get("branches", {}).get(label, {})  # results measured before the branches were
+        cells = [pm(branch[n]) if n in branch else "-" for n, _ in BRANCHES]
+        cells += [fmt(b.get("lidar_cluster")), fmt(b.get("box_fit")), fmt(b["train_mean"])]
+        lines.append(f"| {label} | {' | '.join(cells)} |")
     lines += ["", f"![{TITLE}]({FIGURE})"]
     return "\n".join(lines)
