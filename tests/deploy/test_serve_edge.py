@@ -42,9 +42,8 @@ def test_server_equals_in_process_model(deployment, test_frames, dtype):
     empty = np.ones(len(test_frames), bool)
     expected = TorchServer(deployment)(*stacked(test_frames), empty)  # all rows in one call
     with thread_server(deployment) as address:
-        got = served(
-            address, test_frames, dtype, window=5, empty=True
-        )  # batches of whatever arrived together
+        # batches of whatever arrived together
+        got = served(address, test_frames, dtype, window=5, empty=True)
     if dtype == "f32":
         assert got.tobytes() == expected.tobytes()  # bit for bit
     else:

@@ -27,9 +27,8 @@ def test_one_more_box_input_and_the_boxes_read(variant):
     assert extra == linear(9, 64) - linear(8, 64) == 64
     assert "box_px" in stereo.input_fields and "box_px" not in plain.input_fields
     batch = example_batch(stereo.cfg, batch_size=3)
-    batch = dataclasses.replace(
-        batch, n_points=torch.zeros(3, dtype=torch.long)
-    )  # the image answers (switch)
+    # empty depth views: under the switch the image branch answers, so the box disparity reaches the output
+    batch = dataclasses.replace(batch, n_points=torch.zeros(3, dtype=torch.long))
     shift = torch.tensor([[[0.0, 0, 0, 0], [-2.0, 0, -2.0, 0]]])  # 2 px more disparity
     moved = dataclasses.replace(batch, box_px=batch.box_px + shift)
     stereo.eval()

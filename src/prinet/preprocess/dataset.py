@@ -142,16 +142,14 @@ class CacheDataset(Dataset):
         occluding = self.occlusion is not None and self.occlusion.fraction > 0
         if occluding:
             for row, (index, epoch) in enumerate(zip(idx.tolist(), epochs.tolist())):
-                rng = np.random.default_rng(
-                    [self.occlusion.seed, epoch, index, 1]
-                )  # apart from the dropout's
+                # a stream of its own (the trailing 1), apart from the point dropout's
+                rng = np.random.default_rng([self.occlusion.seed, epoch, index, 1])
                 side = self.occlusion.side_px(rng)
                 if side > 0:
                     self._occlude(row, fields, rng, side, 1)
         batch = batch_from_fields(fields)
-        if (
-            self.noise.mask_size_px == 0 and not occluding
-        ):  # crops as cached: an encoder's output is per sample
+        # crops as cached: a frozen image encoder's output is per sample
+        if self.noise.mask_size_px == 0 and not occluding:
             batch = dataclasses.replace(batch, index=torch.from_numpy(idx))
         return batch
 
