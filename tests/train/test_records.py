@@ -33,6 +33,20 @@ def _edit(path, change):
     path.write_text(json.dumps(data))
 
 
+def _as_version(run, version, train=(), model=(), split=()) -> RunRecord:
+    """``run``'s config.json rewritten as a version-``version`` record (without the ``train``, ``model``-config
+    and ``split`` keys that version lacked), read back."""
+
+    def change(d):
+        d["version"] = version
+        for section, keys in ((d["train"], train), (d["model"]["config"], model), (d["split"], split)):
+            for key in keys:
+                del section[key]
+
+    _edit(run / "config.json", change)
+    return read_run_record(run)
+
+
 def test_a_run_record_round_trips_and_reads_typed(run):
     record = read_run_record(run)
     assert isinstance(record, RunRecord) and record.model.name == "depth_only"
@@ -69,12 +83,7 @@ def test_run_record_errors_name_file_and_key(run, change, message):
 def test_a_version_2_run_reads_without_point_dropout(run):
     """Version 2 predates training-time point dropout: its runs read with none, not with today's default."""
 
-    def as_v2(d):
-        d["version"] = 2
-        del d["train"]["point_dropout"], d["train"]["fusion_point_dropout"]
-
-    _edit(run / "config.json", as_v2)
-    train = read_run_record(run).train
+    train = _as_version(run, 2, train=("point_dropout", "fusion_point_dropout")).train
     assert train.point_dropout == train.fusion_point_dropout == 0.0 and train.target == "ray"
     assert TrainConfig().fusion_point_dropout > 0
 
@@ -82,14 +91,9 @@ def test_a_version_2_run_reads_without_point_dropout(run):
 def test_a_version_3_run_reads_as_a_sequence_split(run):
     """Version 3 predates frame splits: its runs split by sequence."""
 
-    def as_v3(d):
-        d["version"] = 3
-        del d["train"]["split_by"]
-        for key in ("by", "train_frames", "val_frames", "test_frames"):
-            del d["split"][key]
-
-    _edit(run / "config.json", as_v3)
-    record = read_run_record(run)
+    record = _as_version(
+        run, 3, train=("split_by",), split=("by", "train_frames", "val_frames", "test_frames")
+    )
     assert record.train.split_by == "sequence" and record.split.by == "sequence"
     assert record.split.test_frames == () and record.version == RUN_VERSION
 
@@ -97,24 +101,14 @@ def test_a_version_3_run_reads_as_a_sequence_split(run):
 def test_a_version_4_run_reads_with_its_copied_modules_fine_tuned(run):
     """Version 4 predates freeze_copied: its runs fine-tuned every copied module."""
 
-    def as_v4(d):
-        d["version"] = 4
-        del d["train"]["freeze_copied"]
-
-    _edit(run / "config.json", as_v4)
-    record = read_run_record(run)
+    record = _as_version(run, 4, train=("freeze_copied",))
     assert record.train.freeze_copied is False and record.version == RUN_VERSION
 
 
 def test_a_version_5_run_and_checkpoint_read_with_the_left_box_alone(run):
     """Version 5 predates stereo_box: its box MLP read the left box vector alone."""
 
-    def as_v5(d):
-        d["version"] = 5
-        del d["model"]["config"]["stereo_box"]
-
-    _edit(run / "config.json", as_v5)
-    record = read_run_record(run)
+    record = _as_version(run, 5, model=("stereo_box",))
     assert record.model.config.stereo_box is False and record.version == RUN_VERSION
     meta = json.loads(json.dumps(read_checkpoint(run / "best.ckpt")["prinet"]))  # a copy to edit
     del meta["model_config"]["stereo_box"]
@@ -125,13 +119,7 @@ def test_a_version_6_run_and_checkpoint_read_without_geo_stats(run):
     """Version 6 predates geo_stats (its depth encoder's fc read the ResNet feature alone) and
     fusion_max_steps (stage 2 took stage 1's default 400 steps)."""
 
-    def as_v6(d):
-        d["version"] = 6
-        del d["model"]["config"]["geo_stats"], d["model"]["config"]["depth_prior"]
-        del d["train"]["fusion_max_steps"]
-
-    _edit(run / "config.json", as_v6)
-    record = read_run_record(run)
+    record = _as_version(run, 6, train=("fusion_max_steps",), model=("geo_stats", "depth_prior"))
     config = record.model.config
     assert not config.geo_stats and not config.depth_prior and config.stereo_box
     assert record.train.fusion_max_steps == 400 and record.version == RUN_VERSION
@@ -218,12 +206,7 @@ def test_records_written_before_the_typed_records_still_load(tmp_path):
 def test_a_version_7_run_reads_as_trained_on_its_empty_views(run):
     """Version 7 trained on every sample of its cache (no empty_views key): it reads empty_views True."""
 
-    def as_v7(d):
-        d["version"] = 7
-        del d["train"]["empty_views"]
-
-    _edit(run / "config.json", as_v7)
-    record = read_run_record(run)
+    record = _as_version(run, 7, train=("empty_views",))
     assert record.train.empty_views is True and record.version == RUN_VERSION
     assert TrainConfig().empty_views is None  # version 9: the models that read an image
 
@@ -231,12 +214,8 @@ def test_a_version_7_run_reads_as_trained_on_its_empty_views(run):
 def test_a_version_8_run_reads_without_the_fallback_the_box_prior_and_occlusion(run):
     """Version 8 predates empty_fallback, box_prior and training-time occlusion: it reads them off."""
 
-    def as_v8(d):
-        d["version"] = 8
-        del d["model"]["config"]["empty_fallback"], d["model"]["config"]["box_prior"]
-        del d["train"]["occlusion"], d["train"]["fusion_occlusion"]
-
-    _edit(run / "config.json", as_v8)
-    record = read_run_record(run)
+    record = _as_version(
+        run, 8, train=("occlusion", "fusion_occlusion"), model=("empty_fallback", "box_prior")
+    )
     assert not record.model.config.empty_fallback and not record.model.config.box_prior
     assert record.train.occlusion == record.train.fusion_occlusion == 0.0 and record.version == RUN_VERSION
