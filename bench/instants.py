@@ -125,13 +125,12 @@ def baseline_cases(run: str, split: str) -> list:
     pred = {k: predict_baselines(fitted, cache, parts[k], NoiseConfig()) for k in ("val", split)}
     target_val = cache.target[parts["val"]].astype(np.float64)
     mean = cache.target[parts["train"]].astype(np.float64).mean(0)
-    ceiling = np.sqrt(np.mean((target_val - mean) ** 2, axis=0))
     names = [str(key).rsplit("/", 1)[-1] for key in cache.sequences[parts[split]]]
     empty = pred[split]["n_points"] == 0
     frames = [_Estimate(n, float(t), bool(e)) for n, t, e in zip(names, cache.t[parts[split]], empty)]
     cases = []
     for name in ("lidar_cluster", "box_fit"):
-        table = calibrate_sigma(pred["val"][name], target_val, pred["val"]["n_points"] == 0, mean, ceiling)
+        table = calibrate_sigma(pred["val"][name], target_val, pred["val"]["n_points"] == 0, mean)
         est = pred[split][name].astype(np.float64)
         sig = table(est, empty)
         cases += [(f"{name}, per-frame", "none", "cv", frames, est, sig, {})]

@@ -9,7 +9,7 @@ import pytest
 from prinet.data.sim import raycast
 from prinet.data.sim.render import CameraSim, ImageConfig
 from prinet.data.sim.scene import Scene, SceneConfig
-from prinet.data.sim.sensors import DRONE, SCENE, LidarConfig, LidarSim
+from prinet.data.sim.sensors import DRONE, SCENE, LidarConfig, LidarSim, beam_directions
 from prinet.data.sim.simulator import RigConfig, _mid360
 from prinet.data.sim.trajectory import Trajectory, TrajectoryConfig
 from prinet.data.sim.uav import DRONE_TYPES, build_drone
@@ -165,7 +165,7 @@ def test_lidar_range_noise_and_point_counts():
     exact = (scene.ground_z - sim.origin[2]) / (rays[:, 2] / r)
     assert g.sum() > 1500
     assert np.std(r - exact) == pytest.approx(0.02, rel=0.1) and abs(np.mean(r - exact)) < 0.003
-    dirs = sim.pattern.directions(0) @ sim.rot.T  # beams that must see the ground or the parapet (close)
+    dirs = beam_directions(sim.cfg, sim.pattern, 0)  # beams that must see the ground or the parapet (close)
     down = dirs[:, 2] < -0.05
     assert (scan.kind[down] == SCENE).mean() > 0.95  # 1% dropout at 11-30 m
     avia = LidarSim(LidarConfig(), scene).scan(0, T0, None, None, np.random.default_rng(1))
@@ -183,7 +183,7 @@ def test_lidar_returns_fall_off_with_range():
         returned = geometric = 0
         for k in range(10):
             scan = sim.scan(k, T0 + 0.1 * k, drone, traj, rng)
-            dirs = sim.pattern.directions(k) @ sim.rot.T
+            dirs = beam_directions(sim.cfg, sim.pattern, k)
             rot, pos = traj.attitude(T0), traj.position(T0)
             _, part = raycast.intersect_single_origin(drone.solid, rot.T @ (sim.origin - pos), dirs @ rot)
             solid_hit = part >= 0

@@ -57,6 +57,12 @@ def test_a_regime_without_samples_takes_the_ceiling_and_small_bins_their_regime(
     pooled = tuple(table.sigma_m["points"][1])
     assert table.sigma_m["points"][0] == pooled == table.sigma_m["points"][3]  # empty bins: the pooled value
     np.testing.assert_array_equal(table(np.array([[0, 0, 15.0]]), np.array([True])), [[4.0, 5.0, 6.0]])
+    # by default the ceiling is the RMS of predicting the prior on these targets
+    prior = np.array([1.0, 2.0, 3.0])
+    default = calibrate_sigma(pred, target, np.zeros(300, bool), prior)
+    ceiling = np.sqrt(np.mean((target - prior) ** 2, axis=0))
+    np.testing.assert_allclose(default.sigma_m["no_points"][0], ceiling)
+    np.testing.assert_allclose(default.prior_sigma_m, ceiling)
 
 
 def test_the_table_round_trips_and_a_broken_one_is_refused():

@@ -48,9 +48,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--auth {auth}: not a folder (make keys with `prinet keys --out DIR`)")
     config = ServeConfig(args.bind, args.max_batch, args.log_every, auth)
     deployment = load_deployment(args.run, args.cache)
-    part = server_engine(
-        deployment, args.engine, args.onnx
-    ).locate  # fails here, before binding, on a bad run
+    # fails here, before binding, on a bad run
+    part = server_engine(deployment, args.engine, args.onnx).locate
     stop = stop_on_signals()
 
     def ready(endpoint: str) -> None:

@@ -104,14 +104,16 @@ def calibrate_sigma(
     target: np.ndarray,
     empty: np.ndarray,
     prior_m: np.ndarray,
-    fallback_m: np.ndarray,
+    fallback_m: np.ndarray | None = None,
     edges_m: tuple[float, ...] = RANGE_EDGES_M,
     source: str = "",
 ) -> SigmaTable:
     """The :class:`SigmaTable` of predictions ``pred`` (N, 3) against ``target`` (N, 3), regimes by ``empty`` (N,);
-    ``prior_m`` (3,) the training mean and ``fallback_m`` (3,) the RMS of predicting it, which stands in for a
-    regime without samples (see the module docstring)."""
+    ``prior_m`` (3,) the training mean and ``fallback_m`` (3,) the RMS of predicting it (default: on ``target``),
+    which stands in for a regime without samples (see the module docstring)."""
     pred, target = np.asarray(pred, np.float64), np.asarray(target, np.float64)
+    if fallback_m is None:
+        fallback_m = np.sqrt(np.mean((target - np.asarray(prior_m, np.float64)) ** 2, axis=0))
     empty = np.asarray(empty, bool)
     err = pred - target
     rng = np.linalg.norm(pred, axis=1)
@@ -168,8 +170,7 @@ def run_sigma_table(run: str | Path, cache: str | Path | None = None, write: boo
     pred = predict_m(load_model(run / BEST), cache_obj, indices)
     empty = cache_obj.column("n_points")[indices] == 0
     train_mean = cache_obj.target[part_indices(cache_obj, record.split, "train")].astype(np.float64).mean(0)
-    fallback = np.sqrt(np.mean((target - train_mean) ** 2, axis=0))
-    table = calibrate_sigma(pred, target, empty, train_mean, fallback, source=f"{part} split of {cache_root}")
+    table = calibrate_sigma(pred, target, empty, train_mean, source=f"{part} split of {cache_root}")
     if part != "val":
         log.warning("%s: no validation flights; sigma calibrated on the %s split", run, part)
     if write:

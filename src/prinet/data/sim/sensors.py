@@ -87,9 +87,7 @@ class LidarSim:
         self.pattern = cfg.scan_pattern()
         self._beams = beams or (lambda k: beam_directions(cfg, self.pattern, k))
         self.scene = scene
-        mount = cfg.lidar_from_sensor
-        self.rot = mount[:3, :3]
-        self.origin = mount[:3, 3]
+        self.origin = cfg.lidar_from_sensor[:3, 3]
         self.period = 1.0 / self.pattern.rate_hz
         self.culling = scene.culling(self.origin)
 
