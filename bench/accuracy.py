@@ -30,8 +30,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.timing import RESULTS, write_results  # noqa: E402
-from prinet.commands.demo import preprocess_step, simulate_step  # noqa: E402
 from prinet.config import load_yaml  # noqa: E402
+from prinet.demodata import preprocess_step, simulate_step  # noqa: E402
 from prinet.models import STAGE1_ROLES  # noqa: E402
 from prinet.plots import plot_curves, plot_series  # noqa: E402
 from prinet.preprocess.cache import CacheConfig  # noqa: E402

@@ -30,11 +30,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from prinet.commands.demo import CAMERA_HZ, LABEL_HZ
 from prinet.data.calib import write_calib
 from prinet.data.mmaud import open_dataset
 from prinet.data.sim.setup_cache import SetupCache
 from prinet.data.sim.simulator import load_scenario, simulate, simulate_sequence
+from prinet.demodata import CAMERA_HZ, LABEL_HZ
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from prinet.models.config import ModelConfig
+from prinet.models.config import TABLE_I, ModelConfig
 from prinet.preprocess.cache import CacheConfig, input_sizes
 from prinet.preprocess.detect import DetectorChoice, TruthDetectorConfig
 from prinet.preprocess.roi import RoiConfig
@@ -76,18 +76,7 @@ PROFILES: dict[str, Profile] = {
                 max_points=1024,
             )
         ),
-        # Table I exactly: its Drop(0.2) (the default is 0), the left box vector alone (no stereo_box) and
-        # the depth head on the ResNet feature alone (no geo_stats, no depth_prior), eq. (11)'s image base
-        ModelConfig(
-            latent_dim=32,
-            depth_dropout=0.2,
-            stereo_box=False,
-            geo_stats=False,
-            depth_prior=False,
-            gated_base=False,
-            empty_fallback=False,
-            box_prior=False,
-        ),
+        TABLE_I,  # Table I exactly
         # epochs with early stopping in both stages: MMAUD-sized data on a GPU
         TrainConfig(max_steps=-1, fusion_max_steps=-1),
     ),

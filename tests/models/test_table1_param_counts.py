@@ -5,7 +5,7 @@ import dataclasses
 import pytest
 from torch import nn
 
-from prinet.models import build_model
+from prinet.models import ModelConfig, build_model
 from prinet.models.backbone import resnet18_backbone
 from prinet.models.encoders import DepthStem
 from prinet.profiles import model_profile
@@ -98,6 +98,13 @@ def test_each_table1_module_count(paper_prinet):
 
 def test_paper_prinet_k32_siamese_total(paper_prinet):
     assert count(paper_prinet) == prinet(32) == 22_912_284
+
+
+def test_build_model_without_config_is_table1():
+    # the docstring's promise: no config builds the paper profile's model, not ModelConfig()'s quick recipe
+    model, paper = build_model("prinet"), model_profile("paper")
+    assert model.cfg.at_sizes(paper.input_sizes) == dataclasses.replace(paper, variant="prinet")
+    assert count(model) == 22_912_284 != count(build_model("prinet", ModelConfig()))
 
 
 def test_stem_input_channels_follow_geo_channels():

@@ -28,7 +28,8 @@ def test_prinet_halves_the_train_mean_baseline_in_bounded_steps(small_cache, tmp
 @pytest.mark.slow
 def test_prinet_two_stage_on_simulated_flights(tmp_path):
     """The same bar on simulator data: 40 of the demo's flights, the demo's training (about 10 min idle)."""
-    from prinet.commands.demo import DEMO_STEPS, demo_train_config, preprocess_step, simulate_step
+    from prinet.commands.demo import DEMO_STEPS, demo_train_config
+    from prinet.demodata import preprocess_step, simulate_step
     from prinet.train import train_stages
 
     data = simulate_step(tmp_path, sequences=40, duration_s=8.0, seed=0, workers=2, progress=False)

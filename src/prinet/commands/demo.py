@@ -1,9 +1,7 @@
 """prinet demo: the whole path on a small simulated set — simulate, preprocess, train, evaluate, compare.
 
 Steps (each reused when a rerun finds it finished): simulate many short ``quick`` flights (``DIR/data``;
-cameras at 10 Hz and labels at 5 Hz instead of 30/20 Hz: neighbouring frames 50 ms apart are near copies, so
-for the same CPU time more, shorter flights give the models more diverse positions and backgrounds),
-preprocess them into a cache (``DIR/cache``), train Image Only and Depth Only (stage 1), then PRI-Net from
+cameras at 10 Hz and labels at 5 Hz, :mod:`prinet.demodata`), preprocess them into a cache (``DIR/cache``), train Image Only and Depth Only (stage 1), then PRI-Net from
 their encoders (stage 2, ``DIR/runs/prinet``), evaluate the three on the held-out test sequences, and print
 per-axis RMSE per model beside the geometric floor (``lidar_cluster``, ``box_fit``) and the train-mean
 ceiling, with PRI-Net's Z-axis change against Image Only, and the regime table (every estimator clean, under
@@ -18,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 import time
 from pathlib import Path
 
@@ -30,7 +27,6 @@ EXAMPLES = """
   prinet demo --out /tmp/demo --sequences 12 --duration 5 --max-steps 40   # smaller and faster
 """
 log = logging.getLogger("prinet.demo")
-CAMERA_HZ, LABEL_HZ = 10.0, 5.0
 MODELS = (("Image Only", "stage1/image_only"), ("Depth Only", "stage1/depth_only"), ("PRI-Net", "."))
 # Steps of each stage-1 run (stage 2: twice as many, the recipe's ratio): 15 minutes on a slow 2-core CPU.
 DEMO_STEPS = 200
@@ -78,62 +74,6 @@ def demo_train_config(max_steps: int, seed: int):
     return TrainConfig(max_steps=max_steps, fusion_max_steps=2 * max_steps, seed=seed, log_every_n_steps=5)
 
 
-def simulate_step(
-    out: Path, sequences: int, duration_s: float, seed: int, workers: int, progress: bool
-) -> Path:
-    import dataclasses
-
-    import yaml
-    from tqdm import tqdm
-
-    from prinet.config import to_dict
-    from prinet.data.sim.simulator import frames_per_sequence, load_scenario, simulate
-
-    quick = load_scenario("quick")
-    clocks = dataclasses.replace(quick.clocks, camera_hz=CAMERA_HZ, label_hz=LABEL_HZ)
-    cfg = dataclasses.replace(quick, duration_s=duration_s, sequences=sequences, clocks=clocks)
-    data = out / "data"
-    done = data / "simulation.yaml"
-    if done.is_file():
-        stored = yaml.safe_load(done.read_text())
-        if stored.get("scenario") == to_dict(cfg) and stored.get("seed") == seed:
-            log.info("[1/6] simulate: reusing %s", data)
-            return data
-        raise ValueError(f"{data}: holds another simulation (scenario or seed differ); use another --out")
-    log.info("[1/6] simulate: %d x %.0f s quick flights -> %s", sequences, duration_s, data)
-    total = sequences * frames_per_sequence(cfg)
-    with tqdm(total=total, desc="simulate", unit="file", file=sys.stderr, disable=not progress) as bar:
-        simulate(cfg, data, sequences=sequences, seed=seed, workers=workers, progress=bar.update)
-    return data
-
-
-def preprocess_step(
-    data: Path,
-    out: Path,
-    workers: int,
-    progress: bool,
-    config=None,
-    suffix: str = "",
-) -> Path:
-    """The quick-profile cache of ``data`` in ``out/cache`` (samples whose depth view holds no LiDAR point kept,
-    flagged, as by default); ``config`` (a ``CacheConfig``) replaces the profile's, into ``out/cache<suffix>``."""
-    from prinet.config import config_hash
-    from prinet.preprocess.build import build_cache
-    from prinet.preprocess.cache import Cache
-    from prinet.profiles import cache_profile
-
-    cache = out / ("cache" + suffix)
-    config = config or cache_profile("quick")
-    if (cache / "manifest.json").is_file() and Cache(cache).manifest.get("config_hash") == config_hash(
-        config
-    ):
-        log.info("[2/6] preprocess: reusing %s", cache)
-        return cache
-    log.info("[2/6] preprocess -> %s", cache)
-    build_cache(data, cache, config, workers=workers, progress=progress)
-    return cache
-
-
 def rmse_table(results: dict) -> tuple[str, dict]:
     """The printed table and its numbers from each model's :class:`~prinet.train.records.EvalResult`:
     per-axis / mean RMSE per model, the geometric floor (``lidar_cluster``, ``box_fit``, when the results carry
@@ -168,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
     from prinet.train.fit import quiet_lightning_logs
 
     quiet_lightning_logs(getattr(args, "debug", False))
+    from prinet.demodata import preprocess_step, simulate_step
     from prinet.plots import plot_rmse
     from prinet.preprocess.dataset import NoiseConfig
     from prinet.storage import write_json

@@ -33,7 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="skip samples whose depth view holds no LiDAR point (default: keep them, empty view, n_points = 0)",
     )
-    points.add_argument("--keep-no-points", action="store_true", help="keep them (the default; kept for old scripts)")
+    points.add_argument(
+        "--keep-no-points", action="store_true", help="keep them (the default; kept for old scripts)"
+    )
     p.add_argument("--skip-bad", action="store_true", help="skip files whose names do not parse (counted)")
     p.add_argument("--no-progress", action="store_true")
     mode = p.add_mutually_exclusive_group()

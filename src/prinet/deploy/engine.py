@@ -30,7 +30,8 @@ from torch import Tensor, nn
 
 from prinet.config import from_dict
 from prinet.models import Batch, LocalizationModel
-from prinet.models.network import DepthOnly, Latent
+from prinet.models.network import Latent
+from prinet.models.registry import variant
 from prinet.preprocess.cache import FORMAT as CACHE_FORMAT
 from prinet.preprocess.cache import MANIFEST, CacheConfig
 from prinet.preprocess.cache import VERSION as CACHE_VERSION
@@ -113,7 +114,7 @@ def load_deployment(run: str | Path, cache: str | Path | None = None) -> Deploym
     run = Path(run)
     record = read_run_record(run)
     loaded = load_model(run / BEST)
-    if isinstance(loaded.model, DepthOnly):  # no image branch, so no y_img to send
+    if not variant(loaded.name).reads_image:  # no image branch, so no y_img to send
         raise ValueError(
             f"--run {run}: model {loaded.name!r} has no image branch (no y_img); the v1 wire format "
             "carries y_img, deploy a model with one (prinet, image_only, simple_concat, ...)"

@@ -109,7 +109,7 @@ def prepare_data(out: Path, settings: Settings) -> Path:
             f"--profile {settings.profile}: give --cache (a cache built with `prinet preprocess --profile "
             f"{settings.profile}`); only the quick profile simulates its own data"
         )
-    from prinet.commands.demo import preprocess_step, simulate_step
+    from prinet.demodata import preprocess_step, simulate_step
 
     work = out / "work"
     data = simulate_step(

@@ -113,3 +113,19 @@ class ModelConfig:
             geo_channels=sizes.geo_channels,
             max_points=sizes.max_points,
         )
+
+
+#: Table I exactly at 224 x 224: its Drop(0.2) (the default is 0), the left box vector alone (no ``stereo_box``),
+#: the depth head on the ResNet feature alone (no ``geo_stats``, no ``depth_prior``), eq. (11)'s image base (no
+#: ``gated_base``, no ``empty_fallback``) and no ``box_prior``: the ``paper`` profile's model, and what
+#: :func:`prinet.models.build_model` builds when given no config (22,912,284 parameters for ``prinet``).
+TABLE_I = ModelConfig(
+    latent_dim=32,
+    depth_dropout=0.2,
+    stereo_box=False,
+    geo_stats=False,
+    depth_prior=False,
+    gated_base=False,
+    empty_fallback=False,
+    box_prior=False,
+)

@@ -11,7 +11,7 @@ import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from prinet.models.config import ModelConfig
+from prinet.models.config import TABLE_I, ModelConfig
 from prinet.models.network import (
     AUXILIARY_LOSSES,
     STAGE1_ROLES,
@@ -33,8 +33,8 @@ class Variant:
       encoders from in two-stage training; ``()`` trains in one stage.
     - ``auxiliary_losses``: the branch estimates (of ``AUXILIARY_LOSSES``) that get their own term of
       eq. (12) because they are heads separate from the output.
-    - ``reads_image``: whether it reads an image (so trains on the samples with an empty depth view,
-      ``TrainConfig.empty_views``).
+    - ``reads_image``: whether it reads an image: it then has an image estimate y^c (the wire's ``y_img``, so
+      it can be deployed) and trains on the samples with an empty depth view (``TrainConfig.empty_views``).
     """
 
     name: str
@@ -92,9 +92,10 @@ def describe_model(name: str) -> str:
 
 
 def build_model(name: str, cfg: ModelConfig | None = None) -> LocalizationModel:
-    """Build variant ``name`` from ``cfg`` (default: the paper profile); ``model.cfg.variant`` records ``name``."""
+    """Build variant ``name`` from ``cfg`` (default: :data:`~prinet.models.config.TABLE_I`, the paper profile's
+    model, Table I exactly); ``model.cfg.variant`` records ``name``."""
     spec = variant(name)
-    cfg = cfg or ModelConfig()
+    cfg = cfg or TABLE_I
     if cfg.variant is not None and cfg.variant != name:
         raise ValueError(f"build_model: name {name!r} disagrees with ModelConfig.variant {cfg.variant!r}")
     model = spec.builder(dataclasses.replace(cfg, variant=name))
