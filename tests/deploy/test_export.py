@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from prinet.cli import main
 from tests.deploy.conftest import stacked
@@ -47,3 +48,15 @@ def test_export_parity_and_onnx_engines(deploy_run, deployment, test_frames, tmp
 
 def test_export_refuses_a_folder_that_is_not_a_run(tmp_path):
     assert main(["export", "--run", str(tmp_path), "--out", str(tmp_path / "o")]) == 1  # not a run
+
+
+def test_a_model_without_an_image_branch_is_refused(deploy_run, tmp_path):
+    # the variant declares it (Variant.reads_image), not an isinstance check on the model's class
+    from prinet.deploy.engine import load_deployment
+    from prinet.train import TrainConfig, train_run
+
+    run = tmp_path / "depth"
+    train = TrainConfig(n_folds=2, batch_size=4, max_steps=1, log_every_n_steps=1)
+    train_run(run, deploy_run.cache, "depth_only", train=train, progress=False)
+    with pytest.raises(ValueError, match="has no image branch"):
+        load_deployment(run)
