@@ -10,7 +10,7 @@ import torch
 from prinet.models import ModelConfig, build_model
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.splat import CHANNELS
-from prinet.train.prior import fit_box_prior, fit_depth_prior
+from prinet.train.prior import fit_box_prior, fit_depth_prior, fit_image_trust
 from prinet.train.targets import TargetSpace
 
 CFG = ModelConfig(crop_hw=(64, 64), depth_hw=(64, 64), max_points=16)
@@ -105,3 +105,58 @@ def test_models_without_a_box_prior_are_left_alone(tiny_cache):
         before = {k: v.clone() for k, v in model.state_dict().items()}
         assert fit_box_prior(model, cache, idx, space_of(cache, idx)) is None
         assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
+
+
+def _target_correction(model, cache, idx, space) -> np.ndarray:
+    """What the image head's network would have to add to its line to hit every target exactly."""
+    bbox = torch.as_tensor(cache.column("bbox")[idx], dtype=torch.float32)
+    y = space.encode(torch.as_tensor(cache.target[idx], dtype=torch.float64), bbox.double())
+    return (y - model.image_head.prior(bbox).double()).numpy()
+
+
+def test_the_image_trust_is_the_clamped_least_squares_scale_of_the_correction(tiny_cache, monkeypatch):
+    cache = Cache(tiny_cache)
+    idx = np.arange(len(cache))
+    space = space_of(cache, idx)
+    model = build_model("image_only", CFG)
+    fit_box_prior(model, cache, idx, space)
+    with torch.no_grad():  # the synthetic targets lie on the fitted line: move it, so that it needs correcting
+        model.image_head.prior.weight.mul_(0.5)
+        model.image_head.prior.bias.add_(0.3)
+    needed = _target_correction(model, cache, idx, space)  # (N, 3)
+    rng = np.random.default_rng(0)
+    noise = rng.standard_normal(needed.shape)
+    # a network whose correction is half the needed one on x, the needed one plus noise on y, its negative on z
+    correction = np.stack([0.5 * needed[:, 0], needed[:, 1] + noise[:, 1], -needed[:, 2]], axis=1)
+    by_index = {int(i): torch.as_tensor(c, dtype=torch.float32) for i, c in zip(idx, correction)}
+
+    def fc_output(batch):  # the head's fc output of each sample, looked up by the sample's cache index
+        return torch.stack([by_index[int(i)] for i in batch.index])
+
+    encode = model.encode
+    monkeypatch.setattr(
+        model,
+        "encode",
+        lambda batch: dataclasses.replace(
+            encode(batch),
+            y_img=model.image_head.prior(batch.bbox) + model.image_head.prior.trust * fc_output(batch),
+        ),
+    )
+    trust = fit_image_trust(model, cache, idx, space)
+    c, n = correction, needed  # by hand: argmin_a |n - a c|^2 per axis, clamped to [0, 1]
+    expected = np.clip((c * n).sum(0) / (c * c).sum(0), 0, 1)
+    assert trust == pytest.approx(expected.tolist(), abs=1e-5)
+    assert trust[0] == 1.0 and trust[2] == 0.0 and 0 < trust[1] < 1  # 2 (clamped), -1 (clamped), shrunk
+    assert model.image_head.prior.trust.tolist() == pytest.approx(trust)
+
+
+def test_a_checkpoint_without_the_trust_loads_with_full_trust():
+    model = build_model("image_only", CFG)
+    state = {k: v for k, v in model.state_dict().items() if not k.endswith("prior.trust")}
+    model.image_head.prior.trust.zero_()
+    model.load_state_dict(state)  # a version-9 state dict: strict loading still succeeds
+    assert model.image_head.prior.trust.tolist() == [1.0, 1.0, 1.0]
+    fusion = build_model("prinet", CFG)
+    fusion.image_head.prior.trust.zero_()
+    fusion.load_stage1("image", state)  # and stage 2 copies it from an old stage-1 run
+    assert fusion.image_head.prior.trust.tolist() == [1.0, 1.0, 1.0]

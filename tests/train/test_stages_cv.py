@@ -65,14 +65,20 @@ def test_two_stage_copies_encoders_and_fine_tunes_them_slowly(tiny_cache, tmp_pa
         for k, v in src.items()
         if k in params and k.startswith(("image_encoder.", "depth_encoder."))
     )
-    head_shift = max(
+    head_shift = max(  # the depth head: the image head's correction may be trusted 0 by stage 2 (no gradient)
         (params[k] - v).abs().max().item()
-        for k, v in image.items()
-        if k.startswith("image_head.") and k in params
+        for k, v in depth.items()
+        if k.startswith("depth_head.") and k in params
     )
-    # the box prior's buffers come with the head, as fitted in stage 1
+    # the box prior's buffers come with the head, as fitted in stage 1; its trust is the one stage 1 fitted on
+    # every validation sample, or stage 2's on the validation samples without a point (the switch's image part)
     buffers = dict(fused.named_buffers())
-    assert all(torch.equal(buffers[k], v) for k, v in image.items() if k.startswith("image_head.prior."))
+    line = [k for k in image if k.startswith("image_head.prior.") and not k.endswith(".trust")]
+    assert len(line) == 4 and all(torch.equal(buffers[k], image[k]) for k in line)
+    trust = summary["image_trust"] or image["image_head.prior.trust"].tolist()
+    assert buffers["image_head.prior.trust"].tolist() == pytest.approx(trust)
+    stage1_summary = json.loads((run / "stage1" / "image_only" / "summary.json").read_text())
+    assert image["image_head.prior.trust"].tolist() == pytest.approx(stage1_summary["image_trust"])
     assert 0 < enc_shift <= 3e-6 and head_shift > 5e-4
     # rerunning reuses every finished stage; without --resume an existing run is refused
     assert train_stages(run, tiny_cache, "prinet", train=cfg, resume=True, progress=False) == summary

@@ -24,6 +24,14 @@ class BoxPrior(nn.Module):
     prior under ``ModelConfig.box_prior``. Buffers, not parameters: set once before training to the
     least-squares fit of the training targets (:func:`prinet.train.prior.fit_box_prior`), zero until then.
 
+    ``trust`` (3,) scales the network's correction of the line, per axis: ``y^c = W f + b + trust * fc(x^c)``.
+    It is the least-squares scale of the correction, clamped to [0, 1], on the validation samples the model
+    answers with y^c (:func:`prinet.train.prior.fit_image_trust`): fitted after training where the image branch
+    trains (1 until then), and before stage 2 for PRI-Net's switch, which answers with its copied image branch
+    on empty depth views only. On held-out flights the correction a ResNet learns from 2-px boxes made those
+    answers worse than the line alone (docs/accuracy.md, "Regimes"). A state dict from before it existed loads
+    with 1 (the behaviour then).
+
     Shapes: bbox (B, 8) -> (B, 3)
     """
 
@@ -33,6 +41,11 @@ class BoxPrior(nn.Module):
         self.register_buffer("std", torch.ones(2))
         self.register_buffer("weight", torch.zeros(3, 2))
         self.register_buffer("bias", torch.zeros(3))
+        self.register_buffer("trust", torch.ones(3))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        state_dict.setdefault(prefix + "trust", torch.ones(3))  # a version-9 checkpoint: full trust
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def forward(self, bbox: Tensor) -> Tensor:
         # a line is trusted near the sizes it was fitted on: beyond 8 standard deviations it stays flat
@@ -41,8 +54,9 @@ class BoxPrior(nn.Module):
 
 
 class ImageHead(nn.Module):
-    """``H_c`` of eq. (11): the image base estimate ``y^c = Linear_128->3(x^c)``, plus with ``box_prior``
-    (``ModelConfig.box_prior``, not in the paper) the fixed :class:`BoxPrior` of the box vector.
+    """``H_c`` of eq. (11): the image base estimate ``y^c = Linear_128->3(x^c)``, with ``box_prior``
+    (``ModelConfig.box_prior``, not in the paper) a correction of the fixed :class:`BoxPrior` line of the box
+    vector, scaled by its ``trust``.
 
     Shapes: x_c (B, 128), bbox (B, 8) -> (B, 3)
     """
@@ -58,7 +72,7 @@ class ImageHead(nn.Module):
             return y
         if bbox is None:
             raise ValueError("ImageHead: a head with a box prior needs the box vector (bbox)")
-        return y + self.prior(bbox)
+        return self.prior(bbox) + self.prior.trust * y
 
 
 class MLPHead(nn.Module):

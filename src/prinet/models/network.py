@@ -140,7 +140,9 @@ class LocalizationModel(nn.Module):
         keys = [k for k in own if k.startswith(prefixes)]
         if not keys:
             raise ValueError(f"load_submodules: this model has nothing under {prefixes}")
-        missing = [k for k in keys if k not in state]
+        # a buffer added since the source was written keeps this model's default (BoxPrior.trust: 1)
+        missing = [k for k in keys if k not in state and not k.endswith(".prior.trust")]
+        keys = [k for k in keys if k in state]
         if missing:
             raise ValueError(
                 f"load_submodules: source state dict lacks {len(missing)} keys, e.g. {missing[:3]}"

@@ -141,6 +141,19 @@ class LoadedModel:
         return self.target_space.decode(self.model(batch), batch.require("bbox", "the target space"))
 
 
+def write_buffers(path: str | Path, model: LocalizationModel, names: tuple[str, ...]) -> None:
+    """Replace the model buffers ``names`` (``"image_head.prior.trust"``) of checkpoint ``path`` with ``model``'s,
+    atomically (a temporary file, then rename)."""
+    path = Path(path)
+    ckpt = read_checkpoint(path)
+    own = dict(model.named_buffers())
+    for name in names:
+        ckpt["state_dict"]["model." + name] = own[name].detach().cpu().clone()
+    tmp = temporary_path(path)
+    torch.save(ckpt, tmp)
+    commit(tmp, path, fsync=True)
+
+
 def load_model(path: str | Path) -> LoadedModel:
     """Rebuild the model of a checkpoint (weights from the file; ``pretrained`` is not re-fetched)."""
     ckpt = read_checkpoint(path)

@@ -35,12 +35,21 @@ from prinet.models import STAGE1_ROLES, ModelConfig, variant
 from prinet.preprocess.cache import Cache
 from prinet.storage import read_json, write_json
 from prinet.train import run as rundir
-from prinet.train.checkpoint import LAST, RunCheckpoint, model_state, read_checkpoint, read_meta
+from prinet.train.checkpoint import (
+    BEST,
+    LAST,
+    RunCheckpoint,
+    load_model,
+    model_state,
+    read_checkpoint,
+    read_meta,
+    write_buffers,
+)
 from prinet.train.config import DEFAULT_HARDWARE, DEFAULT_TRAIN, HardwareConfig, TrainConfig
 from prinet.train.data import CacheDataModule, part_indices, plan_split, training_indices
 from prinet.train.hardware import check_hardware, check_loader_workers
 from prinet.train.module import LocalizationModule, describe_groups, optimizer_groups
-from prinet.train.prior import fit_box_prior, fit_depth_prior
+from prinet.train.prior import answered_by_image, fit_box_prior, fit_depth_prior, fit_image_trust
 from prinet.train.records import (
     DataRecord,
     GroupRecord,
@@ -320,6 +329,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     torch.manual_seed(train.seed)  # initial weights
     module = LocalizationModule(req.model, model_config, train, space, pretrained_keys)
     sources: dict[str, Stage1Source] = {}
+    trust = None  # the image head's trust (BoxPrior.trust), where this run fits it
     if state == "fresh" and "depth" not in req.init_from:  # a copied depth branch brings its own prior
         fit_depth_prior(module.model, cache_obj, train_idx, space)
     if state == "fresh" and "image" not in req.init_from:  # so does a copied image branch
@@ -327,6 +337,10 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     if state == "fresh" and req.init_from:
         pretrained_keys, sources = copy_stage1(module, stage1)
         module.pretrained_keys = tuple(pretrained_keys)
+        if "image" in req.init_from and getattr(module.model, "fallback", False):
+            # the switch answers with the copied image branch on empty views only: trust it as far as they ask
+            val = answered_by_image(module.model, cache_obj, indices["val"])
+            trust = fit_image_trust(module.model, cache_obj, val, space) if len(val) else None
     groups = describe_groups(optimizer_groups(module.model, module.pretrained_keys, train))
     stopper, saver = run_callbacks(train, out)
     trainer = build_trainer(out, train, hardware, [stopper, saver, *req.callbacks], req.progress)
@@ -392,6 +406,14 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         )
         if saver.best_epoch < 0:  # max_steps ended training before the first epoch-end validation
             trainer.validate(module, datamodule=data, verbose=False)
+    head = getattr(module.model, "image_head", None)
+    trusts = getattr(head, "prior", None) is not None and "image" not in req.init_from  # copied: its own
+    if trainer.is_global_zero and trusts:
+        best = load_model(out / BEST).model
+        val = answered_by_image(best, cache_obj, indices["val"])
+        trust = fit_image_trust(best, cache_obj, val, space) if len(val) else None
+        if trust is not None:
+            write_buffers(out / BEST, best, ("image_head.prior.trust",))
     summary = {
         "finished": True,
         "model": req.model,
@@ -405,6 +427,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         "stopped_early": bool(stopper.stopped_epoch),
         "wall_s": time.perf_counter() - t0,
         "resumed": state == "resume",
+        "image_trust": trust,
     }
     if trainer.is_global_zero:
         write_json(out / rundir.SUMMARY, summary)

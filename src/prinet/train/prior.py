@@ -12,6 +12,8 @@ The image head's box prior (:class:`prinet.models.heads.BoxPrior`) is the same i
 ``box_fit`` draws (depth from the box size), as a least-squares line of the standardised targets on the box size
 features, fitted on every training sample (:func:`fit_box_prior`). Without it Image Only, trained by MSE, pulls
 the far (small-box) drones towards the mean range and loses to ``box_fit`` there (docs/accuracy.md, "Regimes").
+After training, :func:`fit_image_trust` shrinks the network's correction of that line towards zero as far as the
+validation flights ask (``BoxPrior.trust``).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from prinet.models.encoders import geo_channel_means
 from prinet.models.heads import DepthHead, ImageHead, box_size_features
 from prinet.models.network import LocalizationModel
 from prinet.preprocess.cache import Cache
+from prinet.preprocess.dataset import CacheDataset, collate_batches
 from prinet.train.targets import TargetSpace
 
 log = logging.getLogger(__name__)
@@ -93,3 +96,46 @@ def fit_box_prior(
     rmse = float((design @ solution - y).square().mean().sqrt())
     log.info("box prior: least squares on %d training samples, RMSE %.4f (standardised)", len(indices), rmse)
     return rmse
+
+
+def answered_by_image(model: LocalizationModel, cache: Cache, indices: np.ndarray) -> np.ndarray:
+    """The samples of ``indices`` that ``model`` answers with its image estimate: those without a LiDAR point
+    for PRI-Net's switch (``ModelConfig.empty_fallback``), every one otherwise."""
+    if getattr(model, "fallback", False):
+        return indices[cache.column("n_points")[indices] == 0]
+    return indices
+
+
+def fit_image_trust(
+    model: LocalizationModel, cache: Cache, indices: np.ndarray, space: TargetSpace
+) -> list[float] | None:
+    """Set ``model.image_head.prior.trust`` to the per-axis least-squares scale of the network's correction of
+    the box line on the samples ``indices`` (the validation flights' samples the model answers with its image
+    estimate, clean: :func:`answered_by_image`), clamped to [0, 1]; returns it, or ``None`` where the model has
+    no box prior. The image estimate is ``line + trust * correction``: 0 keeps the closed-form line alone, 1
+    the network's full correction (as trained)."""
+    head = getattr(model, "image_head", None)
+    if not isinstance(head, ImageHead) or head.prior is None:
+        return None
+    if len(indices) == 0:
+        raise ValueError(f"{cache.root}: no validation sample to fit the image head's trust on")
+    prior = head.prior
+    was_training = model.training
+    model.eval()
+    prior.trust.fill_(1.0)
+    num, den = torch.zeros(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64)
+    loader = torch.utils.data.DataLoader(
+        CacheDataset(cache, indices), batch_size=64, collate_fn=collate_batches
+    )
+    with torch.inference_mode():
+        for batch in loader:
+            line = prior(batch.bbox).double()
+            correction = model.encode(batch).y_img.double() - line  # (B, 3)
+            y = space.encode(batch.target.double(), batch.bbox.double())  # (B, 3) standardised
+            num += (correction * (y - line)).sum(dim=0)
+            den += correction.square().sum(dim=0)
+    trust = (num / den.clamp(min=1e-12)).clamp(0.0, 1.0)
+    prior.trust.copy_(trust.float())
+    model.train(was_training)
+    log.info("image trust: %s on %d validation samples", [round(float(t), 3) for t in trust], len(indices))
+    return [float(t) for t in trust]
