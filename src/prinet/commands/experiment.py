@@ -6,7 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from prinet.commands.options import above, add_hardware_arguments, hardware_from, positive, steps
+from prinet.commands.options import (
+    above,
+    add_hardware_arguments,
+    hardware_from,
+    non_negative,
+    positive,
+    steps,
+)
 
 NAMES = ("input", "fusion", "splat", "ib-noise", "data-volume", "rate", "split")
 HELP = "run a paper experiment (Figs. 2-5, Table II, rate, split) or all of them with a computed report"
@@ -16,13 +23,20 @@ EXAMPLES = """
   prinet experiment fusion --profile quick --out exp --seeds 3   # Fig. 3 only (shares runs with input)
   prinet experiment fusion --out /tmp/x --sequences 12 --duration 3 --max-steps 20 --seeds 1  # a smoke run
   prinet experiment all --profile paper --cache cache/paper --out exp-paper --accelerator gpu --devices 4
+  prinet experiment all --out exp --plan-out exp/plan.json      # the runs as jobs (waves), data prepared
+  prinet experiment run --plan exp/plan.json --index 3          # one array task: train run 3 only
+  prinet experiment all --out exp --gather                      # figures + report from what has finished
 """
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("name", choices=[*NAMES, "all"], help="the experiment, or all (then report.md)")
+    p.add_argument(
+        "name",
+        choices=[*NAMES, "all", "run"],
+        help="the experiment, or all (then report.md), or run (one task of a --plan-out plan)",
+    )
     p.add_argument("--profile", choices=["quick", "paper"], default="quick", help="default quick")
-    p.add_argument("--out", required=True, help="output folder: data, runs, NAME/ results, report.md")
+    p.add_argument("--out", help="output folder: data, runs, NAME/ results, report.md (not with run)")
     p.add_argument(
         "--seeds",
         type=positive,
@@ -42,10 +56,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--dry-run",
-        "--plan",
         action="store_true",
-        dest="dry_run",
         help="print the distinct runs and the estimated time; train nothing",
+    )
+    jobs = p.add_argument_group("experiments as jobs (a cluster's array tasks; docs/experiments.md)")
+    jobs.add_argument(
+        "--plan-out",
+        metavar="FILE",
+        help="prepare the data, write the distinct runs with their dependencies and waves to FILE, train nothing",
+    )
+    jobs.add_argument("--plan", metavar="FILE", help="run: the plan written by --plan-out")
+    jobs.add_argument("--index", type=non_negative, help="run: the task (run) of the plan to train")
+    jobs.add_argument(
+        "--gather",
+        action="store_true",
+        help="write the figures and report.md from the finished runs, name the missing ones; train nothing",
     )
     p.add_argument(
         "--workers", type=positive, default=2, help="processes for simulate/preprocess (default 2)"
@@ -97,13 +122,15 @@ def run(args: argparse.Namespace) -> int:
     from prinet.train.fit import quiet_lightning_logs
 
     quiet_lightning_logs(getattr(args, "debug", False))
-    if args.profile == "paper" and not args.cache:  # bad usage: exit 2, one line, before anything is written
-        print(
-            "prinet experiment: error: --profile paper needs --cache, a cache built with "
-            "`prinet preprocess --profile paper` (only the quick profile simulates its own data)",
-            file=sys.stderr,
-        )
+    usage = usage_error(args)
+    if usage:  # bad usage: exit 2, one line, before anything is written
+        print(f"prinet experiment: error: {usage}", file=sys.stderr)
         return 2
+    if args.name == "run":
+        from prinet.experiments.jobs import read_plan, run_task
+
+        print(f"task {args.index}: {run_task(read_plan(args.plan), args.index)}")
+        return 0
     settings = settings_from(args)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -116,9 +143,57 @@ def run(args: argparse.Namespace) -> int:
         print(text)
         return 0
     out.mkdir(parents=True, exist_ok=True)
+    if args.plan_out:
+        return write_plan_file(args, names, settings, out)
+    if args.gather:
+        from prinet.experiments import gather
+
+        report, missing = gather(out, settings, tuple(names))
+        print(f"report: {report}")
+        for name, keys in missing.items():
+            print(f"not gathered: {name} ({len(keys)} runs unfinished: {', '.join(keys)})")
+        return 1 if missing else 0
     if args.name == "all":
         print(f"report: {run_all(out, settings)}")
     else:
         run_experiment(args.name, out, settings)
         print(f"results: {out / args.name} (metrics.json, summary.md, figures)")
+    return 0
+
+
+def usage_error(args: argparse.Namespace) -> str | None:
+    """What is wrong with the command line, in one line, or ``None``."""
+    if args.name == "run":
+        if args.plan is None or args.index is None:
+            return "run needs --plan FILE (written by --plan-out) and --index I"
+        return None
+    if args.plan is not None or args.index is not None:
+        return "--plan and --index belong to `prinet experiment run`"
+    if not args.out:
+        return "the following arguments are required: --out"
+    if args.profile == "paper" and not args.cache:
+        return (
+            "--profile paper needs --cache, a cache built with `prinet preprocess --profile paper` (only the "
+            "quick profile simulates its own data)"
+        )
+    if sum(map(bool, (args.dry_run, args.plan_out, args.gather))) > 1:
+        return "--dry-run, --plan-out and --gather exclude each other"
+    return None
+
+
+def write_plan_file(args: argparse.Namespace, names: list[str], settings, out: Path) -> int:
+    """``--plan-out``: the data prepared, then the plan; prints its tasks by wave and the next commands."""
+    from prinet.experiments.jobs import write_plan
+    from prinet.experiments.runner import open_store, prepare_data
+
+    store = open_store(out, settings, prepare_data(out, settings))
+    tasks = write_plan(args.plan_out, names, settings, out, store)
+    print(f"plan: {args.plan_out} ({len(tasks)} runs)")
+    for wave in sorted({t.wave for t in tasks}):
+        indices = [t.index for t in tasks if t.wave == wave]
+        print(f"  wave {wave}: tasks {','.join(map(str, indices))}")
+    print(
+        f"then: prinet experiment run --plan {args.plan_out} --index I, one per task, each wave after the last;"
+    )
+    print("      then this command with --gather in place of --plan-out (figures and report.md)")
     return 0

@@ -36,15 +36,29 @@ def experiment(name: str) -> ModuleType:
     return importlib.import_module(MODULES[name])
 
 
+class MissingRuns(ValueError):
+    """Gathering experiment ``name`` found runs ``keys`` unfinished."""
+
+    def __init__(self, name: str, keys: list[str]) -> None:
+        super().__init__(f"experiment {name}: {len(keys)} runs not finished: {', '.join(keys)}")
+        self.name, self.keys = name, keys
+
+
 def run_experiment(name: str, out: str | Path, settings, ctx=None, planned=None) -> dict:
     """Run experiment ``name`` into ``out/NAME`` (training what its runs need, reusing what is finished);
-    ``planned``: the runs progress counts against (default this experiment's)."""
+    ``planned``: the runs progress counts against (default this experiment's). With a gathering store
+    (``ctx.store.gather_only``) an unfinished run is :class:`MissingRuns`, naming every one, and nothing trains."""
     from prinet.experiments.plan import planned_runs
     from prinet.experiments.runner import open_context, write_outputs
 
     out = Path(out)
     mod = experiment(name)
     ctx = ctx or open_context(out, settings)
+    if ctx.store.gather_only:
+        runs = planned_runs([name], settings, ctx.store)
+        missing = [ctx.store.key(s) for s in runs if not ctx.store.finished(s)]
+        if missing:
+            raise MissingRuns(name, missing)
     ctx.planned = planned if planned is not None else planned_runs([name], settings, ctx.store)
     t0 = time.perf_counter()
     log.info("experiment %s: %s (%d runs)", name, mod.TITLE, len(ctx.planned))
@@ -76,4 +90,24 @@ def run_all(out: str | Path, settings, names: tuple[str, ...] = ORDER) -> Path:
     return write_report(out)
 
 
-__all__ = ["MODULES", "ORDER", "experiment", "run_all", "run_experiment"]
+def gather(out: str | Path, settings, names: tuple[str, ...] = ORDER) -> tuple[Path, dict[str, list[str]]]:
+    """The experiments of ``names`` whose runs have all finished (trained by other processes, e.g. the tasks
+    of a plan: :mod:`prinet.experiments.jobs`) into ``out``, then ``out/report.md``; trains nothing. Returns the
+    report and ``{experiment: unfinished run keys}`` of the experiments left out."""
+    from prinet.experiments.report import write_report
+    from prinet.experiments.runner import open_context
+
+    out = Path(out)
+    ctx = open_context(out, settings)
+    ctx.store.gather_only = True
+    missing: dict[str, list[str]] = {}
+    for name in names:
+        try:
+            run_experiment(name, out, settings, ctx)
+        except MissingRuns as exc:
+            log.warning("%s", exc)
+            missing[name] = exc.keys
+    return write_report(out), missing
+
+
+__all__ = ["MODULES", "ORDER", "MissingRuns", "experiment", "gather", "run_all", "run_experiment"]

@@ -13,15 +13,22 @@ stage-1 runs are store runs of their own: the Image Only and Depth Only runs of 
 fusion model, k and beta of that seed (single-modality variants have no bottleneck and no KL term, so k and
 beta do not change them and are left out of their description). Every call resumes: a finished run is reused
 (:func:`prinet.train.run.finished`), a killed one continues from its ``last.ckpt``, one killed before its first
-checkpoint starts again. Evaluations are stored in the run (``eval/<tag>.json``) and reused.
+checkpoint starts again. Evaluations are stored in the run (``eval/<tag>.json``) and reused. Several processes
+(a cluster's array tasks, :mod:`prinet.experiments.jobs`) may share one store: a run trains under an exclusive
+claim (:meth:`RunStore.claim`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import json
 import logging
+import os
+import socket
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -106,13 +113,47 @@ class StoreConfig:
     progress: bool = False
 
 
-class RunStore:
-    """Runs under ``root``, keyed by :meth:`key`; :meth:`train` trains or reuses, :meth:`evaluate` likewise."""
+class RunBusy(ValueError):
+    """The run is being trained by another process (it holds the run's claim)."""
 
-    def __init__(self, root: str | Path, config: StoreConfig) -> None:
-        self.root, self.config = Path(root), config
+
+class RunStore:
+    """Runs under ``root``, keyed by :meth:`key`; :meth:`train` trains or reuses, :meth:`evaluate` likewise.
+
+    Safe with several writers on one (shared) file system: a run trains under its claim (:meth:`claim`).
+    ``gather_only``: never train (a run that is not finished is an error naming it)."""
+
+    def __init__(self, root: str | Path, config: StoreConfig, gather_only: bool = False) -> None:
+        self.root, self.config, self.gather_only = Path(root), config, gather_only
         self.trained: list[RunSpec] = []  # what this process trained (tests and progress read it)
         self.reused: list[RunSpec] = []
+
+    @contextlib.contextmanager
+    def claim(self, run: RunSpec) -> Iterator[None]:
+        """Hold the exclusive claim on ``run`` (``fcntl.flock`` on ``ROOT/KEY.lock``, released by the kernel
+        however the holder ends); a run claimed by another process is :class:`RunBusy`, naming the holder."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        path = self.root / f"{self.key(run)}.lock"
+        with open(path, "a+") as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                f.seek(0)
+                holder = f.read().strip() or "another process"
+                raise RunBusy(
+                    f"{self.key(run)}: being trained by {holder}; a run is trained by one task at a time (when "
+                    "that one ends, or is killed, run this task again: the run resumes from its last.ckpt)"
+                ) from None
+            f.seek(0)
+            f.truncate()
+            f.write(
+                f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n"
+            )
+            f.flush()
+            try:
+                yield
+            finally:
+                fcntl.flock(f, fcntl.LOCK_UN)
 
     def canonical(self, run: RunSpec) -> RunSpec:
         """``run`` with a k or beta equal to the profile's written as ``None``, so that ``k=32`` and "the
@@ -195,17 +236,25 @@ class RunStore:
             if run not in self.reused:
                 self.reused.append(run)
             return out
+        if self.gather_only:
+            raise ValueError(f"{out}: not finished (gathering trains nothing)")
         init = {role: self.train(dep) for role, dep in stage1_specs(run).items()}
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write(out / "spec.json", json.dumps(self.description(run), indent=1, sort_keys=True) + "\n")
-        request = self.request(run)
-        if init:
-            from prinet.preprocess.cache import Cache
+        with self.claim(run):
+            if self.finished(run):  # another task finished it between the check and the claim
+                self.reused.append(run)
+                return out
+            out.mkdir(parents=True, exist_ok=True)
+            atomic_write(
+                out / "spec.json", json.dumps(self.description(run), indent=1, sort_keys=True) + "\n"
+            )
+            request = self.request(run)
+            if init:
+                from prinet.preprocess.cache import Cache
 
-            model_config = resolve_model_config(Cache(self.config.cache), request.model_config)
-            request = stage2_request(request, model_config, init, resume=True)
-        t0 = time.perf_counter()
-        self._fit(out, request)
+                model_config = resolve_model_config(Cache(self.config.cache), request.model_config)
+                request = stage2_request(request, model_config, init, resume=True)
+            t0 = time.perf_counter()
+            self._fit(out, request)
         self.trained.append(run)
         log.info("%s: trained in %.0f s", out.name, time.perf_counter() - t0)
         return out
@@ -224,4 +273,4 @@ class RunStore:
         return read_eval(path)
 
 
-__all__ = ["RunSpec", "RunStore", "StoreConfig", "spec", "stage1_specs", "with_stage1"]
+__all__ = ["RunBusy", "RunSpec", "RunStore", "StoreConfig", "spec", "stage1_specs", "with_stage1"]
