@@ -40,6 +40,22 @@ CASES = [
         "--profile paper needs --cache",
         ("x",),
     ),
+    Case("run without a plan", ("experiment", "run", "--index", "0"), 2, "run needs --plan FILE"),
+    Case(
+        "a plan without run",
+        ("experiment", "fusion", "--out", "{tmp}/x", "--plan", "{tmp}/p.json", "--index", "0"),
+        2,
+        "--plan and --index belong to `prinet experiment run`",
+        ("x",),
+    ),
+    Case(
+        "two modes",
+        ("experiment", "fusion", "--out", "{tmp}/x", "--dry-run", "--gather"),
+        2,
+        "--dry-run, --plan-out and --gather exclude each other",
+        ("x",),
+    ),
+    Case("a negative index", ("experiment", "run", "--plan", "{tmp}/p.json", "--index", "-1"), 2, "--index"),
 ]
 
 

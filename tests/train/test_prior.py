@@ -120,7 +120,9 @@ def test_the_image_trust_is_the_clamped_least_squares_scale_of_the_correction(ti
     space = space_of(cache, idx)
     model = build_model("image_only", CFG)
     fit_box_prior(model, cache, idx, space)
-    with torch.no_grad():  # the synthetic targets lie on the fitted line: move it, so that it needs correcting
+    with (
+        torch.no_grad()
+    ):  # the synthetic targets lie on the fitted line: move it, so that it needs correcting
         model.image_head.prior.weight.mul_(0.5)
         model.image_head.prior.bias.add_(0.3)
     needed = _target_correction(model, cache, idx, space)  # (N, 3)

@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
     if args.name == "run":
         from prinet.experiments.jobs import read_plan, run_task
 
-        print(f"task {args.index}: {run_task(read_plan(args.plan), args.index)}")
+        print(f"task {args.index}: {run_task(read_plan(args.plan), args.index, hardware_from(args))}")
         return 0
     settings = settings_from(args)
     out = Path(args.out)

@@ -3,9 +3,9 @@
 A cluster does not run ``prinet experiment all`` as one process: ``prinet experiment NAME --plan-out plan.json``
 prepares the data and writes every distinct run the experiments need (:func:`write_plan`), each with the runs it
 needs first (a stage-2 run needs its stage-1 runs) and its *wave* (0: needs nothing; ``w``: needs runs of waves
-below ``w``), so that a scheduler's array job per wave, each after the previous one, respects them all.
-``prinet experiment run --plan plan.json --index I`` trains exactly run ``I`` and its evaluations
-(:func:`run_task`); ``prinet experiment NAME --gather`` then writes the figures and the report from whatever has
+below ``w``), numbered wave by wave, so that a scheduler's array job per wave (a range of indices), each after
+the previous one, respects them all (``scripts/slurm/submit.sh``). ``prinet experiment run --plan plan.json
+--index I`` trains exactly run ``I`` on the task's own hardware options, and its evaluations (:func:`run_task`); ``prinet experiment NAME --gather`` then writes the figures and the report from whatever has
 finished, naming what is missing (:class:`~prinet.experiments.store.RunStore` with ``gather_only``).
 
 Several tasks share the run store safely: a run is trained under an exclusive claim on its lock file
@@ -24,7 +24,7 @@ from prinet.config import from_dict, to_dict
 from prinet.experiments.store import NO_NOISE, RunSpec, RunStore, stage1_specs
 from prinet.preprocess.dataset import NoiseConfig
 from prinet.storage import read_versioned_json, write_json
-from prinet.train.config import HardwareConfig
+from prinet.train.config import DEFAULT_HARDWARE, HardwareConfig
 
 log = logging.getLogger("prinet.experiments")
 FORMAT, VERSION = "prinet-experiment-plan", 1
@@ -51,20 +51,16 @@ class Plan:
     profile: str
     cache: Path
     max_steps: int | None
-    hardware: HardwareConfig
     tasks: tuple[PlannedTask, ...]
 
-    def store(self) -> RunStore:
-        from prinet.experiments.runner import open_store
+    def store(self, hardware: HardwareConfig = DEFAULT_HARDWARE) -> RunStore:
+        """The plan's run store, training on ``hardware`` (a task's own: it does not change a run's key)."""
+        from prinet.experiments.runner import Settings, open_store
 
-        return open_store(self.out, self.settings(), self.cache)
-
-    def settings(self):
-        from prinet.experiments.runner import Settings
-
-        return Settings(
-            profile=self.profile, max_steps=self.max_steps, cache=self.cache, hardware=self.hardware
+        settings = Settings(
+            profile=self.profile, max_steps=self.max_steps, cache=self.cache, hardware=hardware
         )
+        return open_store(self.out, settings, self.cache)
 
 
 def plan_tasks(names: list[str], settings, store: RunStore) -> list[PlannedTask]:
@@ -79,13 +75,22 @@ def plan_tasks(names: list[str], settings, store: RunStore) -> list[PlannedTask]
             got = evals.setdefault(store.canonical(s), [])
             if noise not in got:
                 got.append(noise)
-    index = {s: i for i, s in enumerate(runs)}
-    tasks: list[PlannedTask] = []
-    for i, s in enumerate(runs):
-        needs = tuple(index[store.canonical(d)] for d in stage1_specs(s).values())
-        wave = 1 + max((tasks[j].wave for j in needs), default=-1)
-        tasks.append(PlannedTask(i, store.key(s), s, needs, wave, tuple(evals.get(s, ()))))
-    return tasks
+    wave: dict[RunSpec, int] = {}
+    for s in runs:  # a run's stage-1 runs come before it
+        wave[s] = 1 + max((wave[store.canonical(d)] for d in stage1_specs(s).values()), default=-1)
+    ordered = sorted(runs, key=wave.__getitem__)  # stable: numbered wave by wave, so a wave is a range
+    index = {s: i for i, s in enumerate(ordered)}
+    return [
+        PlannedTask(
+            i,
+            store.key(s),
+            s,
+            tuple(index[store.canonical(d)] for d in stage1_specs(s).values()),
+            wave[s],
+            tuple(evals.get(s, ())),
+        )
+        for i, s in enumerate(ordered)
+    ]
 
 
 def write_plan(path: str | Path, names: list[str], settings, out: Path, store: RunStore) -> list[PlannedTask]:
@@ -101,7 +106,6 @@ def write_plan(path: str | Path, names: list[str], settings, out: Path, store: R
             "profile": settings.profile,
             "cache": str(Path(store.config.cache).resolve()),
             "max_steps": settings.max_steps,
-            "hardware": to_dict(settings.hardware),
             "tasks": [
                 {
                     "index": t.index,
@@ -140,7 +144,6 @@ def read_plan(path: str | Path) -> Plan:
             str(data["profile"]),
             Path(data["cache"]),
             data["max_steps"],
-            from_dict(HardwareConfig, data["hardware"], f"{path}: hardware"),
             tasks,
         )
     except (KeyError, TypeError, ValueError) as exc:
@@ -150,12 +153,13 @@ def read_plan(path: str | Path) -> Plan:
     return plan
 
 
-def run_task(plan: Plan, index: int) -> Path:
-    """Train task ``index`` of ``plan`` (refused while a run it needs is unfinished) and its evaluations."""
+def run_task(plan: Plan, index: int, hardware: HardwareConfig = DEFAULT_HARDWARE) -> Path:
+    """Train task ``index`` of ``plan`` on ``hardware`` (refused while a run it needs is unfinished), then its
+    evaluations."""
     if not 0 <= index < len(plan.tasks):
         raise ValueError(f"--index {index}: the plan has tasks 0..{len(plan.tasks) - 1}")
     task = plan.tasks[index]
-    store = plan.store()
+    store = plan.store(hardware)
     if store.key(task.spec) != task.key:
         raise ValueError(
             f"task {index}: the run store now names it {store.key(task.spec)}, the plan {task.key} (the code's "
