@@ -7,6 +7,7 @@ runs in train mode on the training loss (output + auxiliary heads + KL), gradien
 Random inputs (``example_batch``), random weights. Variants are timed round robin and each keeps its
 fastest round (see ``bench_profile``); ratios are against Image Only (ROI + box) of the same run.
 Run: .venv/bin/python bench/model.py [--profiles quick paper] [--variants prinet ...] [--device cpu]
+       [--reference ref.json]   # also the device reference the experiment planner reads (--dry-run --reference)
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from torch.utils.flop_counter import FlopCounterMode
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.timing import print_table, write_results  # noqa: E402
+from prinet.experiments.plan import write_reference  # noqa: E402
 from prinet.models import Batch, Latent, build_model, example_batch, list_models  # noqa: E402
 from prinet.profiles import model_profile  # noqa: E402
 
@@ -112,6 +114,10 @@ def main() -> None:
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.add_argument("--batch-quick", type=int, default=BATCH["quick"])
     parser.add_argument("--batch-paper", type=int, default=BATCH["paper"])
+    parser.add_argument(
+        "--reference",
+        help="also write the device reference of `prinet experiment --dry-run --reference FILE` to this file",
+    )
     args = parser.parse_args()
     device = torch.device(args.device)
     batches = {"quick": args.batch_quick, "paper": args.batch_paper}
@@ -153,6 +159,10 @@ def main() -> None:
             "rows": rows,
         },
     )
+    if args.reference:
+        label = torch.cuda.get_device_name(device) if device.type == "cuda" else f"{os.cpu_count()}-core CPU"
+        write_reference(args.reference, f"{label}, torch {torch.__version__}", rows)
+        print(f"wrote the device reference {args.reference}")
 
 
 if __name__ == "__main__":

@@ -55,6 +55,13 @@ CASES = [
         "--dry-run, --plan-out and --gather exclude each other",
         ("x",),
     ),
+    Case(
+        "a reference without --dry-run",
+        ("experiment", "fusion", "--out", "{tmp}/x", "--reference", "{tmp}/r.json"),
+        2,
+        "--reference belongs to --dry-run",
+        ("x",),
+    ),
     Case("a negative index", ("experiment", "run", "--plan", "{tmp}/p.json", "--index", "-1"), 2, "--index"),
 ]
 

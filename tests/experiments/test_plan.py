@@ -4,6 +4,7 @@ separate runs whose split mixes flights, sequence splits never do."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from prinet.experiments.plan import SECONDS_PER_400_STEPS, describe_plan, plan, planned_runs
 from prinet.experiments.runner import QUICK, open_store
@@ -83,3 +84,70 @@ def test_frame_split_mixes_flights_sequence_split_never(exp_cache, tmp_path):
     assert shared["sequence"] == set() and len(shared["frame"]) >= 2
     assert store.key(spec("prinet", 0, split_by="frame")) != store.key(spec("prinet", 0))
     assert np.all(store.train_config(spec("prinet", 0, split_by="frame")).split.by == "frame")
+
+
+def _reference(tmp_path, profile: str, train: float, forward: float):
+    from prinet.experiments.plan import read_reference, write_reference
+    from prinet.models import list_models
+
+    rows = [
+        {"profile": profile, "variant": v, "train_samples_s": train, "fwd_samples_s": forward}
+        for v in list_models()
+    ]
+    write_reference(tmp_path / "ref.json", "a test device", rows)
+    return read_reference(tmp_path / "ref.json")
+
+
+def test_a_device_reference_times_the_plan_from_its_rates(exp_cache, tmp_path):
+    import dataclasses
+
+    from prinet.preprocess.cache import Cache
+
+    settings = dataclasses.replace(tiny_settings(exp_cache), max_steps=None)  # the quick recipe's steps
+    store = open_store(tmp_path, settings, exp_cache)
+    ref = _reference(tmp_path, "quick", train=64.0, forward=100.0)
+    costs = {p.spec.model: p.train_s for p in plan(["fusion"], settings, store, ref)}
+    batch = store.config.train.batch_size
+    assert costs["image_only"] == 400 * batch / 64.0  # 400 steps of the batch at the training rate
+    part = (
+        len(Cache(exp_cache)) * (1 - store.config.train.test_fraction) * (1 - 1 / store.config.train.n_folds)
+    )
+    assert costs["prinet"] == pytest.approx(
+        part / 100.0
+    )  # frozen branches: each training sample encoded once
+    text, total = describe_plan(["fusion"], settings, store, True, ref)
+    evals = 4 * len(Cache(exp_cache)) * store.config.train.test_fraction / 100.0  # Fig. 3's 4 evaluations
+    assert total == sum(costs.values()) + evals and "on a test device (device reference)" in text
+
+
+def test_a_device_reference_bounds_the_paper_profile_by_its_epochs(exp_cache, tmp_path):
+    import dataclasses
+    import math
+
+    from prinet.preprocess.cache import Cache
+
+    settings = dataclasses.replace(tiny_settings(exp_cache), profile="paper", max_steps=None)
+    store = open_store(tmp_path, settings, exp_cache)
+    train = store.config.train
+    ref = _reference(tmp_path, "paper", train=10.0, forward=20.0)
+    text, total = describe_plan(["fusion"], settings, store, True, ref)
+    part = len(Cache(exp_cache)) * (1 - train.test_fraction) * (1 - 1 / train.n_folds)
+    per_run = train.max_epochs * math.ceil(part / train.batch_size) * train.batch_size / 10.0 * train.n_folds
+    costs = {p.spec.model: p.train_s for p in plan(["fusion"], settings, store, ref)}
+    assert costs["image_only"] == costs["depth_only"] == per_run  # at most max_epochs epochs, 5 folds
+    assert costs["prinet"] == pytest.approx(part / 20.0 * train.n_folds)
+    assert total is not None and "estimated at most" in text
+    with pytest.raises(ValueError, match="no train rate of 'image_only' at the quick profile"):
+        plan(["fusion"], dataclasses.replace(settings, profile="quick"), store, ref)
+
+
+def test_a_bad_reference_is_one_error_naming_it(tmp_path):
+    from prinet.experiments.plan import read_reference
+
+    path = tmp_path / "ref.json"
+    path.write_text('{"format": "prinet-device-reference", "version": 1, "device": "x", "train": 3}')
+    with pytest.raises(ValueError, match=f"{path}: not a valid device reference"):
+        read_reference(path)
+    path.write_text('{"format": "other"}')
+    with pytest.raises(ValueError, match="expected format 'prinet-device-reference'"):
+        read_reference(path)

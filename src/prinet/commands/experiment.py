@@ -59,6 +59,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="print the distinct runs and the estimated time; train nothing",
     )
+    p.add_argument(
+        "--reference",
+        metavar="FILE",
+        help="--dry-run: estimate on the device this file was measured on (bench/model.py --reference FILE)",
+    )
     jobs = p.add_argument_group("experiments as jobs (a cluster's array tasks; docs/experiments.md)")
     jobs.add_argument(
         "--plan-out",
@@ -138,7 +143,10 @@ def run(args: argparse.Namespace) -> int:
     names = list(ORDER) if args.name == "all" else [args.name]
     if args.dry_run:
         ready = (cache_path(out, settings) / "manifest.json").is_file()
-        text, _ = describe_plan(names, settings, open_store(out, settings), ready)
+        from prinet.experiments.plan import read_reference
+
+        reference = read_reference(args.reference) if args.reference else None
+        text, _ = describe_plan(names, settings, open_store(out, settings), ready, reference)
         print(f"prinet experiment {args.name} --profile {args.profile}: plan")
         print(text)
         return 0
@@ -176,6 +184,8 @@ def usage_error(args: argparse.Namespace) -> str | None:
             "--profile paper needs --cache, a cache built with `prinet preprocess --profile paper` (only the "
             "quick profile simulates its own data)"
         )
+    if args.reference and not args.dry_run:
+        return "--reference belongs to --dry-run (the plan's time estimate)"
     if sum(map(bool, (args.dry_run, args.plan_out, args.gather))) > 1:
         return "--dry-run, --plan-out and --gather exclude each other"
     return None
