@@ -21,6 +21,7 @@ import numpy as np
 from prinet.models import ModelConfig
 from prinet.storage import atomic_path, read_json, write_json
 from prinet.train import run as rundir
+from prinet.train.checkpoint import LAST
 from prinet.train.config import DEFAULT_TRAIN, TrainConfig
 from prinet.train.fit import RunRequest, fit_run
 from prinet.train.hardware import check_hardware
@@ -62,7 +63,8 @@ def train_cv(
 
 @rundir.removes_unused_folder
 def fit_cv(out: str | Path, request: RunRequest, stages: bool = False) -> dict:
-    """Train all ``train.n_folds`` folds of ``request`` (optionally two-stage each) and pick the best fold."""
+    """Train all ``train.n_folds`` folds of ``request`` (optionally two-stage each) and pick the best fold.
+    Finished folds keep their ``best.ckpt`` (a stage-2 fold starts from its stage-1 fold's) and lose ``last.ckpt``."""
     out, n_folds = Path(out), request.train.n_folds
     check_hardware(request.hardware)  # before the run folder is made
     zero = rundir.is_rank_zero()
@@ -77,6 +79,12 @@ def fit_cv(out: str | Path, request: RunRequest, stages: bool = False) -> dict:
         else:
             init = {role: fold_source(src, i) for role, src in request.init_from.items()}
             folds.append(fit_run(sub, replace(request, fold=i, init_from=init, resume=True, force=False)))
+    if (
+        zero
+    ):  # a finished fold is never resumed: its last.ckpt (3x best.ckpt with Adam's state) only takes disk
+        for last in (out / "folds").rglob(LAST):
+            if rundir.finished(last.parent):
+                last.unlink()
     selected = int(np.argmin([f["best_val_loss"] for f in folds]))
     metric_keys = sorted(folds[selected]["best_val_metrics"])
     val_summary = {k: mean_std([f["best_val_metrics"][k] for f in folds]) for k in metric_keys}
