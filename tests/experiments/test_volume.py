@@ -130,7 +130,9 @@ def test_split_and_run_choose_the_test_frames_and_k(data, cache, test_idx, monke
         measure_volume(data, cache.root, run_dir="some/run")
 
 
-def test_bad_input_is_named(data, cache, test_idx, tmp_path):
+def test_bad_input_is_named(data, cache, test_idx, tmp_path, exp_cache):
+    with pytest.raises(ValueError, match="the cache was built from synthetic, which is not a folder here"):
+        measure_volume(None, exp_cache, test=[0])  # a cache whose raw files are not where its manifest says
     with pytest.raises(ValueError, match=r"test: cache index out of range"):
         measure_volume(data, cache.root, test=[0, 10**6])
     with pytest.raises(ValueError, match=r"test: expected \(N,\) integer sample indices"):

@@ -208,7 +208,13 @@ def measure_volume(
     n = len(idx)
     if n == 0:
         raise ValueError(f"{cache.root}: no test sample ({test_from}); nothing to measure")
-    data_dir = Path(cache.manifest["source"] if data_dir is None else data_dir)
+    if data_dir is None:  # the folder the cache was built from, which Fig. 5's raw stages read
+        data_dir = Path(cache.manifest["source"])
+        if not data_dir.is_dir():
+            raise ValueError(
+                f"{cache.root}: the cache was built from {data_dir}, which is not a folder here; data volume "
+                "measures the raw files, so it needs them where the manifest's 'source' says"
+            )
     images, clouds = _raw_files(data_dir, cache, idx)
     img_bytes = sum(os.path.getsize(p) for p in images)
     shapes = [png_shape(p) for p in images]
