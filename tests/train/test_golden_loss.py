@@ -13,6 +13,7 @@ machines by 3e-5 at step 1 and grew to 4 % by step 6, so a float32 curve recorde
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import tempfile
@@ -23,7 +24,7 @@ import pytest
 import torch
 
 from prinet.config import load_yaml
-from prinet.models import ModelConfig
+from prinet.models.config import TABLE_I
 from prinet.preprocess.cache import CacheConfig
 from prinet.train import HardwareConfig, TrainConfig, train_run
 from tests.fixtures.synthetic_cache import make_synthetic_cache
@@ -72,19 +73,9 @@ def golden_curve(workdir: Path) -> dict:
         )
         cache = make_synthetic_cache(workdir / "cache", n_sequences=3, per_sequence=8, seed=1, config=r2)
         rec = Recorder()
-        # Table I's Drop(0.2), its left-only box MLP, depth fc and head, eq. (11)'s base, as recorded (the defaults
-        # changed since)
-        model = ModelConfig(
-            crop_hw=(64, 64),
-            depth_hw=(64, 64),
-            depth_dropout=0.2,
-            stereo_box=False,
-            geo_stats=False,
-            depth_prior=False,
-            gated_base=False,
-            empty_fallback=False,
-            box_prior=False,
-        )
+        # Table I (its Drop(0.2), left-only box MLP, depth fc and head, eq. (11)'s base) at 64 px, as recorded (the
+        # defaults changed since)
+        model = dataclasses.replace(TABLE_I, crop_hw=(64, 64), depth_hw=(64, 64))
         train_run(
             workdir / "run",
             cache,
