@@ -1,9 +1,9 @@
 """prinet demo: the whole path on a small simulated set — simulate, preprocess, train, evaluate, compare.
 
 Steps (each reused when a rerun finds it finished): simulate many short ``quick`` flights (``DIR/data``;
-cameras at 10 Hz and labels at 5 Hz, :mod:`prinet.demodata`), preprocess them into a cache (``DIR/cache``), train Image Only and Depth Only (stage 1), then PRI-Net from
-their encoders (stage 2, ``DIR/runs/prinet``), evaluate the three on the held-out test sequences, and print
-per-axis RMSE per model beside the geometric floor (``lidar_cluster``, ``box_fit``) and the train-mean
+cameras at 10 Hz and labels at 5 Hz, :mod:`prinet.demodata`), preprocess them into a cache (``DIR/cache``),
+train Image Only and Depth Only (stage 1), then PRI-Net from their encoders (stage 2, ``DIR/runs/prinet``),
+evaluate the three on the held-out test sequences, and print per-axis RMSE per model beside the geometric floor (``lidar_cluster``, ``box_fit``) and the train-mean
 ceiling, with PRI-Net's Z-axis change against Image Only, and the regime table (every estimator clean, under
 Table II's interference, under LiDAR signal loss, on the samples without a point; :mod:`prinet.train.regimes`);
 then deploy PRI-Net (ONNX export, a loopback server,
