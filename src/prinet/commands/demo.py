@@ -3,8 +3,8 @@
 Steps (each reused when a rerun finds it finished): simulate many short ``quick`` flights (``DIR/data``;
 cameras at 10 Hz and labels at 5 Hz, :mod:`prinet.demodata`), preprocess them into a cache (``DIR/cache``),
 train Image Only and Depth Only (stage 1), then PRI-Net from their encoders (stage 2, ``DIR/runs/prinet``),
-evaluate the three on the held-out test sequences, and print per-axis RMSE per model beside the geometric floor (``lidar_cluster``, ``box_fit``) and the train-mean
-ceiling, with PRI-Net's Z-axis change against Image Only, and the regime table (every estimator clean, under
+evaluate the three on the held-out test sequences, and print per-axis RMSE per model beside the geometric floor
+(``lidar_cluster``, ``box_fit``) and the train-mean ceiling, with PRI-Net's Z-axis change against Image Only, and the regime table (every estimator clean, under
 Table II's interference, under LiDAR signal loss, on the samples without a point; :mod:`prinet.train.regimes`);
 then deploy PRI-Net (ONNX export, a loopback server,
 the edge over the test flights: bytes per frame and test RMSE per payload dtype, the edge's RMSE beside the

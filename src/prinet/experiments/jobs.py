@@ -5,8 +5,9 @@ prepares the data and writes every distinct run the experiments need (:func:`wri
 needs first (a stage-2 run needs its stage-1 runs) and its *wave* (0: needs nothing; ``w``: needs runs of waves
 below ``w``), numbered wave by wave, so that a scheduler's array job per wave (a range of indices), each after
 the previous one, respects them all (``scripts/slurm/submit.sh``). ``prinet experiment run --plan plan.json
---index I`` trains exactly run ``I`` on the task's own hardware options, and its evaluations (:func:`run_task`); ``prinet experiment NAME --gather`` then writes the figures and the report from whatever has
-finished, naming what is missing (:class:`~prinet.experiments.store.RunStore` with ``gather_only``).
+--index I`` trains exactly run ``I`` on the task's own hardware options, and its evaluations (:func:`run_task`);
+``prinet experiment NAME --gather`` then writes the figures and the report from whatever has finished, naming what
+is missing (:class:`~prinet.experiments.store.RunStore` with ``gather_only``).
 
 Several tasks share the run store safely: a run is trained under an exclusive claim on its lock file
 (:meth:`~prinet.experiments.store.RunStore.claim`, ``fcntl.flock``, which the kernel releases when the process
