@@ -14,7 +14,7 @@ CFG = model_profile("quick")
 
 def test_example_batch_is_seeded_and_consistent():
     a, b, c = example_batch(CFG, 3, seed=0), example_batch(CFG, 3, seed=0), example_batch(CFG, 3, seed=1)
-    unset = {"index", "image_feature"}  # set by the training loaders and the trainer, not a model input
+    unset = {"index", "image_feature", "class_id"}  # set by the training loaders and the trainer, not an input
     assert all(getattr(a, name) is None for name in unset)
     assert all(
         torch.equal(getattr(a, f.name), getattr(b, f.name))
@@ -75,7 +75,9 @@ def test_batch_pairs_and_stereo_shapes():
 
 def test_batch_to_device_copies_every_field():
     batch = example_batch(CFG, 2)
-    batch = dataclasses.replace(batch, index=torch.tensor([3, 1]), image_feature=torch.rand(2, 128))
+    batch = dataclasses.replace(
+        batch, index=torch.tensor([3, 1]), image_feature=torch.rand(2, 128), class_id=torch.tensor([0, -1])
+    )
     moved = batch.to("cpu")
     assert isinstance(moved, Batch)
     for f in dataclasses.fields(batch):

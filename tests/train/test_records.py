@@ -64,12 +64,12 @@ def test_a_run_record_round_trips_and_reads_typed(run):
         (lambda d: d["data"].pop("cache_hash"), r"config.json: missing required key 'data.cache_hash'"),
         (lambda d: d["train"].update(lr_new="fast"), r"config.json: train.lr_new: expected a number"),
         (
-            lambda d: d.update(version=10),
-            r"config.json: expected format 'prinet-run' version 9, found format 'prinet-run' version 10",
+            lambda d: d.update(version=11),
+            r"config.json: expected format 'prinet-run' version 10, found format 'prinet-run' version 11",
         ),
         (
             lambda d: d.update(format="prinet-eval"),
-            r"config.json: expected format 'prinet-run' version 9, found format 'prinet-eval'",
+            r"config.json: expected format 'prinet-run' version 10, found format 'prinet-eval'",
         ),
     ],
 )
@@ -115,6 +115,18 @@ def test_a_version_5_run_and_checkpoint_read_with_the_left_box_alone(run):
     assert checkpoint_meta({**meta, "version": 5}, "x.ckpt").model_config.stereo_box is False
 
 
+def test_a_version_9_run_and_checkpoint_read_without_classes(run):
+    """Version 9 predates classification: no class head, no cross-entropy term."""
+
+    record = _as_version(run, 9, train=("lambda_class",), model=("classes",))
+    assert record.model.config.classes == () and record.train.lambda_class == 0.0
+    assert record.version == RUN_VERSION
+    meta = json.loads(json.dumps(read_checkpoint(run / "best.ckpt")["prinet"]))
+    del meta["model_config"]["classes"], meta["train_config"]["lambda_class"]
+    old = checkpoint_meta({**meta, "version": 9}, "x.ckpt")
+    assert old.model_config.classes == () and old.train_config.lambda_class == 0.0
+
+
 def test_a_version_6_run_and_checkpoint_read_without_geo_stats(run):
     """Version 6 predates geo_stats (its depth encoder's fc read the ResNet feature alone) and
     fusion_max_steps (stage 2 took stage 1's default 400 steps)."""
@@ -131,7 +143,7 @@ def test_a_version_6_run_and_checkpoint_read_without_geo_stats(run):
 
 def test_a_run_of_another_version_is_refused_by_every_reader(run, tiny_cache):
     _edit(run / "config.json", lambda d: d.update(version=0))
-    with pytest.raises(ValueError, match="version 9, found format 'prinet-run' version 0"):
+    with pytest.raises(ValueError, match="version 10, found format 'prinet-run' version 0"):
         evaluate_run(run, tiny_cache)
     with pytest.raises(FormatError, match="not a prinet run directory"):
         read_run_record(run / "nothing")
@@ -147,9 +159,9 @@ def test_checkpoint_metadata_is_typed_and_strict(run):
     with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): missing required key 'target_std'"):
         checkpoint_meta({k: v for k, v in to_dict(meta).items() if k != "target_std"}, "x.ckpt")
     with pytest.raises(
-        FormatError, match="expected format 'prinet-checkpoint' version 9, found .* version 10"
+        FormatError, match="expected format 'prinet-checkpoint' version 10, found .* version 11"
     ):
-        checkpoint_meta({**to_dict(meta), "version": 10}, "x.ckpt")
+        checkpoint_meta({**to_dict(meta), "version": 11}, "x.ckpt")
 
 
 def test_eval_result_round_trips_and_is_strict(tmp_path):

@@ -22,6 +22,7 @@ _CHECKS = {
         for f in BATCH_FIELDS
     },
     "index": ((), True),
+    "class_id": ((), True),
     "image_feature": ((None,), False),
 }
 
@@ -42,12 +43,14 @@ class Batch:
     - ``index``: the samples' indices in their cache, set by the training loaders where the crops are as
       cached (no image noise), so that a frozen stereo encoder's output can be reused per sample;
       ``image_feature``: that reused output x^c (the models read it instead of the crops when set).
+    - ``class_id``: the drone class label per sample (-1 unknown), set by the cache loaders for training.
 
     Images are not normalised here (the model applies ImageNet mean/std). Shapes and dtypes are checked
     on construction; a mismatch raises ``ValueError`` naming the field, expected and found.
 
     Shapes: left, right, full_left (B, 3, Hc, Wc); bbox (B, 8); box_px (B, 2, 4); geo (B, C, H, W);
-    points (B, P, 3); n_points (B,); target (B, 3); index (B,); image_feature (B, 128)
+    points (B, P, 3); n_points (B,); target (B, 3); index (B,); image_feature (B, 128);
+    class_id (B,)
     """
 
     left: Tensor | None = None
@@ -61,6 +64,7 @@ class Batch:
     target: Tensor | None = None
     index: Tensor | None = None
     image_feature: Tensor | None = None
+    class_id: Tensor | None = None
 
     def __post_init__(self) -> None:
         sizes = {}

@@ -60,6 +60,11 @@ class ModelConfig:
       closed form ``box_fit`` draws, which the network then corrects. The head is then computed on the edge
       for Image Only too (the server needs the box size it does not receive). Not in the paper; on by default,
       off in the ``paper`` profile.
+    - ``classes``: the drone class ids (the cache's ``class_id`` labels, in the order of the class head's
+      outputs) of the class head :meth:`~prinet.models.network.LocalizationModel.classify` reads from the
+      latent z (``Linear_k->64 -> ReLU -> Linear_64->C``), so the server classifies from what the edge sends
+      anyway. ``()`` (default): no class head. Training sets it from the cache's labels where
+      ``TrainConfig.lambda_class`` > 0; MMAUD does not publish its id order, so a run keeps the list it learned.
     """
 
     variant: str | None = None
@@ -79,6 +84,7 @@ class ModelConfig:
     gated_base: bool = True
     empty_fallback: bool = True
     box_prior: bool = True
+    classes: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.latent_dim < 1:
@@ -93,6 +99,8 @@ class ModelConfig:
                 )
         if self.depth_prior and not self.geo_stats:
             raise ValueError("ModelConfig.depth_prior: needs geo_stats (the prior reads its channel means)")
+        if len(set(self.classes)) != len(self.classes) or any(c < 0 for c in self.classes):
+            raise ValueError(f"ModelConfig.classes: expected distinct class ids >= 0, found {self.classes}")
         if self.max_points < 1:
             raise ValueError(f"ModelConfig.max_points: expected >= 1, found {self.max_points}")
         for name in ("image_dropout", "depth_dropout"):

@@ -76,15 +76,16 @@ class ImageHead(nn.Module):
 
 
 class MLPHead(nn.Module):
-    """``Linear_in->64 -> ReLU -> Linear_64->3``: the depth head on ``x^l`` and the residual head on ``z``.
+    """``Linear_in->64 -> ReLU -> Linear_64->out``: the depth head on ``x^l`` and the residual head on ``z``
+    (``out`` 3), the class head on ``z`` (``out`` the number of classes, logits).
 
-    Shapes: (B, in_dim) -> (B, 3)
+    Shapes: (B, in_dim) -> (B, out)
     """
 
-    def __init__(self, in_dim: int, hidden: int = 64) -> None:
+    def __init__(self, in_dim: int, hidden: int = 64, out: int = 3) -> None:
         super().__init__()
         self.fc1 = nn.Linear(in_dim, hidden)
-        self.fc2 = nn.Linear(hidden, 3)
+        self.fc2 = nn.Linear(hidden, out)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.fc2(F.relu(self.fc1(x)))

@@ -96,6 +96,7 @@ class LocalizationModel(nn.Module):
     """
 
     ENCODER_PREFIXES = tuple(role.encoder for role in STAGE1_ROLES.values())
+    CLASS_HEAD = "class_head."
     input_fields: tuple[str, ...] = ()
     stage1_roles: tuple[str, ...] = ()
     auxiliary_losses: tuple[str, ...] = ()
@@ -104,9 +105,22 @@ class LocalizationModel(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
+        self.class_head: MLPHead | None = None  # built by add_class_head, once latent_dim is known
+
+    def add_class_head(self) -> None:
+        """Build the class head over z for ``cfg.classes`` (:func:`prinet.models.build_model` calls it)."""
+        if self.cfg.classes:
+            self.class_head = MLPHead(self.latent_dim, out=len(self.cfg.classes))
 
     def encode(self, batch: Batch) -> Latent:
         raise NotImplementedError
+
+    def classify(self, latent: Latent) -> Tensor:
+        """Class logits from the latent z alone (what the edge sends), in the order of ``cfg.classes``.
+        Shapes: -> (B, C)"""
+        if self.class_head is None:
+            raise ValueError(f"model {self._name!r} has no class head (it was trained without classes)")
+        return self.class_head(latent.z)
 
     def regress(self, latent: Latent) -> Tensor:
         raise NotImplementedError

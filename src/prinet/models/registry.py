@@ -100,6 +100,7 @@ def build_model(name: str, cfg: ModelConfig | None = None) -> LocalizationModel:
         raise ValueError(f"build_model: name {name!r} disagrees with ModelConfig.variant {cfg.variant!r}")
     model = spec.builder(dataclasses.replace(cfg, variant=name))
     model.stage1_roles, model.auxiliary_losses = spec.stage1, spec.auxiliary_losses
+    model.add_class_head()
     return model
 
 

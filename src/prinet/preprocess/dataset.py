@@ -148,6 +148,7 @@ class CacheDataset(Dataset):
                 if side > 0:
                     self._occlude(row, fields, rng, side, 1)
         batch = batch_from_fields(fields)
+        batch = dataclasses.replace(batch, class_id=torch.from_numpy(fields["class_id"].astype(np.int64)))
         # crops as cached: a frozen image encoder's output is per sample
         if self.noise.mask_size_px == 0 and not occluding:
             batch = dataclasses.replace(batch, index=torch.from_numpy(idx))

@@ -16,7 +16,8 @@ from prinet.data.splits import SplitConfig
 
 @dataclass(frozen=True)
 class LossConfig:
-    """The objective of eq. (12) + (15): λ1..λ3, β, and ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee).
+    """The objective of eq. (12) + (15): λ1..λ3, β, and ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee),
+    plus ``lambda_class`` on the class head's cross-entropy (not in the paper).
 
     :class:`TrainConfig` holds these fields flat (its YAML and every recorded run keep that layout), with their
     defaults, and hands them out as one config with :attr:`TrainConfig.objective`.
@@ -28,6 +29,7 @@ class LossConfig:
     beta: float
     loss: Literal["mse", "smooth_l1"]
     smooth_l1_beta: float
+    lambda_class: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,10 @@ class TrainConfig:
     - ``lambda_fusion``, ``lambda_img``, ``lambda_depth``: λ1..λ3 of eq. (12); ``beta``: β of eq. (15) on the
       batch mean of the per-sample KL. ``loss``: ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee),
       on standardised targets, averaged over the three axes.
+    - ``lambda_class``: weight of the drone classification's cross-entropy (the class head over z,
+      ``ModelConfig.classes``, set from the cache's labels when this is > 0), over the samples with a known
+      class, in every stage. Not in the paper; 0.1 by default, 0 in the ``paper`` profile (Table I has no class
+      head); docs/accuracy.md, "Classification".
     - ``split_by``: ``sequence`` (default: no flight is in two parts) or ``frame`` (frames split at random, so
       neighbouring, near-duplicate frames of one flight land in train and test; the ``split`` experiment).
     - ``test_fraction``, ``n_folds``, ``split_seed``: the 8:2 sequence split and the grouped folds of its
@@ -99,6 +105,7 @@ class TrainConfig:
     lambda_fusion: float = 1.0
     lambda_img: float = 0.5
     lambda_depth: float = 0.5
+    lambda_class: float = 0.1
     beta: float = 1e-5
     loss: Literal["mse", "smooth_l1"] = "mse"
     smooth_l1_beta: float = 1.0
@@ -132,7 +139,13 @@ class TrainConfig:
     def objective(self) -> LossConfig:
         """The loss part (eq. (12) weights, β, the regression loss) as :mod:`prinet.train.losses` takes it."""
         return LossConfig(
-            self.lambda_fusion, self.lambda_img, self.lambda_depth, self.beta, self.loss, self.smooth_l1_beta
+            self.lambda_fusion,
+            self.lambda_img,
+            self.lambda_depth,
+            self.beta,
+            self.loss,
+            self.smooth_l1_beta,
+            self.lambda_class,
         )
 
     def __post_init__(self) -> None:
@@ -159,6 +172,7 @@ class TrainConfig:
             "lambda_fusion": self.lambda_fusion,
             "lambda_img": self.lambda_img,
             "lambda_depth": self.lambda_depth,
+            "lambda_class": self.lambda_class,
             "num_workers": self.num_workers,
             "seed": self.seed,
             "split_seed": self.split_seed,

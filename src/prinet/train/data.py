@@ -31,6 +31,23 @@ def labelled_mask(cache: Cache) -> np.ndarray:
     return np.isfinite(cache.target).all(axis=1)
 
 
+def cache_classes(cache: Cache) -> tuple[int, ...]:
+    """The class ids (>= 0) the cache's labelled samples carry, sorted: the class head's outputs, in order."""
+    ids = cache.column("class_id")[labelled_mask(cache)]
+    return tuple(int(c) for c in np.unique(ids[ids >= 0]))
+
+
+def check_classes(classes: tuple[int, ...], cache: Cache, owner: str) -> None:
+    """Refuse ``cache`` when its labels hold a class id that ``owner`` (``"run RUN"``), a model with class head
+    ``classes``, does not know."""
+    unknown = sorted(set(cache_classes(cache)) - set(classes))
+    if classes and unknown:
+        raise ValueError(
+            f"{cache.root}: its labels hold class ids {unknown} that {owner} does not know (its classes, in "
+            f"order: {list(classes)}); MMAUD publishes no id order, so a run keeps the one it trained with"
+        )
+
+
 def plan_split(cache: Cache, cfg: SplitConfig, fold: int = 0) -> RunSplit:
     """The split of a run on ``cache``: test by sequence, then fold ``fold`` of the training part validates."""
     if len(cache) == 0:

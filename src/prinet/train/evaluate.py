@@ -42,16 +42,37 @@ def predict_m(
     progress: bool = False,
 ) -> np.ndarray:
     """Positions predicted for cache samples ``indices`` (eval mode: no dropout, VIB z = μ). Shapes: -> (N, 3) m."""
+    return predict_outputs(loaded, cache, indices, noise, batch_size, device, progress)[0]
+
+
+def predict_outputs(
+    loaded: LoadedModel,
+    cache: Cache,
+    indices: np.ndarray,
+    noise: NoiseConfig = NO_NOISE,
+    batch_size: int = 64,
+    device: str = "cpu",
+    progress: bool = False,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Positions (N, 3) m predicted for cache samples ``indices`` and, for a model with a class head, the class
+    probabilities (N, C) in the order of ``loaded.config.classes`` (``None`` without one)."""
     model = loaded.model.to(device).eval()
     loader = DataLoader(
         CacheDataset(cache, indices, noise=noise), batch_size=batch_size, collate_fn=collate_batches
     )
-    out = []
+    pos, probs = [], []
     with torch.inference_mode():
         for batch in tqdm(loader, desc=f"evaluate {loaded.name}", disable=not progress, leave=False):
             batch = batch.to(device)
-            out.append(loaded.target_space.decode(model(batch), batch.bbox).cpu().numpy())
-    return np.concatenate(out).astype(np.float64) if out else np.zeros((0, 3))
+            latent = model.encode(batch)
+            pos.append(loaded.target_space.decode(model.regress(latent), batch.bbox).cpu().numpy())
+            if model.class_head is not None:
+                probs.append(torch.softmax(model.classify(latent), dim=1).cpu().numpy())
+    n_classes = len(loaded.config.classes)
+    out_pos = np.concatenate(pos).astype(np.float64) if pos else np.zeros((0, 3))
+    if model.class_head is None:
+        return out_pos, None
+    return out_pos, np.concatenate(probs).astype(np.float64) if probs else np.zeros((0, n_classes))
 
 
 def eval_tag(split: str, noise: NoiseConfig) -> str:

@@ -46,7 +46,14 @@ from prinet.train.checkpoint import (
     write_buffers,
 )
 from prinet.train.config import DEFAULT_HARDWARE, DEFAULT_TRAIN, HardwareConfig, TrainConfig
-from prinet.train.data import CacheDataModule, part_indices, plan_split, training_indices
+from prinet.train.data import (
+    CacheDataModule,
+    cache_classes,
+    check_classes,
+    part_indices,
+    plan_split,
+    training_indices,
+)
 from prinet.train.hardware import check_hardware, check_loader_workers
 from prinet.train.module import LocalizationModule, describe_groups, optimizer_groups
 from prinet.train.prior import answered_by_image, fit_box_prior, fit_depth_prior, fit_image_trust
@@ -128,6 +135,21 @@ def resolve_model_config(
                 f"{tuple(getattr(model_config, key))} (ModelConfig.{key}; pick the matching --profile)"
             )
     return model_config.at_sizes(sizes)
+
+
+def with_classes(model_config: ModelConfig, cache: Cache, train: TrainConfig) -> ModelConfig:
+    """``model_config`` with its class head's classes (``ModelConfig.classes``): the cache's labelled class ids
+    where ``train.lambda_class`` > 0 and the config names none, none where it is 0 (an untrained head would
+    answer at random). A config that names classes must know every class the cache's labels hold."""
+    if train.lambda_class == 0:
+        return dataclasses.replace(model_config, classes=())
+    if model_config.classes:
+        check_classes(model_config.classes, cache, "the asked model config")
+        return model_config
+    found = cache_classes(cache)
+    if not found:
+        log.warning("%s: no class labels; the run gets no class head (TrainConfig.lambda_class)", cache.root)
+    return dataclasses.replace(model_config, classes=found)
 
 
 def resolve_init_source(source: str | Path) -> Path:
@@ -291,7 +313,9 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     if state in ("finished", "resume"):
         stored = read_run_record(out)
         asked = (
-            resolve_model_config(cache_obj, req.model_config, **req.model_overrides)
+            with_classes(
+                resolve_model_config(cache_obj, req.model_config, **req.model_overrides), cache_obj, train
+            )
             if req.asks_model_config
             else None
         )
@@ -307,6 +331,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         pretrained_keys = list(stored.init.copied_keys)
     else:
         model_config = resolve_model_config(cache_obj, req.model_config, **req.model_overrides)
+        model_config = with_classes(model_config, cache_obj, train)
         split = plan_split(cache_obj, train.split, req.fold)
         pretrained_keys = []
         stage1 = read_stage1(req.init_from)
