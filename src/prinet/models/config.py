@@ -65,6 +65,11 @@ class ModelConfig:
       latent z (``Linear_k->64 -> ReLU -> Linear_64->C``), so the server classifies from what the edge sends
       anyway. ``()`` (default): no class head. Training sets it from the cache's labels where
       ``TrainConfig.lambda_class`` > 0; MMAUD does not publish its id order, so a run keeps the list it learned.
+    - ``class_cue``: with ``classes``, PRI-Net's bottleneck also reads the box's size features and the depth
+      branch's estimate y^l (detached; zero where the depth view is empty) beside x^pre (``128 + 6 -> k``,
+      ``12 k`` parameters), so that z carries the drone's physical size, box size times depth, which the
+      features of a 2-px box and a depth view hold only as a product (docs/accuracy.md, "Classification").
+      Not in the paper; on by default.
     """
 
     variant: str | None = None
@@ -85,6 +90,7 @@ class ModelConfig:
     empty_fallback: bool = True
     box_prior: bool = True
     classes: tuple[int, ...] = ()
+    class_cue: bool = True
 
     def __post_init__(self) -> None:
         if self.latent_dim < 1:

@@ -19,7 +19,7 @@ from prinet.models.bottleneck import DeterministicBottleneck, VariationalBottlen
 from prinet.models.config import ModelConfig
 from prinet.models.encoders import D_FEATURE, DepthEncoder, ImageEncoder
 from prinet.models.fusion import ResidualAttentionFusion
-from prinet.models.heads import DepthHead, ImageHead, MLPHead, ResidualRegressor
+from prinet.models.heads import CLAMP_STD, DepthHead, ImageHead, MLPHead, ResidualRegressor, box_size_features
 from prinet.models.pointnet import PointNetEncoder
 
 ImageStrategy = Literal["roi_bbox", "roi", "masked_full"]
@@ -49,6 +49,8 @@ STAGE1_ROLES = {
 #: The Latent estimates that can carry an auxiliary loss (eq. (12)): ``img`` is y^c, ``depth`` is y^l.
 AUXILIARY_LOSSES = ("img", "depth")
 GATE_BIAS_INIT = 3.0  # prinet_gated's base gate starts at sigmoid(3) = 0.95 towards y^l
+#: What ``ModelConfig.class_cue`` adds to the bottleneck's input: the box's 2 size features, y^l (3), the seen flag.
+CLASS_CUE_DIM = 6
 #: The switch's residual output layer starts this small (not zero, so that its first layer gets a gradient).
 RESIDUAL_INIT_STD = 1e-3
 
@@ -244,8 +246,10 @@ class PRINet(LocalizationModel):
             )
         self.depth_input, self.latent_dim = depth_input, cfg.latent_dim
         self.fallback = base == "switch"
+        self.class_cue = bool(cfg.classes) and cfg.class_cue
+        reads_count = self.fallback or self.class_cue  # the depth view's point count: is it empty?
         self.input_fields = self._image_fields() + (
-            (("geo", "n_points") if self.fallback else ("geo",))
+            (("geo", "n_points") if reads_count else ("geo",))
             if depth_input == "geo"
             else ("points", "n_points")
         )
@@ -260,8 +264,9 @@ class PRINet(LocalizationModel):
         self.depth_head = depth_head(cfg) if depth_input == "geo" else DepthHead(D_FEATURE)
         self.fusion = ResidualAttentionFusion()
         vib = bottleneck == "vib"
+        d = D_FEATURE + (CLASS_CUE_DIM if self.class_cue else 0)
         self.bottleneck = (
-            VariationalBottleneck(cfg.latent_dim) if vib else DeterministicBottleneck(cfg.latent_dim)
+            VariationalBottleneck(cfg.latent_dim, d) if vib else DeterministicBottleneck(cfg.latent_dim, d)
         )
         self.regressor = ResidualRegressor(cfg.latent_dim)
         if self.fallback:  # starts (nearly) at its image base; training keeps only what helps
@@ -292,11 +297,23 @@ class PRINet(LocalizationModel):
         elif self.base_gate is not None:
             y_c, y_l = y_img.detach(), y_depth.detach()
             y_base = y_c + torch.sigmoid(self.base_gate(x_pre)) * (y_l - y_c)
+        if self.class_cue:
+            x_pre = torch.cat([x_pre, self._cue(batch, y_depth)], dim=1)  # (B, 128 + 6)
         if isinstance(self.bottleneck, VariationalBottleneck):
             z, mu, logvar = self.bottleneck(x_pre)  # eqs. (13)-(14)
             kl = kl_divergence(mu, logvar)  # eq. (15)
             return Latent(z, y_img, mu, logvar, y_depth, kl, y_base, seen)
         return Latent(self.bottleneck(x_pre), y_img, y_depth=y_depth, y_base=y_base, seen=seen)
+
+    def _cue(self, batch: Batch, y_depth: Tensor) -> Tensor:
+        """``ModelConfig.class_cue``: the box's size features (standardised as the image head's box prior does
+        them, where it has one), y^l (detached, 0 on an empty view) and the seen flag. Shapes: -> (B, 6)"""
+        f = box_size_features(batch.require("bbox", self._name))  # (B, 2)
+        prior = self.image_head.prior
+        if prior is not None:
+            f = ((f - prior.mean) / prior.std).clamp(-CLAMP_STD, CLAMP_STD)
+        seen = self._seen(batch).unsqueeze(1).to(f.dtype)  # (B, 1)
+        return torch.cat([f, y_depth.detach() * seen, seen], dim=1)
 
     def regress(self, latent: Latent) -> Tensor:
         if self.fallback and latent.seen is not None:  # the residual corrects the image base only

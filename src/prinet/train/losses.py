@@ -26,7 +26,8 @@ from prinet.train.config import LossConfig
 
 @dataclass(frozen=True)
 class LossTerms:
-    """The objective and its parts (scalars; unused parts ``None``)."""
+    """The objective and its parts (scalars; unused parts ``None``); ``position`` is the objective without the
+    class term (eq. (12) + β·KL), which validation monitors (``val_loss``: early stopping, the best checkpoint)."""
 
     total: Tensor
     fusion: Tensor
@@ -34,6 +35,7 @@ class LossTerms:
     depth: Tensor | None = None
     kl: Tensor | None = None
     cls: Tensor | None = None
+    position: Tensor | None = None
 
     def as_dict(self) -> dict[str, Tensor]:
         parts = {
@@ -91,13 +93,13 @@ def localization_loss(
     if latent.kl is not None:
         kl = latent.kl.mean()  # eq. (15): ½ Σ_j (μ² + σ² − log σ² − 1), per sample, then the batch mean
         total = total + cfg.beta * kl
-    cls = None
+    position, cls = total, None
     if model.class_head is not None and class_index is not None and cfg.lambda_class > 0:
         known = class_index >= 0
         if known.any():
             cls = F.cross_entropy(model.classify(latent)[known], class_index[known])
             total = total + cfg.lambda_class * cls
-    return LossTerms(total, fusion, img, depth, kl, cls)
+    return LossTerms(total, fusion, img, depth, kl, cls, position)
 
 
 def class_indices(class_id: Tensor, classes: tuple[int, ...]) -> Tensor:

@@ -174,7 +174,10 @@ class LocalizationModule(pl.LightningModule):
         terms, pred, latent, labels = self._step(batch)
         n = batch.batch_size
         err_m = self.target_space.decode(pred, batch.bbox) - batch.target  # (B, 3) metres, LiDAR frame
-        sums = {f"val_{k}": v.detach() * n for k, v in terms.as_dict().items()}
+        # the checkpoint and early stopping follow the position objective: with the class term in it, the
+        # cross-entropy (about 1 against 0.001 for a depth branch) chose Depth Only's epoch by its class loss
+        parts = terms.as_dict() | {"loss": terms.position}
+        sums = {f"val_{k}": v.detach() * n for k, v in parts.items()}
         sums["sq_err_m"] = (err_m.detach() ** 2).sum(dim=0)
         sums["n"] = torch.tensor(float(n), device=pred.device)
         if labels is not None:  # class accuracy over the samples with a known class
