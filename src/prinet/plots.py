@@ -98,7 +98,35 @@ def plot_series(
     save_figure(fig, path)
 
 
-__all__ = ["plot_curves", "plot_rmse", "plot_series", "save_figure"]
+def plot_confusion(panels: Mapping[str, Mapping], path: str | Path, title: str) -> None:
+    """One confusion matrix per panel (``panels``: ``{name: class_metrics result}``, see
+    :func:`prinet.train.classify.class_metrics`): rows the true class, columns the predicted one, each cell
+    shaded by its share of the row and labelled with its count; a ``none`` column where some answer named no
+    class. The panel's title carries its accuracy."""
+    fig, axes = _pyplot().subplots(1, len(panels), figsize=(4.2 * len(panels), 4), dpi=120, squeeze=False)
+    for ax, (name, m) in zip(axes[0], panels.items()):
+        names = [v["name"] or k for k, v in m["per_class"].items()]
+        counts = np.asarray(m["confusion"], np.float64).reshape(len(names), len(names))  # (C, C)
+        cols = names
+        if any(m["no_class"]):
+            counts = np.concatenate([counts, np.asarray(m["no_class"], np.float64)[:, None]], axis=1)
+            cols = [*names, "none"]
+        share = counts / np.maximum(counts.sum(axis=1, keepdims=True), 1)
+        ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
+        for (i, j), n in np.ndenumerate(counts):
+            colour = "white" if share[i, j] > 0.5 else "black"
+            ax.text(j, i, f"{n:g}", ha="center", va="center", fontsize=7, color=colour)
+        ax.set_xticks(np.arange(len(cols)), cols, rotation=45, ha="right", fontsize=7)
+        ax.set_yticks(np.arange(len(names)), names, fontsize=7)
+        ax.set_xlabel("predicted")
+        ax.set_ylabel("true")
+        acc = "n/a" if m["accuracy"] is None else f"{100 * m['accuracy']:.1f} %"
+        ax.set_title(f"{name}: {acc} of {m['count']}", fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    save_figure(fig, path)
+
+
+__all__ = ["plot_confusion", "plot_curves", "plot_rmse", "plot_series", "save_figure"]
 
 
 # --- experiments (prinet.experiments): each figure takes an experiment's metrics.json content and a path ---
@@ -270,7 +298,47 @@ def plot_rate(metrics: Mapping, path: str | Path, title: str) -> None:
     save_figure(fig, path)
 
 
-__all__ += ["plot_k_sweep", "plot_model_bars", "plot_noise_table", "plot_rate", "plot_split"]
+def plot_classify(metrics: Mapping, path: str | Path, title: str) -> None:
+    """The classify experiment (:mod:`prinet.experiments.classify`) in three panels of test accuracy: per input
+    and decision (bars, std over seeds; the non-learned baselines as lines), PRI-Net over k, and PRI-Net under
+    Table II's interference (frame and flight decisions)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), dpi=110, gridspec_kw={"width_ratios": [1.4, 1, 1.4]})
+    inputs = metrics["inputs"]
+    decisions = list(next(iter(inputs.values())))
+    width = 0.8 / len(decisions)
+    x = np.arange(len(inputs))
+    for i, d in enumerate(decisions):
+        means = [100 * row[d]["mean"] for row in inputs.values()]
+        stds = [100 * row[d]["std"] for row in inputs.values()]
+        axes[0].bar(x + (i - (len(decisions) - 1) / 2) * width, means, width, yerr=stds, capsize=2, label=d)
+    for j, (name, entry) in enumerate(metrics["baselines"].items()):
+        axes[0].axhline(100 * entry["mean"], color="grey", linestyle=("--", ":")[j % 2], label=f"{name} classifier")
+    axes[0].set_xticks(x, list(inputs), fontsize=8)
+    axes[0].set_ylabel("test accuracy [%]")
+    axes[0].set_ylim(0, 100)
+    axes[0].legend(fontsize=7)
+    ks = metrics["k"]
+    for d in ("frame", "flights"):
+        rows = [metrics["by_k"][str(k)][d] for k in ks]
+        axes[1].errorbar(ks, [100 * r["mean"] for r in rows], [100 * r["std"] for r in rows], marker="o", capsize=2, label=d)
+    axes[1].set_xscale("log", base=2)
+    axes[1].set_xticks(ks, [str(k) for k in ks])
+    axes[1].set_xlabel("latent size k")
+    axes[1].set_ylim(0, 100)
+    axes[1].legend(fontsize=7)
+    noise = metrics["noise"]
+    x = np.arange(len(noise))
+    for i, d in enumerate(("frame", "flights")):
+        axes[2].bar(x + (i - 0.5) * 0.4, [100 * r[d]["mean"] for r in noise.values()], 0.4, label=d)
+    axes[2].set_xticks(x, [label.replace(", ", "\n") for label in noise], fontsize=7)
+    axes[2].set_ylim(0, 100)
+    axes[2].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    save_figure(fig, path)
+
+
+__all__ += ["plot_classify", "plot_k_sweep", "plot_model_bars", "plot_noise_table", "plot_rate", "plot_split"]
 
 
 def _si_bytes(n: float) -> str:

@@ -7,6 +7,11 @@ sequence with no answer at all is counted as uncovered and left out of the RMSE 
 the answered labels alone, the labels a frame answered (``source == frame`` in the side file), by gap to the
 nearest frame and by true range, and per sequence the errors over time.
 
+Where the results carry a ``Classification`` and the labels a class, the class is scored over every label the
+same way (:func:`prinet.train.classify.class_metrics`): an unanswered label takes the class of the same nearest
+answer, and a blank class, or a sequence without any answer, counts as wrong (``blank`` and ``uncovered`` count
+them).
+
 Shapes: positions (N, 3) m; times (N,) s
 """
 
@@ -18,6 +23,7 @@ import numpy as np
 
 from prinet.data.results import ResultRow
 from prinet.deploy.instants import Answers, nearest, same_instant
+from prinet.train.classify import class_metrics, format_confusion
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics
 
 GAP_EDGES_S = (0.0, 0.5, 1.0, 3.0, float("inf"))
@@ -25,37 +31,51 @@ GAP_EDGES_S = (0.0, 0.5, 1.0, 3.0, float("inf"))
 
 @dataclass(frozen=True)
 class Labels:
-    """The truth of one sequence: label times (M,) and positions (M, 3)."""
+    """The truth of one sequence: label times (M,), positions (M, 3) and class ids (M,) (-1 where a label has
+    none; ``None``: the sequence carries no class)."""
 
     t: np.ndarray
     position: np.ndarray
+    class_id: np.ndarray | None = None
 
 
 def labels_of_dataset(ds, names: list[str] | None = None) -> dict[str, Labels]:
-    """Every label of the sequences of dataset ``ds`` (``names``: only these folder names) that carry labels."""
-    from prinet.data.frames import LABEL
+    """Every label of the sequences of dataset ``ds`` (``names``: only these folder names) that carry labels, with
+    the class of the ``class/<ts>.npy`` file at each label's instant where the sequence has a ``class/`` folder."""
+    from prinet.data.frames import CLASS, LABEL
 
     out = {}
     for seq in ds.sequences():
         if (names is not None and seq.name not in names) or not seq.has_labels:
             continue
         frames = seq.frames(LABEL)
+        t = np.asarray([f.t for f in frames], np.float64)
         pos = np.asarray([np.asarray(f.load(), np.float64).reshape(3) for f in frames]).reshape(-1, 3)
-        out[seq.name] = Labels(np.asarray([f.t for f in frames], np.float64), pos)
+        class_id = None
+        if CLASS in seq.modalities:
+            cls = seq.frames(CLASS)
+            at = same_instant(np.asarray([f.t for f in cls], np.float64), t)
+            ids = np.asarray([f.load() for f in cls] + [-1], np.int64)  # index -1: no class file then
+            class_id = ids[at]
+        out[seq.name] = Labels(t, pos, class_id)
     return out
 
 
 def labels_of_rows(rows: list[ResultRow], where: str) -> dict[str, Labels]:
-    """Labels from a withheld-label CSV (``Sequence, Timestamp, Position``); every row needs a position."""
-    grouped: dict[str, list[tuple[float, tuple]]] = {}
+    """Labels from a withheld-label CSV (``Sequence, Timestamp, Position[, Classification]``); every row needs a
+    position, a blank class is unknown (-1), and a file without any class gives labels without classes."""
+    grouped: dict[str, list[tuple[float, tuple, int]]] = {}
     for i, r in enumerate(rows, start=2):
         if r.position is None:
             raise ValueError(f"{where}:{i}: no Position (a labels file needs one on every row)")
-        grouped.setdefault(r.sequence, []).append((r.timestamp, r.position))
+        cls = -1 if r.classification is None else r.classification
+        grouped.setdefault(r.sequence, []).append((r.timestamp, r.position, cls))
+    with_classes = any(r.classification is not None for r in rows)
     out = {}
     for name, items in grouped.items():
         items.sort(key=lambda x: x[0])
-        out[name] = Labels(np.asarray([t for t, _ in items]), np.asarray([p for _, p in items], np.float64))
+        t, pos, cls = (np.asarray(v) for v in zip(*items))
+        out[name] = Labels(t, pos.astype(np.float64), cls.astype(np.int64) if with_classes else None)
     return out
 
 
@@ -81,17 +101,23 @@ def score_results(
         by_seq.setdefault(r.sequence, []).append(r)
     det = _detail_index(detail)
     all_pred, all_true, answered, frame_answered, gaps, per_seq = [], [], [], [], [], {}
+    class_parts: list[tuple[np.ndarray, ...]] = []  # per sequence: true ids, answered ids, range, covered
     uncovered = 0
     for name, lab in labels.items():
         seq_rows = sorted(by_seq.get(name, []), key=lambda r: r.timestamp)
         t_rows = np.asarray([r.timestamp for r in seq_rows], np.float64)
         pos_rows = np.asarray([r.position for r in seq_rows], np.float64).reshape(-1, 3)
         at = same_instant(t_rows, lab.t)
+        filled = np.where(at >= 0, at, nearest(t_rows, lab.t)) if len(t_rows) else np.zeros(0, np.int64)
+        if lab.class_id is not None:
+            cls_rows = np.asarray([-1 if r.classification is None else r.classification for r in seq_rows])
+            answer = cls_rows.astype(np.int64)[filled] if len(t_rows) else np.full(len(lab.t), -1)
+            covered = np.full(len(lab.t), len(t_rows) > 0)
+            class_parts.append((lab.class_id, answer, np.linalg.norm(lab.position, axis=1), covered))
         if not len(t_rows):
             uncovered += len(lab.t)
             per_seq[name] = {"labels": int(len(lab.t)), "answered": 0}
             continue
-        filled = np.where(at >= 0, at, nearest(t_rows, lab.t))
         pred = pos_rows[filled]
         src, gap = _lookup(det, name, lab.t)
         all_pred.append(pred)
@@ -115,6 +141,9 @@ def score_results(
         "rows_without_labels": int(sum(len(v) for k, v in by_seq.items() if k not in labels)),
     }
     out["coverage"] = out["answered"] / n_labels if n_labels else None
+    out["classification"] = _class_score(
+        class_parts, any(r.classification is not None for r in rows), range_edges_m
+    )
     if not all_pred:
         return out | {"all_labels": None, "per_sequence": per_seq}
     pred, true = np.concatenate(all_pred), np.concatenate(all_true)
@@ -135,6 +164,24 @@ def score_results(
         ]
     out["per_sequence"] = per_seq
     return out
+
+
+def _class_score(parts: list[tuple[np.ndarray, ...]], answered: bool, range_edges_m) -> dict | None:
+    """:func:`class_metrics` over every label of the sequences with classes (``parts``: per sequence the true
+    ids, the answered ids, the true ranges and whether the sequence has an answer; the classes: the truth's and
+    the answers'), with ``blank`` (labels whose answer has no class) and ``uncovered`` (labels of sequences
+    without any answer); None when the results answer no class or no label carries one."""
+    if not answered or not parts:
+        return None
+    true, pred, range_m, covered = (np.concatenate(v) for v in zip(*parts))
+    known = true >= 0
+    if not known.any():
+        return None
+    ids = sorted(set(true[known].tolist()) | set(pred[pred >= 0].tolist()))
+    return class_metrics(true, pred, ids, range_m, range_edges_m) | {
+        "blank": int((known & covered & (pred < 0)).sum()),
+        "uncovered": int((known & ~covered).sum()),
+    }
 
 
 def _detail_index(detail: Answers | None) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
@@ -188,6 +235,13 @@ def format_score(score: dict) -> str:
             for b in score["by_gap_s"]
         ]
         lines.append("by gap to the nearest frame: " + ", ".join(cells))
+    c = score.get("classification")
+    if c:
+        lines.append(
+            f"class accuracy over every label [{c['count']}]: {100 * c['accuracy']:.1f} % "
+            f"(blank answers {c['blank']}, labels without any answer {c['uncovered']})"
+        )
+        lines.append(format_confusion(c))
     return "\n".join(lines)
 
 

@@ -1,4 +1,5 @@
-"""prinet evaluate: a run's best checkpoint on its held-out test sequences -> metrics JSON."""
+"""prinet evaluate: a run's best checkpoint on its held-out test sequences -> metrics JSON (and, for a run with a
+class head, a confusion-matrix PNG beside it)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ from pathlib import Path
 from prinet.commands.options import at_least, fraction, non_negative, positive
 
 HELP = (
-    "evaluate a run on its test sequences (per-axis/3D RMSE, error percentiles, range bins), optionally noisy"
+    "evaluate a run on its test sequences (per-axis/3D RMSE, error percentiles, range bins; class accuracy and "
+    "the confusion matrix for a run with a class head), optionally noisy"
 )
 EXAMPLES = """
   prinet evaluate --run runs/prinet --cache cache/quick
@@ -39,7 +41,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--range-edges", help="range bin edges in metres, e.g. 0,10,20,40 (default 0,10,20,30,40,60,inf)"
     )
-    p.add_argument("--out", help="JSON path (default RUN/eval/<split>[_mask.._ratio..].json)")
+    p.add_argument(
+        "--out",
+        help="JSON path (default RUN/eval/<split>[_mask.._ratio..].json; the confusion PNG: <stem>_confusion.png)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing JSON")
     p.add_argument("--batch-size", type=positive, default=64)
     p.add_argument("--device", default="cpu")
@@ -87,10 +92,32 @@ def format_table(result) -> str:
         )
     for key, s in (result.folds_summary or {}).items():
         lines.append(f"{'folds ' + key:>22s} {s['mean']:.4f} ± {s['std']:.4f} (n={s['n']})")
+    if result.classification:
+        lines += class_lines(result.classification)
     return "\n".join(lines)
 
 
+def class_lines(c: dict) -> list[str]:
+    """The class part of :func:`format_table`: accuracies of the model and the baselines, the confusion matrix."""
+    from prinet.train.classify import format_confusion
+
+    def pct(m: dict) -> str:
+        return "n/a" if m["accuracy"] is None else f"{100 * m['accuracy']:.1f} %"
+
+    seq, size = c["sequences"], c["baselines"]["size"]
+    return [
+        f"class accuracy [{c['frame']['count']} frames]: per frame {pct(c['frame'])}, per track "
+        f"{pct(c['track_offline'])} (online {pct(c['track_online'])}), sequences {seq['correct']}/{seq['count']} "
+        f"({pct(seq)})",
+        f"class baselines: majority {pct(c['baselines']['majority'])}, size {pct(size)} "
+        f"(no depth: {size['no_depth']})",
+        "confusion per frame:",
+        format_confusion(c["frame"]),
+    ]
+
+
 def run(args: argparse.Namespace) -> int:
+    from prinet.plots import plot_confusion
     from prinet.preprocess.dataset import NoiseConfig
     from prinet.train import evaluate_run
     from prinet.train.evaluate import eval_tag
@@ -113,6 +140,18 @@ def run(args: argparse.Namespace) -> int:
     )
     out.parent.mkdir(parents=True, exist_ok=True)
     write_eval(out, result)
+    c, png = result.classification, None
+    if c:
+        png = out.with_name(f"{out.stem}_confusion.png")
+        panels = {
+            "per frame": c["frame"],
+            "per track": c["track_offline"],
+            "size baseline": c["baselines"]["size"],
+        }
+        plot_confusion(panels, png, f"{result.model} on {result.split}: class confusion")
     print(format_table(result))
-    print(json.dumps({"out": str(out), "rmse_mean_m": result.metrics["rmse_mean_m"]}))
+    summary = {"out": str(out), "rmse_mean_m": result.metrics["rmse_mean_m"]}
+    if c:
+        summary |= {"class_accuracy": c["frame"]["accuracy"], "confusion_png": str(png)}
+    print(json.dumps(summary))
     return 0

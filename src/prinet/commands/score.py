@@ -1,4 +1,5 @@
-"""prinet score: a results CSV against every label, as the challenge scores it (JSON, and a PNG per flight)."""
+"""prinet score: a results CSV against every label, as the challenge scores it (JSON, a PNG per flight, and the
+class confusion matrix where the results carry a Classification)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,8 @@ import json
 from pathlib import Path
 
 HELP = (
-    "score a results CSV against every label: coverage, RMSE over all labels, by gap and range (JSON + PNG)"
+    "score a results CSV against every label: coverage, RMSE over all labels, by gap and range, class accuracy "
+    "and confusion (JSON + PNG)"
 )
 EXAMPLES = """
   prinet score --results test.csv --data data/quick                     # labels of the folder's sequences
@@ -25,7 +27,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", choices=["all", "train", "val", "test"], default="all")
     p.add_argument("--detail", help="the results' side file (default RESULTS.detail.csv when present)")
     p.add_argument("--out", help="score JSON (default RESULTS.score.json)")
-    p.add_argument("--plots", help="folder for one PNG per flight (default RESULTS.plots/); 'none' for none")
+    p.add_argument(
+        "--plots",
+        help="folder for one PNG per flight (default RESULTS.plots/); 'none': no figure (nor the class confusion "
+        "matrix, <out stem>_confusion.png)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing --out")
 
 
@@ -54,6 +60,7 @@ def _labels(args: argparse.Namespace) -> dict:
 def run(args: argparse.Namespace) -> int:
     from prinet.data.results import read_results_csv
     from prinet.deploy.instants import detail_path, read_detail_csv
+    from prinet.plots import plot_confusion
     from prinet.score import format_score, score_results
     from prinet.score_plots import plot_flights
     from prinet.storage import write_json
@@ -71,10 +78,14 @@ def run(args: argparse.Namespace) -> int:
     score = score_results(rows, labels, detail, where=f"--results {results}")
     score |= {"results": str(results), "detail": str(detail_file) if detail is not None else None}
     write_json(out, score)
-    plots = None
+    plots = confusion = None
     if args.plots != "none":
         plots = Path(args.plots) if args.plots else results.with_name(results.stem + ".plots")
         plot_flights(rows, labels, detail, plots)
+        if score["classification"]:
+            confusion = out.with_name(f"{out.stem}_confusion.png")
+            plot_confusion({"every label": score["classification"]}, confusion, f"{results.name}: classes")
     print(format_score(score))
-    print(json.dumps({"out": str(out), "plots": None if plots is None else str(plots)}))
+    summary = {"out": str(out), "plots": None if plots is None else str(plots)}
+    print(json.dumps(summary | ({"confusion_png": str(confusion)} if confusion else {})))
     return 0

@@ -5,6 +5,7 @@ the sequences its training never saw. Optional test-time interference (``NoiseCo
 squares and LiDAR signal loss, paper section V-D) is seeded per sample. Next to the model's metrics the
 result carries those of the predict-the-training-mean baseline (the ceiling) and of the geometric baselines
 (the floor the inputs allow, :mod:`prinet.train.baselines`) on the same samples, under the same interference.
+A run with a class head adds its class metrics beside the class baselines' (:mod:`prinet.train.classify`).
 For a cross-validation run every fold's model is evaluated too (mean ± std over folds).
 """
 
@@ -23,7 +24,8 @@ from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
 from prinet.train.baselines import BASELINES, evaluate_baselines
 from prinet.train.checkpoint import LoadedModel, load_model
-from prinet.train.data import NO_NOISE, part_indices
+from prinet.train.classify import evaluate_classes
+from prinet.train.data import NO_NOISE, check_classes, part_indices
 from prinet.train.hardware import check_device
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics, mean_std
 from prinet.train.records import EvalResult, read_run_record
@@ -105,7 +107,9 @@ def evaluate_run(
     fallback counts, ``box_fit``; :mod:`prinet.train.baselines`), ``rmse_mean_vs_floor`` (the model's mean RMSE
     over ``lidar_cluster``'s), ``no_points`` / ``with_points`` (all of it on the samples left without a LiDAR
     point, and on the others), ``uncertainty`` (the fractions of errors within 1 and 2 of the run's calibrated
-    sigma), ``noise``, and for a CV run ``folds`` and ``folds_summary``.
+    sigma), ``noise``, ``classification`` for a run with a class head (the model's per-frame, per-track and
+    per-sequence class metrics and the ``majority`` and ``size`` baselines',
+    :func:`~prinet.train.classify.evaluate_classes`), and for a CV run ``folds`` and ``folds_summary``.
     """
     from prinet.train.fit import resolve_model_config
 
@@ -115,6 +119,8 @@ def evaluate_run(
     cache_root = Path(cache) if cache is not None else Path(record.data.cache)
     cache_obj = Cache(cache_root)
     resolve_model_config(cache_obj, record.model.config)  # other crop/depth sizes or channels: an error
+    classes = record.model.config.classes
+    check_classes(classes, cache_obj, f"run {run}")
     if cache_obj.manifest.get("config_hash") != record.data.cache_hash:
         log.warning(
             "%s: cache hash %s differs from the run's training cache %s",
@@ -132,11 +138,13 @@ def evaluate_run(
     baseline = localization_metrics(np.broadcast_to(train_mean, target.shape), target, edges_m)
     geometric, geometric_pred = evaluate_baselines(cache_obj, train_indices, indices, noise, edges_m)
 
-    def one(ckpt: Path) -> tuple[dict, np.ndarray]:
-        pred = predict_m(load_model(ckpt), cache_obj, indices, noise, batch_size, device, progress)
-        return localization_metrics(pred, target, edges_m), pred
+    def one(ckpt: Path) -> tuple[dict, np.ndarray, np.ndarray | None]:
+        pred, probs = predict_outputs(
+            load_model(ckpt), cache_obj, indices, noise, batch_size, device, progress
+        )
+        return localization_metrics(pred, target, edges_m), pred, probs
 
-    metrics, pred = one(run / "best.ckpt")
+    metrics, pred, probs = one(run / "best.ckpt")
     # Where fusion should pay off: samples whose depth view holds no LiDAR point (kept by a cache built with
     # require_points: false, or emptied by --mask-ratio); lidar_cluster falls back to box_fit on all of them.
     empty = geometric_pred["n_points"] == 0
@@ -148,6 +156,12 @@ def evaluate_run(
     for part, mask in (("with_points", ~empty), ("no_points", empty)):
         if mask.any():
             uncertainty[part] = coverage(pred[mask], target[mask], table(pred[mask], empty[mask]))
+    classification = None
+    if classes:
+        lidar_pos, reason = geometric_pred["lidar_cluster"], geometric_pred["reason"]
+        classification = evaluate_classes(
+            cache_obj, classes, train_indices, indices, probs, lidar_pos, reason, edges_m
+        )
     result = EvalResult(
         run=str(run.resolve()),
         model=record.model.name,
@@ -165,6 +179,7 @@ def evaluate_run(
         no_points=no_points,
         with_points=with_points,
         uncertainty=uncertainty,
+        classification=classification,
     )
     cv = record.cv
     if cv:

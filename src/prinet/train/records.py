@@ -181,7 +181,9 @@ class EvalResult:
     ``rmse_mean_vs_floor`` the model's mean RMSE over ``lidar_cluster``'s, ``no_points`` the samples left
     without a LiDAR point (their count, and the model's and the baselines' metrics on them), ``with_points`` the
     others (None when no sample is empty), ``uncertainty`` the calibration of the per-frame sigma (fractions of
-    errors within 1 and 2 sigma per axis, all samples and per part);
+    errors within 1 and 2 sigma per axis, all samples and per part), ``classification`` the class metrics of a
+    run with a class head (:func:`prinet.train.classify.evaluate_classes`; None without one, and in files
+    written before classification);
     a cross-validation run adds every fold's ``folds``, their ``folds_summary`` and the ``selected_fold``.
     """
 
@@ -201,6 +203,7 @@ class EvalResult:
     no_points: dict[str, Any] | None = None
     with_points: dict[str, Any] | None = None
     uncertainty: dict[str, Any] | None = None
+    classification: dict[str, Any] | None = None
     folds: tuple[dict[str, Any], ...] | None = None
     folds_summary: dict[str, dict[str, Any]] | None = None
     selected_fold: int | None = None
