@@ -313,7 +313,9 @@ def plot_classify(metrics: Mapping, path: str | Path, title: str) -> None:
         stds = [100 * row[d]["std"] for row in inputs.values()]
         axes[0].bar(x + (i - (len(decisions) - 1) / 2) * width, means, width, yerr=stds, capsize=2, label=d)
     for j, (name, entry) in enumerate(metrics["baselines"].items()):
-        axes[0].axhline(100 * entry["mean"], color="grey", linestyle=("--", ":")[j % 2], label=f"{name} classifier")
+        axes[0].axhline(
+            100 * entry["mean"], color="grey", linestyle=("--", ":")[j % 2], label=f"{name} classifier"
+        )
     axes[0].set_xticks(x, list(inputs), fontsize=8)
     axes[0].set_ylabel("test accuracy [%]")
     axes[0].set_ylim(0, 100)
@@ -321,7 +323,14 @@ def plot_classify(metrics: Mapping, path: str | Path, title: str) -> None:
     ks = metrics["k"]
     for d in ("frame", "flights"):
         rows = [metrics["by_k"][str(k)][d] for k in ks]
-        axes[1].errorbar(ks, [100 * r["mean"] for r in rows], [100 * r["std"] for r in rows], marker="o", capsize=2, label=d)
+        axes[1].errorbar(
+            ks,
+            [100 * r["mean"] for r in rows],
+            [100 * r["std"] for r in rows],
+            marker="o",
+            capsize=2,
+            label=d,
+        )
     axes[1].set_xscale("log", base=2)
     axes[1].set_xticks(ks, [str(k) for k in ks])
     axes[1].set_xlabel("latent size k")

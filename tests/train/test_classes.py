@@ -92,3 +92,41 @@ def test_a_trained_run_records_its_classes_and_predicts_probabilities(tiny_run, 
     np.testing.assert_array_equal(pos, predict_m(loaded, cache, idx))
     metrics = [line for line in (tiny_run / "metrics.csv").read_text().splitlines()[:1]]
     assert "val_class_accuracy" in metrics[0] and "val_loss_class" in metrics[0]
+
+
+def test_the_class_cue_puts_the_box_size_into_z():
+    """With classes, PRI-Net's bottleneck reads the box size features beside x^pre: with x^c and the depth view
+    fixed, a larger box moves z; without the cue it cannot."""
+    base = model_profile("quick")
+    batch = example_batch(dataclasses.replace(base, classes=(0, 1)), 3)
+    batch = dataclasses.replace(batch, image_feature=torch.randn(3, 128))
+    bigger = batch.bbox.clone()
+    bigger[:, 6:] *= 2.0  # twice the width and height, same centre
+    for cue, moves in ((True, True), (False, False)):
+        torch.manual_seed(0)
+        model = build_model("prinet", dataclasses.replace(base, classes=(0, 1), class_cue=cue)).eval()
+        assert model.bottleneck.mu.in_features == 128 + (6 if cue else 0)
+        assert "n_points" in model.input_fields
+        z = model.encode(batch).z
+        z2 = model.encode(dataclasses.replace(batch, bbox=bigger)).z
+        assert (not torch.allclose(z, z2)) is moves
+
+
+def test_validation_monitors_the_position_objective():
+    """val_loss (early stopping, the best checkpoint) leaves the class term out; val_loss_class reports it."""
+    from prinet.train.module import LocalizationModule
+    from prinet.train.targets import TargetSpace
+
+    torch.manual_seed(0)
+    module = LocalizationModule(
+        "depth_only", CFG, TrainConfig(), TargetSpace("lidar", (0, 0, 0), (1, 1, 1))
+    ).eval()
+    batch = dataclasses.replace(example_batch(module.model.cfg, 4), class_id=torch.tensor([0, 2, 5, -1]))
+    terms, *_ = module._step(batch)
+    module.on_validation_epoch_start()
+    with torch.no_grad():
+        module.validation_step(batch, 0)
+    val = {k: v / module._val["n"] for k, v in module._val.items() if k.startswith("val_")}
+    torch.testing.assert_close(val["val_loss"], terms.position)
+    torch.testing.assert_close(val["val_loss_class"], terms.cls)
+    assert terms.total > terms.position and module._val["class_known"] == 3

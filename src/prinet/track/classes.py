@@ -23,7 +23,9 @@ def _check(probs: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarra
     probs = np.asarray(probs, np.float64)
     groups = np.asarray(groups)
     if probs.ndim != 2 or groups.shape != (len(probs),):
-        raise ValueError(f"track classes: expected probs (N, C) and groups (N,), found {probs.shape}, {groups.shape}")
+        raise ValueError(
+            f"track classes: expected probs (N, C) and groups (N,), found {probs.shape}, {groups.shape}"
+        )
     if not np.isfinite(probs).all():
         raise ValueError("track classes: the class probabilities hold NaN or inf")
     return probs, groups
