@@ -92,6 +92,39 @@ METRICS = {
         "frame_over_sequence": {n: entry(0.5) for n in ("Image Only", "PRI-Net")},
     },
 }
+
+
+def acc(v):
+    return {d: s(v) for d in ("frame", "sequence", "online", "flights")}
+
+
+def confusion(n):
+    names = {"0": "mavic3", "1": "m30"}
+    return {
+        "count": 2 * n,
+        "accuracy": 0.75,
+        "per_class": {k: {"name": v} for k, v in names.items()},
+        "confusion": [[n, 0], [n // 2, n - n // 2]],
+        "no_class": [0, 0],
+    }
+
+
+METRICS["classify"] = {
+    "seeds": 2,
+    "sweep_seeds": 1,
+    "count": 40,
+    "flights": 4,
+    "inputs": {"fused (PRI-Net)": acc(0.9), "image (Image Only)": acc(0.5), "depth (Depth Only)": acc(0.6)},
+    "baselines": {"size": s(0.8), "majority": s(0.3)},
+    "confusion": {"PRI-Net per frame": confusion(10), "size classifier": confusion(8)},
+    "k": K,
+    "by_k": {str(k): {"frame": s(0.85), "flights": s(0.95)} for k in K},
+    "noise": {
+        "none": {"frame": s(0.9), "flights": s(1.0)},
+        "mask_size=20, mask_ratio=0.1": {"frame": s(0.8), "flights": s(0.9)},
+    },
+    "position": {"with_class_term": s(0.1), "without": s(0.11), "change": s(-0.01)},
+}
 FIGURES = {
     "input": "fig2_input.png",
     "fusion": "fig3_fusion.png",
@@ -99,6 +132,7 @@ FIGURES = {
     "ib-noise": "table2_ib_noise.png",
     "rate": "rate.png",
     "split": "split.png",
+    "classify": "classify.png",
 }
 
 
@@ -112,6 +146,10 @@ def test_figures_and_summary_from_metrics_json(name, tmp_path):
     assert png[:8] == PNG and len(png) > 10_000
     summary = (folder / "summary.md").read_text()
     assert f"]({FIGURES[name]})" in summary
+    if name == "classify":  # its baselines are the class ones
+        assert "size classifier" in summary and "majority classifier" in summary
+        assert (folder / "classify_confusion.png").read_bytes()[:8] == PNG
+        return
     assert "lidar_cluster" in summary and ("train_mean" in summary or name == "rate")
 
 

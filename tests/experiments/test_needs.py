@@ -18,6 +18,9 @@ class Stub:
     metrics: dict
     baselines: dict
     baseline_train_mean: dict
+    classification: dict
+    run: str = "run"
+    sequences: tuple = ("seq0",)
 
 
 def _metrics(v: float) -> dict:
@@ -30,7 +33,10 @@ class Recording(Context):
 
         self.calls.append((self.store.canonical(run), noise or NO_NOISE))
         m = _metrics(1.0)
-        return Stub(m, {"lidar_cluster": {"metrics": m}, "box_fit": {"metrics": m}}, m)
+        a = {"accuracy": 0.5}
+        classes = {d: a for d in ("frame", "track_offline", "track_online", "sequences")}
+        classes["baselines"] = {"size": a, "majority": a}
+        return Stub(m, {"lidar_cluster": {"metrics": m}, "box_fit": {"metrics": m}}, m, classes)
 
 
 @pytest.mark.parametrize("name", [n for n in ORDER if n != "data-volume"])

@@ -94,3 +94,26 @@ def test_report_from_metrics_files(tmp_path):
         in text
     )
     assert f"{HOLDS} " in text and MISSING in text
+
+
+def test_classify_claims_are_computed_from_the_accuracies():
+    from prinet.experiments.report import classify_claims
+
+    def s(*values):
+        mean = sum(values) / len(values)
+        std = (sum((v - mean) ** 2 for v in values) / max(len(values) - 1, 1)) ** 0.5
+        return {"mean": mean, "std": std, "values": list(values)}
+
+    fused = {"frame": s(0.90, 0.92), "flights": s(0.95, 1.0)}
+    m = {
+        "inputs": {"fused (PRI-Net)": fused},
+        "baselines": {"size": s(0.85, 0.80), "majority": s(0.95, 0.93)},
+        "position": {"with_class_term": s(0.10, 0.12), "without": s(0.10, 0.14), "change": s(0.0, -0.02)},
+    }
+    size, majority, flights, position = classify_claims(m)
+    assert size.verdict == HOLDS and size.margins == pytest.approx((0.05, 0.12))
+    assert majority.verdict == FAILS  # 0.90 / 0.92 against 0.95 / 0.93
+    assert flights.verdict == HOLDS and flights.margins == pytest.approx((0.05, 0.08))
+    # seed spread of the runs without the term: 0.028; changes 0 and 0.02 are inside it
+    assert position.verdict == HOLDS and position.margins == pytest.approx((0.0283, 0.0083), abs=1e-4)
+    assert classify_claims(None)[0].verdict == MISSING

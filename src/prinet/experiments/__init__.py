@@ -25,6 +25,7 @@ MODULES = {
     "data-volume": "prinet.experiments.datavolume",
     "rate": "prinet.experiments.rate",
     "split": "prinet.experiments.split",
+    "classify": "prinet.experiments.classify",
 }
 ORDER = tuple(MODULES)  # ``all``: the shared stage-1 runs come first (input), then the sweeps
 

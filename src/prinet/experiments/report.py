@@ -197,6 +197,46 @@ def load(out: Path, name: str) -> dict | None:
     return read_json(path) if path.is_file() else None
 
 
+def classify_claims(m: dict | None) -> list[Claim]:
+    """Beyond the paper (MMAUD's class column): what the class head must show to earn its place."""
+    src = "classify"
+    if m is None:
+        return [Claim(src, "drone classification", "", "", ())]
+    fused = m["inputs"]["fused (PRI-Net)"]
+    frame, flights = fused["frame"], fused["flights"]
+    out = [
+        Claim(
+            src,
+            f"PRI-Net's per-frame class accuracy beats the {name} classifier",
+            "-",
+            f"{pm(frame)} vs {pm(entry)}",
+            _diff(_vals(frame), _vals(entry)),
+        )
+        for name, entry in m["baselines"].items()
+    ]
+    out.append(
+        Claim(
+            src,
+            "Deciding per flight is at least as accurate as per frame",
+            "-",
+            f"flights {pm(flights)} vs frames {pm(frame)}",
+            _diff(_vals(flights), _vals(frame)),
+        )
+    )
+    p = m["position"]
+    spread_m = p["without"]["std"]
+    out.append(
+        Claim(
+            src,
+            "The class term changes PRI-Net's position RMSE by no more than the seed spread",
+            "-",
+            f"{pm(p['with_class_term'])} vs {pm(p['without'])} m without",
+            tuple(spread_m - abs(v) for v in p["change"]["values"]),
+        )
+    )
+    return out
+
+
 def claims(out: Path) -> list[Claim]:
     """Every claim, from the experiments' ``metrics.json`` files under ``out``."""
     return [
@@ -205,6 +245,7 @@ def claims(out: Path) -> list[Claim]:
         *splat_claims(load(out, "splat")),
         *table2_claims(load(out, "ib-noise")),
         *volume_claims(load(out, "data-volume")),
+        *classify_claims(load(out, "classify")),
     ]
 
 
@@ -228,7 +269,7 @@ def write_report(out: Path) -> Path:
         margin = fmt(statistics.fmean(c.margins), 4) if c.margins else "-"
         lines.append(f"| {c.source} | {c.text} | {c.paper} | {c.ours} | {margin} | {c.verdict} |")
     lines += ["", "Per experiment (tables, figures, baselines):", ""]
-    for name in ("input", "fusion", "splat", "ib-noise", "data-volume", "rate", "split"):
+    for name in ("input", "fusion", "splat", "ib-noise", "data-volume", "rate", "split", "classify"):
         if (out / name / "summary.md").is_file():
             lines.append(f"- [{name}]({name}/summary.md)")
     split = load(out, "split")
