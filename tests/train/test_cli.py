@@ -5,7 +5,7 @@ import json
 import pytest
 
 from prinet.cli import main
-from prinet.commands.demo import rmse_table
+from prinet.commands.demo import class_table, rmse_table
 from prinet.plots import plot_rmse
 from prinet.preprocess.dataset import NoiseConfig
 from prinet.train.records import EvalResult
@@ -148,3 +148,25 @@ def test_demo_table_reports_the_z_change_and_plots(tmp_path):
     assert pri_line.split()[-1] == f"{(3.3 / 3) / 0.2:.2f}"
     plot_rmse(numbers["rmse_m"], tmp_path / "rmse.png")
     assert (tmp_path / "rmse.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_demo_class_table_puts_the_baselines_beside_the_models():
+    import dataclasses
+
+    def acc(v, n=40):
+        return {"accuracy": v, "count": n}
+
+    c = {
+        "frame": acc(0.85),
+        "sequences": acc(1.0, 4),
+        "baselines": {"majority": acc(0.3), "size": acc(0.8)},
+    }
+    results = {
+        "Image Only": _result(1.0, 1.0, 2.0),
+        "PRI-Net": dataclasses.replace(_result(0.9, 0.9, 1.5), classification=c),
+    }
+    text, rows = class_table(results)
+    assert list(rows) == ["PRI-Net", "majority classifier", "size classifier"]  # Image Only: no class head
+    assert rows["PRI-Net"] == {"frame": 0.85, "flights": 1.0} and rows["size classifier"]["flights"] is None
+    assert "40 test frames of 4 flights" in text and "85.0%" in text
+    assert class_table({"Image Only": _result(1.0, 1.0, 2.0)}) == ("", None)

@@ -104,6 +104,31 @@ def rmse_table(results: dict) -> tuple[str, dict]:
     return "\n".join(lines), {"rmse_m": rows, "z_change_vs_image_only_pct": z_change}
 
 
+def class_table(results: dict) -> tuple[str, dict | None]:
+    """The printed class table and its numbers: each model's test accuracy per frame and per flight (its frames'
+    mean probability), and the non-learned baselines on the same samples; ``("", None)`` without class heads."""
+    rows = {
+        name: {
+            "frame": r.classification["frame"]["accuracy"],
+            "flights": r.classification["sequences"]["accuracy"],
+        }
+        for name, r in results.items()
+        if r.classification
+    }
+    if not rows:
+        return "", None
+    first = next(r.classification for r in results.values() if r.classification)
+    for name, entry in first["baselines"].items():
+        rows[f"{name} classifier"] = {"frame": entry["accuracy"], "flights": None}
+    pct = lambda v: f"{'-':>8s}" if v is None else f"{100 * v:7.1f}%"  # noqa: E731
+    lines = [
+        f"class accuracy on {first['frame']['count']} test frames of {first['sequences']['count']} flights",
+        f"{'classifier':<22s} {'frame':>8s} {'flight':>8s}",
+    ]
+    lines += [f"{name:<22s} {pct(r['frame'])} {pct(r['flights'])}" for name, r in rows.items()]
+    return "\n".join(lines), rows
+
+
 def run(args: argparse.Namespace) -> int:
     from prinet.train.fit import quiet_lightning_logs
 
@@ -166,6 +191,7 @@ def run(args: argparse.Namespace) -> int:
     deploy = deploy_step(runs, data, runs / "onnx", progress, plot=out / "flight.png")
     walls["deploy_s"] = time.perf_counter() - t
     table, numbers = rmse_table(results)
+    classes, class_numbers = class_table(results)
     plot_rmse(numbers["rmse_m"], out / "rmse.png", "prinet demo: per-axis test RMSE (log scale)")
     walls["total_s"] = time.perf_counter() - t0
     log.info("[6/6] table, chart %s", out / "rmse.png")
@@ -173,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
         out / "demo.json",
         {
             **numbers,
+            "class_accuracy": class_numbers,
             "regimes": regimes,
             "deploy": deploy,
             "wall": walls,
@@ -180,6 +207,8 @@ def run(args: argparse.Namespace) -> int:
         },
     )
     print(table)
+    if classes:
+        print(classes)
     print(format_table(regimes, "test mean per-axis RMSE [m] by regime (ratio: PRI-Net over the best other)"))
     print(dtype_table(deploy, results["PRI-Net"].metrics["rmse_mean_m"]))
     print(track_table(deploy["every_label"]))
