@@ -42,12 +42,13 @@ def server_engine():
 
     def block(z, y_img, box, empty):
         with torch.inference_mode():
-            return part(*(torch.from_numpy(a) for a in (z, y_img, box, empty))).numpy()
+            return (part(*(torch.from_numpy(a) for a in (z, y_img, box, empty))).numpy(),)
 
     sigma_m = np.array([[0.1, 0.1, 0.1], [2.0, 2.0, 3.0]], np.float32)  # (points, no points) x axis
 
-    def engine(z, y_img, box, empty):
-        return run_in_blocks(block, z, y_img, box, empty), sigma_m[empty.astype(np.intp)]
+    def engine(z, y_img, box, empty):  # the quick profile has no class head: no class probabilities
+        (pos,) = run_in_blocks(block, z, y_img, box, empty)
+        return pos, sigma_m[empty.astype(np.intp)], None
 
     return engine, model.latent_dim
 

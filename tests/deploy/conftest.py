@@ -1,5 +1,6 @@
-"""A tiny simulated dataset, its quick-profile cache and a briefly trained PRI-Net run, shared by the deployment
-tests (written once per session, read-only afterwards)."""
+"""A tiny simulated dataset, its quick-profile cache and a briefly trained PRI-Net run (with a class head), and a
+run without a class head on the same cache, shared by the deployment tests (written once per session, read-only
+afterwards)."""
 
 from __future__ import annotations
 
@@ -28,7 +29,8 @@ class DeployRun:
 @pytest.fixture(scope="session")
 def deploy_run(tmp_path_factory) -> DeployRun:
     """4 quick flights of 1.5 s (cameras at 10 Hz), cached with the quick profile, PRI-Net trained 4 steps
-    (ray targets, k = 32): one test flight, the rest train/val."""
+    (ray targets, k = 32, a class head over the cache's classes: ``lambda_class`` is on by default): one test
+    flight, the rest train/val."""
     from prinet.data.sim.simulator import load_scenario, simulate
     from prinet.preprocess.build import build_cache
     from prinet.profiles import cache_profile
@@ -44,6 +46,18 @@ def deploy_run(tmp_path_factory) -> DeployRun:
     train = TrainConfig(n_folds=2, batch_size=4, max_steps=4, log_every_n_steps=1)
     train_run(root / "run", root / "cache", "prinet", train=train, progress=False)
     return DeployRun(root / "data", root / "cache", root / "run")
+
+
+@pytest.fixture(scope="session")
+def plain_run(deploy_run) -> DeployRun:
+    """``deploy_run``'s data and cache, PRI-Net trained 1 step without the class term: no class head (as the
+    paper profile and runs from before classification)."""
+    from prinet.train import TrainConfig, train_run
+
+    run = deploy_run.run.parent / "plain"
+    train = TrainConfig(n_folds=2, batch_size=4, max_steps=1, log_every_n_steps=1, lambda_class=0.0)
+    train_run(run, deploy_run.cache, "prinet", train=train, progress=False)
+    return DeployRun(deploy_run.data, deploy_run.cache, run)
 
 
 @pytest.fixture(scope="session")
@@ -68,15 +82,18 @@ def test_frames(deploy_run, deployment):
 
 
 @contextlib.contextmanager
-def thread_server(deployment=None, auth_dir=None, engine=None, max_batch=256, k=None):
+def thread_server(deployment=None, auth_dir=None, engine=None, max_batch=256, k=None, classes=None):
     """``serve`` in a thread of this process on a free loopback port; yields its address, stops it after.
-    ``engine`` and ``k`` default to the deployment's (a stand-in engine needs no model, nor torch)."""
+    ``engine``, ``k`` and ``classes`` default to the deployment's (a stand-in engine needs no model, nor torch;
+    its classes default to none)."""
     from prinet.deploy.server import ServeConfig, serve
 
     if engine is None:
         from prinet.deploy.engine import TorchServer
 
         engine = TorchServer(deployment).locate
+    if classes is None:
+        classes = () if deployment is None else deployment.classes
 
     stop, ready, bound = threading.Event(), threading.Event(), []
     config = ServeConfig("tcp://127.0.0.1:*", max_batch=max_batch, auth_dir=auth_dir)
@@ -88,7 +105,7 @@ def thread_server(deployment=None, auth_dir=None, engine=None, max_batch=256, k=
     thread = threading.Thread(
         target=serve,
         args=(engine, k or deployment.k, config, stop.is_set),
-        kwargs={"ready": on_ready},
+        kwargs={"ready": on_ready, "classes": classes},
         daemon=True,
     )
     thread.start()

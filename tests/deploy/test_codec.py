@@ -1,5 +1,5 @@
-"""The v1 wire format: round trips per dtype, every validation rule, and 10 000 fuzzed messages (v1 and v2) at a
-live server. Version 2 on its own: test_wire_v2.py."""
+"""The v1 wire format: round trips per dtype, every validation rule, and 10 000 fuzzed messages (v1, v2, v3) at a
+live server. Versions 2 and 3 on their own: test_wire_v2.py, test_wire_v3.py."""
 
 from __future__ import annotations
 
@@ -33,10 +33,11 @@ def latent(seed: int = 0, k: int = K) -> np.ndarray:
 
 def fake_engine(z, y_img, box, empty):
     """A stand-in server part that uses every input: pos = y_img + z[:3] + (box, 0), sigma 0.25 (+1, 2, 3 when
-    empty). Shapes: z (B, k); y_img (B, 3); box (B, 2); empty (B,) -> pos, sigma (B, 3) float32."""
+    empty), no class head. Shapes: z (B, k); y_img (B, 3); box (B, 2); empty (B,) -> pos, sigma (B, 3) float32,
+    None."""
     pos = y_img + z[:, :3] + np.pad(box, ((0, 0), (0, 1)))
     sigma = 0.25 + empty[:, None] * np.array([1.0, 2.0, 3.0])
-    return pos.astype(np.float32), sigma.astype(np.float32)
+    return pos.astype(np.float32), sigma.astype(np.float32), None
 
 
 def fake_server(engine=fake_engine, k: int = K):
@@ -187,8 +188,10 @@ def fuzz_messages(n: int, seed: int = 0) -> list[list[bytes]]:
         encode_request(i, 1.0 + i, latent(i), [1.0, 2.0, 3.0], [0.5, 0.5], d, version=1)
         for i, d in enumerate(DTYPES)
     ]
-    valid_v2 = [
-        encode_request(i, 0.0, latent(i), [1.0, 2.0, 3.0], [0.5, 0.5], d, empty=bool(i % 2))
+    valid_v2 = [  # versions 2 and 3 (the same layout)
+        encode_request(
+            i, 0.0, latent(i), [1.0, 2.0, 3.0], [0.5, 0.5], d, empty=bool(i % 2), version=2 + i % 2
+        )
         for i, d in enumerate(DTYPES)
     ]
     junk_values = [None, True, -1, 2**63, 1.5, math.nan, -math.inf, "x" * 20, b"\xff" * 9, [1, 2], {"a": 1}]
@@ -233,7 +236,7 @@ def fuzz_messages(n: int, seed: int = 0) -> list[list[bytes]]:
             out.append([body])
         elif kind == 6:  # multipart garbage
             out.append([base] + [rng.bytes(int(rng.integers(0, 20))) for _ in range(int(rng.integers(1, 4)))])
-        elif kind == 7:  # v2: one element replaced by junk, dropped, or one more
+        elif kind == 7:  # v2 / v3: one element replaced by junk, dropped, or one more
             arr = msgpack.unpackb(base)
             j = int(rng.integers(len(arr) + 1))
             if j == len(arr):
@@ -245,7 +248,7 @@ def fuzz_messages(n: int, seed: int = 0) -> list[list[bytes]]:
                 if _valid_v2(arr):  # junk that happens to fit (seq = 1.5 does not; flags = True does not)
                     arr[2] = 0xE0
             out.append([msgpack.packb(arr)])
-        else:  # v2: the blob cut, extended or given a NaN
+        else:  # v2 / v3: the blob cut, extended or given a NaN
             arr = msgpack.unpackb(base)
             blob = bytearray(arr[3])
             choice = int(rng.integers(3))
@@ -277,7 +280,7 @@ def test_fuzz_then_a_valid_request_is_still_answered():
             with pytest.raises(WireError):
                 decode_request(frames[0], K)
     z, y_img, box = latent(3), np.array([1.5, -2.0, 30.0], np.float32), np.array([0.4, 0.6], np.float32)
-    expected, _ = fake_engine(z[None], y_img[None], box[None], np.zeros(1, bool))
+    expected, _, _ = fake_engine(z[None], y_img[None], box[None], np.zeros(1, bool))
     with fake_server() as address:
         ctx = zmq.Context.instance()
         sock = ctx.socket(zmq.DEALER)
@@ -296,9 +299,10 @@ def test_fuzz_then_a_valid_request_is_still_answered():
         assert len(replies) == len(messages)  # every one answered (none could be dropped here)
         assert not any(r.ok for r in replies)
         assert all(r.error for r in replies)
-        # each error reply in the version the message claimed by its first byte (array: 2, else 1)
+        # each error reply in the version the message claimed by its first bytes (map: 1, array: 2 or 3)
         assert [r.version for r in replies] == [wire_version(frames[0]) for frames in messages]
-        assert 2000 < sum(r.version == 2 for r in replies) < 8000
+        assert 1000 < sum(r.version == 2 for r in replies) < 8000
+        assert 300 < sum(r.version == 3 for r in replies) < 3000
         # Oversize frames: ZeroMQ drops them (and the sender's connection); the server lives on.
         assert request_reply(address, b"\x00" * (2 * MAX_MESSAGE_BYTES), timeout_s=1.0) is None
         good = request_reply(address, encode_request(99, 0.0, z, y_img, box, version=1))

@@ -1,4 +1,5 @@
-"""ONNX export: both graphs within 1e-5 of PyTorch, and the onnx engines give the torch engines' positions."""
+"""ONNX export: both graphs within 1e-5 of PyTorch, and the onnx engines give the torch engines' positions and
+class probabilities; a graph without the run's class output is refused."""
 
 from __future__ import annotations
 
@@ -22,12 +23,18 @@ def test_export_parity_and_onnx_engines(deploy_run, deployment, test_frames, tmp
     assert report["atol"] == 1e-4
     assert report["edge_max_abs_diff"] <= 1e-4 and report["server_max_abs_diff"] <= 1e-5
     assert json.loads((out / "export.json").read_text()) == report
+    assert report["classes"] == list(deployment.classes) == [0, 3]
 
     stack = stacked(test_frames)
     for empty in (None, np.ones(len(test_frames), bool)):  # y^l, and the image base plus the residual
         np.testing.assert_allclose(
             OnnxServer(deployment, out)(*stack, empty), TorchServer(deployment)(*stack, empty), atol=1e-5
         )
+    empty = np.asarray([f.empty for f in test_frames])
+    _, _, onnx_probs = OnnxServer(deployment, out).locate(*stack, empty)
+    _, _, torch_probs = TorchServer(deployment).locate(*stack, empty)
+    assert onnx_probs.shape == (len(test_frames), 2)
+    np.testing.assert_allclose(onnx_probs, torch_probs, rtol=0, atol=1e-5)
     # stereo_box, and empty_fallback's point count
     assert OnnxEdge(deployment, out).fields == ("left", "right", "bbox", "box_px", "geo", "n_points")
 
@@ -44,6 +51,20 @@ def test_export_parity_and_onnx_engines(deploy_run, deployment, test_frames, tmp
     np.testing.assert_allclose(
         [r.position for r in onnx_rows], [r.position for r in torch_rows], rtol=0, atol=1e-4
     )
+    assert [r.classification for r in onnx_rows] == [r.classification for r in torch_rows]
+    assert {r.classification for r in torch_rows} <= set(deployment.classes)
+
+
+def test_a_graph_without_the_run_s_class_output_is_refused(plain_run, deployment, tmp_path):
+    from prinet.deploy.engine import OnnxServer, load_deployment
+    from prinet.deploy.export import export_onnx
+
+    plain = load_deployment(plain_run.run)
+    report = export_onnx(plain, tmp_path / "plain")
+    assert report["classes"] == [] and report["server_max_abs_diff"] <= 1e-5
+    OnnxServer(plain, tmp_path / "plain")  # its own graph: pos only
+    with pytest.raises(ValueError, match=r"server.onnx: outputs \['pos'\], run .* needs \['pos', 'probs'\]"):
+        OnnxServer(deployment, tmp_path / "plain")
 
 
 def test_export_refuses_a_folder_that_is_not_a_run(tmp_path):

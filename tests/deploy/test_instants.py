@@ -115,3 +115,68 @@ def test_a_no_point_frame_enters_the_track_only_beyond_the_lidar_reach():
     assert in_track(t, empty, 1.0).tolist() == [1, 0, 0, 1, 1, 1, 1, 0, 0, 1]
     assert in_track(t, empty, 1.0, causal=True).tolist() == [1, 0, 0, 1, 1, 1, 1, 1, 1, 1]
     assert in_track(t, empty, 0.0).all() and in_track(t, np.ones(10, bool), 9.0).all()  # no LiDAR frame: all
+
+
+#: One flight's frame probabilities over the class ids (7, 2): the running mean turns from 7 to 2 at frame 2.
+FLIGHT_PROBS = np.array([[0.9, 0.1], [0.2, 0.8], [0.1, 0.9], [0.2, 0.8], [0.3, 0.7], [0.4, 0.6]])
+CLASS_IDS = (7, 2)
+
+
+def _classified(mode: str):
+    rng = np.random.default_rng(4)
+    frames, pos, sigma, _ = _flight(rng, n=6)
+    t = np.array([f.t for f in frames])
+    queries = {"seq0001": np.concatenate([[t[0] - 1.0], t, [t[2] + 0.05]]), "seq0009": np.array([1.0])}
+    prior = (np.zeros(3), np.ones(3))
+    return answer_instants(
+        frames, pos, sigma, queries, mode, TrackConfig(), prior, probs=FLIGHT_PROBS, classes=CLASS_IDS
+    )
+
+
+def test_the_class_per_mode():
+    smooth, causal, none = _classified("smooth"), _classified("causal"), _classified("none")
+    # the frame's own class wherever a frame answers (queries 1-6), none between frames or without a frame
+    own = [-1, 7, 2, 2, 2, 2, 2, -1, -1]
+    for ans in (smooth, causal):
+        assert ans.frame_class.tolist() == own
+        np.testing.assert_array_equal(ans.frame_class_prob[1:7], FLIGHT_PROBS.max(axis=1))
+    # smooth: the mean over every frame of the flight, (0.35, 0.65), on every query of it, before its first too
+    assert smooth.class_id.tolist() == [2] * 8 + [-1]
+    np.testing.assert_allclose(smooth.class_prob[:8], 0.65, rtol=1e-12)
+    # causal: the running mean up to each query; none before the first frame, nor in a flight without frames
+    running = np.cumsum(FLIGHT_PROBS, axis=0) / np.arange(1, 7)[:, None]
+    assert causal.class_id.tolist() == [-1, 7, 7, 2, 2, 2, 2, 2, -1]
+    np.testing.assert_allclose(causal.class_prob[1:7], running.max(axis=1), rtol=1e-12)
+    assert causal.class_prob[7] == causal.class_prob[3] and np.isnan(causal.class_prob[[0, 8]]).all()
+    # none: the frames' own answers only
+    assert none.class_id.tolist() == none.frame_class.tolist() == [7, 2, 2, 2, 2, 2]
+    assert [r.classification for r in causal.rows()] == [None, 7, 7, 2, 2, 2, 2, 2, None]
+
+
+def test_the_class_probabilities_must_fit_the_frames_and_classes():
+    frames = [Frame("seq0001", 1.0), Frame("seq0001", 2.0)]
+    pos, sigma = np.zeros((2, 3)), np.ones((2, 3))
+    with pytest.raises(
+        ValueError, match=r"^class probabilities: expected \(2, 2\) for classes \[7, 2\], found \(2, 3\)"
+    ):
+        answer_instants(frames, pos, sigma, None, "smooth", probs=np.full((2, 3), 1 / 3), classes=CLASS_IDS)
+    with pytest.raises(ValueError, match=r"expected \(2, 0\) for classes \[\], found \(2, 2\)"):
+        answer_instants(frames, pos, sigma, None, "smooth", probs=np.full((2, 2), 0.5))
+    plain = answer_instants(frames, pos, sigma, None, "causal")
+    assert plain.class_id.tolist() == [-1, -1] and [r.classification for r in plain.rows()] == [None, None]
+
+
+def test_the_side_file_keeps_the_classes_and_reads_one_from_before_them(tmp_path):
+    ans = _classified("causal")
+    path = tmp_path / "r.detail.csv"
+    write_detail_csv(path, ans)
+    back = read_detail_csv(path)
+    for k in ("class_id", "class_prob", "frame_class", "frame_class_prob"):
+        np.testing.assert_array_equal(getattr(back, k), getattr(ans, k))
+    lines = path.read_text().splitlines()
+    assert lines[0].endswith(",class,class_prob,frame_class,frame_class_prob") and lines[1].endswith(",,,,")
+    old = tmp_path / "old.detail.csv"  # the columns before classification
+    old.write_text("".join(",".join(line.split(",")[:-4]) + "\n" for line in lines))
+    before = read_detail_csv(old)
+    np.testing.assert_array_equal(before.position, ans.position)
+    assert (before.class_id == -1).all() and np.isnan(before.frame_class_prob).all()

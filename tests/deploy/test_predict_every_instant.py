@@ -1,5 +1,6 @@
-"""`prinet predict` answers every instant asked (a template row for row, every label), `prinet score` scores it
-against every label and agrees with `prinet evaluate` on the frames both cover; bad templates are one line."""
+"""`prinet predict` answers every instant asked (a template row for row, every label) with its flight's class,
+`prinet score` scores it against every label and agrees with `prinet evaluate` on the frames both cover; bad
+templates are one line."""
 
 import json
 
@@ -26,6 +27,20 @@ def _template(path, rows):
     return path
 
 
+def template_class(deploy_run, template) -> tuple[tuple[int, float], list[int]]:
+    """The offline decision over the frames paired on a one-flight template's rows (the class id of the mean of
+    the in-process server part's probabilities, and that mean's largest value), and the frames' own classes."""
+    from prinet.deploy.engine import TorchServer
+    from prinet.deploy.pipeline import open_pipeline
+    from tests.deploy.conftest import stacked
+
+    deployment, pipeline, queries = open_pipeline(deploy_run.run, deploy_run.data, template=template)
+    frames = list(pipeline.frames(queries.samples))
+    _, _, probs = TorchServer(deployment).locate(*stacked(frames), [f.empty for f in frames])
+    mean, classes = probs.astype(np.float64).mean(axis=0), np.asarray(deployment.classes)
+    return (int(classes[mean.argmax()]), float(mean.max())), classes[probs.argmax(axis=1)].tolist()
+
+
 def test_a_template_is_answered_row_for_row(deploy_run, tmp_path):
     seq = _test_flight(deploy_run)
     labels = seq.timestamps("ground_truth")
@@ -45,6 +60,14 @@ def test_a_template_is_answered_row_for_row(deploy_run, tmp_path):
     assert sum(counts.values()) == len(rows) and counts["frame"] >= len(rows) - 1
     detail = read_detail_csv(tmp_path / "r.detail.csv")
     assert (detail.sigma > 0).all() and np.isfinite(detail.frame_position[-1]).all()
+    # every row gets its flight's class: the mean of the probabilities of every frame paired on its rows
+    (cls, prob), own = template_class(deploy_run, template)
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert [r.classification for r in got] == [cls] * len(rows) and len(own) == summary["frames"]
+    np.testing.assert_allclose(detail.class_prob, prob, rtol=1e-12)
+    framed = np.isfinite(detail.frame_position).all(axis=1)  # the rows a frame answered: its own class
+    assert sorted(detail.frame_class[framed].tolist()) == sorted(own)  # one frame per row
+    assert (detail.frame_class[~framed] == -1).all() and np.isnan(detail.frame_class_prob[~framed]).all()
 
 
 @pytest.mark.parametrize(

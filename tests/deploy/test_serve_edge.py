@@ -1,4 +1,5 @@
-"""Edge <-> server on loopback: parity per dtype, edge CSV == predict CSV == evaluate, auth, kill/restart, SIGTERM."""
+"""Edge <-> server on loopback: parity per dtype, edge CSV == predict CSV == evaluate (positions and classes), a
+run without classes, auth, kill/restart, SIGTERM."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from prinet.data.results import read_results_csv
 from prinet.deploy.client import LatentClient
 from prinet.deploy.codec import decode_reply, encode_request
 from prinet.deploy.engine import TorchServer
+from prinet.deploy.instants import read_detail_csv
 from prinet.deploy.keys import client_keys, create_keys
 from tests.deploy.conftest import request_reply, stacked, thread_server
 
@@ -81,7 +83,8 @@ def test_read_ahead_threads_change_nothing(deploy_run, deployment):
 
 
 def test_edge_csv_equals_predict_csv(deploy_run, deployment, test_frames, tmp_path, capsys):
-    """With the same (causal) track, the edge over the wire and predict in one process write the same bytes."""
+    """With the same (causal) track, the edge over the wire and predict in one process write the same bytes:
+    positions and classes (the edge's from the server's v3 replies), and the side file's per-frame classes."""
     common = deploy_run.test_args
     assert main(["predict", *common, "--track", "causal", "--out", str(tmp_path / "p.csv")]) == 0
     with thread_server(deployment) as address:
@@ -108,6 +111,64 @@ def test_edge_csv_equals_predict_csv(deploy_run, deployment, test_frames, tmp_pa
     assert s["latency_p50_ms"] > 0 and s["rmse_m"]["mean"] > 0
     assert "bytes/frame on the wire" in capsys.readouterr().out
     assert main(["predict", *common, "--out", str(tmp_path / "p.csv")]) == 1  # exists: refused
+    check_causal_classes(deployment, test_frames, read_detail_csv(tmp_path / "e.detail.csv"))
+    assert [r.classification for r in rows] == read_detail_csv(tmp_path / "e.detail.csv").class_id.tolist()
+
+
+def check_causal_classes(deployment, frames, detail) -> None:
+    """Each answer's class is the running mean of its flight's frame probabilities up to it
+    (:func:`prinet.track.classes.online`, not the OnlineClass the code uses), and each frame's own class is the
+    in-process server part's."""
+    from prinet.track.classes import online
+
+    classes = np.asarray(deployment.classes)
+    _, _, probs = TorchServer(deployment).locate(*stacked(frames), [f.empty for f in frames])
+    assert classes.size >= 2 and probs.shape == (len(frames), classes.size)
+    for name in set(detail.sequence):
+        rows = np.flatnonzero(np.asarray(detail.sequence) == name)
+        mine = [i for i, f in enumerate(frames) if f.sequence == name]  # in time order
+        t_f = np.asarray([frames[i].t for i in mine])
+        decided, prob = online(probs[mine].astype(np.float64), np.zeros(len(mine)))
+        seen = np.searchsorted(t_f, detail.t[rows] + 1e-4, side="right")
+        want = np.where(seen > 0, classes[decided[np.maximum(seen - 1, 0)]], -1)
+        assert detail.class_id[rows].tolist() == want.tolist()
+        np.testing.assert_allclose(detail.class_prob[rows][seen > 0], prob[seen[seen > 0] - 1], rtol=1e-12)
+        framed = rows[np.isfinite(detail.frame_position[rows]).all(axis=1)]  # the answers a frame gave
+        assert framed.size and (detail.frame_class[np.setdiff1d(rows, framed)] == -1).all()
+        own = probs[mine][[int(np.abs(t_f - t).argmin()) for t in detail.t[framed]]]
+        assert detail.frame_class[framed].tolist() == classes[own.argmax(axis=1)].tolist()
+        assert detail.frame_class_prob[framed].tolist() == own.max(axis=1).astype(np.float64).tolist()
+
+
+def test_a_run_without_classes_leaves_the_column_blank(plain_run, deploy_run, test_frames, tmp_path, capsys):
+    """A run without a class head: predict and the edge write the same CSV with a blank Classification, its v3
+    replies carry class -1, a v1 client gets its position; an edge whose run has classes refuses its server."""
+    from prinet.deploy.engine import load_deployment
+
+    plain = load_deployment(plain_run.run)
+    _ = plain.sigma  # calibrated here, not at the server thread's first request
+    assert plain.classes == ()
+    common = plain_run.test_args
+    assert main(["predict", *common, "--track", "causal", "--out", str(tmp_path / "p.csv")]) == 0
+    f = test_frames[0]
+    with thread_server(plain) as address:
+        assert main(["edge", *common, "--server", address, "--out", str(tmp_path / "e.csv")]) == 0
+        v1 = decode_reply(request_reply(address, encode_request(1, f.t, f.z, f.y_img, f.box, version=1)))
+        v3 = decode_reply(request_reply(address, encode_request(2, f.t, f.z, f.y_img, f.box)))
+        capsys.readouterr()
+        argv = ["edge", *deploy_run.test_args, "--server", address, "--out", str(tmp_path / "x.csv")]
+        assert main(argv) == 1  # the classes run's edge at the plain run's server
+    assert "answered with 0 class probabilities, the run has 2 classes" in capsys.readouterr().err
+    assert (tmp_path / "e.csv").read_bytes() == (tmp_path / "p.csv").read_bytes()
+    assert (tmp_path / "e.detail.csv").read_bytes() == (tmp_path / "p.detail.csv").read_bytes()
+    rows = read_results_csv(tmp_path / "e.csv")
+    assert len(rows) > 3 and all(r.classification is None for r in rows)
+    assert all(line.endswith(",") for line in (tmp_path / "e.csv").read_text().splitlines()[1:])
+    detail = read_detail_csv(tmp_path / "e.detail.csv")
+    assert (detail.class_id == -1).all() and np.isnan(detail.frame_class_prob).all()
+    expected = TorchServer(plain)(f.z[None], f.y_img[None], f.box[None])[0]
+    assert v1.ok and np.asarray(v1.pos, np.float32).tobytes() == expected.tobytes()
+    assert (v3.version, v3.class_id, v3.probs) == (3, -1, ())
 
 
 def test_auth_keyless_client_gets_no_answer(deployment, test_frames, tmp_path):

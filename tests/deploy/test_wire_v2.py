@@ -40,7 +40,7 @@ DOC = Path(__file__).resolve().parents[2] / "docs" / "wire-format.md"
 
 
 def v2(seq: int = 1, dtype: str = "i8", empty: bool = False, z: np.ndarray | None = None) -> bytes:
-    return encode_request(seq, 0.0, latent(2) if z is None else z, Y_IMG, BOX, dtype, empty)
+    return encode_request(seq, 0.0, latent(2) if z is None else z, Y_IMG, BOX, dtype, empty, version=2)
 
 
 def blob(dtype: str = "i8") -> bytes:
@@ -71,20 +71,20 @@ def test_round_trip_per_dtype(dtype, empty):
 
 def test_replies_round_trip():
     pos, sigma = np.array([1.0, -2.5, 30.0], np.float32), np.array([0.1, 0.2, 0.4], np.float32)
-    reply = decode_reply(encode_reply(65_537, pos, sigma))
+    reply = decode_reply(encode_reply(65_537, pos, sigma, version=2))
     assert (reply.seq, reply.ok, reply.version) == (1, True, 2)
     assert np.asarray(reply.pos, np.float32).tobytes() == pos.tobytes()
     assert np.asarray(reply.sigma, np.float32).tobytes() == sigma.tobytes()
     err = decode_reply(encode_error(None, "flags: nope", version=2))
     assert (err.seq, err.ok, err.error, err.sigma, err.version) == (None, False, "flags: nope", None, 2)
-    with pytest.raises(ValueError, match="sigma: required"):
-        encode_reply(1, pos)
+    with pytest.raises(ValueError, match="sigma: required in version 2"):
+        encode_reply(1, pos, version=2)
 
 
 def test_the_documented_example_is_what_prinet_sends():
     msg = v2(65_535, "i8", True, EXAMPLE_Z)
     assert len(msg) == 64 and msg.hex() == EXAMPLE_HEX
-    reply = encode_reply(65_535, Y_IMG, [0.25, 0.25, 0.5])
+    reply = encode_reply(65_535, Y_IMG, [0.25, 0.25, 0.5], version=2)
     assert len(reply) == 31 and reply.hex() == EXAMPLE_REPLY_HEX
     doc = re.sub(r"\s", "", DOC.read_text())
     assert EXAMPLE_HEX in doc and EXAMPLE_REPLY_HEX in doc
@@ -128,12 +128,12 @@ def test_sizes():
     assert max(len(v2(s, "i8")) for s in range(0, 2 * SEQ_MODULUS, 97)) <= 64
     v1 = [len(encode_request(128, 1706255000.5, latent(), Y_IMG, BOX, d, version=1)) for d in DTYPES]
     assert v1 == [203, 139, 117]
-    assert [len(encode_reply(s, Y_IMG, Y_IMG)) for s in (0, 128, 65_535)] == [29, 30, 31]
+    assert [len(encode_reply(s, Y_IMG, Y_IMG, version=2)) for s in (0, 128, 65_535)] == [29, 30, 31]
 
 
 BAD = {  # field named -> messages, each breaking one rule
     "message": [[2, 1, 2], [2, 1, 2, blob(), 0]],
-    "v": [[3, 1, 2, blob()], [1, 1, 2, blob()], ["2", 1, 2, blob()], [True, 1, 2, blob()], []],
+    "v": [[1, 1, 2, blob()], ["2", 1, 2, blob()], [True, 1, 2, blob()], []],
     "seq": [[2, 65_536, 2, blob()], [2, 2**64 - 1, 2, blob()], [2, -1, 2, blob()], [2, "1", 2, blob()]]
     + [[2, 1.0, 2, blob()], [2, None, 2, blob()], [2, True, 2, blob()]],
     "flags": [[2, 1, f, blob()] for f in (3, 15, 0x20, 0x82, -1, 256, True, "2", 2.0, None)],
@@ -170,8 +170,10 @@ def test_each_bad_field_is_named(field, i, obj):
 
 
 def test_unknown_version_is_refused_by_name():
-    with pytest.raises(WireError, match=r"^v: wire version 3 is not spoken here \(1: map, 2: array\)$"):
-        decode_request(msgpack.packb([3, 1, 2, blob()]), K)
+    pattern = r"^v: wire version 4 is not spoken here \(1: map, 2 and 3: array\)$"
+    with pytest.raises(WireError, match=pattern) as info:
+        decode_request(msgpack.packb([4, 1, 2, blob()]), K)
+    assert (info.value.seq, info.value.version) == (1, 2)  # answered in the array form all array clients read
     with pytest.raises(WireError, match="^v: expected wire version 1 in a map") as info:
         decode_request(msgpack.packb({"v": 2, "seq": 4}), K)
     assert (info.value.seq, info.value.version) == (4, 1)
@@ -181,7 +183,7 @@ def test_unknown_version_is_refused_by_name():
 
 
 def test_hostile_replies_are_refused():
-    good = msgpack.unpackb(encode_reply(1, Y_IMG, Y_IMG))
+    good = msgpack.unpackb(encode_reply(1, Y_IMG, Y_IMG, version=2))
     bad_sigma = np.r_[Y_IMG, 0.1, -0.1, 0.1].astype("<f4").tobytes()
     for obj in ([2, 1, good[2][:-1]], [2, None, good[2]], [2, 1, bad_sigma], [2, 1, 5], [2, "1", "err"]):
         with pytest.raises(WireError, match="^reply: "):
@@ -199,17 +201,17 @@ class Recorder:
 
     def __call__(self, z, y_img, box, empty):
         self.calls.append((z, y_img, box, empty))
-        pos, sigma = fake_engine(z, y_img, box, empty)
-        return pos, sigma * np.nan if self.sigma_nan else sigma
+        pos, sigma, probs = fake_engine(z, y_img, box, empty)
+        return pos, sigma * np.nan if self.sigma_nan else sigma, probs
 
 
 def test_server_answers_a_mixed_batch_each_in_its_version():
     z = [latent(i) for i in range(4)]
     messages = [
         encode_request(70_000, 1.0, z[0], Y_IMG, BOX, "f32", version=1),
-        encode_request(70_001, 0.0, z[1], Y_IMG, BOX, "i8", empty=True),
+        encode_request(70_001, 0.0, z[1], Y_IMG, BOX, "i8", empty=True, version=2),
         msgpack.packb([2, 9, 0x21, blob()]),  # reserved flag
-        encode_request(70_002, 0.0, z[2], Y_IMG, BOX, "f16"),
+        encode_request(70_002, 0.0, z[2], Y_IMG, BOX, "f16", version=2),
         b"\x81\xa1v\x07",  # a v1 map of the wrong version
         encode_request(70_003, 1.0, z[3], Y_IMG, BOX, "i8", version=1),
     ]
@@ -228,7 +230,7 @@ def test_server_answers_a_mixed_batch_each_in_its_version():
     assert got[2].error.startswith("flags: reserved") and got[4].error.startswith("v: ")
     ((zs, y_img, box, empty),) = engine.calls  # the valid four, in one batch
     assert empty.tolist() == [False, True, False, False] and zs.shape == (4, K)
-    pos, sigma = fake_engine(zs, y_img, box, empty)
+    pos, sigma, _ = fake_engine(zs, y_img, box, empty)
     ok = [r for r in got if r.ok]
     assert np.asarray([r.pos for r in ok], np.float32).tobytes() == pos.tobytes()
     assert [r.sigma for r in ok] == [None, tuple(map(float, sigma[1])), tuple(map(float, sigma[2])), None]
@@ -242,7 +244,7 @@ def test_a_non_finite_sigma_fails_only_v2_requests():
     assert (errors, v1.ok, v1.version) == (1, True, 1)
     assert (two.ok, two.seq, two.error) == (False, 6, "sigma: expected 3 finite values >= 0")
     with pytest.raises(ValueError, match=r"^engine: expected pos and sigma \(1, 3\)"):
-        handle_messages(lambda *a: (np.zeros((1, 3)), np.zeros(3)), K, [[b"a", v2()]])
+        handle_messages(lambda *a: (np.zeros((1, 3)), np.zeros(3), None), K, [[b"a", v2()]])
 
 
 def test_client_maps_16_bit_seqs_back_over_the_wrap_with_v1_mixed_in():
@@ -258,7 +260,7 @@ def test_client_maps_16_bit_seqs_back_over_the_wrap_with_v1_mixed_in():
     for s in seqs:
         reply = client.replies[s]
         empty = np.array([s % 3 != 0 and s % 2 == 1])  # v1 requests go in as not empty
-        pos, sigma = fake_engine(latent(s)[None], Y_IMG[None], BOX[None], empty)
+        pos, sigma, _ = fake_engine(latent(s)[None], Y_IMG[None], BOX[None], empty)
         assert reply.seq == s and reply.version == (1 if s % 3 == 0 else 2)
         assert np.asarray(reply.pos, np.float32).tobytes() == pos[0].tobytes()
         assert reply.sigma == (None if s % 3 == 0 else tuple(map(float, sigma[0])))
@@ -334,7 +336,7 @@ def test_client_resends_and_drops_duplicates_by_full_seq():
     assert client.duplicates in (len(seqs), len(seqs) + 1)  # the sentinel's own copy may have come too
     for s in seqs:
         want = decode_request(v2(s, "f16", s % 2 == 0), K)
-        pos, sigma = fake_engine(want.z[None], Y_IMG[None], BOX[None], np.array([want.empty]))
+        pos, sigma, _ = fake_engine(want.z[None], Y_IMG[None], BOX[None], np.array([want.empty]))
         assert client.replies[s].seq == s
         assert np.asarray(client.replies[s].pos, np.float32).tobytes() == pos[0].tobytes()
         assert client.replies[s].sigma == tuple(map(float, sigma[0]))

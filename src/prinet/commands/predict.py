@@ -2,8 +2,11 @@
 
 Every paired frame goes through the model (one without a LiDAR point in its depth view too, flagged), and a
 track per sequence (:mod:`prinet.track`, offline smoothing by default) answers every instant asked about: the
-rows of ``--template``, every labelled instant, or ``--every-frame``. Beside the CSV, ``OUT.detail.csv`` holds
-each answer's sigma, its source (frame / track / extrapolated / none) and the frame's own estimate.
+rows of ``--template``, every labelled instant, or ``--every-frame``. For a run with a class head every row also
+gets its sequence's class (the Classification column; :mod:`prinet.deploy.instants`: offline over all its frames
+with the default smoothing, causal with ``--track causal``, each frame's own with ``--no-track``). Beside the CSV,
+``OUT.detail.csv`` holds each answer's sigma, its source (frame / track / extrapolated / none), its class
+probability and the frame's own estimate, class and class probability.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from pathlib import Path
 from prinet.commands.options import positive
 
 HELP = (
-    "a position (and its sigma) at every instant of a dataset folder -> MMAUD mmaud_results.csv (no network)"
+    "a position (sigma, class) at every instant of a dataset folder -> MMAUD mmaud_results.csv (no network)"
 )
 EXAMPLES = """
   prinet predict --run runs/prinet --data /mmaud/val --template val.csv --out mmaud_results.csv  # the template's rows
@@ -61,8 +64,9 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, track: str = "smooth") ->
         "--track",
         choices=["smooth", "causal", "none"],
         default=track,
-        help=f"smooth: forward filter + RTS (looks ahead); causal: the online filter; none: the frames' own "
-        f"answers only (default {track})",
+        help=f"smooth: forward filter + RTS (looks ahead), the class from all of a flight's frames; causal: the "
+        f"online filter, the class from the frames so far; none: the frames' own answers and classes only "
+        f"(default {track})",
     )
     modes.add_argument("--no-track", dest="track", action="store_const", const="none", help="= --track none")
     p.add_argument("--motion", choices=["cv", "ca"], default="cv", help="track motion model (default cv)")

@@ -1,4 +1,4 @@
-"""prinet serve: the server part of a run behind a ZeroMQ ROUTER (latents in, positions out)."""
+"""prinet serve: the server part of a run behind a ZeroMQ ROUTER (latents in, positions and classes out)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 from prinet.commands.options import above, positive
 
-HELP = "serve a run's regressor over ZeroMQ: latents from `prinet edge` in, LiDAR-frame positions out"
+HELP = "serve a run's server part over ZeroMQ: latents from `prinet edge` in, positions (and classes) out"
 EXAMPLES = """
   prinet serve --run runs/prinet                                    # tcp://127.0.0.1:5555
   prinet serve --run runs/prinet --bind tcp://0.0.0.0:5555 --auth keys/ --engine onnx --workers 2
@@ -54,13 +54,14 @@ def run(args: argparse.Namespace) -> int:
 
     def ready(endpoint: str) -> None:
         info = {"serving": endpoint, "model": deployment.loaded.name, "k": deployment.k}
+        info["classes"] = list(deployment.classes)  # the order of a version-3 reply's probabilities
         print(
             json.dumps(info | {"engine": args.engine, "workers": args.workers, "auth": bool(auth)}),
             flush=True,
         )
 
     if args.workers == 1:
-        serve(part, deployment.k, config, stop.is_set, ready=ready)
+        serve(part, deployment.k, config, stop.is_set, ready=ready, classes=deployment.classes)
     else:
         serve_workers(args.run, args.engine, args.onnx, config, args.workers, stop.is_set, ready=ready)
     if stop.signum:  # stopped like every long command (exit 130 / 143), after the pending replies went out

@@ -7,10 +7,10 @@ pending (the first answer to a resent request came after all) is counted in ``du
 each frame is answered exactly once. After ``retries`` resends in a row without any reply the client gives
 up with an ``OSError`` naming the address.
 
-The client sends the bytes it is given, in either wire version (it tells them apart by the first byte), and
-keeps ``pending`` and ``replies`` keyed by the caller's full sequence number. A version-2 message carries only
-that number mod 2^16, so a v2 reply is matched through ``_wire`` (wire seq -> full seq of the v2 requests in
-flight), and the reply stored in ``replies`` has its ``seq`` set back to the full number. That is unambiguous
+The client sends the bytes it is given, in any wire version (it tells a map from an array by the first byte),
+and keeps ``pending`` and ``replies`` keyed by the caller's full sequence number. A version-2 or -3 message
+carries only that number mod 2^16, so such a reply is matched through ``_wire`` (wire seq -> full seq of the
+v2 / v3 requests in flight), and the reply stored in ``replies`` has its ``seq`` set back to the full number. That is unambiguous
 because two requests in flight never share a wire seq (``submit`` refuses the second; with consecutive
 numbers it cannot happen below 65 536 in flight), and a stale reply cannot reach a later request of the same
 wire seq: each socket carries each request once, and what was in flight on a closed socket is lost with it.
@@ -56,7 +56,7 @@ class LatentClient:
         self.context = zmq.Context()
         self.socket: zmq.Socket | None = None
         self.pending: OrderedDict[int, tuple[bytes, float]] = OrderedDict()  # seq -> (message, last send)
-        self._wire: dict[int, int] = {}  # v2 requests in flight: seq mod 2^16 -> seq
+        self._wire: dict[int, int] = {}  # v2 / v3 requests in flight: seq mod 2^16 -> seq
         self.first_sent: dict[int, float] = {}
         self.replies: dict[int, Reply] = {}
         self.latency_s: dict[int, float] = {}
@@ -81,22 +81,22 @@ class LatentClient:
         return len(self.pending) >= self.window
 
     def submit(self, seq: int, message: bytes) -> None:
-        """Send request ``seq`` (``message`` must carry it, mod 2^16 in version 2), first waiting (and
+        """Send request ``seq`` (``message`` must carry it, mod 2^16 in versions 2 and 3), first waiting (and
         collecting replies) while ``window`` are in flight."""
         if seq in self.pending or seq in self.replies:
             raise ValueError(f"client: sequence number {seq} already used")
         while self.full:
             self.wait()
-        v2 = wire_version(message) == 2
-        if v2 and seq % SEQ_MODULUS in self._wire:
+        short = wire_version(message) >= 2  # a 16-bit wire seq
+        if short and seq % SEQ_MODULUS in self._wire:
             raise ValueError(
                 f"client: sequence number {seq} has the wire seq of {self._wire[seq % SEQ_MODULUS]}, still "
-                f"in flight (version 2 numbers in flight must differ mod {SEQ_MODULUS})"
+                f"in flight (version 2 and 3 numbers in flight must differ mod {SEQ_MODULUS})"
             )
         now = time.perf_counter()
         self.socket.send(message, copy=True)
         self.pending[seq] = (message, now)
-        if v2:
+        if short:
             self._wire[seq % SEQ_MODULUS] = seq
         self.first_sent[seq] = now
         self.bytes_sent += len(message)
@@ -144,7 +144,7 @@ class LatentClient:
             self.duplicates += 1
             return
         del self.pending[seq]
-        if reply.version == 2:
+        if reply.version >= 2:
             del self._wire[reply.seq]
         self.replies[seq] = dataclasses.replace(reply, seq=seq)
         self.latency_s[seq] = time.perf_counter() - self.first_sent[seq]
@@ -154,7 +154,7 @@ class LatentClient:
         """The full sequence number of the pending request ``reply`` answers (None: none, a duplicate)."""
         if reply.seq is None:
             return None
-        if reply.version == 2:
+        if reply.version >= 2:
             return self._wire.get(reply.seq)
         sent = self.pending.get(reply.seq)
         return reply.seq if sent is not None and wire_version(sent[0]) == 1 else None

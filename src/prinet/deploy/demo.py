@@ -44,7 +44,10 @@ def deploy_step(run: Path, data: Path, onnx_dir: Path, progress: bool = False, p
     server = threading.Thread(
         target=serve,
         args=(server_engine(deployment, "onnx", onnx_dir).locate, deployment.k, config, stop.is_set),
-        kwargs={"ready": lambda endpoint: (bound.append(endpoint), ready.set())},
+        kwargs={
+            "ready": lambda endpoint: (bound.append(endpoint), ready.set()),
+            "classes": deployment.classes,
+        },
         daemon=True,
     )
     server.start()

@@ -1,10 +1,11 @@
-"""Runs over a dataset folder: ``run_edge`` (latents to a server, positions back) and ``run_predict`` (the same
-in one process, no network); both give MMAUD challenge result rows and a summary.
+"""Runs over a dataset folder: ``run_edge`` (latents to a server, positions and classes back) and ``run_predict``
+(the same in one process, no network); both give MMAUD challenge result rows and a summary.
 
-With f32 payloads both give the same positions bit for bit: the edge part runs per frame in both, and the
-server part in fixed blocks (:data:`prinet.deploy.engine.PAD_ROWS`), whichever requests share a batch.
+With f32 payloads both give the same positions and class probabilities bit for bit: the edge part runs per frame
+in both, and the server part in fixed blocks (:data:`prinet.deploy.engine.PAD_ROWS`), whichever requests share a
+batch. The edge classifies nothing itself: its class probabilities are the server's (wire version 3).
 
-Shapes: positions (N, 3) metres, LiDAR frame
+Shapes: positions (N, 3) metres, LiDAR frame; probs (N, C) in the run's class order
 """
 
 from __future__ import annotations
@@ -28,13 +29,15 @@ from prinet.train.metrics import rmse_per_axis
 @dataclass
 class RunResult:
     """Per-frame result rows in frame order, their sigma (N, 3), the frames' labels (NaN when withheld), the run's
-    summary numbers and the encoded frames themselves (``frame.empty``: no LiDAR point in its depth view)."""
+    summary numbers, the encoded frames themselves (``frame.empty``: no LiDAR point in its depth view) and their
+    class probabilities (N, C) in the run's class order (``None``: the run has no class head)."""
 
     rows: list[ResultRow]
     targets: np.ndarray
     summary: dict = field(default_factory=dict)
     frames: list[EdgeFrame] = field(default_factory=list)
     sigma: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    probs: np.ndarray | None = None
 
     @property
     def positions(self) -> np.ndarray:
@@ -98,7 +101,7 @@ def run_predict(pipeline: EdgePipeline, samples: list, server) -> RunResult:
             [], np.zeros((0, 3)), _summary(pipeline, [], 0.0, np.zeros((0, 3)), np.zeros((0, 3)))
         )
     t1 = time.perf_counter()
-    positions, sigma = server.locate(
+    positions, sigma, probs = server.locate(
         np.stack([f.z for f in frames]),
         np.stack([f.y_img for f in frames]),
         np.stack([f.box for f in frames]),
@@ -108,11 +111,14 @@ def run_predict(pipeline: EdgePipeline, samples: list, server) -> RunResult:
     targets = np.stack([f.target for f in frames]).astype(np.float64)
     positions = positions.astype(np.float64)
     summary = _summary(pipeline, frames, time.perf_counter() - t0, targets, positions)
-    return RunResult(_rows(frames, positions), targets, summary, frames, sigma.astype(np.float64))
+    probs = None if probs is None else probs.astype(np.float64)
+    return RunResult(_rows(frames, positions), targets, summary, frames, sigma.astype(np.float64), probs)
 
 
 def run_edge(pipeline: EdgePipeline, samples: list, client: LatentClient, dtype: str = "f32") -> RunResult:
-    """Every sample through the edge part, its latent to the server (``client``), positions back in order.
+    """Every sample through the edge part, its latent to the server (``client``, wire version 3), positions,
+    sigma and class probabilities back in order (a server whose classes are not the run's,
+    ``pipeline.classes``, is an error).
 
     A thread preprocesses and encodes the frames while this one sends them and takes the replies as they
     arrive (an inproc socket wakes it for each new frame), so the latencies measured are the wire's.
@@ -173,6 +179,7 @@ def run_edge(pipeline: EdgePipeline, samples: list, client: LatentClient, dtype:
     replies = [client.replies[i] for i in range(len(frames))]
     positions = np.asarray([r.pos for r in replies], np.float64).reshape(-1, 3)
     sigma = np.asarray([r.sigma for r in replies], np.float64).reshape(-1, 3)
+    probs = _reply_probs(replies, pipeline.classes, client.address)
     targets = np.stack([f.target for f in frames]).astype(np.float64) if frames else np.zeros((0, 3))
     summary = _summary(pipeline, frames, wall, targets, positions)
     summary |= {
@@ -182,7 +189,33 @@ def run_edge(pipeline: EdgePipeline, samples: list, client: LatentClient, dtype:
         "duplicates_dropped": client.duplicates,
         **_percentiles_ms(client.latency_s.values()),
     }
-    return RunResult(_rows(frames, positions), targets, summary, frames, sigma)
+    return RunResult(_rows(frames, positions), targets, summary, frames, sigma, probs)
+
+
+def _reply_probs(replies: list, classes: tuple[int, ...], address: str) -> np.ndarray | None:
+    """The class probabilities (N, C) of version-3 ``replies`` (``None`` for a run without classes), checked
+    against the run's ``classes``: a server of another run answers other classes."""
+    n = len(classes)
+    for r in replies:
+        if r.probs is None or len(r.probs) != n:
+            found = "no class" if r.probs is None else f"{len(r.probs)} class probabilities"
+            raise ValueError(
+                f"--server {address}: request {r.seq} answered with {found}, the run has {n} classes "
+                f"{list(classes)} (does the server serve this run?)"
+            )
+    if not n:
+        return None
+    probs = np.asarray([r.probs for r in replies], np.float64).reshape(-1, n)
+    ids = np.asarray([r.class_id for r in replies], np.int64)
+    want = np.asarray(classes, np.int64)[probs.argmax(axis=1)]
+    wrong = np.flatnonzero(ids != want)
+    if wrong.size:
+        i = int(wrong[0])
+        raise ValueError(
+            f"--server {address}: request {replies[i].seq} answered class {ids[i]} where the run's most probable "
+            f"class is {want[i]} (its classes, in order: {list(classes)}; does the server serve this run?)"
+        )
+    return probs
 
 
 def format_summary(summary: dict) -> str:

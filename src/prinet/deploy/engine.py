@@ -1,5 +1,6 @@
 """The two halves of a trained model as deployed: the edge part (inputs -> ``z``, ``y_img``) and the server part
-(``z``, ``y_img``, box centre -> LiDAR-frame position, and its per-axis sigma), each runnable on PyTorch or ONNX
+(``z``, ``y_img``, box centre -> LiDAR-frame position, and its per-axis sigma; for a run with a class head also
+the class probabilities, ``softmax(classify(z))``, from the same ``z``), each runnable on PyTorch or ONNX
 Runtime. The sigma is the run's calibrated table (:mod:`prinet.train.uncertainty`) applied to the position and
 the frame's ``empty`` flag (no LiDAR point in its depth view), outside the graphs.
 
@@ -14,7 +15,8 @@ The edge part runs one frame at a time, as a live edge does.
 The server part also takes the ``empty`` flag: a model with ``ModelConfig.empty_fallback`` adds its residual
 only where the depth view held no point (a version-1 request carries no flag and goes in as not empty).
 
-Shapes: z (B, k); y_img (B, 3); box (B, 2) = bbox[:, 4:6] of eq. (6); empty (B,) bool; positions, sigma (B, 3) m
+Shapes: z (B, k); y_img (B, 3); box (B, 2) = bbox[:, 4:6] of eq. (6); empty (B,) bool; positions, sigma (B, 3) m;
+probs (B, C) in the order of ``ModelConfig.classes``
 """
 
 from __future__ import annotations
@@ -71,16 +73,23 @@ class EdgePart(nn.Module):
 
 
 class ServerPart(nn.Module):
-    """``regress`` then the target space's ``decode``: ``(z, y_img, box, empty) -> position`` (LiDAR frame, m)."""
+    """``regress`` then the target space's ``decode``: ``(z, y_img, box, empty) -> position`` (LiDAR frame, m);
+    with a class head ``-> (position, class probabilities)``, the outputs :attr:`outputs` names.
+    Shapes: -> pos (B, 3); probs (B, C)."""
 
     def __init__(self, model: LocalizationModel, target_space: TargetSpace) -> None:
         super().__init__()
         self.model = model
         self.target_space = target_space
+        self.outputs = ("pos",) if model.class_head is None else ("pos", "probs")
 
-    def forward(self, z: Tensor, y_img: Tensor, box: Tensor, empty: Tensor) -> Tensor:
-        y = self.model.regress(Latent(z, y_img, seen=~empty))  # (B, 3) in the target space
-        return self.target_space.decode(y, bbox_from_centre(box))  # (B, 3) metres
+    def forward(self, z: Tensor, y_img: Tensor, box: Tensor, empty: Tensor) -> Tensor | tuple[Tensor, Tensor]:
+        latent = Latent(z, y_img, seen=~empty)
+        y = self.model.regress(latent)  # (B, 3) in the target space
+        pos = self.target_space.decode(y, bbox_from_centre(box))  # (B, 3) metres
+        if self.model.class_head is None:
+            return pos
+        return pos, torch.softmax(self.model.classify(latent), dim=1)  # (B, C), classify reads z only
 
 
 @dataclass(frozen=True)
@@ -106,6 +115,11 @@ class Deployment:
     @property
     def input_fields(self) -> tuple[str, ...]:
         return self.loaded.model.input_fields
+
+    @property
+    def classes(self) -> tuple[int, ...]:
+        """The class ids of the class head's outputs, in order (``()``: no class head)."""
+        return tuple(self.loaded.config.classes)
 
 
 def load_deployment(run: str | Path, cache: str | Path | None = None) -> Deployment:
@@ -146,35 +160,43 @@ class TorchServer:
         self.part = ServerPart(deployment.loaded.model, deployment.loaded.target_space).eval()
         self.deployment = deployment
 
-    def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray, empty: np.ndarray) -> np.ndarray:
+    def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray, empty: np.ndarray) -> tuple:
         with torch.inference_mode():
-            return self.part(*(torch.from_numpy(a) for a in (z, y_img, box, empty))).numpy()
+            out = self.part(*(torch.from_numpy(a) for a in (z, y_img, box, empty)))
+        return tuple(o.numpy() for o in (out if isinstance(out, tuple) else (out,)))
 
     def __call__(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray, empty=None) -> np.ndarray:
         """Positions (B, 3); ``empty`` (B,) bool, default none."""
-        return run_in_blocks(self._block, z, y_img, box, empty)
+        return run_in_blocks(self._block, z, y_img, box, empty)[0]
 
-    def locate(self, z, y_img, box, empty) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (B, 3) and their sigma (B, 3); ``empty`` (B,): the frames without a LiDAR point."""
-        pos = self(z, y_img, box, empty)
-        return pos, self.deployment.sigma(pos, empty)
+    def locate(self, z, y_img, box, empty) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Positions (B, 3), their sigma (B, 3) and the class probabilities (B, C) in the order of
+        ``deployment.classes`` (``None`` for a run without a class head); ``empty`` (B,): the frames without a
+        LiDAR point."""
+        pos, *probs = run_in_blocks(self._block, z, y_img, box, empty)
+        return pos, self.deployment.sigma(pos, empty), probs[0] if probs else None
 
 
-def run_in_blocks(block, z: np.ndarray, y_img: np.ndarray, box: np.ndarray, empty=None) -> np.ndarray:
-    """``block(z, y_img, box, empty)`` over :data:`PAD_ROWS`-row zero-padded chunks of the rows (``empty`` (B,)
-    bool, default none); returns (B, 3) float32."""
+def run_in_blocks(block, z: np.ndarray, y_img: np.ndarray, box: np.ndarray, empty=None) -> tuple:
+    """``block(z, y_img, box, empty)`` (a tuple of (PAD_ROWS, ...) arrays) over :data:`PAD_ROWS`-row
+    zero-padded chunks of the rows (``empty`` (B,) bool, default none); returns its outputs for the B rows,
+    float32 (one block runs even for B = 0, for the outputs' shapes)."""
     n = len(z)
     empty = np.zeros(n, bool) if empty is None else np.asarray(empty, bool).reshape(n)
-    out = np.empty((n, 3), np.float32)
-    for start in range(0, n, PAD_ROWS):
+    arrays = (z, y_img, box, empty)
+    outs: list[np.ndarray] = []
+    for start in range(0, max(n, 1), PAD_ROWS):
         rows = slice(start, min(start + PAD_ROWS, n))
         m = rows.stop - rows.start
-        arrays = (z, y_img, box, empty)
         padded = [np.zeros((PAD_ROWS, *a.shape[1:]), np.float32 if a.dtype != bool else bool) for a in arrays]
         for p, a in zip(padded, arrays):
             p[:m] = a[rows]
-        out[rows] = block(*padded)[:m]
-    return out
+        got = block(*padded)
+        if not outs:
+            outs = [np.empty((n, *g.shape[1:]), np.float32) for g in got]
+        for o, g in zip(outs, got):
+            o[rows] = g[:m]
+    return tuple(outs)
 
 
 def onnx_session(path: Path):
@@ -204,16 +226,25 @@ class OnnxEdge:
 
 
 class OnnxServer:
-    """The server part on ONNX Runtime (``DIR/server.onnx``), in :data:`PAD_ROWS`-row blocks."""
+    """The server part on ONNX Runtime (``DIR/server.onnx``), in :data:`PAD_ROWS`-row blocks; a graph whose
+    outputs do not match the run's class head (``probs`` exactly when it has one) is refused."""
 
     def __init__(self, deployment: Deployment, onnx_dir: str | Path) -> None:
-        self.session = onnx_session(Path(onnx_dir) / SERVER_ONNX)
+        path = Path(onnx_dir) / SERVER_ONNX
+        self.session = onnx_session(path)
         self.deployment = deployment
         self.inputs = {i.name for i in self.session.get_inputs()}  # the exporter drops inputs a graph ignores
+        self.outputs = [o.name for o in self.session.get_outputs()]
+        want = ["pos", "probs"] if deployment.classes else ["pos"]
+        if self.outputs != want:
+            raise ValueError(
+                f"{path}: outputs {self.outputs}, run {deployment.run} (classes {list(deployment.classes)}) "
+                f"needs {want}; export it again (`prinet export --run {deployment.run} --out {path.parent}`)"
+            )
 
-    def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray, empty: np.ndarray) -> np.ndarray:
+    def _block(self, z: np.ndarray, y_img: np.ndarray, box: np.ndarray, empty: np.ndarray) -> tuple:
         feeds = {"z": z, "y_img": y_img, "box": box, "empty": empty}
-        return self.session.run(["pos"], {k: v for k, v in feeds.items() if k in self.inputs})[0]
+        return tuple(self.session.run(self.outputs, {k: v for k, v in feeds.items() if k in self.inputs}))
 
     __call__ = TorchServer.__call__
 

@@ -1,5 +1,6 @@
 """ONNX graphs of a run's edge part (model inputs -> ``z``, ``y_img``) and server part (``z``, ``y_img``, ``box``
--> position), checked against PyTorch before they are kept.
+-> position ``pos``, and for a run with a class head its class probabilities ``probs``), checked against PyTorch
+before they are kept.
 
 Both graphs take a dynamic batch axis. The check runs each graph through ONNX Runtime on a random batch
 (:func:`prinet.models.batch.example_batch`, another seed and size than the trace) and refuses graphs whose
@@ -68,7 +69,7 @@ def export_onnx(deployment: Deployment, out: str | Path, atol: float = 1e-4) -> 
         server,
         (z, y_img, trace.bbox[:, 4:6], trace_empty),
         ["z", "y_img", "box", "empty"],
-        ["pos"],
+        list(server.outputs),
         out / SERVER_ONNX,
     )
 
@@ -82,14 +83,17 @@ def export_onnx(deployment: Deployment, out: str | Path, atol: float = 1e-4) -> 
             "box": check.bbox[:, 4:6].contiguous(),
             "empty": torch.tensor([False, True, False, True, True]),
         }
-        pos = server(*server_feeds.values())
+        served = server(*server_feeds.values())  # pos, or (pos, probs) with a class head
     report = {
         "model": loaded.name,
         "k": deployment.k,
+        "classes": list(deployment.classes),
         "opset": OPSET,
         "atol": atol,
         "edge_max_abs_diff": _max_diff(onnx_session(out / EDGE_ONNX), edge_feeds, (z, y_img)),
-        "server_max_abs_diff": _max_diff(onnx_session(out / SERVER_ONNX), server_feeds, (pos,)),
+        "server_max_abs_diff": _max_diff(
+            onnx_session(out / SERVER_ONNX), server_feeds, served if isinstance(served, tuple) else (served,)
+        ),
     }
     worst = max(report["edge_max_abs_diff"], report["server_max_abs_diff"])
     if not worst <= atol:

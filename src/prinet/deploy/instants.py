@@ -9,7 +9,14 @@ holds the timestamps), ``none`` answers only the frames themselves. Every answer
 (:data:`SOURCES`); a sequence with no estimate at all gets the run's prior (the training mean, with the ceiling's
 sigma), flagged ``none``.
 
-Shapes: positions, sigma (N, 3) m; times (N,) s
+For a run with a class head each answer also carries the drone's class: the sequence's decision from its frames'
+class probabilities (:mod:`prinet.track.classes`, one decision per sequence as a flight carries one drone):
+``smooth`` the mean over all its frames (``offline``), ``causal`` the running mean of the frames up to the query
+(an :class:`~prinet.track.classes.OnlineClass` per sequence, where the position track's state lives too; a query
+before the first frame has none), ``none`` each frame's own class. The frame's own class and probability are in
+the side file beside it.
+
+Shapes: positions, sigma (N, 3) m; times (N,) s; probs (N, C) in the order of the run's class ids
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import numpy as np
 from prinet.data.files import write_text
 from prinet.data.results import ResultRow
 from prinet.track import OnlineTracker, TrackConfig, smooth
+from prinet.track.classes import OnlineClass, offline
 
 SOURCES = ("frame", "track", "extrapolated", "none")
 #: How far (s) from every frame with a LiDAR point a frame without one must be to enter the track: its image-only
@@ -57,14 +65,21 @@ DETAIL_COLUMNS = (
     "frame_sigma_z",
     "empty",
     "gated",
+    "class",
+    "class_prob",
+    "frame_class",
+    "frame_class_prob",
 )
+#: The side file's columns before classification (read as answers without a class).
+DETAIL_COLUMNS_V1 = DETAIL_COLUMNS[:-4]
 
 
 @dataclass
 class Answers:
     """One answer per query: the position and its sigma, where it came from, and the frame's own estimate at that
     instant (NaN where no frame answered it; ``empty``: its depth view held no point; ``gated``: the track
-    rejected it as an outlier)."""
+    rejected it as an outlier); the class id decided for its sequence and its probability, and the frame's own
+    (-1 and NaN where there is none: a run without a class head, no frame)."""
 
     sequence: list[str]
     t: np.ndarray
@@ -77,14 +92,18 @@ class Answers:
     frame_sigma: np.ndarray
     empty: np.ndarray
     gated: np.ndarray
+    class_id: np.ndarray
+    class_prob: np.ndarray
+    frame_class: np.ndarray
+    frame_class_prob: np.ndarray
 
     def __len__(self) -> int:
         return len(self.t)
 
     def rows(self) -> list[ResultRow]:
         return [
-            ResultRow(s, float(t), tuple(float(v) for v in p), None)
-            for s, t, p in zip(self.sequence, self.t, self.position)
+            ResultRow(s, float(t), tuple(float(v) for v in p), None if c < 0 else int(c))
+            for s, t, p, c in zip(self.sequence, self.t, self.position, self.class_id)
         ]
 
     def counts(self) -> dict[str, int]:
@@ -101,16 +120,27 @@ def answer_instants(
     config: TrackConfig | None = None,
     prior: tuple[np.ndarray, np.ndarray] | None = None,
     lidar_reach_s: float | None = None,
+    probs: np.ndarray | None = None,
+    classes: tuple[int, ...] = (),
 ) -> Answers:
     """Answers at ``queries`` (sequence name -> times; ``None``: the frames' own times) from the per-frame
     estimates ``positions`` / ``sigma`` (N, 3) of ``frames`` (``EdgeFrame``: ``sequence``, ``t``, ``empty``).
 
     ``mode`` is one of :data:`MODES`; with ``none`` only the instants a frame answered get an answer (the rest of
     ``queries`` is dropped). ``prior``: (position (3,), sigma (3,)) for a sequence without any estimate.
-    ``lidar_reach_s`` (default :data:`LIDAR_REACH_S`): see :func:`in_track`.
+    ``lidar_reach_s`` (default :data:`LIDAR_REACH_S`): see :func:`in_track`. ``probs``: the frames' class
+    probabilities (N, C) for the class ids ``classes`` (C of them), ``None`` for a run without a class head.
     """
     if mode not in MODES:
         raise ValueError(f"--track: expected one of {list(MODES)}, found {mode!r}")
+    if probs is not None:
+        probs = np.asarray(probs, np.float64)
+    if (probs is None) != (not classes) or (probs is not None and probs.shape != (len(frames), len(classes))):
+        found = None if probs is None else probs.shape
+        raise ValueError(
+            f"class probabilities: expected ({len(frames)}, {len(classes)}) for classes {list(classes)}, "
+            f"found {found}"
+        )
     lidar_reach_s = LIDAR_REACH_S if lidar_reach_s is None else lidar_reach_s
     config = config or TrackConfig()
     positions = np.asarray(positions, np.float64).reshape(-1, 3)
@@ -137,6 +167,7 @@ def answer_instants(
                 config,
                 prior,
                 lidar_reach_s,
+                None if probs is None else (probs[idx], tuple(classes)),
             )
         )
     return _concat(parts)
@@ -144,11 +175,21 @@ def answer_instants(
 
 def track_answers(result, queries, deployment, mode: str = "smooth", motion: str = "cv") -> Answers:
     """:func:`answer_instants` of a ``predict`` / ``edge`` run: ``result`` (its ``RunResult``), ``queries`` (its
-    ``Queries``), the run's prior (``deployment.sigma``)."""
+    ``Queries``), the run's prior (``deployment.sigma``) and classes."""
     table = deployment.sigma
     prior = (np.asarray(table.prior_m, np.float64), np.asarray(table.prior_sigma_m, np.float64))
     config = TrackConfig(motion=motion)
-    return answer_instants(result.frames, result.positions, result.sigma, queries.times, mode, config, prior)
+    return answer_instants(
+        result.frames,
+        result.positions,
+        result.sigma,
+        queries.times,
+        mode,
+        config,
+        prior,
+        probs=result.probs,
+        classes=deployment.classes,
+    )
 
 
 def order_as_template(answers: Answers, rows: list[tuple[str, float, str]]) -> Answers:
@@ -175,6 +216,10 @@ _ARRAYS = (
     "frame_sigma",
     "empty",
     "gated",
+    "class_id",
+    "class_prob",
+    "frame_class",
+    "frame_class_prob",
 )
 
 
@@ -210,7 +255,9 @@ def in_track(t: np.ndarray, empty: np.ndarray, reach_s: float, causal: bool = Fa
     return ~empty | (dist > reach_s)
 
 
-def _answer_sequence(name, t_f, pos_f, sig_f, empty_f, query_t, mode, config, prior, reach_s) -> Answers:
+def _answer_sequence(
+    name, t_f, pos_f, sig_f, empty_f, query_t, mode, config, prior, reach_s, class_probs
+) -> Answers:
     n = len(query_t)
     order = np.argsort(t_f, kind="stable")
     t_f, pos_f, sig_f, empty_f = t_f[order], pos_f[order], sig_f[order], empty_f[order]
@@ -244,6 +291,11 @@ def _answer_sequence(name, t_f, pos_f, sig_f, empty_f, query_t, mode, config, pr
     unanswered = ~np.isfinite(pos).all(axis=1)  # before a flight's first estimate online: the prior
     if unanswered.any() and prior is not None:
         pos[unanswered], sig[unanswered], source[unanswered] = prior[0], prior[1], "none"
+    if class_probs is None:
+        no_class = (np.full(n, -1, np.int64), np.full(n, np.nan))
+        classes = no_class + no_class
+    else:
+        classes = _answer_classes(mode, t_f, class_probs[0][order], class_probs[1], query_t, at)
     return Answers(
         [name] * n,
         query_t,
@@ -256,7 +308,32 @@ def _answer_sequence(name, t_f, pos_f, sig_f, empty_f, query_t, mode, config, pr
         frame_sig,
         empty,
         gated,
+        *classes,
     )
+
+
+def _answer_classes(mode, t_f, probs_f, classes, query_t, at) -> tuple[np.ndarray, ...]:
+    """The class answers of one sequence's queries ``query_t`` (Q,) from its frames' probabilities ``probs_f``
+    (M, C) at the sorted times ``t_f`` (``at``: the frame at each query's instant, -1 for none): the decided
+    class id and probability (see the module docstring) and the frame's own. Shapes: -> 4 x (Q,)."""
+    n = len(query_t)
+    decided, decided_p = np.full(n, -1, np.int64), np.full(n, np.nan)
+    own, own_p = np.full(n, -1, np.int64), np.full(n, np.nan)
+    has = at >= 0
+    own[has], own_p[has] = probs_f[at[has]].argmax(axis=1), probs_f[at[has]].max(axis=1)
+    if mode == "none":
+        decided, decided_p = own, own_p.copy()
+    elif mode == "smooth" and len(t_f):
+        index, prob = offline(probs_f, np.zeros(len(t_f), np.int64))
+        decided[:], decided_p[:] = index[0], prob[0]
+    elif mode == "causal":
+        state = OnlineClass(len(classes))
+        running = [state.update(p) for p in probs_f]  # frame by frame, as the edge takes its replies
+        seen = np.searchsorted(t_f, query_t + SAME_INSTANT_S, side="right")  # frames up to each query
+        for q in np.flatnonzero(seen):
+            decided[q], decided_p[q] = running[seen[q] - 1]
+    ids = np.asarray((*classes, -1), np.int64)  # head index -> class id, and -1 (none) -> -1
+    return ids[decided], decided_p, ids[own], own_p
 
 
 def _gaps(t_f: np.ndarray, query_t: np.ndarray) -> np.ndarray:
@@ -289,15 +366,16 @@ def _causal(t_f, pos_f, sig_f, query_t, config):
 
 def _concat(parts: list[Answers]) -> Answers:
     if not parts:
-        e3 = np.zeros((0, 3))
-        return Answers([], np.zeros(0), e3, e3, np.zeros(0, object), np.zeros(0, np.int64), np.zeros(0), e3, e3,
-                       np.zeros(0, bool), np.zeros(0, bool))  # fmt: skip
+        e3, ids = np.zeros((0, 3)), np.zeros(0, np.int64)
+        return Answers([], np.zeros(0), e3, e3, np.zeros(0, object), ids, np.zeros(0), e3, e3,
+                       np.zeros(0, bool), np.zeros(0, bool), ids, np.zeros(0), ids, np.zeros(0))  # fmt: skip
     cat = {k: np.concatenate([getattr(p, k) for p in parts]) for k in _ARRAYS}
     return Answers([s for p in parts for s in p.sequence], **cat)
 
 
 def write_detail_csv(path: str | Path, answers: Answers) -> None:
-    """The results CSV's side file: every answer with its sigma, source and the frame's own estimate (atomic)."""
+    """The results CSV's side file: every answer with its sigma, source and class, and the frame's own estimate and
+    class (atomic)."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(DETAIL_COLUMNS)
@@ -310,28 +388,32 @@ def write_detail_csv(path: str | Path, answers: Answers) -> None:
             + [_num(v) for v in answers.frame_position[i]]
             + [_num(v) for v in answers.frame_sigma[i]]
             + [int(answers.empty[i]), int(answers.gated[i])]
+            + [_class(answers.class_id[i]), _num(answers.class_prob[i])]
+            + [_class(answers.frame_class[i]), _num(answers.frame_class_prob[i])]
         )
     write_text(path, buf.getvalue())
 
 
 def read_detail_csv(path: str | Path) -> Answers:
-    """Read a side file written by :func:`write_detail_csv`; a malformed row is an error naming file and row."""
+    """Read a side file written by :func:`write_detail_csv` (or one written before classification, with the
+    columns :data:`DETAIL_COLUMNS_V1`: no class); a malformed row is an error naming file and row."""
     path = Path(path)
     try:
         with open(path, newline="") as fh:
             rows = list(csv.reader(fh))
     except OSError as exc:
         raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
-    if not rows or tuple(rows[0]) != DETAIL_COLUMNS:
+    columns = tuple(rows[0]) if rows else ()
+    if columns not in (DETAIL_COLUMNS, DETAIL_COLUMNS_V1):
         raise ValueError(
             f"{path}: not a prinet detail file (expected the header {', '.join(DETAIL_COLUMNS)})"
         )
     cols: dict[str, list] = {c: [] for c in DETAIL_COLUMNS}
     for line, row in enumerate(rows[1:], start=2):
-        if len(row) != len(DETAIL_COLUMNS):
-            raise ValueError(f"{path}:{line}: {len(row)} fields, expected {len(DETAIL_COLUMNS)}")
+        if len(row) != len(columns):
+            raise ValueError(f"{path}:{line}: {len(row)} fields, expected {len(columns)}")
         try:
-            for c, v in zip(DETAIL_COLUMNS, row):
+            for c, v in zip(columns, row):
                 cols[c].append(v if c in ("Sequence", "source") else float(v) if v else np.nan)
         except ValueError:
             raise ValueError(f"{path}:{line}: a number field does not parse ({row})") from None
@@ -340,6 +422,13 @@ def read_detail_csv(path: str | Path) -> Answers:
 
     def xyz(prefix: str) -> np.ndarray:
         return np.asarray([cols[f"{prefix}{a}"] for a in "xyz"], np.float64).T.reshape(-1, 3)
+
+    def values(name: str) -> np.ndarray:  # NaN for a blank, and for the columns a V1 file lacks
+        return np.asarray(cols[name] if name in columns else [np.nan] * (len(rows) - 1), np.float64)
+
+    def ids(name: str) -> np.ndarray:
+        found = values(name)
+        return np.where(np.isfinite(found), found, -1).astype(np.int64)
 
     return Answers(
         cols["Sequence"],
@@ -353,11 +442,19 @@ def read_detail_csv(path: str | Path) -> Answers:
         xyz("frame_sigma_"),
         np.asarray(cols["empty"], float).astype(bool),
         np.asarray(cols["gated"], float).astype(bool),
+        ids("class"),
+        values("class_prob"),
+        ids("frame_class"),
+        values("frame_class_prob"),
     )
 
 
 def _num(v: float) -> str:
     return "" if not np.isfinite(v) else repr(float(v))
+
+
+def _class(c: int) -> str:
+    return "" if c < 0 else str(int(c))
 
 
 def detail_path(out: str | Path) -> Path:

@@ -166,7 +166,8 @@ def _cache_config(deployment: Deployment):
 
 
 class EdgePipeline:
-    """Samples -> :class:`EdgeFrame` or :class:`Skip`; ``seconds`` sums each stage's wall time.
+    """Samples -> :class:`EdgeFrame` or :class:`Skip`; ``seconds`` sums each stage's wall time; ``classes``: the
+    run's class ids, the order of the class probabilities the server answers with.
 
     :meth:`frames` preprocesses ``read_ahead`` samples in threads while the encoder runs (image decoding, most
     of a full-resolution frame's time, releases the GIL); the result does not depend on it: every stage is a
@@ -181,6 +182,7 @@ class EdgePipeline:
         shapes = fields_of(config.sample)
         self.shapes = {f.name: shapes[f.name] for f in BATCH_FIELDS}
         self.encoder = encoder
+        self.classes = deployment.classes
         self.read_ahead = read_ahead
         self._lock = threading.Lock()  # the preprocessing threads add to ``seconds``
         self.skipped: Counter = Counter()

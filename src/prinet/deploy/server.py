@@ -1,10 +1,10 @@
-"""The server: a ZeroMQ ROUTER that regresses positions from the latents edges send (section II).
+"""The server: a ZeroMQ ROUTER that regresses positions, and classifies, from the latents edges send (section II).
 
 Each turn of the loop takes every request waiting (up to ``max_batch``), validates each
-(:func:`prinet.deploy.codec.decode_request`; wire versions 1 and 2 may be mixed), runs the valid ones through
-the server part in one batch, and sends the replies in arrival order, each in its request's version, so each
-client gets its replies in the order it asked. A malformed message gets an error reply (or, when it cannot
-even be routed back, is dropped) and the server carries on; messages over
+(:func:`prinet.deploy.codec.decode_request`; wire versions 1, 2 and 3 may be mixed), runs the valid ones through
+the server part in one batch, and sends the replies in arrival order, each in its request's version (only a
+version-3 reply carries the class), so each client gets its replies in the order it asked. A malformed message
+gets an error reply (or, when it cannot even be routed back, is dropped) and the server carries on; messages over
 :data:`~prinet.deploy.codec.MAX_MESSAGE_BYTES` are refused by ZeroMQ itself. With ``auth_dir``, only clients
 holding a key pair whose public key is in that folder are heard (CURVE).
 
@@ -90,13 +90,17 @@ class Stats:
         )
 
 
-def handle_messages(engine, k: int, messages: list[list[bytes]], hops: int = 1) -> tuple[list, int]:
+def handle_messages(
+    engine, k: int, messages: list[list[bytes]], hops: int = 1, classes: tuple[int, ...] = ()
+) -> tuple[list, int]:
     """Replies (multipart, in order) to ``messages`` as a ROUTER received them, and how many were malformed.
 
     ``hops``: routing frames before the payload (1: a client's identity; 2: a forwarding parent's identity
     and the client's). One empty delimiter frame after them (a REQ client) is kept in the reply. Each reply is
-    in its request's wire version (v1 requests go in with ``empty`` False and get no sigma back).
-    Shapes: engine(z (B, k), y_img (B, 3), box (B, 2), empty (B,) bool) -> pos (B, 3), sigma (B, 3).
+    in its request's wire version (v1 requests go in with ``empty`` False and get no sigma back; v3 replies
+    add the class id ``classes[argmax probs]`` and ``probs``, -1 and none when ``probs`` is None).
+    Shapes: engine(z (B, k), y_img (B, 3), box (B, 2), empty (B,) bool) -> pos (B, 3), sigma (B, 3),
+    probs (B, len(classes)) or None (no class head).
     """
     replies: list = [None] * len(messages)
     valid, errors = [], 0
@@ -118,7 +122,7 @@ def handle_messages(engine, k: int, messages: list[list[bytes]], hops: int = 1) 
             replies[i], errors = prefix + [encode_error(exc.seq, str(exc), exc.version)], errors + 1
     if valid:
         requests = [r for _, r in valid]
-        pos, sigma = engine(
+        pos, sigma, probs = engine(
             np.stack([r.z for r in requests]),
             np.asarray([r.y_img for r in requests], np.float32),
             np.asarray([r.box for r in requests], np.float32),
@@ -129,13 +133,24 @@ def handle_messages(engine, k: int, messages: list[list[bytes]], hops: int = 1) 
             raise ValueError(
                 f"engine: expected pos and sigma ({len(valid)}, 3), found {pos.shape}, {sigma.shape}"
             )
-        for (i, request), p, s in zip(valid, pos, sigma):
-            v2 = request.version == 2
+        if probs is None:
+            probs = np.zeros((len(valid), 0), np.float32)
+        probs = np.asarray(probs, np.float32)
+        if probs.shape != (len(valid), len(classes)):
+            raise ValueError(
+                f"engine: expected probs ({len(valid)}, {len(classes)}) for classes {list(classes)}, "
+                f"found {probs.shape}"
+            )
+        for (i, request), p, s, c in zip(valid, pos, sigma, probs):
+            v = request.version
             problem = "position: not finite" if not np.isfinite(p).all() else None
-            if v2 and problem is None and not (np.isfinite(s).all() and (s >= 0).all()):
+            if v >= 2 and problem is None and not (np.isfinite(s).all() and (s >= 0).all()):
                 problem = "sigma: expected 3 finite values >= 0"
+            if v == 3 and problem is None and not np.isfinite(c).all():
+                problem = "probs: not finite"
             if problem is None:
-                message = encode_reply(request.seq, p, s if v2 else None, request.version)
+                class_id, c = (int(classes[int(c.argmax())]), c) if v == 3 and len(c) else (-1, None)
+                message = encode_reply(request.seq, p, s if v >= 2 else None, v, class_id, c)
             else:
                 message, errors = encode_error(request.seq, problem, request.version), errors + 1
             replies[i] = replies[i] + [message]
@@ -171,10 +186,17 @@ def start_auth(context: zmq.Context, auth_dir: Path | None):
 
 
 def serve(
-    engine, k: int, config: ServeConfig, should_stop: Callable[[], bool], hops: int = 1, ready=None
+    engine,
+    k: int,
+    config: ServeConfig,
+    should_stop: Callable[[], bool],
+    hops: int = 1,
+    ready=None,
+    classes: tuple[int, ...] = (),
 ) -> dict:
     """Serve until ``should_stop()``; returns the final statistics (see :class:`Stats`). ``ready(endpoint)`` is
-    called once bound (``tcp://127.0.0.1:*`` binds a free port)."""
+    called once bound (``tcp://127.0.0.1:*`` binds a free port); ``engine`` and ``classes`` as
+    :func:`handle_messages` takes them."""
     context = zmq.Context()
     auth = start_auth(context, config.auth_dir)
     sock = bind_socket(context, config)
@@ -191,7 +213,7 @@ def serve(
                         messages.append(sock.recv_multipart(zmq.NOBLOCK))
                     except zmq.Again:
                         break
-                replies, errors = handle_messages(engine, k, messages, hops)
+                replies, errors = handle_messages(engine, k, messages, hops, classes)
                 for reply in replies:
                     sock.send_multipart(reply)
                 done = time.perf_counter()
@@ -241,7 +263,7 @@ def _worker_main(
     deployment = load_deployment(run)
     part = server_engine(deployment, engine, onnx_dir).locate  # type: ignore[arg-type]
     worker = ServeConfig(address, config.max_batch, config.log_every_s, None)
-    serve(part, deployment.k, worker, stop.is_set, hops=2, ready=lambda _: bound.set())
+    serve(part, deployment.k, worker, stop.is_set, 2, lambda _: bound.set(), deployment.classes)
 
 
 def _check_alive(procs: list) -> None:
