@@ -14,7 +14,11 @@ CFG = model_profile("quick")
 
 def test_example_batch_is_seeded_and_consistent():
     a, b, c = example_batch(CFG, 3, seed=0), example_batch(CFG, 3, seed=0), example_batch(CFG, 3, seed=1)
-    unset = {"index", "image_feature", "class_id"}  # set by the training loaders and the trainer, not an input
+    unset = {
+        "index",
+        "image_feature",
+        "class_id",
+    }  # set by the training loaders and the trainer, not an input
     assert all(getattr(a, name) is None for name in unset)
     assert all(
         torch.equal(getattr(a, f.name), getattr(b, f.name))
