@@ -29,7 +29,7 @@ class DeployRun:
 @pytest.fixture(scope="session")
 def deploy_run(tmp_path_factory) -> DeployRun:
     """4 quick flights of 1.5 s (cameras at 10 Hz), cached with the quick profile, PRI-Net trained 4 steps
-    (ray targets, k = 32, a class head over the cache's classes: ``lambda_class`` is on by default): one test
+    (ray targets, k = 32, a class head over the cache's classes: ``class_steps`` is on by default): one test
     flight, the rest train/val."""
     from prinet.data.sim.simulator import load_scenario, simulate
     from prinet.preprocess.build import build_cache
@@ -55,7 +55,7 @@ def plain_run(deploy_run) -> DeployRun:
     from prinet.train import TrainConfig, train_run
 
     run = deploy_run.run.parent / "plain"
-    train = TrainConfig(n_folds=2, batch_size=4, max_steps=1, log_every_n_steps=1, lambda_class=0.0)
+    train = TrainConfig(n_folds=2, batch_size=4, max_steps=1, log_every_n_steps=1, class_steps=0)
     train_run(run, deploy_run.cache, "prinet", train=train, progress=False)
     return DeployRun(deploy_run.data, deploy_run.cache, run)
 

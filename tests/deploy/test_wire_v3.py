@@ -227,7 +227,7 @@ def test_v1_v2_and_v3_clients_of_a_run_with_classes(deployment, test_frames):
     error naming the field and the server lives on."""
     from prinet.deploy.engine import TorchServer
 
-    assert deployment.classes  # the fixture's run trained with the class term (TrainConfig.lambda_class)
+    assert deployment.classes  # the fixture's run has a class head (TrainConfig.class_steps)
     frames = test_frames
     empty = np.asarray([f.empty for f in frames])
     server = TorchServer(deployment)

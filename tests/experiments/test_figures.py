@@ -123,7 +123,6 @@ METRICS["classify"] = {
         "none": {"frame": s(0.9), "flights": s(1.0)},
         "mask_size=20, mask_ratio=0.1": {"frame": s(0.8), "flights": s(0.9)},
     },
-    "position": {"with_class_term": s(0.1), "without": s(0.11), "change": s(-0.01)},
 }
 FIGURES = {
     "input": "fig2_input.png",

@@ -108,12 +108,10 @@ def test_classify_claims_are_computed_from_the_accuracies():
     m = {
         "inputs": {"fused (PRI-Net)": fused},
         "baselines": {"size": s(0.85, 0.80), "majority": s(0.95, 0.93)},
-        "position": {"with_class_term": s(0.10, 0.12), "without": s(0.10, 0.14), "change": s(0.0, -0.02)},
     }
-    size, majority, flights, position = classify_claims(m)
+    size, majority, flights = classify_claims(m)
     assert size.verdict == HOLDS and size.margins == pytest.approx((0.05, 0.12))
     assert majority.verdict == FAILS  # 0.90 / 0.92 against 0.95 / 0.93
     assert flights.verdict == HOLDS and flights.margins == pytest.approx((0.05, 0.08))
-    # seed spread of the runs without the term: 0.028; changes 0 and 0.02 are inside it
-    assert position.verdict == HOLDS and position.margins == pytest.approx((0.0283, 0.0083), abs=1e-4)
     assert classify_claims(None)[0].verdict == MISSING
+    assert classify_claims({"skipped": "no class head"})[0].verdict == MISSING

@@ -118,13 +118,13 @@ def test_a_version_5_run_and_checkpoint_read_with_the_left_box_alone(run):
 def test_a_version_9_run_and_checkpoint_read_without_classes(run):
     """Version 9 predates classification: no class head, no cross-entropy term."""
 
-    record = _as_version(run, 9, train=("lambda_class",), model=("classes",))
-    assert record.model.config.classes == () and record.train.lambda_class == 0.0
+    record = _as_version(run, 9, train=("class_steps",), model=("classes",))
+    assert record.model.config.classes == () and record.train.class_steps == 0
     assert record.version == RUN_VERSION
     meta = json.loads(json.dumps(read_checkpoint(run / "best.ckpt")["prinet"]))
-    del meta["model_config"]["classes"], meta["train_config"]["lambda_class"]
+    del meta["model_config"]["classes"], meta["train_config"]["class_steps"]
     old = checkpoint_meta({**meta, "version": 9}, "x.ckpt")
-    assert old.model_config.classes == () and old.train_config.lambda_class == 0.0
+    assert old.model_config.classes == () and old.train_config.class_steps == 0
 
 
 def test_a_version_6_run_and_checkpoint_read_without_geo_stats(run):

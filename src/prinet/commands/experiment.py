@@ -15,8 +15,8 @@ from prinet.commands.options import (
     steps,
 )
 
-NAMES = ("input", "fusion", "splat", "ib-noise", "data-volume", "rate", "split")
-HELP = "run a paper experiment (Figs. 2-5, Table II, rate, split) or all of them with a computed report"
+NAMES = ("input", "fusion", "splat", "ib-noise", "data-volume", "rate", "split", "classify")
+HELP = "run a paper experiment (Figs. 2-5, Table II, rate, split, classify) or all of them with a computed report"
 EXAMPLES = """
   prinet experiment all --profile quick --out exp --dry-run      # the distinct runs and the estimated time
   prinet experiment all --profile quick --out exp                # everything, then exp/report.md (resumable)

@@ -1,11 +1,12 @@
 """Drone classification (beyond the paper; MMAUD's second column): which input classifies, frame against flight.
 
 Per test sample, the class head over what each run's edge sends (:meth:`~prinet.models.network.LocalizationModel.
-classify`): PRI-Net's fused latent z, Image Only's image feature, Depth Only's depth feature; each per frame and
-decided per flight (:mod:`prinet.track.classes`: offline over the whole flight, online causally), beside the two
-non-learned baselines on the same samples (the majority class, the size classifier). Then PRI-Net over the latent
-size k, under Table II's interference, and what the class term costs the position: PRI-Net trained with
-``lambda_class`` 0 (no class head) against the default, seed by seed.
+classify`): PRI-Net's class cue (box size and depth, carried in its z), Image Only's image feature, Depth Only's
+depth feature; each per frame and decided per flight (:mod:`prinet.track.classes`: offline over the whole flight,
+online causally), beside the two non-learned baselines on the same samples (the majority class, the size
+classifier); then PRI-Net over the latent size k and under Table II's interference. The class head is fitted
+after the position training (:mod:`prinet.train.class_head`), so the runs are those of the other experiments and
+their positions are those of runs without it (tested bit for bit).
 """
 
 from __future__ import annotations
@@ -13,10 +14,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from prinet.experiments.ibnoise import NOISES
-from prinet.experiments.runner import Context, Settings, fmt, pm, spread
-from prinet.experiments.store import NO_NOISE
-from prinet.experiments.store import spec as run_spec
-from prinet.train.config import DEFAULT_TRAIN
+from prinet.experiments.runner import Context, Settings, pm, spread
+from prinet.experiments.store import NO_NOISE, spec
 
 NAME = "classify"
 TITLE = "Drone classification: frame and flight, image, depth and fused inputs"
@@ -29,22 +28,22 @@ K = (8, 16, 32, 64)
 #: Our names of the decisions -> their entries in an evaluation's ``classification`` (prinet.train.classify).
 DECISIONS = {"frame": "frame", "sequence": "track_offline", "online": "track_online", "flights": "sequences"}
 BASELINES = ("size", "majority")
-#: The class term's weight of every run here (the default recipe's; the ``paper`` profile trains without one, so
-#: there these are runs of their own); the position ablation trains with 0.
-LAMBDA_CLASS = DEFAULT_TRAIN.lambda_class
 FIGURE = "classify.png"
 CONFUSION = "classify_confusion.png"
 
 
-def spec(model: str, seed: int, latent_dim: int | None = None, lambda_class: float = LAMBDA_CLASS):
-    """A run of this experiment: trained with the class term unless ``lambda_class`` says otherwise."""
-    return run_spec(model, seed, latent_dim, lambda_class=lambda_class)
+def skipped(settings: Settings) -> str | None:
+    """Why this experiment cannot run under ``settings`` (a profile without class heads), else ``None``."""
+    if settings.train_config().class_steps == 0:
+        return f"the {settings.profile} profile trains no class head (TrainConfig.class_steps 0: Table I has none)"
+    return None
 
 
 def needs(settings: Settings) -> list:
+    if skipped(settings):
+        return []
     seeds = range(settings.seeds)
     out = [(spec(m, s), NO_NOISE) for _, m in INPUTS for s in seeds]
-    out += [(spec("prinet", s, lambda_class=0.0), NO_NOISE) for s in seeds]
     out += [(spec("prinet", s, k), NO_NOISE) for k in K for s in range(settings.sweep_seeds)]
     return out + [(spec("prinet", s), noise) for s in seeds for noise in NOISES.values()]
 
@@ -59,6 +58,9 @@ def accuracies(result) -> dict:
 
 
 def measure(ctx: Context) -> dict:
+    why = skipped(ctx.settings)
+    if why:
+        return {"experiment": NAME, "skipped": why}
     seeds, sweep = ctx.settings.seeds, ctx.settings.sweep_seeds
     inputs, confusion = {}, None
     for label, model in INPUTS:
@@ -73,8 +75,6 @@ def measure(ctx: Context) -> dict:
                 "size classifier": first.classification["baselines"]["size"],
             }
             baselines = {b: spread([accuracies(r)["baselines"][b] for r in results]) for b in BASELINES}
-            position = [r.metrics["rmse_mean_m"] for r in results]
-    without = [ctx.evaluate(spec("prinet", s, lambda_class=0.0)).metrics["rmse_mean_m"] for s in range(seeds)]
     by_k = {
         str(k): {
             d: spread([accuracies(ctx.evaluate(spec("prinet", s, k)))["model"][d] for s in range(sweep)])
@@ -101,17 +101,14 @@ def measure(ctx: Context) -> dict:
         "k": list(K),
         "by_k": by_k,
         "noise": noise,
-        "position": {
-            "with_class_term": spread(position),
-            "without": spread(without),
-            "change": spread([a - b for a, b in zip(position, without)]),
-        },
     }
 
 
 def figures(metrics: dict, folder: Path) -> list[Path]:
     from prinet.plots import plot_classify, plot_confusion
 
+    if "skipped" in metrics:
+        return []
     path, confusion = folder / FIGURE, folder / CONFUSION
     plot_classify(metrics, path, f"{TITLE} ({metrics['seeds']} seed(s))")
     plot_confusion(metrics["confusion"], confusion, "classification, seed 0 (rows: true class)")
@@ -119,6 +116,8 @@ def figures(metrics: dict, folder: Path) -> list[Path]:
 
 
 def summary(metrics: dict) -> str:
+    if "skipped" in metrics:
+        return f"# {TITLE}\n\nNot run: {metrics['skipped']}."
     pct = lambda e: pm({**e, "mean": 100 * e["mean"], "std": 100 * e["std"]}, 1)  # noqa: E731
     lines = [
         f"# {TITLE}",
@@ -153,11 +152,7 @@ def summary(metrics: dict) -> str:
     ]
     for label, row in metrics["noise"].items():
         lines.append(f"| {label} | {pct(row['frame'])} | {pct(row['flights'])} |")
-    p = metrics["position"]
     lines += [
-        "",
-        f"Position, mean per-axis test RMSE [m]: with the class term {pm(p['with_class_term'])}, without "
-        f"(`lambda_class` 0) {pm(p['without'])}; change per seed {', '.join(fmt(v) for v in p['change']['values'])}.",
         "",
         f"![{TITLE}]({FIGURE})",
         "",

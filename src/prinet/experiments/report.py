@@ -200,7 +200,7 @@ def load(out: Path, name: str) -> dict | None:
 def classify_claims(m: dict | None) -> list[Claim]:
     """Beyond the paper (MMAUD's class column): what the class head must show to earn its place."""
     src = "classify"
-    if m is None:
+    if m is None or "skipped" in m:
         return [Claim(src, "drone classification", "", "", ())]
     fused = m["inputs"]["fused (PRI-Net)"]
     frame, flights = fused["frame"], fused["flights"]
@@ -221,17 +221,6 @@ def classify_claims(m: dict | None) -> list[Claim]:
             "-",
             f"flights {pm(flights)} vs frames {pm(frame)}",
             _diff(_vals(flights), _vals(frame)),
-        )
-    )
-    p = m["position"]
-    spread_m = p["without"]["std"]
-    out.append(
-        Claim(
-            src,
-            "The class term changes PRI-Net's position RMSE by no more than the seed spread",
-            "-",
-            f"{pm(p['with_class_term'])} vs {pm(p['without'])} m without",
-            tuple(spread_m - abs(v) for v in p["change"]["values"]),
         )
     )
     return out

@@ -46,9 +46,8 @@ NO_NOISE = NoiseConfig()
 class RunSpec:
     """One training configuration of an experiment.
 
-    ``latent_dim`` / ``beta`` / ``lambda_class``: ``None`` keeps the profile's (k, the IB weight, the class
-    term's weight); ``split_by``: ``sequence`` or ``frame``. Build it with :func:`spec`, which drops k and beta
-    from single-stage (single-modality) variants.
+    ``latent_dim`` / ``beta``: ``None`` keeps the profile's (k, the IB weight); ``split_by``: ``sequence`` or
+    ``frame``. Build it with :func:`spec`, which drops k and beta from single-stage (single-modality) variants.
     """
 
     model: str
@@ -56,15 +55,13 @@ class RunSpec:
     latent_dim: int | None = None
     beta: float | None = None
     split_by: str = "sequence"
-    lambda_class: float | None = None
 
     @property
     def label(self) -> str:
         """A readable name: ``prinet-k32-seed0-sequence``."""
         k = f"-k{self.latent_dim}" if self.latent_dim is not None else ""
         beta = f"-beta{self.beta:g}" if self.beta is not None else ""
-        cls = f"-cls{self.lambda_class:g}" if self.lambda_class is not None else ""
-        return f"{self.model}{k}{beta}{cls}-seed{self.seed}-{self.split_by}"
+        return f"{self.model}{k}{beta}-seed{self.seed}-{self.split_by}"
 
 
 def spec(
@@ -73,12 +70,11 @@ def spec(
     latent_dim: int | None = None,
     beta: float | None = None,
     split_by: str = "sequence",
-    lambda_class: float | None = None,
 ) -> RunSpec:
     """A canonical :class:`RunSpec`: single-stage variants (no bottleneck, no KL) ignore k and beta."""
     if not variant(model).stage1:
         latent_dim, beta = None, None
-    return RunSpec(model, seed, latent_dim, beta, split_by, lambda_class)
+    return RunSpec(model, seed, latent_dim, beta, split_by)
 
 
 def stage1_specs(run: RunSpec) -> dict[str, RunSpec]:
@@ -86,7 +82,7 @@ def stage1_specs(run: RunSpec) -> dict[str, RunSpec]:
     from prinet.models import STAGE1_ROLES
 
     return {
-        role: spec(STAGE1_ROLES[role].variant, run.seed, split_by=run.split_by, lambda_class=run.lambda_class)
+        role: spec(STAGE1_ROLES[role].variant, run.seed, split_by=run.split_by)
         for role in variant(run.model).stage1
     }
 
@@ -164,8 +160,7 @@ class RunStore:
         profile's k" are one run."""
         k = None if run.latent_dim == self.config.model.latent_dim else run.latent_dim
         beta = None if run.beta == self.config.train.beta else run.beta
-        cls = None if run.lambda_class == self.config.train.lambda_class else run.lambda_class
-        return spec(run.model, run.seed, k, beta, run.split_by, cls)
+        return spec(run.model, run.seed, k, beta, run.split_by)
 
     def label(self, run: RunSpec) -> str:
         """A readable name with the effective k of a fusion variant: ``prinet-k32-seed0-sequence``."""
@@ -178,8 +173,6 @@ class RunStore:
         changes: dict = {"seed": run.seed, "split_by": run.split_by}
         if run.beta is not None:
             changes["beta"] = run.beta
-        if run.lambda_class is not None:
-            changes["lambda_class"] = run.lambda_class
         return dataclasses.replace(self.config.train, **changes)
 
     def model_config(self, run: RunSpec) -> ModelConfig:

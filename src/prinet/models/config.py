@@ -62,14 +62,16 @@ class ModelConfig:
       off in the ``paper`` profile.
     - ``classes``: the drone class ids (the cache's ``class_id`` labels, in the order of the class head's
       outputs) of the class head :meth:`~prinet.models.network.LocalizationModel.classify` reads from the
-      latent z (``Linear_k->64 -> ReLU -> Linear_64->C``), so the server classifies from what the edge sends
+      latent z (``Linear->64 -> ReLU -> Linear_64->C``), so the server classifies from what the edge sends
       anyway. ``()`` (default): no class head. Training sets it from the cache's labels where
-      ``TrainConfig.lambda_class`` > 0; MMAUD does not publish its id order, so a run keeps the list it learned.
-    - ``class_cue``: with ``classes``, PRI-Net's bottleneck also reads the box's size features and the depth
-      branch's estimate y^l (detached; zero where the depth view is empty) beside x^pre (``128 + 6 -> k``,
-      ``12 k`` parameters), so that z carries the drone's physical size, box size times depth, which the
-      features of a 2-px box and a depth view hold only as a product (docs/accuracy.md, "Classification").
-      Not in the paper; on by default.
+      ``TrainConfig.class_steps`` > 0 and fits the head after the position training (:mod:`prinet.train.class_head`);
+      MMAUD does not publish its id order, so a run keeps the list it learned.
+    - ``class_cue``: with ``classes``, PRI-Net's z carries 6 values after the bottleneck's k: the box's size
+      features, the depth branch's estimate y^l (zero where the depth view is empty) and the seen flag, the
+      physical size (box size times depth) that the class head reads alone; the regressor reads the first k.
+      Measured on held-out flights, a head on the bottleneck's z (or on the branch features) overfits the
+      training flights: 50-62 % per frame against 82 % on the cue (docs/accuracy.md, "Classification").
+      Not in the paper; on by default (6 more values on the wire).
     """
 
     variant: str | None = None

@@ -49,7 +49,7 @@ STAGE1_ROLES = {
 #: The Latent estimates that can carry an auxiliary loss (eq. (12)): ``img`` is y^c, ``depth`` is y^l.
 AUXILIARY_LOSSES = ("img", "depth")
 GATE_BIAS_INIT = 3.0  # prinet_gated's base gate starts at sigmoid(3) = 0.95 towards y^l
-#: What ``ModelConfig.class_cue`` adds to the bottleneck's input: the box's 2 size features, y^l (3), the seen flag.
+#: What ``ModelConfig.class_cue`` appends to PRI-Net's z: the box's 2 size features, y^l (3), the seen flag.
 CLASS_CUE_DIM = 6
 #: The switch's residual output layer starts this small (not zero, so that its first layer gets a gradient).
 RESIDUAL_INIT_STD = 1e-3
@@ -98,7 +98,6 @@ class LocalizationModel(nn.Module):
     """
 
     ENCODER_PREFIXES = tuple(role.encoder for role in STAGE1_ROLES.values())
-    CLASS_HEAD = "class_head."
     input_fields: tuple[str, ...] = ()
     stage1_roles: tuple[str, ...] = ()
     auxiliary_losses: tuple[str, ...] = ()
@@ -110,9 +109,19 @@ class LocalizationModel(nn.Module):
         self.class_head: MLPHead | None = None  # built by add_class_head, once latent_dim is known
 
     def add_class_head(self) -> None:
-        """Build the class head over z for ``cfg.classes`` (:func:`prinet.models.build_model` calls it)."""
+        """Build the class head for ``cfg.classes`` (:func:`prinet.models.build_model` calls it)."""
         if self.cfg.classes:
-            self.class_head = MLPHead(self.latent_dim, out=len(self.cfg.classes))
+            self.class_head = MLPHead(self.class_input_dim, out=len(self.cfg.classes))
+
+    @property
+    def class_input_dim(self) -> int:
+        """The width of :meth:`class_input`: the whole latent, unless a variant reads part of it."""
+        return self.latent_dim
+
+    def class_input(self, latent: Latent) -> Tensor:
+        """What the class head reads: the latent z the edge sends (detached: the class head trains on its own,
+        over a trained model, :mod:`prinet.train.class_head`). Shapes: -> (B, class_input_dim)"""
+        return latent.z.detach()
 
     def encode(self, batch: Batch) -> Latent:
         raise NotImplementedError
@@ -122,7 +131,7 @@ class LocalizationModel(nn.Module):
         Shapes: -> (B, C)"""
         if self.class_head is None:
             raise ValueError(f"model {self._name!r} has no class head (it was trained without classes)")
-        return self.class_head(latent.z)
+        return self.class_head(self.class_input(latent))
 
     def regress(self, latent: Latent) -> Tensor:
         raise NotImplementedError
@@ -244,9 +253,11 @@ class PRINet(LocalizationModel):
                 f"PRINet: expected depth_input in ['geo', 'points'], bottleneck in ['vib', 'mlp'] and base in "
                 f"['image', 'gated', 'switch'], found {depth_input!r}, {bottleneck!r}, {base!r}"
             )
-        self.depth_input, self.latent_dim = depth_input, cfg.latent_dim
         self.fallback = base == "switch"
         self.class_cue = bool(cfg.classes) and cfg.class_cue
+        # with the cue, z is the bottleneck's k values and the cue's 6 (what the edge sends)
+        self.depth_input = depth_input
+        self.latent_dim = cfg.latent_dim + (CLASS_CUE_DIM if self.class_cue else 0)
         reads_count = self.fallback or self.class_cue  # the depth view's point count: is it empty?
         self.input_fields = self._image_fields() + (
             (("geo", "n_points") if reads_count else ("geo",))
@@ -264,9 +275,8 @@ class PRINet(LocalizationModel):
         self.depth_head = depth_head(cfg) if depth_input == "geo" else DepthHead(D_FEATURE)
         self.fusion = ResidualAttentionFusion()
         vib = bottleneck == "vib"
-        d = D_FEATURE + (CLASS_CUE_DIM if self.class_cue else 0)
         self.bottleneck = (
-            VariationalBottleneck(cfg.latent_dim, d) if vib else DeterministicBottleneck(cfg.latent_dim, d)
+            VariationalBottleneck(cfg.latent_dim) if vib else DeterministicBottleneck(cfg.latent_dim)
         )
         self.regressor = ResidualRegressor(cfg.latent_dim)
         if self.fallback:  # starts (nearly) at its image base; training keeps only what helps
@@ -297,17 +307,29 @@ class PRINet(LocalizationModel):
         elif self.base_gate is not None:
             y_c, y_l = y_img.detach(), y_depth.detach()
             y_base = y_c + torch.sigmoid(self.base_gate(x_pre)) * (y_l - y_c)
-        if self.class_cue:
-            x_pre = torch.cat([x_pre, self._cue(batch, y_depth)], dim=1)  # (B, 128 + 6)
+        mu = logvar = kl = None
         if isinstance(self.bottleneck, VariationalBottleneck):
             z, mu, logvar = self.bottleneck(x_pre)  # eqs. (13)-(14)
             kl = kl_divergence(mu, logvar)  # eq. (15)
-            return Latent(z, y_img, mu, logvar, y_depth, kl, y_base, seen)
-        return Latent(self.bottleneck(x_pre), y_img, y_depth=y_depth, y_base=y_base, seen=seen)
+        else:
+            z = self.bottleneck(x_pre)
+        if self.class_cue:
+            z = torch.cat([z, self._cue(batch, y_depth)], dim=1)  # (B, k + 6)
+        return Latent(z, y_img, mu, logvar, y_depth, kl, y_base, seen)
+
+    @property
+    def class_input_dim(self) -> int:
+        return CLASS_CUE_DIM if self.class_cue else self.latent_dim
+
+    def class_input(self, latent: Latent) -> Tensor:
+        """With the cue, the class head reads it alone: the bottleneck's k values let it overfit (held-out
+        flights: 62 % per frame on [z; cue] against 82 % on the cue, docs/accuracy.md "Classification")."""
+        return latent.z[:, self.cfg.latent_dim :].detach() if self.class_cue else super().class_input(latent)
 
     def _cue(self, batch: Batch, y_depth: Tensor) -> Tensor:
         """``ModelConfig.class_cue``: the box's size features (standardised as the image head's box prior does
-        them, where it has one), y^l (detached, 0 on an empty view) and the seen flag. Shapes: -> (B, 6)"""
+        them, where it has one), y^l (detached, 0 on an empty view) and the seen flag: the physical size, box
+        size times depth, as the class head can read it. Shapes: -> (B, 6)"""
         f = box_size_features(batch.require("bbox", self._name))  # (B, 2)
         prior = self.image_head.prior
         if prior is not None:
@@ -316,9 +338,10 @@ class PRINet(LocalizationModel):
         return torch.cat([f, y_depth.detach() * seen, seen], dim=1)
 
     def regress(self, latent: Latent) -> Tensor:
+        z = latent.z[:, : self.cfg.latent_dim]  # the bottleneck's part (the class cue follows it)
         if self.fallback and latent.seen is not None:  # the residual corrects the image base only
-            return latent.base + self.regressor.residual(latent.z) * (~latent.seen).unsqueeze(1)
-        return self.regressor(latent.z, latent.base)  # eq. (11): y^c + H_F(z)
+            return latent.base + self.regressor.residual(z) * (~latent.seen).unsqueeze(1)
+        return self.regressor(z, latent.base)  # eq. (11): y^c + H_F(z)
 
 
 class ImageOnly(LocalizationModel):

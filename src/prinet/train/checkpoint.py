@@ -141,12 +141,12 @@ class LoadedModel:
         return self.target_space.decode(self.model(batch), batch.require("bbox", "the target space"))
 
 
-def write_buffers(path: str | Path, model: LocalizationModel, names: tuple[str, ...]) -> None:
-    """Replace the model buffers ``names`` (``"image_head.prior.trust"``) of checkpoint ``path`` with ``model``'s,
-    atomically (a temporary file, then rename)."""
+def write_state(path: str | Path, model: LocalizationModel, names: tuple[str, ...]) -> None:
+    """Replace the state-dict entries ``names`` (``"image_head.prior.trust"``, ``"class_head.fc1.weight"``) of
+    checkpoint ``path`` with ``model``'s, atomically (a temporary file, then rename)."""
     path = Path(path)
     ckpt = read_checkpoint(path)
-    own = dict(model.named_buffers())
+    own = model.state_dict()
     for name in names:
         ckpt["state_dict"]["model." + name] = own[name].detach().cpu().clone()
     tmp = temporary_path(path)

@@ -16,8 +16,7 @@ from prinet.data.splits import SplitConfig
 
 @dataclass(frozen=True)
 class LossConfig:
-    """The objective of eq. (12) + (15): λ1..λ3, β, and ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee),
-    plus ``lambda_class`` on the class head's cross-entropy (not in the paper).
+    """The objective of eq. (12) + (15): λ1..λ3, β, and ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee).
 
     :class:`TrainConfig` holds these fields flat (its YAML and every recorded run keep that layout), with their
     defaults, and hands them out as one config with :attr:`TrainConfig.objective`.
@@ -29,7 +28,6 @@ class LossConfig:
     beta: float
     loss: Literal["mse", "smooth_l1"]
     smooth_l1_beta: float
-    lambda_class: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -45,10 +43,12 @@ class TrainConfig:
     - ``lambda_fusion``, ``lambda_img``, ``lambda_depth``: λ1..λ3 of eq. (12); ``beta``: β of eq. (15) on the
       batch mean of the per-sample KL. ``loss``: ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee),
       on standardised targets, averaged over the three axes.
-    - ``lambda_class``: weight of the drone classification's cross-entropy (the class head over z,
-      ``ModelConfig.classes``, set from the cache's labels when this is > 0), over the samples with a known
-      class, in every stage. Not in the paper; 0.1 by default, 0 in the ``paper`` profile (Table I has no class
-      head); docs/accuracy.md, "Classification".
+    - ``class_steps``: Adam steps of the class head (``ModelConfig.classes``, set from the cache's labels when this
+      is > 0), fitted on its own after the position training, over the best checkpoint's frozen latents
+      (:mod:`prinet.train.class_head`; the position is that of a run without it, bit for bit). A cross-entropy term
+      beside the position losses was measured and not adopted: through the shared latent it moved stage 2's
+      best epoch and reached 28-45 % per frame (docs/accuracy.md, "Classification"). Not in the paper; 2000 by
+      default, 0 (no class head) in the ``paper`` profile, whose Table I has none.
     - ``split_by``: ``sequence`` (default: no flight is in two parts) or ``frame`` (frames split at random, so
       neighbouring, near-duplicate frames of one flight land in train and test; the ``split`` experiment).
     - ``test_fraction``, ``n_folds``, ``split_seed``: the 8:2 sequence split and the grouped folds of its
@@ -105,7 +105,6 @@ class TrainConfig:
     lambda_fusion: float = 1.0
     lambda_img: float = 0.5
     lambda_depth: float = 0.5
-    lambda_class: float = 0.1
     beta: float = 1e-5
     loss: Literal["mse", "smooth_l1"] = "mse"
     smooth_l1_beta: float = 1.0
@@ -126,6 +125,7 @@ class TrainConfig:
     occlusion: float = 0.0
     fusion_occlusion: float = 0.0
     fusion_max_steps: int = 800
+    class_steps: int = 2000
     freeze_copied: bool = True
     empty_views: bool | None = None
     split_by: Literal["sequence", "frame"] = "sequence"
@@ -145,7 +145,6 @@ class TrainConfig:
             self.beta,
             self.loss,
             self.smooth_l1_beta,
-            self.lambda_class,
         )
 
     def __post_init__(self) -> None:
@@ -172,7 +171,6 @@ class TrainConfig:
             "lambda_fusion": self.lambda_fusion,
             "lambda_img": self.lambda_img,
             "lambda_depth": self.lambda_depth,
-            "lambda_class": self.lambda_class,
             "num_workers": self.num_workers,
             "seed": self.seed,
             "split_seed": self.split_seed,
@@ -180,6 +178,10 @@ class TrainConfig:
         for name, value in non_negative.items():
             if value < 0:
                 raise ValueError(f"TrainConfig.{name}: expected >= 0, found {value}")
+        if self.class_steps < 0:
+            raise ValueError(
+                f"TrainConfig.class_steps: expected >= 0 (0: no class head), found {self.class_steps}"
+            )
         for name in ("max_steps", "fusion_max_steps"):
             steps = getattr(self, name)
             if steps == 0 or steps < -1:

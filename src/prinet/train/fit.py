@@ -43,8 +43,9 @@ from prinet.train.checkpoint import (
     model_state,
     read_checkpoint,
     read_meta,
-    write_buffers,
+    write_state,
 )
+from prinet.train.class_head import fit_class_head
 from prinet.train.config import DEFAULT_HARDWARE, DEFAULT_TRAIN, HardwareConfig, TrainConfig
 from prinet.train.data import (
     CacheDataModule,
@@ -139,16 +140,16 @@ def resolve_model_config(
 
 def with_classes(model_config: ModelConfig, cache: Cache, train: TrainConfig) -> ModelConfig:
     """``model_config`` with its class head's classes (``ModelConfig.classes``): the cache's labelled class ids
-    where ``train.lambda_class`` > 0 and the config names none, none where it is 0 (an untrained head would
+    where ``train.class_steps`` > 0 and the config names none, none where it is 0 (an untrained head would
     answer at random). A config that names classes must know every class the cache's labels hold."""
-    if train.lambda_class == 0:
+    if train.class_steps == 0:
         return dataclasses.replace(model_config, classes=())
     if model_config.classes:
         check_classes(model_config.classes, cache, "the asked model config")
         return model_config
     found = cache_classes(cache)
     if not found:
-        log.warning("%s: no class labels; the run gets no class head (TrainConfig.lambda_class)", cache.root)
+        log.warning("%s: no class labels; the run gets no class head (TrainConfig.class_steps)", cache.root)
     return dataclasses.replace(model_config, classes=found)
 
 
@@ -433,12 +434,20 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
             trainer.validate(module, datamodule=data, verbose=False)
     head = getattr(module.model, "image_head", None)
     trusts = getattr(head, "prior", None) is not None and "image" not in req.init_from  # copied: its own
-    if trainer.is_global_zero and trusts:
-        best = load_model(out / BEST).model
-        val = answered_by_image(best, cache_obj, indices["val"])
-        trust = fit_image_trust(best, cache_obj, val, space) if len(val) else None
-        if trust is not None:
-            write_buffers(out / BEST, best, ("image_head.prior.trust",))
+    classes = None  # the class head's own stage, over the best checkpoint
+    if trainer.is_global_zero and (trusts or module.model.class_head is not None):
+        best, fitted = load_model(out / BEST).model, []
+        if trusts:
+            val = answered_by_image(best, cache_obj, indices["val"])
+            trust = fit_image_trust(best, cache_obj, val, space) if len(val) else None
+            fitted += ["image_head.prior.trust"] if trust is not None else []
+        if best.class_head is not None:
+            classes = fit_class_head(
+                best, cache_obj, train_idx, indices["val"], train.class_steps, train.seed
+            )
+            fitted += [f"class_head.{k}" for k in best.class_head.state_dict()]
+        if fitted:
+            write_state(out / BEST, best, tuple(fitted))
     summary = {
         "finished": True,
         "model": req.model,
@@ -453,6 +462,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         "wall_s": time.perf_counter() - t0,
         "resumed": state == "resume",
         "image_trust": trust,
+        "class_head": classes,
     }
     if trainer.is_global_zero:
         write_json(out / rundir.SUMMARY, summary)

@@ -7,9 +7,6 @@ the variant: ``L_fusion`` is always the loss of the model output ``ŷ = regress(
 the output itself (Image Only's output *is* ``y^c``, Depth Only's *is* ``y^l``, so they train on ``L_fusion``
 alone and are not double-counted); each variant declares its terms where it is registered
 (``prinet.models.register(auxiliary_losses=...)``). The KL exists only for the variational bottleneck.
-
-A model with a class head (``ModelConfig.classes``) adds ``lambda_class`` times the cross-entropy of its logits
-(:meth:`~prinet.models.network.LocalizationModel.classify`) over the samples whose class is known.
 """
 
 from __future__ import annotations
@@ -26,16 +23,13 @@ from prinet.train.config import LossConfig
 
 @dataclass(frozen=True)
 class LossTerms:
-    """The objective and its parts (scalars; unused parts ``None``); ``position`` is the objective without the
-    class term (eq. (12) + β·KL), which validation monitors (``val_loss``: early stopping, the best checkpoint)."""
+    """The objective and its parts (scalars; unused parts ``None``)."""
 
     total: Tensor
     fusion: Tensor
     img: Tensor | None = None
     depth: Tensor | None = None
     kl: Tensor | None = None
-    cls: Tensor | None = None
-    position: Tensor | None = None
 
     def as_dict(self) -> dict[str, Tensor]:
         parts = {
@@ -44,7 +38,6 @@ class LossTerms:
             "loss_img": self.img,
             "loss_depth": self.depth,
             "kl": self.kl,
-            "loss_class": self.cls,
         }
         return {k: v for k, v in parts.items() if v is not None}
 
@@ -68,11 +61,9 @@ def localization_loss(
     target: Tensor,
     cfg: LossConfig,
     n_points: Tensor | None = None,
-    class_index: Tensor | None = None,
 ) -> LossTerms:
     """The objective for one batch. Shapes: pred, target (B, 3) standardised; latent as produced by ``encode``;
-    n_points (B,) the depth-view points left per sample; class_index (B,) each sample's class as an index into
-    ``model.cfg.classes`` (-1: unknown; :func:`class_indices`).
+    n_points (B,) the depth-view points left per sample.
 
     ``L_depth`` averages over the samples whose depth view holds a point (all, without ``n_points``): a depth
     head has nothing to read in an empty view, and fitting one there biases its estimate on the others
@@ -93,19 +84,4 @@ def localization_loss(
     if latent.kl is not None:
         kl = latent.kl.mean()  # eq. (15): ½ Σ_j (μ² + σ² − log σ² − 1), per sample, then the batch mean
         total = total + cfg.beta * kl
-    position, cls = total, None
-    if model.class_head is not None and class_index is not None and cfg.lambda_class > 0:
-        known = class_index >= 0
-        if known.any():
-            cls = F.cross_entropy(model.classify(latent)[known], class_index[known])
-            total = total + cfg.lambda_class * cls
-    return LossTerms(total, fusion, img, depth, kl, cls, position)
-
-
-def class_indices(class_id: Tensor, classes: tuple[int, ...]) -> Tensor:
-    """Each class label of ``class_id`` as its index in ``classes`` (-1 where unknown or not listed).
-    Shapes: (B,) -> (B,) int64"""
-    out = torch.full_like(class_id, -1, dtype=torch.int64)
-    for i, c in enumerate(classes):
-        out[class_id == c] = i
-    return out
+    return LossTerms(total, fusion, img, depth, kl)

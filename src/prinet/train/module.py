@@ -26,7 +26,7 @@ from torch import Tensor, nn
 from prinet.config import to_dict
 from prinet.models import Batch, LocalizationModel, ModelConfig, build_model
 from prinet.train.config import TrainConfig
-from prinet.train.losses import class_indices, localization_loss
+from prinet.train.losses import localization_loss
 from prinet.train.metrics import AXES
 from prinet.train.records import CheckpointMeta
 from prinet.train.targets import TargetSpace
@@ -149,16 +149,13 @@ class LocalizationModule(pl.LightningModule):
             batch = self._memo(batch)
         latent = self.model.encode(batch)
         pred = self.model.regress(latent)  # (B, 3), standardised
-        labels = None
-        if batch.class_id is not None and self.model.class_head is not None:
-            labels = class_indices(batch.class_id, self.model.cfg.classes)
         terms = localization_loss(
-            self.model, latent, pred, target, self.train_config.objective, batch.n_points, labels
+            self.model, latent, pred, target, self.train_config.objective, batch.n_points
         )
-        return terms, pred, latent, labels
+        return terms, pred
 
     def training_step(self, batch: Batch, batch_idx: int) -> Tensor:
-        terms, *_ = self._step(batch)
+        terms, _ = self._step(batch)
         logged = {f"train_{k}": v.detach() for k, v in terms.as_dict().items()}
         self.log_dict(logged, on_step=True, on_epoch=True, batch_size=batch.batch_size)
         self.log("loss", terms.total.detach(), prog_bar=True, logger=False, batch_size=batch.batch_size)
@@ -171,20 +168,12 @@ class LocalizationModule(pl.LightningModule):
         self._val = {}
 
     def validation_step(self, batch: Batch, batch_idx: int) -> None:
-        terms, pred, latent, labels = self._step(batch)
+        terms, pred = self._step(batch)
         n = batch.batch_size
         err_m = self.target_space.decode(pred, batch.bbox) - batch.target  # (B, 3) metres, LiDAR frame
-        # the checkpoint and early stopping follow the position objective: with the class term in it, the
-        # cross-entropy (about 1 against 0.001 for a depth branch) chose Depth Only's epoch by its class loss
-        parts = terms.as_dict() | {"loss": terms.position}
-        sums = {f"val_{k}": v.detach() * n for k, v in parts.items()}
+        sums = {f"val_{k}": v.detach() * n for k, v in terms.as_dict().items()}
         sums["sq_err_m"] = (err_m.detach() ** 2).sum(dim=0)
         sums["n"] = torch.tensor(float(n), device=pred.device)
-        if labels is not None:  # class accuracy over the samples with a known class
-            known = labels >= 0
-            hits = self.model.classify(latent).argmax(dim=1) == labels
-            sums["class_hits"] = hits[known].sum().double()
-            sums["class_known"] = known.sum().double()
         for k, v in sums.items():
             self._val[k] = self._val[k] + v if k in self._val else v
 
@@ -198,10 +187,7 @@ class LocalizationModule(pl.LightningModule):
         total = dict(zip(keys, torch.split(flat, sizes)))
         n = total.pop("n")[0]
         rmse = torch.sqrt(total.pop("sq_err_m") / n)
-        hits, known = total.pop("class_hits", None), total.pop("class_known", None)
         logged = {k: (v[0] / n).float() for k, v in total.items()}
-        if known is not None and known[0] > 0:
-            logged["val_class_accuracy"] = (hits[0] / known[0]).float()
         logged.update({f"val_rmse_{a}_m": rmse[i].float() for i, a in enumerate(AXES)})
         logged["val_rmse_mean_m"] = rmse.mean().float()
         self.log("val_loss", logged.pop("val_loss"), prog_bar=True, sync_dist=True)

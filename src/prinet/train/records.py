@@ -33,7 +33,7 @@ CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 10
 #: predate frame splits (they split by sequence; their RunSplit's ``by`` default says so); versions 1 to 4 fine-tuned
 #: every copied module (no ``freeze_copied``); versions 1 to 6 trained stage 2 for the default 400 steps of stage 1
 #: (no ``fusion_max_steps``); versions 1 to 7 trained on every sample of their cache, the empty views of one
-#: built with ``--keep-no-points`` too (no ``empty_views``); versions 1 to 8 had no training-time occlusion, versions 1 to 9 no classification (``lambda_class``). :data:`OLD_MODEL` does the same for the model config: versions 1 to 5
+#: built with ``--keep-no-points`` too (no ``empty_views``); versions 1 to 8 had no training-time occlusion, versions 1 to 9 no classification (``class_steps``). :data:`OLD_MODEL` does the same for the model config: versions 1 to 5
 #: predate ``stereo_box`` (their box MLP read the left box alone), versions 1 to 6 ``geo_stats``, ``depth_prior`` and
 #: ``gated_base``, versions 1 to 8 ``empty_fallback`` and ``box_prior``, versions 1 to 9 ``classes``.
 OLD_TRAIN = {
@@ -45,7 +45,7 @@ OLD_TRAIN = {
     6: {"fusion_max_steps": 400},
     7: {"empty_views": True},
     8: {"occlusion": 0.0, "fusion_occlusion": 0.0},
-    9: {"lambda_class": 0.0},
+    9: {"class_steps": 0},
 }
 OLD_MODEL = {
     5: {"stereo_box": False},
