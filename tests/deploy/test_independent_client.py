@@ -80,4 +80,4 @@ def test_client_from_the_doc_gets_correct_answers(deployment, test_frames):
             }
         )
         (err,) = ask(address, [bad], zmq.DEALER)
-    assert err["ok"] is False and err["seq"] == 5 and err["error"].startswith("k: expected 32")
+    assert err["ok"] is False and err["seq"] == 5 and err["error"].startswith(f"k: expected {deployment.k}")

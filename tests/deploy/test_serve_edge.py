@@ -107,7 +107,7 @@ def test_edge_csv_equals_predict_csv(deploy_run, deployment, test_frames, tmp_pa
     assert len(rows) == sum(s["answers"].values()) >= s["frames"] > 3 and rows[0].sequence.startswith("seq")
     f = test_frames[0]  # a v2 request's size depends only on its dtype and seq
     sizes = [len(encode_request(i, f.t, f.z, f.y_img, f.box)) for i in range(s["frames"])]
-    assert s["bytes_per_frame"] == np.mean(sizes) < 160  # f32, version 2 (v1: > 200)
+    assert s["bytes_per_frame"] == np.mean(sizes) < 185  # f32, k = 32 + the class cue's 6, version 3 (v1: > 220)
     assert s["latency_p50_ms"] > 0 and s["rmse_m"]["mean"] > 0
     assert "bytes/frame on the wire" in capsys.readouterr().out
     assert main(["predict", *common, "--out", str(tmp_path / "p.csv")]) == 1  # exists: refused
@@ -142,7 +142,8 @@ def check_causal_classes(deployment, frames, detail) -> None:
 
 def test_a_run_without_classes_leaves_the_column_blank(plain_run, deploy_run, test_frames, tmp_path, capsys):
     """A run without a class head: predict and the edge write the same CSV with a blank Classification, its v3
-    replies carry class -1, a v1 client gets its position; an edge whose run has classes refuses its server."""
+    replies carry class -1, a v1 client gets its position; an edge whose run has classes is refused by its server
+    (its z carries the class cue: 6 values more than the plain run's k)."""
     from prinet.deploy.engine import load_deployment
 
     plain = load_deployment(plain_run.run)
@@ -153,12 +154,13 @@ def test_a_run_without_classes_leaves_the_column_blank(plain_run, deploy_run, te
     f = test_frames[0]
     with thread_server(plain) as address:
         assert main(["edge", *common, "--server", address, "--out", str(tmp_path / "e.csv")]) == 0
-        v1 = decode_reply(request_reply(address, encode_request(1, f.t, f.z, f.y_img, f.box, version=1)))
-        v3 = decode_reply(request_reply(address, encode_request(2, f.t, f.z, f.y_img, f.box)))
+        z = f.z[: plain.k]  # a frame of the classes run, less its class cue: a latent of the plain run's size
+        v1 = decode_reply(request_reply(address, encode_request(1, f.t, z, f.y_img, f.box, version=1)))
+        v3 = decode_reply(request_reply(address, encode_request(2, f.t, z, f.y_img, f.box)))
         capsys.readouterr()
         argv = ["edge", *deploy_run.test_args, "--server", address, "--out", str(tmp_path / "x.csv")]
         assert main(argv) == 1  # the classes run's edge at the plain run's server
-    assert "answered with 0 class probabilities, the run has 2 classes" in capsys.readouterr().err
+    assert "request 0 refused: blob: expected 148 bytes (z 32 x f32" in capsys.readouterr().err
     assert (tmp_path / "e.csv").read_bytes() == (tmp_path / "p.csv").read_bytes()
     assert (tmp_path / "e.detail.csv").read_bytes() == (tmp_path / "p.detail.csv").read_bytes()
     rows = read_results_csv(tmp_path / "e.csv")
