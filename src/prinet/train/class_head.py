@@ -8,10 +8,10 @@ and cross-entropy, keeping the step with the lowest validation cross-entropy. Th
 the training statistics while fitting, and the standardisation is folded into the first layer afterwards, so
 the deployed head reads the raw inputs.
 
-Why its own stage, measured on held-out flights (docs/accuracy.md, "Classification"): a cross-entropy term
-beside the position losses, through the shared latent, made stage 2's best epoch the first (the class term
-moved the residual) and reached 28-45 % per frame; the same head fitted on frozen inputs reaches the size
-classifier's accuracy, and costs the position nothing.
+Why its own stage, measured on held-out flights (docs/accuracy.md, "Classification"): with a cross-entropy term
+beside the position losses the head trains only as long as the position's early stopping lets it (stage 2's best
+epoch was its first, 45 steps, with or without the term) and reached 28-45 % per frame, pulling the shared latent
+besides; the head fitted on its own over the frozen class cue reaches 84.7 %, and costs the position nothing.
 
 Shapes: inputs (N, D); labels (N,) int64, the class's index in ``classes`` (-1: unknown)
 """

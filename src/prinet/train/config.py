@@ -46,8 +46,9 @@ class TrainConfig:
     - ``class_steps``: Adam steps of the class head (``ModelConfig.classes``, set from the cache's labels when this
       is > 0), fitted on its own after the position training, over the best checkpoint's frozen latents
       (:mod:`prinet.train.class_head`; the position is that of a run without it, bit for bit). A cross-entropy term
-      beside the position losses was measured and not adopted: through the shared latent it moved stage 2's
-      best epoch and reached 28-45 % per frame (docs/accuracy.md, "Classification"). Not in the paper; 2000 by
+      beside the position losses was measured and not adopted: a head trained with the position stops where
+      the position's early stopping does (stage 2's best epoch was its first, 45 steps, with or without the term)
+      and reached 28-45 % per frame (docs/accuracy.md, "Classification"). Not in the paper; 2000 by
       default, 0 (no class head) in the ``paper`` profile, whose Table I has none.
     - ``split_by``: ``sequence`` (default: no flight is in two parts) or ``frame`` (frames split at random, so
       neighbouring, near-duplicate frames of one flight land in train and test; the ``split`` experiment).
