@@ -27,10 +27,11 @@ def test_table_names_are_unique_and_shapes_resolve():
 
 
 def test_batch_and_record_carry_exactly_the_table():
-    # and the two the training loop adds (cache indices, a frozen encoder's reused output)
+    # and the three the training loop adds (cache indices, a frozen encoder's reused output, the class label)
     assert [f.name for f in dataclasses.fields(Batch)] == [f.name for f in BATCH_FIELDS] + [
         "index",
         "image_feature",
+        "class_id",
     ]
     assert [f.name for f in dataclasses.fields(Record)] == [*FIELD_NAMES, "dropped_points"]
 

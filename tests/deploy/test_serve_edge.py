@@ -107,7 +107,9 @@ def test_edge_csv_equals_predict_csv(deploy_run, deployment, test_frames, tmp_pa
     assert len(rows) == sum(s["answers"].values()) >= s["frames"] > 3 and rows[0].sequence.startswith("seq")
     f = test_frames[0]  # a v2 request's size depends only on its dtype and seq
     sizes = [len(encode_request(i, f.t, f.z, f.y_img, f.box)) for i in range(s["frames"])]
-    assert s["bytes_per_frame"] == np.mean(sizes) < 185  # f32, k = 32 + the class cue's 6, version 3 (v1: > 220)
+    assert (
+        s["bytes_per_frame"] == np.mean(sizes) < 185
+    )  # f32, k = 32 + the class cue's 6, version 3 (v1: > 220)
     assert s["latency_p50_ms"] > 0 and s["rmse_m"]["mean"] > 0
     assert "bytes/frame on the wire" in capsys.readouterr().out
     assert main(["predict", *common, "--out", str(tmp_path / "p.csv")]) == 1  # exists: refused

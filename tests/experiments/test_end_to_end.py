@@ -73,7 +73,7 @@ def test_the_rate_path_in_f32_equals_evaluate(fusion_done):
     offline = store.evaluate(run).metrics
     assert rates["f32"]["rmse_m"]["mean"] == pytest.approx(offline["rmse_mean_m"], abs=1e-5)
     k = rates["k"]
-    assert k == 32 and rates["frames"] == offline["count"]
+    assert k == 32 + 6 and rates["frames"] == offline["count"]  # the bottleneck's k and the class cue
     # payload: k values of 4 / 2 / 1 bytes (+ the i8 scale) in a message of fixed overhead
     f32, f16, i8 = (rates[d]["bytes_per_frame"] for d in ("f32", "f16", "i8"))
     # wire version 2: one blob of z, the i8 scale (4 bytes, i8 only), y_img and box; the dtype is a flag

@@ -95,7 +95,7 @@ def test_freeze_copied_keeps_the_stage1_branches_exactly(tiny_cache, tmp_path):
     copied = 0
     for variant in ("image_only", "depth_only"):
         for key, value in load_model(run / "stage1" / variant / "best.ckpt").model.state_dict().items():
-            if key in fused:
+            if key in fused and not key.startswith("class_head."):  # each run fits its own
                 assert torch.equal(fused[key], value), key
                 copied += "running_mean" in key
     assert copied > 0  # batch-norm statistics were compared, not only weights

@@ -55,9 +55,11 @@ class RunCheckpoint(pl.Callback):
         if improved:
             self.best_score, self.best_metrics = metrics[MONITOR], metrics
             self.best_epoch, self.best_step = trainer.current_epoch, trainer.global_step
-        self.save(trainer, LAST)
+        # best first: a last.ckpt whose state names a best epoch always has that best.ckpt beside it (a run
+        # killed between the two writes resumed with no best.ckpt, and none was ever written)
         if improved:
             self.save(trainer, BEST, weights_only=True)
+        self.save(trainer, LAST)
 
     def on_train_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         if self._saved_step != trainer.global_step:  # stopped by max_steps between validations

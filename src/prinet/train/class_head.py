@@ -86,12 +86,18 @@ def fit_class_head(
 def train_head(
     head: nn.Module, x: Tensor, y: Tensor, xv: Tensor, yv: Tensor, steps: int, seed: int = 0
 ) -> dict:
-    """Train ``head`` (an :class:`~prinet.models.heads.MLPHead`) on inputs ``x`` and labels ``y`` for ``steps``
-    Adam steps, keeping the step with the lowest cross-entropy on ``xv``, ``yv`` (the last step without
+    """Train ``head`` (an :class:`~prinet.models.heads.MLPHead`, re-initialised from ``seed``) on inputs ``x`` and
+    labels ``y`` for ``steps`` Adam steps, keeping the step with the lowest cross-entropy on ``xv``, ``yv`` (the last step without
     validation samples); the inputs are standardised with ``x``'s statistics and the standardisation is folded
     into the first layer at the end. Returns ``steps``, ``best_step``, the sample counts and the validation
     accuracy and cross-entropy (``None`` without validation samples). Shapes: x (N, D), y (N,) class indices."""
-    mean, std = x.mean(dim=0), x.std(dim=0, unbiased=False).clamp(min=1e-6)  # (D,)
+    with torch.random.fork_rng():  # a fresh head, whatever it held: the fit depends on the data and seed only
+        torch.manual_seed(seed)
+        for layer in (head.fc1, head.fc2):
+            layer.reset_parameters()
+    mean, std = x.mean(dim=0), x.std(dim=0, unbiased=False)  # (D,)
+    # a constant input (a dead feature) is left unscaled: folded, 1 / 1e-6 would blow up any test-time change
+    std = torch.where(std > 1e-3, std, torch.ones_like(std))
     generator = torch.Generator().manual_seed(seed)
     optimizer = torch.optim.Adam(head.parameters(), lr=LR)
     best: dict = {"loss": float("inf"), "step": steps, "accuracy": None, "state": None}
