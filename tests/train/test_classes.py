@@ -130,6 +130,9 @@ def test_train_head_learns_and_folds_its_standardisation():
     with torch.no_grad():
         accuracy = float((head(x[400:]).argmax(dim=1) == y[400:]).float().mean())
     assert accuracy == pytest.approx(result["val_accuracy"], abs=1e-6)
+    first = {k: v.clone() for k, v in head.state_dict().items()}
+    train_head(head, x[:400], y[:400], x[400:], y[400:], steps=800, seed=0)  # a refit starts afresh
+    assert all(torch.equal(first[k], v) for k, v in head.state_dict().items())
     noise = MLPHead(3, out=4)
     shuffled = y[torch.randperm(600, generator=g)]
     assert train_head(noise, x[:400], shuffled[:400], x[400:], shuffled[400:], 800)["val_accuracy"] < 0.45
