@@ -11,7 +11,7 @@ the deployed head reads the raw inputs.
 Why its own stage, measured on held-out flights (docs/accuracy.md, "Classification"): with a cross-entropy term
 beside the position losses the head trains only as long as the position's early stopping lets it (stage 2's best
 epoch was its first, 45 steps, with or without the term) and reached 28-45 % per frame, pulling the shared latent
-besides; the head fitted on its own over the frozen class cue reaches 84.7 %, and costs the position nothing.
+besides; the head fitted on its own over the frozen class cue reaches 84.1 %, and costs the position nothing.
 
 Shapes: inputs (N, D); labels (N,) int64, the class's index in ``classes`` (-1: unknown)
 """
