@@ -134,24 +134,12 @@ def summary(metrics: dict) -> str:
         lines.append(f"| {label} | {' | '.join(pct(row[d]) for d in DECISIONS)} |")
     for name, entry in metrics["baselines"].items():
         lines.append(f"| {name} classifier (non-learned) | {pct(entry)} | - | - | - |")
-    lines += [
-        "",
-        "PRI-Net over the latent size k (frame / flights):",
-        "",
-        "| k | frame | flights |",
-        "|---|---|---|",
-    ]
-    for k, row in metrics["by_k"].items():
-        lines.append(f"| {k} | {pct(row['frame'])} | {pct(row['flights'])} |")
-    lines += [
-        "",
-        "PRI-Net under Table II's interference:",
-        "",
-        "| noise | frame | flights |",
-        "|---|---|---|",
-    ]
-    for label, row in metrics["noise"].items():
-        lines.append(f"| {label} | {pct(row['frame'])} | {pct(row['flights'])} |")
+    for title, column, rows in (
+        ("PRI-Net over the latent size k:", "k", metrics["by_k"]),
+        ("PRI-Net under Table II's interference:", "noise", metrics["noise"]),
+    ):
+        lines += ["", title, "", f"| {column} | frame | flights |", "|---|---|---|"]
+        lines += [f"| {key} | {pct(row['frame'])} | {pct(row['flights'])} |" for key, row in rows.items()]
     lines += [
         "",
         f"![{TITLE}]({FIGURE})",

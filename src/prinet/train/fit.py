@@ -434,7 +434,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
             trainer.validate(module, datamodule=data, verbose=False)
     head = getattr(module.model, "image_head", None)
     trusts = getattr(head, "prior", None) is not None and "image" not in req.init_from  # copied: its own
-    classes = None  # the class head's own stage, over the best checkpoint
+    class_fit = None  # the class head's own stage, over the best checkpoint
     if trainer.is_global_zero and (trusts or module.model.class_head is not None):
         best, fitted = load_model(out / BEST).model, []
         if trusts:
@@ -442,7 +442,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
             trust = fit_image_trust(best, cache_obj, val, space) if len(val) else None
             fitted += ["image_head.prior.trust"] if trust is not None else []
         if best.class_head is not None:
-            classes = fit_class_head(
+            class_fit = fit_class_head(
                 best, cache_obj, train_idx, indices["val"], train.class_steps, train.seed
             )
             fitted += [f"class_head.{k}" for k in best.class_head.state_dict()]
@@ -462,7 +462,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         "wall_s": time.perf_counter() - t0,
         "resumed": state == "resume",
         "image_trust": trust,
-        "class_head": classes,
+        "class_head": class_fit,
     }
     if trainer.is_global_zero:
         write_json(out / rundir.SUMMARY, summary)
