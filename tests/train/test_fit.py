@@ -135,8 +135,9 @@ def test_resume_continues_exactly_and_a_kill_during_a_write_keeps_the_old_checkp
     monkeypatch.undo()
     assert _sha(run / "last.ckpt") == good  # the previous checkpoint is intact and loads
     read_checkpoint(run / "last.ckpt")
+    (torn,) = run.glob(".*.ckpt.tmp")  # best.ckpt's, written before last.ckpt's where the loss improved
     with pytest.raises(ValueError, match="truncated or corrupt"):
-        read_checkpoint(run / ".last.ckpt.tmp")
+        read_checkpoint(torn)
 
     resumed = train_run(run, tiny_cache, "image_only", train=cfg, resume=True, progress=False)
     assert resumed["resumed"] and resumed["global_step"] == ref["global_step"] == 4
