@@ -59,8 +59,9 @@ RESIDUAL_INIT_STD = 1e-3
 class Latent:
     """What ``encode`` produces.
 
-    - ``z``: the transmitted latent (k-dim for the bottleneck variants, the 128-d feature for the
-      single-modality baselines, the 256-d concatenation for Simple Concat; see ``model.latent_dim``).
+    - ``z``: the transmitted latent (k-dim for the bottleneck variants, k + 6 with the class cue of
+      ``ModelConfig.class_cue``, the 128-d feature for the single-modality baselines, the 256-d concatenation
+      for Simple Concat; see ``model.latent_dim``).
     - ``y_img``: the image base estimate y^c = H_c(x^c) of eq. (11); ``None`` for Depth Only (no image branch).
     - ``mu``, ``logvar``: posterior parameters (VIB variants only, else ``None``).
     - ``y_depth``: the auxiliary depth-branch estimate y^l (variants with a depth/point branch).
