@@ -118,11 +118,8 @@ def test_edge_csv_equals_predict_csv(deploy_run, deployment, test_frames, tmp_pa
 
 
 def check_causal_classes(deployment, frames, detail) -> None:
-    """Each answer's class is the running mean of its flight's frame probabilities up to it
-    (:func:`prinet.track.classes.online`, not the OnlineClass the code uses), and each frame's own class is the
-    in-process server part's."""
-    from prinet.track.classes import online
-
+    """Each answer's class is the running mean of its flight's frame probabilities up to it (computed here, not by
+    :mod:`prinet.track.classes`), and each frame's own class is the in-process server part's."""
     classes = np.asarray(deployment.classes)
     _, _, probs = TorchServer(deployment).locate(*stacked(frames), [f.empty for f in frames])
     assert classes.size >= 2 and probs.shape == (len(frames), classes.size)
@@ -130,7 +127,9 @@ def check_causal_classes(deployment, frames, detail) -> None:
         rows = np.flatnonzero(np.asarray(detail.sequence) == name)
         mine = [i for i, f in enumerate(frames) if f.sequence == name]  # in time order
         t_f = np.asarray([frames[i].t for i in mine])
-        decided, prob = online(probs[mine].astype(np.float64), np.zeros(len(mine)))
+        p = probs[mine].astype(np.float64)
+        running = np.asarray([p[: i + 1].sum(axis=0) / (i + 1) for i in range(len(p))])  # (n, C)
+        decided, prob = running.argmax(axis=1), running.max(axis=1)
         seen = np.searchsorted(t_f, detail.t[rows] + 1e-4, side="right")
         want = np.where(seen > 0, classes[decided[np.maximum(seen - 1, 0)]], -1)
         assert detail.class_id[rows].tolist() == want.tolist()

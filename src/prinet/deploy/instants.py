@@ -12,8 +12,8 @@ sigma), flagged ``none``.
 For a run with a class head each answer also carries the drone's class: the sequence's decision from its frames'
 class probabilities (:mod:`prinet.track.classes`, one decision per sequence as a flight carries one drone):
 ``smooth`` the mean over all its frames (``offline``), ``causal`` the running mean of the frames up to the query
-(an :class:`~prinet.track.classes.OnlineClass` per sequence, where the position track's state lives too; a query
-before the first frame has none), ``none`` each frame's own class. The frame's own class and probability are in
+(:func:`~prinet.track.classes.online` over the sequence's frames, whose state lives where the position track's
+does; a query before the first frame has none), ``none`` each frame's own class. The frame's own class and probability are in
 the side file beside it.
 
 Shapes: positions, sigma (N, 3) m; times (N,) s; probs (N, C) in the order of the run's class ids
@@ -32,7 +32,7 @@ import numpy as np
 from prinet.data.files import write_text
 from prinet.data.results import ResultRow
 from prinet.track import OnlineTracker, TrackConfig, smooth
-from prinet.track.classes import OnlineClass, offline
+from prinet.track.classes import offline, online
 
 SOURCES = ("frame", "track", "extrapolated", "none")
 #: How far (s) from every frame with a LiDAR point a frame without one must be to enter the track: its image-only
@@ -327,11 +327,9 @@ def _answer_classes(mode, t_f, probs_f, classes, query_t, at) -> tuple[np.ndarra
         index, prob = offline(probs_f, np.zeros(len(t_f), np.int64))
         decided[:], decided_p[:] = index[0], prob[0]
     elif mode == "causal":
-        state = OnlineClass(len(classes))
-        running = [state.update(p) for p in probs_f]  # frame by frame, as the edge takes its replies
+        index, prob = online(probs_f, np.zeros(len(t_f), np.int64))
         seen = np.searchsorted(t_f, query_t + SAME_INSTANT_S, side="right")  # frames up to each query
-        for q in np.flatnonzero(seen):
-            decided[q], decided_p[q] = running[seen[q] - 1]
+        decided[seen > 0], decided_p[seen > 0] = index[seen[seen > 0] - 1], prob[seen[seen > 0] - 1]
     ids = np.asarray((*classes, -1), np.int64)  # head index -> class id, and -1 (none) -> -1
     return ids[decided], decided_p, ids[own], own_p
 

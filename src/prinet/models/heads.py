@@ -47,10 +47,13 @@ class BoxPrior(nn.Module):
         state_dict.setdefault(prefix + "trust", torch.ones(3))  # a version-9 checkpoint: full trust
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
-    def forward(self, bbox: Tensor) -> Tensor:
+    def features(self, bbox: Tensor) -> Tensor:
+        """The standardised box size features the line reads. Shapes: (B, 8) -> (B, 2)"""
         # a line is trusted near the sizes it was fitted on: beyond 8 standard deviations it stays flat
-        f = ((box_size_features(bbox) - self.mean) / self.std).clamp(-CLAMP_STD, CLAMP_STD)
-        return f @ self.weight.T + self.bias
+        return ((box_size_features(bbox) - self.mean) / self.std).clamp(-CLAMP_STD, CLAMP_STD)
+
+    def forward(self, bbox: Tensor) -> Tensor:
+        return self.features(bbox) @ self.weight.T + self.bias
 
 
 class ImageHead(nn.Module):

@@ -19,7 +19,7 @@ from prinet.models.bottleneck import DeterministicBottleneck, VariationalBottlen
 from prinet.models.config import ModelConfig
 from prinet.models.encoders import D_FEATURE, DepthEncoder, ImageEncoder
 from prinet.models.fusion import ResidualAttentionFusion
-from prinet.models.heads import CLAMP_STD, DepthHead, ImageHead, MLPHead, ResidualRegressor, box_size_features
+from prinet.models.heads import DepthHead, ImageHead, MLPHead, ResidualRegressor, box_size_features
 from prinet.models.pointnet import PointNetEncoder
 
 ImageStrategy = Literal["roi_bbox", "roi", "masked_full"]
@@ -331,10 +331,8 @@ class PRINet(LocalizationModel):
         """``ModelConfig.class_cue``: the box's size features (standardised as the image head's box prior does
         them, where it has one), y^l (detached, 0 on an empty view) and the seen flag: the physical size, box
         size times depth, as the class head can read it. Shapes: -> (B, 6)"""
-        f = box_size_features(batch.require("bbox", self._name))  # (B, 2)
-        prior = self.image_head.prior
-        if prior is not None:
-            f = ((f - prior.mean) / prior.std).clamp(-CLAMP_STD, CLAMP_STD)
+        bbox, prior = batch.require("bbox", self._name), self.image_head.prior
+        f = box_size_features(bbox) if prior is None else prior.features(bbox)  # (B, 2)
         seen = self._seen(batch).unsqueeze(1).to(f.dtype)  # (B, 1)
         return torch.cat([f, y_depth.detach() * seen, seen], dim=1)
 

@@ -147,12 +147,12 @@ class CacheDataset(Dataset):
                 side = self.occlusion.side_px(rng)
                 if side > 0:
                     self._occlude(row, fields, rng, side, 1)
-        batch = batch_from_fields(fields)
-        batch = dataclasses.replace(batch, class_id=torch.from_numpy(fields["class_id"].astype(np.int64)))
-        # crops as cached: a frozen image encoder's output is per sample
+        # the training label; the cache indices only where the crops are as cached (a frozen image encoder's
+        # output is per sample)
+        extra = {"class_id": torch.from_numpy(fields["class_id"].astype(np.int64))}
         if self.noise.mask_size_px == 0 and not occluding:
-            batch = dataclasses.replace(batch, index=torch.from_numpy(idx))
-        return batch
+            extra["index"] = torch.from_numpy(idx)
+        return dataclasses.replace(batch_from_fields(fields), **extra)
 
     def _apply_noise(self, idx: np.ndarray, fields: dict[str, np.ndarray]) -> None:
         noise = self.noise

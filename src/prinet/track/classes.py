@@ -7,7 +7,7 @@ neighbouring frames share their errors and a network's probabilities are overcon
 confident mistake would outvote many; the mean bounds each frame's say by 1/n.
 
 ``offline`` decides once per track from all its frames (``prinet predict``); ``online`` is causal, the
-running mean up to each frame (the edge, which answers as frames arrive). Both return, per frame, the decided
+running mean up to each frame (what the edge answers as frames arrive). Both return, per frame, the decided
 class index and its accumulated probability.
 
 Shapes: probs (N, C) per frame, rows summing to 1; groups (N,) the track (sequence) of each frame, frames in
@@ -31,18 +31,6 @@ def _check(probs: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return probs, groups
 
 
-def offline(probs: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each frame's track decision from every frame of its group: argmax of the group's mean probability."""
-    probs, groups = _check(probs, groups)
-    index = np.empty(len(probs), np.int64)
-    prob = np.empty(len(probs), np.float64)
-    for g in np.unique(groups):
-        rows = groups == g
-        mean = probs[rows].mean(axis=0)
-        index[rows], prob[rows] = int(mean.argmax()), float(mean.max())
-    return index, prob
-
-
 def online(probs: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each frame's causal decision: argmax of the mean probability of its group's frames up to it."""
     probs, groups = _check(probs, groups)
@@ -55,22 +43,14 @@ def online(probs: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return index, prob
 
 
-class OnlineClass:
-    """The causal decision of one track, fed frame by frame (the edge's per-sequence state)."""
-
-    def __init__(self, n_classes: int) -> None:
-        self.total = np.zeros(n_classes, np.float64)
-        self.count = 0
-
-    def update(self, probs: np.ndarray) -> tuple[int, float]:
-        """Add one frame's probabilities (C,); returns the decided class index and its mean probability."""
-        probs = np.asarray(probs, np.float64).reshape(self.total.shape)
-        if not np.isfinite(probs).all():
-            raise ValueError("track classes: the class probabilities hold NaN or inf")
-        self.total += probs
-        self.count += 1
-        mean = self.total / self.count
-        return int(mean.argmax()), float(mean.max())
+def offline(probs: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each frame's track decision from every frame of its group: the causal decision at its last frame, whose
+    running mean is the group's mean."""
+    index, prob = online(probs, groups)
+    for g in np.unique(groups):
+        rows = np.flatnonzero(np.asarray(groups) == g)
+        index[rows], prob[rows] = index[rows[-1]], prob[rows[-1]]
+    return index, prob
 
 
-__all__ = ["OnlineClass", "offline", "online"]
+__all__ = ["offline", "online"]

@@ -29,7 +29,7 @@ from prinet.geometry.se3 import transform_points
 from prinet.preprocess.cache import Cache
 from prinet.track import classes as track_classes
 from prinet.train.baselines import box_size_px
-from prinet.train.metrics import DEFAULT_RANGE_EDGES_M
+from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, range_masks
 
 TYPES_BY_ID = {t.class_id: t for t in DRONE_TYPES.values()}
 
@@ -72,21 +72,10 @@ def range_accuracy(
     """Accuracy of the samples whose true range lies in ``[edges[i], edges[i+1])``, as
     :func:`prinet.train.metrics.range_bins` bins errors: ``{"lo_m", "hi_m", "count", "accuracy"}``, ``hi_m``
     None for an infinite edge, an empty bin's accuracy None. Shapes: correct (N,) bool, range_m (N,) m."""
-    edges = np.asarray(edges_m, np.float64)
-    if edges.ndim != 1 or len(edges) < 2 or np.any(np.diff(edges) <= 0):
-        raise ValueError(f"range bins: expected at least 2 increasing edges, found {list(edges_m)}")
-    out = []
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        sel = (range_m >= lo) & (range_m < hi)
-        out.append(
-            {
-                "lo_m": float(lo),
-                "hi_m": None if math.isinf(hi) else float(hi),
-                "count": int(sel.sum()),
-                "accuracy": _ratio(int(correct[sel].sum()), int(sel.sum())),
-            }
-        )
-    return out
+    return [
+        head | {"accuracy": _ratio(int(correct[sel].sum()), head["count"])}
+        for head, sel in range_masks(range_m, edges_m)
+    ]
 
 
 def class_metrics(

@@ -48,6 +48,17 @@ def euclidean_errors(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
     return np.linalg.norm(pred - target, axis=1)
 
 
+def range_masks(range_m: np.ndarray, edges_m: tuple[float, ...] = DEFAULT_RANGE_EDGES_M):
+    """``({"lo_m", "hi_m", "count"}, mask)`` per bin ``[edges[i], edges[i+1])`` of the ranges ``range_m`` (N,)
+    (``hi_m`` None for an infinite edge): the bins every per-range figure shares."""
+    edges = np.asarray(edges_m, np.float64)
+    if edges.ndim != 1 or len(edges) < 2 or np.any(np.diff(edges) <= 0):
+        raise ValueError(f"range bins: expected at least 2 increasing edges, found {list(edges_m)}")
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (range_m >= lo) & (range_m < hi)
+        yield {"lo_m": float(lo), "hi_m": None if math.isinf(hi) else float(hi), "count": int(sel.sum())}, sel
+
+
 def range_bins(
     pred: np.ndarray, target: np.ndarray, edges_m: tuple[float, ...] = DEFAULT_RANGE_EDGES_M
 ) -> list[dict]:
@@ -57,20 +68,13 @@ def range_bins(
     has count 0 and ``None`` errors (JSON has no NaN).
     """
     pred, target = _check(pred, target)
-    edges = np.asarray(edges_m, np.float64)
-    if edges.ndim != 1 or len(edges) < 2 or np.any(np.diff(edges) <= 0):
-        raise ValueError(f"range bins: expected at least 2 increasing edges, found {list(edges_m)}")
-    range_m = np.linalg.norm(target, axis=1)
     out = []
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        sel = (range_m >= lo) & (range_m < hi)
+    for head, sel in range_masks(np.linalg.norm(target, axis=1), edges_m):
         per_axis = rmse_per_axis(pred[sel], target[sel])
         empty = not sel.any()
         out.append(
-            {
-                "lo_m": float(lo),
-                "hi_m": None if math.isinf(hi) else float(hi),
-                "count": int(sel.sum()),
+            head
+            | {
                 "rmse_m": None if empty else dict(zip(AXES, map(float, per_axis))),
                 "rmse_mean_m": None if empty else float(per_axis.mean()),
                 "rmse_3d_m": None if empty else rmse_3d(pred[sel], target[sel]),
