@@ -19,6 +19,8 @@ Shapes: inputs (N, D); labels (N,) int64, the class's index in ``classes`` (-1: 
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -34,6 +36,18 @@ log = logging.getLogger(__name__)
 EVAL_EVERY = 100  # steps between validations
 BATCH_SIZE = 64
 LR = 1e-3
+
+
+@contextmanager
+def one_thread() -> Iterator[None]:
+    """Run torch on one thread inside: a 6-64-C MLP's kernels are too small to share, and two spin-waiting threads
+    on a busy CPU made the 2000-step fit 1.6 s -> 108 s (bench/instants.py saw the same for the tracker)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 def class_indices(class_id: Tensor, classes: tuple[int, ...]) -> Tensor:
@@ -101,20 +115,21 @@ def train_head(
     generator = torch.Generator().manual_seed(seed)
     optimizer = torch.optim.Adam(head.parameters(), lr=LR)
     best: dict = {"loss": float("inf"), "step": steps, "accuracy": None, "state": None}
-    for step in range(1, steps + 1):
-        rows = torch.randint(0, len(y), (min(BATCH_SIZE, len(y)),), generator=generator)
-        loss = F.cross_entropy(head((x[rows] - mean) / std), y[rows])
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        if len(yv) and (step % EVAL_EVERY == 0 or step == steps):
-            with torch.no_grad():
-                logits = head((xv - mean) / std)
-                val = float(F.cross_entropy(logits, yv))
-            if val < best["loss"]:
-                accuracy = float((logits.argmax(dim=1) == yv).float().mean())
-                state = {k: v.clone() for k, v in head.state_dict().items()}
-                best = {"loss": val, "step": step, "accuracy": accuracy, "state": state}
+    with one_thread():
+        for step in range(1, steps + 1):
+            rows = torch.randint(0, len(y), (min(BATCH_SIZE, len(y)),), generator=generator)
+            loss = F.cross_entropy(head((x[rows] - mean) / std), y[rows])
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            if len(yv) and (step % EVAL_EVERY == 0 or step == steps):
+                with torch.no_grad():
+                    logits = head((xv - mean) / std)
+                    val = float(F.cross_entropy(logits, yv))
+                if val < best["loss"]:
+                    accuracy = float((logits.argmax(dim=1) == yv).float().mean())
+                    state = {k: v.clone() for k, v in head.state_dict().items()}
+                    best = {"loss": val, "step": step, "accuracy": accuracy, "state": state}
     if best["state"] is not None:
         head.load_state_dict(best["state"])
     with torch.no_grad():  # fold the standardisation into the first layer: W (x - m) / s + b
