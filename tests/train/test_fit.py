@@ -2,6 +2,7 @@
 
 import hashlib
 import json
+from pathlib import Path
 
 import lightning.pytorch as pl
 import numpy as np
@@ -147,12 +148,18 @@ def test_resume_continues_exactly_and_a_kill_during_a_write_keeps_the_old_checkp
     assert resumed["best_val_loss"] == pytest.approx(ref["best_val_loss"], rel=1e-6)
 
 
-def test_by_default_only_the_models_that_read_an_image_train_on_empty_views(tmp_path):
-    root = make_synthetic_cache(tmp_path / "cache", n_sequences=3, per_sequence=8, seed=1)
-    for shard in (root / "shards").iterdir():  # every other sample: no LiDAR point
+def half_empty_cache(root: Path) -> Path:
+    """The tiny synthetic cache with every other sample's depth view emptied (no LiDAR point)."""
+    make_synthetic_cache(root, n_sequences=3, per_sequence=8, seed=1)
+    for shard in (root / "shards").iterdir():
         n = np.load(shard / "n_points.npy")
         n[::2] = 0
         np.save(shard / "n_points.npy", n)
+    return root
+
+
+def test_by_default_only_the_models_that_read_an_image_train_on_empty_views(tmp_path):
+    root = half_empty_cache(tmp_path / "cache")
     cache = Cache(root)
     counts, norms, split = {}, {}, None
     for model in ("image_only", "depth_only"):
@@ -168,3 +175,18 @@ def test_by_default_only_the_models_that_read_an_image_train_on_empty_views(tmp_
     assert counts == {"image_only": len(train_idx), "depth_only": int((~empty).sum())}
     # one standardisation for the split, so that stage 2 reads both heads in its own units
     assert norms["image_only"] == norms["depth_only"] and norms["depth_only"]["samples"] == len(train_idx)
+
+
+def test_the_switch_s_residual_trust_is_fitted_on_the_validation_views_without_a_point(tmp_path):
+    root = half_empty_cache(tmp_path / "cache")
+    summary = train_run(
+        tmp_path / "run",
+        root,
+        "prinet",
+        train=TrainConfig(n_folds=2, batch_size=4, max_steps=1, class_steps=0),
+        progress=False,
+    )
+    trust = summary["residual_trust"]
+    assert len(trust) == 3 and all(0.0 <= t <= 1.0 for t in trust)
+    assert load_model(tmp_path / "run" / "best.ckpt").model.regressor.trust.tolist() == pytest.approx(trust)
+    assert load_model(tmp_path / "run" / "last.ckpt").model.regressor.trust.tolist() == [1.0, 1.0, 1.0]

@@ -10,7 +10,7 @@ import torch
 from prinet.models import ModelConfig, build_model
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.splat import CHANNELS
-from prinet.train.prior import fit_box_prior, fit_depth_prior, fit_image_trust
+from prinet.train.prior import fit_box_prior, fit_depth_prior, fit_image_trust, fit_residual_trust
 from prinet.train.targets import TargetSpace
 
 CFG = ModelConfig(crop_hw=(64, 64), depth_hw=(64, 64), max_points=16)
@@ -162,3 +162,70 @@ def test_a_checkpoint_without_the_trust_loads_with_full_trust():
     fusion.image_head.prior.trust.zero_()
     fusion.load_stage1("image", state)  # and stage 2 copies it from an old stage-1 run
     assert fusion.image_head.prior.trust.tolist() == [1.0, 1.0, 1.0]
+
+
+def test_the_residual_trust_is_the_clamped_least_squares_scale_of_the_switch_s_residual(
+    tiny_cache, monkeypatch
+):
+    cache = Cache(tiny_cache)
+    idx = np.arange(len(cache))
+    space = space_of(cache, idx)
+    model = build_model("prinet", dataclasses.replace(CFG, geo_channels=len(CHANNELS))).eval()
+    assert model.fallback and fit_residual_trust(build_model("prinet_gated", CFG), cache, idx, space) is None
+    encode, seen_batch = model.encode, {}
+
+    def encode_and_remember(batch):
+        seen_batch["index"] = batch.index
+        return encode(batch)
+
+    monkeypatch.setattr(model, "encode", encode_and_remember)
+    with torch.inference_mode():
+        base = torch.cat([encode(b).base for b in _batches(cache, idx)]).double()
+    y = space.encode(
+        torch.as_tensor(cache.target[idx]).double(), torch.as_tensor(cache.column("bbox")[idx]).double()
+    )
+    needed = (y - base).numpy()  # what the residual would have to add to hit every target
+    noise = np.random.default_rng(1).standard_normal(needed.shape)
+    # a residual that is twice the needed one on x, the needed one plus noise on y, its negative on z
+    residual = np.stack([2.0 * needed[:, 0], needed[:, 1] + noise[:, 1], -needed[:, 2]], axis=1)
+    by_index = {int(i): torch.as_tensor(r, dtype=torch.float32) for i, r in zip(idx, residual)}
+    regressor = model.regressor
+    monkeypatch.setattr(
+        regressor,
+        "correction",
+        lambda z: regressor.trust * torch.stack([by_index[int(i)] for i in seen_batch["index"]]),
+    )
+    trust = fit_residual_trust(model, cache, idx, space)
+    expected = np.clip((residual * needed).sum(0) / (residual * residual).sum(0), 0, 1)
+    assert trust == pytest.approx(expected.tolist(), abs=1e-5)
+    assert trust[0] == pytest.approx(0.5, abs=1e-5) and trust[2] == 0.0 and 0 < trust[1] < 1
+    assert regressor.trust.tolist() == pytest.approx(trust)
+
+
+def test_the_switch_answers_its_image_estimate_on_an_empty_view_where_the_residual_is_not_trusted(tiny_cache):
+    cache = Cache(tiny_cache)
+    model = build_model("prinet", dataclasses.replace(CFG, geo_channels=len(CHANNELS))).eval()
+    batch = next(iter(_batches(cache, np.arange(8))))
+    with torch.no_grad():
+        model.regressor.residual.fc2.weight.normal_(std=1.0)  # a residual that moves the answer
+        latent = model.encode(batch)
+        latent.seen = torch.zeros_like(latent.seen)  # every view empty: the image estimate plus the residual
+        full = model.regress(latent)
+        model.regressor.trust.copy_(torch.tensor([0.0, 0.5, 1.0]))
+        scaled = model.regress(latent)
+    residual = full - latent.base  # the base is y^l where the view held a point: the residual adds to it
+    assert residual.abs().min() > 0
+    torch.testing.assert_close(scaled, latent.base + residual * torch.tensor([0.0, 0.5, 1.0]))
+    state = {k: v for k, v in model.state_dict().items() if k != "regressor.trust"}
+    model.load_state_dict(
+        state
+    )  # a state dict from before the trust: strict loading succeeds, with full trust
+    assert model.regressor.trust.tolist() == [1.0, 1.0, 1.0]
+
+
+def _batches(cache: Cache, idx: np.ndarray):
+    from torch.utils.data import DataLoader
+
+    from prinet.preprocess.dataset import CacheDataset, collate_batches
+
+    return DataLoader(CacheDataset(cache, idx), batch_size=64, collate_fn=collate_batches)

@@ -80,6 +80,9 @@ def test_two_stage_copies_encoders_and_fine_tunes_them_slowly(tiny_cache, tmp_pa
     stage1_summary = json.loads((run / "stage1" / "image_only" / "summary.json").read_text())
     assert image["image_head.prior.trust"].tolist() == pytest.approx(stage1_summary["image_trust"])
     assert 0 < enc_shift <= 3e-6 and head_shift > 5e-4
+    # the switch's residual trust is fitted on the validation views without a point: here there is none
+    assert summary["residual_trust"] is None
+    assert load_model(run / "best.ckpt").model.regressor.trust.tolist() == [1.0, 1.0, 1.0]
     # rerunning reuses every finished stage; without --resume an existing run is refused
     assert train_stages(run, tiny_cache, "prinet", train=cfg, resume=True, progress=False) == summary
     with pytest.raises(ValueError, match="already holds a training run"):

@@ -129,12 +129,27 @@ class ResidualRegressor(nn.Module):
     The residual ``Delta y = H_F`` is computed from the k-dim latent only, so a server holding this module
     needs nothing from the edge but ``z`` and the 3-value base estimate ``y^c``.
 
+    ``trust`` (3,), a buffer, scales the residual per axis (:meth:`correction`). It is 1, eq. (11) exactly,
+    except for PRI-Net's switch (``ModelConfig.empty_fallback``), where the residual corrects the image estimate
+    on empty depth views only: there it is fitted after training as the least-squares scale of the residual,
+    clamped to [0, 1], on the validation samples without a point (:func:`prinet.train.prior.fit_residual_trust`),
+    as the image head's :class:`BoxPrior` trust is. A state dict from before it existed loads with 1.
+
     Shapes: z (B, k), y_img (B, 3) -> (B, 3)
     """
 
     def __init__(self, k: int) -> None:
         super().__init__()
         self.residual = MLPHead(k)
+        self.register_buffer("trust", torch.ones(3))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        state_dict.setdefault(prefix + "trust", torch.ones(3))  # a checkpoint from before it: full trust
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def correction(self, z: Tensor) -> Tensor:
+        """The residual ``trust * H_F(z)``. Shapes: (B, k) -> (B, 3)"""
+        return self.trust * self.residual(z)
 
     def forward(self, z: Tensor, y_img: Tensor) -> Tensor:
-        return y_img + self.residual(z)  # eq. (11)
+        return y_img + self.correction(z)  # eq. (11)

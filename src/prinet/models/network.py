@@ -339,7 +339,7 @@ class PRINet(LocalizationModel):
     def regress(self, latent: Latent) -> Tensor:
         z = latent.z[:, : self.cfg.latent_dim]  # the bottleneck's part (the class cue follows it)
         if self.fallback and latent.seen is not None:  # the residual corrects the image base only
-            return latent.base + self.regressor.residual(z) * (~latent.seen).unsqueeze(1)
+            return latent.base + self.regressor.correction(z) * (~latent.seen).unsqueeze(1)
         return self.regressor(z, latent.base)  # eq. (11): y^c + H_F(z)
 
 

@@ -57,7 +57,13 @@ from prinet.train.data import (
 )
 from prinet.train.hardware import check_hardware, check_loader_workers
 from prinet.train.module import LocalizationModule, describe_groups, optimizer_groups
-from prinet.train.prior import answered_by_image, fit_box_prior, fit_depth_prior, fit_image_trust
+from prinet.train.prior import (
+    answered_by_image,
+    fit_box_prior,
+    fit_depth_prior,
+    fit_image_trust,
+    fit_residual_trust,
+)
 from prinet.train.records import (
     DataRecord,
     GroupRecord,
@@ -434,13 +440,17 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
             trainer.validate(module, datamodule=data, verbose=False)
     head = getattr(module.model, "image_head", None)
     trusts = getattr(head, "prior", None) is not None and "image" not in req.init_from  # copied: its own
-    class_fit = None  # the class head's own stage, over the best checkpoint
-    if trainer.is_global_zero and (trusts or module.model.class_head is not None):
+    switch = getattr(module.model, "fallback", False)  # its residual's trust, on the views without a point
+    class_fit = residual_trust = None  # the class head's own stage, over the best checkpoint
+    if trainer.is_global_zero and (trusts or switch or module.model.class_head is not None):
         best, fitted = load_model(out / BEST).model, []
+        val = answered_by_image(best, cache_obj, indices["val"])
         if trusts:
-            val = answered_by_image(best, cache_obj, indices["val"])
             trust = fit_image_trust(best, cache_obj, val, space) if len(val) else None
             fitted += ["image_head.prior.trust"] if trust is not None else []
+        if switch and len(val):
+            residual_trust = fit_residual_trust(best, cache_obj, val, space)
+            fitted += ["regressor.trust"]
         if best.class_head is not None:
             class_fit = fit_class_head(
                 best, cache_obj, train_idx, indices["val"], train.class_steps, train.seed
@@ -462,6 +472,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         "wall_s": time.perf_counter() - t0,
         "resumed": state == "resume",
         "image_trust": trust,
+        "residual_trust": residual_trust,
         "class_head": class_fit,
     }
     if trainer.is_global_zero:

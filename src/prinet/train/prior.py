@@ -19,10 +19,12 @@ validation flights ask (``BoxPrior.trust``).
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 
 import numpy as np
 import torch
 
+from prinet.models.batch import Batch
 from prinet.models.encoders import geo_channel_means
 from prinet.models.heads import DepthHead, ImageHead, box_size_features
 from prinet.models.network import LocalizationModel
@@ -117,25 +119,67 @@ def fit_image_trust(
     head = getattr(model, "image_head", None)
     if not isinstance(head, ImageHead) or head.prior is None:
         return None
-    if len(indices) == 0:
-        raise ValueError(f"{cache.root}: no validation sample to fit the image head's trust on")
     prior = head.prior
+
+    def parts(batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        line = prior(batch.bbox)
+        return line, model.encode(batch).y_img - line
+
+    trust = _fit_trust(model, cache, indices, space, prior.trust, parts, "the image head's trust")
+    log.info("image trust: %s on %d validation samples", [round(t, 3) for t in trust], len(indices))
+    return trust
+
+
+def fit_residual_trust(
+    model: LocalizationModel, cache: Cache, indices: np.ndarray, space: TargetSpace
+) -> list[float] | None:
+    """Set PRI-Net's switch's ``regressor.trust`` to the per-axis least-squares scale of the residual on the
+    samples ``indices`` (the validation samples it answers with its image estimate: :func:`answered_by_image`),
+    clamped to [0, 1]; returns it, or ``None`` where the model is not a switch (``ModelConfig.empty_fallback``).
+    The answer there is ``y^c + trust * residual``: 0 keeps the image estimate alone. On held-out flights the
+    residual, trained on the few training views without a point, moved the image estimate more than it
+    corrected it (docs/accuracy.md, "Regimes")."""
+    if not getattr(model, "fallback", False):
+        return None
+    regressor = model.regressor
+
+    def parts(batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        latent = model.encode(batch)
+        return latent.base, regressor.correction(latent.z[:, : model.cfg.latent_dim])
+
+    trust = _fit_trust(model, cache, indices, space, regressor.trust, parts, "the residual's trust")
+    log.info("residual trust: %s on %d validation samples", [round(t, 3) for t in trust], len(indices))
+    return trust
+
+
+def _fit_trust(
+    model: LocalizationModel,
+    cache: Cache,
+    indices: np.ndarray,
+    space: TargetSpace,
+    trust: torch.Tensor,
+    parts: Callable[[Batch], tuple[torch.Tensor, torch.Tensor]],
+    what: str,
+) -> list[float]:
+    """Set the buffer ``trust`` (3,) to ``argmin_s ||y - (base + s * correction)||^2`` per axis, clamped to
+    [0, 1], over the samples ``indices`` (``parts(batch)`` gives base and correction at full trust, standardised
+    like the targets ``y``); returns it."""
+    if len(indices) == 0:
+        raise ValueError(f"{cache.root}: no validation sample to fit {what} on")
     was_training = model.training
     model.eval()
-    prior.trust.fill_(1.0)
+    trust.fill_(1.0)
     num, den = torch.zeros(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64)
     loader = torch.utils.data.DataLoader(
         CacheDataset(cache, indices), batch_size=64, collate_fn=collate_batches
     )
     with torch.inference_mode():
         for batch in loader:
-            line = prior(batch.bbox).double()
-            correction = model.encode(batch).y_img.double() - line  # (B, 3)
+            base, correction = (t.double() for t in parts(batch))  # (B, 3) each
             y = space.encode(batch.target.double(), batch.bbox.double())  # (B, 3) standardised
-            num += (correction * (y - line)).sum(dim=0)
+            num += (correction * (y - base)).sum(dim=0)
             den += correction.square().sum(dim=0)
-    trust = (num / den.clamp(min=1e-12)).clamp(0.0, 1.0)
-    prior.trust.copy_(trust.float())
+    fitted = (num / den.clamp(min=1e-12)).clamp(0.0, 1.0)
+    trust.copy_(fitted.float())
     model.train(was_training)
-    log.info("image trust: %s on %d validation samples", [round(float(t), 3) for t in trust], len(indices))
-    return [float(t) for t in trust]
+    return [float(t) for t in fitted]
