@@ -185,7 +185,7 @@ def test_the_residual_trust_is_the_clamped_least_squares_scale_of_the_switch_s_r
         torch.as_tensor(cache.target[idx]).double(), torch.as_tensor(cache.column("bbox")[idx]).double()
     )
     needed = (y - base).numpy()  # what the residual would have to add to hit every target
-    noise = np.random.default_rng(1).standard_normal(needed.shape)
+    noise = np.random.default_rng(1).standard_normal(needed.shape) * needed.std(axis=0)  # as large as the need
     # a residual that is twice the needed one on x, the needed one plus noise on y, its negative on z
     residual = np.stack([2.0 * needed[:, 0], needed[:, 1] + noise[:, 1], -needed[:, 2]], axis=1)
     by_index = {int(i): torch.as_tensor(r, dtype=torch.float32) for i, r in zip(idx, residual)}
