@@ -13,7 +13,7 @@ from prinet.profiles import model_profile
 from prinet.storage import read_json
 from prinet.train import TrainConfig, train_run
 from prinet.train.checkpoint import load_model
-from prinet.train.class_head import class_indices, train_head
+from prinet.train.class_head import PATIENCE, class_indices, train_head
 from prinet.train.data import cache_classes, check_classes, part_indices
 from prinet.train.evaluate import predict_m, predict_outputs
 from prinet.train.fit import with_classes
@@ -133,6 +133,10 @@ def test_train_head_learns_and_folds_its_standardisation():
     first = {k: v.clone() for k, v in head.state_dict().items()}
     train_head(head, x[:400], y[:400], x[400:], y[400:], steps=800, seed=0)  # a refit starts afresh
     assert all(torch.equal(first[k], v) for k, v in head.state_dict().items())
+    # labels the inputs do not carry: validation stops improving, and the fit stops PATIENCE steps after its best
+    noise = torch.randint(0, 4, (600,), generator=g)
+    result = train_head(head, x[:400], noise[:400], x[400:], noise[400:], steps=20_000, seed=0)
+    assert result["stopped_step"] == result["best_step"] + PATIENCE < 20_000
     noise = MLPHead(3, out=4)
     shuffled = y[torch.randperm(600, generator=g)]
     assert train_head(noise, x[:400], shuffled[:400], x[400:], shuffled[400:], 800)["val_accuracy"] < 0.45

@@ -34,6 +34,7 @@ from prinet.preprocess.dataset import CacheDataset, collate_batches
 
 log = logging.getLogger(__name__)
 EVAL_EVERY = 100  # steps between validations
+PATIENCE = 500  # steps without a lower validation cross-entropy before the fit stops
 BATCH_SIZE = 64
 LR = 1e-3
 
@@ -101,10 +102,11 @@ def train_head(
     head: nn.Module, x: Tensor, y: Tensor, xv: Tensor, yv: Tensor, steps: int, seed: int = 0
 ) -> dict:
     """Train ``head`` (an :class:`~prinet.models.heads.MLPHead`, re-initialised from ``seed``) on inputs ``x`` and
-    labels ``y`` for ``steps`` Adam steps, keeping the step with the lowest cross-entropy on ``xv``, ``yv`` (the last step without
+    labels ``y`` for at most ``steps`` Adam steps, keeping the step with the lowest cross-entropy on ``xv``, ``yv``
+    (validated every ``EVAL_EVERY`` steps, stopped ``PATIENCE`` steps after the best; the last step without
     validation samples); the inputs are standardised with ``x``'s statistics and the standardisation is folded
-    into the first layer at the end. Returns ``steps``, ``best_step``, the sample counts and the validation
-    accuracy and cross-entropy (``None`` without validation samples). Shapes: x (N, D), y (N,) class indices."""
+    into the first layer at the end. Returns ``steps``, ``stopped_step``, ``best_step``, the sample counts and the
+    validation accuracy and cross-entropy (``None`` without validation samples). Shapes: x (N, D), y (N,) class indices."""
     with torch.random.fork_rng():  # a fresh head, whatever it held: the fit depends on the data and seed only
         torch.manual_seed(seed)
         for layer in (head.fc1, head.fc2):
@@ -115,8 +117,10 @@ def train_head(
     generator = torch.Generator().manual_seed(seed)
     optimizer = torch.optim.Adam(head.parameters(), lr=LR)
     best: dict = {"loss": float("inf"), "step": steps, "accuracy": None, "state": None}
+    step = 0
     with one_thread():
-        for step in range(1, steps + 1):
+        while step < steps and (best["state"] is None or step - best["step"] < PATIENCE):
+            step += 1
             rows = torch.randint(0, len(y), (min(BATCH_SIZE, len(y)),), generator=generator)
             loss = F.cross_entropy(head((x[rows] - mean) / std), y[rows])
             optimizer.zero_grad()
@@ -138,6 +142,7 @@ def train_head(
         head.fc1.weight.copy_(weight)
     return {
         "steps": steps,
+        "stopped_step": step,
         "best_step": best["step"],
         "train_samples": int(len(y)),
         "val_samples": int(len(yv)),

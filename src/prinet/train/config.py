@@ -43,7 +43,7 @@ class TrainConfig:
     - ``lambda_fusion``, ``lambda_img``, ``lambda_depth``: λ1..λ3 of eq. (12); ``beta``: β of eq. (15) on the
       batch mean of the per-sample KL. ``loss``: ``mse`` or ``smooth_l1`` (``smooth_l1_beta`` its knee),
       on standardised targets, averaged over the three axes.
-    - ``class_steps``: Adam steps of the class head (``ModelConfig.classes``, set from the cache's labels when this
+    - ``class_steps``: at most this many Adam steps of the class head (``ModelConfig.classes``, set from the cache's labels when this
       is > 0), fitted on its own after the position training, over the best checkpoint's frozen latents
       (:mod:`prinet.train.class_head`; the position is that of a run without it, bit for bit). A cross-entropy term
       beside the position losses was measured and not adopted: a head trained with the position stops where
