@@ -185,9 +185,12 @@ def test_the_residual_trust_is_the_clamped_least_squares_scale_of_the_switch_s_r
         torch.as_tensor(cache.target[idx]).double(), torch.as_tensor(cache.column("bbox")[idx]).double()
     )
     needed = (y - base).numpy()  # what the residual would have to add to hit every target
-    noise = np.random.default_rng(1).standard_normal(needed.shape) * needed.std(axis=0)  # as large as the need
-    # a residual that is twice the needed one on x, the needed one plus noise on y, its negative on z
-    residual = np.stack([2.0 * needed[:, 0], needed[:, 1] + noise[:, 1], -needed[:, 2]], axis=1)
+    # on y the needed one plus an error orthogonal to it and as large: the least-squares scale is 1/2 exactly
+    error = np.random.default_rng(1).standard_normal(len(needed))
+    error -= needed[:, 1] * (error @ needed[:, 1]) / (needed[:, 1] @ needed[:, 1])
+    error *= np.linalg.norm(needed[:, 1]) / np.linalg.norm(error)
+    # a residual twice the needed one on x (scale 1/2), that one plus the error on y (1/2), its negative on z (0)
+    residual = np.stack([2.0 * needed[:, 0], needed[:, 1] + error, -needed[:, 2]], axis=1)
     by_index = {int(i): torch.as_tensor(r, dtype=torch.float32) for i, r in zip(idx, residual)}
     regressor = model.regressor
     monkeypatch.setattr(
@@ -198,7 +201,7 @@ def test_the_residual_trust_is_the_clamped_least_squares_scale_of_the_switch_s_r
     trust = fit_residual_trust(model, cache, idx, space)
     expected = np.clip((residual * needed).sum(0) / (residual * residual).sum(0), 0, 1)
     assert trust == pytest.approx(expected.tolist(), abs=1e-5)
-    assert trust[0] == pytest.approx(0.5, abs=1e-5) and trust[2] == 0.0 and 0 < trust[1] < 1
+    assert trust == pytest.approx([0.5, 0.5, 0.0], abs=1e-5)
     assert regressor.trust.tolist() == pytest.approx(trust)
 
 
