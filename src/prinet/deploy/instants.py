@@ -329,7 +329,8 @@ def _answer_classes(mode, t_f, probs_f, classes, query_t, at) -> tuple[np.ndarra
     elif mode == "causal":
         index, prob = online(probs_f, np.zeros(len(t_f), np.int64))
         seen = np.searchsorted(t_f, query_t + SAME_INSTANT_S, side="right")  # frames up to each query
-        decided[seen > 0], decided_p[seen > 0] = index[seen[seen > 0] - 1], prob[seen[seen > 0] - 1]
+        after = seen > 0  # a query before the first frame has no decision
+        decided[after], decided_p[after] = index[seen[after] - 1], prob[seen[after] - 1]
     ids = np.asarray((*classes, -1), np.int64)  # head index -> class id, and -1 (none) -> -1
     return ids[decided], decided_p, ids[own], own_p
 

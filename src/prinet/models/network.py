@@ -336,11 +336,15 @@ class PRINet(LocalizationModel):
         seen = self._seen(batch).unsqueeze(1).to(f.dtype)  # (B, 1)
         return torch.cat([f, y_depth.detach() * seen, seen], dim=1)
 
+    def residual(self, latent: Latent) -> Tensor:
+        """The regressor's correction ``trust * H_F(z)`` of the base, from the bottleneck's part of z (the class
+        cue follows it). Shapes: -> (B, 3)"""
+        return self.regressor.correction(latent.z[:, : self.cfg.latent_dim])
+
     def regress(self, latent: Latent) -> Tensor:
-        z = latent.z[:, : self.cfg.latent_dim]  # the bottleneck's part (the class cue follows it)
         if self.fallback and latent.seen is not None:  # the residual corrects the image base only
-            return latent.base + self.regressor.correction(z) * (~latent.seen).unsqueeze(1)
-        return self.regressor(z, latent.base)  # eq. (11): y^c + H_F(z)
+            return latent.base + self.residual(latent) * (~latent.seen).unsqueeze(1)
+        return latent.base + self.residual(latent)  # eq. (11): y^c + H_F(z)
 
 
 class ImageOnly(LocalizationModel):

@@ -141,13 +141,12 @@ def fit_residual_trust(
     corrected it (docs/accuracy.md, "Regimes")."""
     if not getattr(model, "fallback", False):
         return None
-    regressor = model.regressor
 
     def parts(batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
         latent = model.encode(batch)
-        return latent.base, regressor.correction(latent.z[:, : model.cfg.latent_dim])
+        return latent.base, model.residual(latent)
 
-    trust = _fit_trust(model, cache, indices, space, regressor.trust, parts, "the residual's trust")
+    trust = _fit_trust(model, cache, indices, space, model.regressor.trust, parts, "the residual's trust")
     log.info("residual trust: %s on %d validation samples", [round(t, 3) for t in trust], len(indices))
     return trust
 
