@@ -60,7 +60,13 @@ def test_no_track_answers_the_frames_alone_and_causal_is_the_online_tracker():
     np.testing.assert_array_equal(none.position, pos)
     prior = (np.zeros(3), np.full(3, 5.0))
     causal = answer_instants(frames, pos, sigma, queries, "causal", TrackConfig(), prior)
-    assert causal.source[0] == "none" and causal.position[0].tolist() == [0, 0, 0]  # before any frame
+    # before the first frame: that frame's answer once it arrives, 1 s back, with the sigma of 1 s forward
+    first = OnlineTracker(TrackConfig())
+    first.update(t[0], pos[0], sigma[0])
+    assert causal.source[0] == "extrapolated" and causal.gap_s[0] == pytest.approx(1.0)
+    np.testing.assert_array_equal(causal.position[0], first.answer(t[0]).position[0])
+    np.testing.assert_array_equal(causal.sigma[0], first.answer(t[0] + 1.0).sigma[0])
+    assert (causal.sigma[0] > sigma[0]).all()
     tracker = OnlineTracker(TrackConfig())
     for i in range(12):
         tracker.update(t[i], pos[i], sigma[i])
@@ -143,14 +149,16 @@ def test_the_class_per_mode():
     # smooth: the mean over every frame of the flight, (0.35, 0.65), on every query of it, before its first too
     assert smooth.class_id.tolist() == [2] * 8 + [-1]
     np.testing.assert_allclose(smooth.class_prob[:8], 0.65, rtol=1e-12)
-    # causal: the running mean up to each query; none before the first frame, nor in a flight without frames
+    # causal: the running mean up to each query; before the first frame the first frame's (as the position
+    # waits for it); none in a flight without frames
     running = np.cumsum(FLIGHT_PROBS, axis=0) / np.arange(1, 7)[:, None]
-    assert causal.class_id.tolist() == [-1, 7, 7, 2, 2, 2, 2, 2, -1]
+    assert causal.class_id.tolist() == [7, 7, 7, 2, 2, 2, 2, 2, -1]
     np.testing.assert_allclose(causal.class_prob[1:7], running.max(axis=1), rtol=1e-12)
-    assert causal.class_prob[7] == causal.class_prob[3] and np.isnan(causal.class_prob[[0, 8]]).all()
+    assert causal.class_prob[0] == causal.class_prob[1] and causal.class_prob[7] == causal.class_prob[3]
+    assert np.isnan(causal.class_prob[8])
     # none: the frames' own answers only
     assert none.class_id.tolist() == none.frame_class.tolist() == [7, 2, 2, 2, 2, 2]
-    assert [r.classification for r in causal.rows()] == [None, 7, 7, 2, 2, 2, 2, 2, None]
+    assert [r.classification for r in causal.rows()] == [7, 7, 7, 2, 2, 2, 2, 2, None]
 
 
 def test_the_class_probabilities_must_fit_the_frames_and_classes():
@@ -174,9 +182,22 @@ def test_the_side_file_keeps_the_classes_and_reads_one_from_before_them(tmp_path
     for k in ("class_id", "class_prob", "frame_class", "frame_class_prob"):
         np.testing.assert_array_equal(getattr(back, k), getattr(ans, k))
     lines = path.read_text().splitlines()
-    assert lines[0].endswith(",class,class_prob,frame_class,frame_class_prob") and lines[1].endswith(",,,,")
+    assert lines[0].endswith(",class,class_prob,frame_class,frame_class_prob")
+    assert lines[1].endswith(",7,0.9,,") and lines[-1].endswith(",,,,")  # no frame of its own; no frame at all
     old = tmp_path / "old.detail.csv"  # the columns before classification
     old.write_text("".join(",".join(line.split(",")[:-4]) + "\n" for line in lines))
     before = read_detail_csv(old)
     np.testing.assert_array_equal(before.position, ans.position)
     assert (before.class_id == -1).all() and np.isnan(before.frame_class_prob).all()
+
+
+def test_the_frames_with_a_point_decide_the_class():
+    rng = np.random.default_rng(5)
+    frames, pos, sigma, _ = _flight(rng, n=6)
+    for f in frames[:2]:
+        f.empty = True  # two confident frames without a point read the other class
+    probs = np.array([[0.95, 0.05]] * 2 + [[0.4, 0.6]] * 4)
+    ans = answer_instants(frames, pos, sigma, None, "smooth", probs=probs, classes=CLASS_IDS)
+    assert ans.class_id.tolist() == [2] * 6 and np.allclose(ans.class_prob, 0.6)
+    causal = answer_instants(frames, pos, sigma, None, "causal", probs=probs, classes=CLASS_IDS)
+    assert causal.class_id.tolist() == [7, 7, 2, 2, 2, 2]

@@ -202,3 +202,22 @@ def test_a_cache_with_classes_the_run_does_not_know_is_refused(tiny_run, tiny_ca
     np.save(shard / "class_id.npy", ids)
     with pytest.raises(ValueError, match=r"class ids \[5\] that run .* does not know"):
         evaluate_run(tiny_run, cache)
+
+
+def test_frames_with_a_point_outvote_those_without():
+    from prinet.track.classes import offline, online
+
+    # one flight: two confident wrong frames without a point, then three right ones with a point (p0 0.4)
+    p0 = np.array([0.95, 0.95, 0.4, 0.4, 0.4])
+    probs, groups = np.stack([p0, 1 - p0], axis=1), np.zeros(5, np.int64)
+    trusted = np.array([False, False, True, True, True])
+    assert offline(probs, groups)[0].tolist() == [0] * 5  # the plain mean (0.62) follows the empty frames
+    index, prob = offline(probs, groups, trusted)
+    assert index.tolist() == [1] * 5 and np.allclose(prob, 0.6)
+    # online: the empty frames decide until the first trusted frame, which then decides alone
+    index, prob = online(probs, groups, trusted)
+    assert index.tolist() == [0, 0, 1, 1, 1] and np.allclose(prob, [0.95, 0.95, 0.6, 0.6, 0.6])
+    with pytest.raises(ValueError, match=r"expected trusted \(5,\), found \(4,\)"):
+        online(probs, groups, trusted[:4])
+    m = sequence_metrics(np.ones(5, np.int64), probs, groups, (0, 1), trusted=trusted)
+    assert m["track_offline"]["correct"] == 5 and m["track_online"]["correct"] == 3

@@ -5,15 +5,16 @@ camera frame); the estimates are the frames the model answered, with their sigma
 The track (:mod:`prinet.track`) weighs each estimate by its sigma, gates outliers, and answers any query time:
 ``smooth`` looks ahead (forward filter + Rauch-Tung-Striebel, for ``prinet predict``), ``causal`` answers each
 query from the frames up to it (the online filter of ``prinet edge``: one track per sequence, on the edge, which
-holds the timestamps), ``none`` answers only the frames themselves. Every answer says where it came from
+holds the timestamps; a query before a sequence's first frame waits for that frame), ``none`` answers only the frames themselves. Every answer says where it came from
 (:data:`SOURCES`); a sequence with no estimate at all gets the run's prior (the training mean, with the ceiling's
 sigma), flagged ``none``.
 
 For a run with a class head each answer also carries the drone's class: the sequence's decision from its frames'
-class probabilities (:mod:`prinet.track.classes`, one decision per sequence as a flight carries one drone):
+class probabilities (:mod:`prinet.track.classes`, one decision per sequence as a flight carries one drone; the
+frames with a LiDAR point outvote those without):
 ``smooth`` the mean over all its frames (``offline``), ``causal`` the running mean of the frames up to the query
 (:func:`~prinet.track.classes.online` over the sequence's frames, whose state lives where the position track's
-does; a query before the first frame has none), ``none`` each frame's own class. The frame's own class and probability are in
+does; a query before the first frame takes the first frame's), ``none`` each frame's own class. The frame's own class and probability are in
 the side file beside it.
 
 Shapes: positions, sigma (N, 3) m; times (N,) s; probs (N, C) in the order of the run's class ids
@@ -288,14 +289,14 @@ def _answer_sequence(
             )
         gated[has] = rejected[at[has]]
     pos, sig, source = np.array(pos, np.float64), np.array(sig, np.float64), np.asarray(source, object)
-    unanswered = ~np.isfinite(pos).all(axis=1)  # before a flight's first estimate online: the prior
+    unanswered = ~np.isfinite(pos).all(axis=1)  # a flight without any estimate: the prior
     if unanswered.any() and prior is not None:
         pos[unanswered], sig[unanswered], source[unanswered] = prior[0], prior[1], "none"
     if class_probs is None:
         no_class = (np.full(n, -1, np.int64), np.full(n, np.nan))
         classes = no_class + no_class
     else:
-        classes = _answer_classes(mode, t_f, class_probs[0][order], class_probs[1], query_t, at)
+        classes = _answer_classes(mode, t_f, empty_f, class_probs[0][order], class_probs[1], query_t, at)
     return Answers(
         [name] * n,
         query_t,
@@ -312,10 +313,11 @@ def _answer_sequence(
     )
 
 
-def _answer_classes(mode, t_f, probs_f, classes, query_t, at) -> tuple[np.ndarray, ...]:
+def _answer_classes(mode, t_f, empty_f, probs_f, classes, query_t, at) -> tuple[np.ndarray, ...]:
     """The class answers of one sequence's queries ``query_t`` (Q,) from its frames' probabilities ``probs_f``
-    (M, C) at the sorted times ``t_f`` (``at``: the frame at each query's instant, -1 for none): the decided
-    class id and probability (see the module docstring) and the frame's own. Shapes: -> 4 x (Q,)."""
+    (M, C) at the sorted times ``t_f`` (``empty_f``: no LiDAR point, outvoted by the frames with one; ``at``: the
+    frame at each query's instant, -1 for none): the decided class id and probability (see the module
+    docstring) and the frame's own. Shapes: -> 4 x (Q,)."""
     n = len(query_t)
     decided, decided_p = np.full(n, -1, np.int64), np.full(n, np.nan)
     own, own_p = np.full(n, -1, np.int64), np.full(n, np.nan)
@@ -324,13 +326,13 @@ def _answer_classes(mode, t_f, probs_f, classes, query_t, at) -> tuple[np.ndarra
     if mode == "none":
         decided, decided_p = own, own_p.copy()
     elif mode == "smooth" and len(t_f):
-        index, prob = offline(probs_f, np.zeros(len(t_f), np.int64))
+        index, prob = offline(probs_f, np.zeros(len(t_f), np.int64), ~empty_f)
         decided[:], decided_p[:] = index[0], prob[0]
-    elif mode == "causal":
-        index, prob = online(probs_f, np.zeros(len(t_f), np.int64))
-        seen = np.searchsorted(t_f, query_t + SAME_INSTANT_S, side="right")  # frames up to each query
-        after = seen > 0  # a query before the first frame has no decision
-        decided[after], decided_p[after] = index[seen[after] - 1], prob[seen[after] - 1]
+    elif mode == "causal" and len(t_f):
+        index, prob = online(probs_f, np.zeros(len(t_f), np.int64), ~empty_f)
+        # the frames up to each query; a query before the first frame waits for it, as its position does
+        seen = np.maximum(np.searchsorted(t_f, query_t + SAME_INSTANT_S, side="right"), 1)
+        decided[:], decided_p[:] = index[seen - 1], prob[seen - 1]
     ids = np.asarray((*classes, -1), np.int64)  # head index -> class id, and -1 (none) -> -1
     return ids[decided], decided_p, ids[own], own_p
 
@@ -342,7 +344,10 @@ def _gaps(t_f: np.ndarray, query_t: np.ndarray) -> np.ndarray:
 
 
 def _causal(t_f, pos_f, sig_f, query_t, config):
-    """The online filter as a live edge runs it: each query answered from the frames up to its time."""
+    """The online filter as a live edge runs it: each query answered from the frames up to its time, and a query
+    before the sequence's first frame (which no frame up to it answers) at that frame, as soon as it arrives: its
+    estimate, ``extrapolated`` back with the sigma the filter gives the same gap forward. A live edge answers
+    those instants late by that gap; every other answer is on time."""
     n = len(query_t)
     pos, sig = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
     source = np.full(n, "none", object)
@@ -350,16 +355,25 @@ def _causal(t_f, pos_f, sig_f, query_t, config):
     rejected = np.zeros(len(t_f), bool)
     tracker = OnlineTracker(config)
     q_order = np.argsort(query_t, kind="stable")
+    early = []  # queries before the first frame
     j = 0
     for q in q_order:
         while j < len(t_f) and t_f[j] <= query_t[q] + SAME_INSTANT_S:
             rejected[j] = bool(tracker.update(t_f[j], pos_f[j], sig_f[j]).rejected[0])
             j += 1
         if j == 0:
-            continue  # before the flight's first estimate: nothing to answer from yet
+            early.append(q)
+            continue
         a = tracker.answer(max(query_t[q], t_f[j - 1]))  # a frame up to SAME_INSTANT_S late is this instant's
         pos[q], sig[q], source[q] = a.position[0], a.sigma[0], a.source[0]
         track[q], gap[q] = a.track_id[0], a.gap_s[0]
+    if early and len(t_f):
+        first = OnlineTracker(config)
+        first.update(t_f[0], pos_f[0], sig_f[0])
+        lag = t_f[0] - query_t[early]  # (E,) s
+        at, grown = first.answer(t_f[0]), first.answer(t_f[0] + lag)
+        pos[early], sig[early], source[early] = at.position[0], grown.sigma, "extrapolated"
+        track[early], gap[early] = at.track_id[0], lag
     return pos, sig, source, track, gap, rejected
 
 

@@ -28,7 +28,7 @@ from prinet.geometry.camera import PinholeCamera
 from prinet.geometry.se3 import transform_points
 from prinet.preprocess.cache import Cache
 from prinet.track import classes as track_classes
-from prinet.train.baselines import box_size_px
+from prinet.train.baselines import FALLBACK_REASONS, box_size_px
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, range_masks
 
 TYPES_BY_ID = {t.class_id: t for t in DRONE_TYPES.values()}
@@ -145,14 +145,16 @@ def sequence_metrics(
     classes,
     range_m: np.ndarray | None = None,
     edges_m: tuple[float, ...] = DEFAULT_RANGE_EDGES_M,
+    trusted: np.ndarray | None = None,
 ) -> dict:
     """The model's class decisions scored per frame and per sequence (``groups``: each frame's sequence, frames
     in time order within one): ``frame`` (each frame's argmax), ``track_offline`` and ``track_online`` (every
-    frame given its track's decision, :func:`prinet.track.classes.offline` / ``online``), each a
+    frame given its track's decision, :func:`prinet.track.classes.offline` / ``online``, where the ``trusted``
+    frames, those with a LiDAR point, outvote the others), each a
     :func:`class_metrics`, and ``sequences``: the offline decision once per sequence against the sequence's
     class (the most frequent class of its labelled frames; ``mixed`` counts the sequences whose frames disagree).
 
-    Shapes: true_ids (N,); probs (N, C) in the order of ``classes``; groups (N,); range_m (N,) m.
+    Shapes: true_ids (N,); probs (N, C) in the order of ``classes``; groups (N,); range_m (N,) m; trusted (N,).
     """
     true_ids, classes = _ids(true_ids, "true_ids"), _classes(classes)
     probs, groups = np.asarray(probs, np.float64), np.asarray(groups)
@@ -161,11 +163,11 @@ def sequence_metrics(
             f"class metrics: expected probs of shape ({len(true_ids)}, {len(classes)}), found {probs.shape}"
         )
     ids = np.asarray(classes)
-    offline = ids[track_classes.offline(probs, groups)[0]]
+    offline = ids[track_classes.offline(probs, groups, trusted)[0]]
     decisions = {
         "frame": ids[probs.argmax(axis=1)],
         "track_offline": offline,
-        "track_online": ids[track_classes.online(probs, groups)[0]],
+        "track_online": ids[track_classes.online(probs, groups, trusted)[0]],
     }
     out = {k: class_metrics(true_ids, v, classes, range_m, edges_m) for k, v in decisions.items()}
     seq_true, seq_pred, mixed = [], [], 0
@@ -297,7 +299,10 @@ def evaluate_classes(
     range_m = np.linalg.norm(target, axis=1)
     seqs = cache.sequences[indices].astype(str)
     order = np.lexsort((cache.t[indices], seqs))  # time order within each sequence, for the online decision
-    model = sequence_metrics(true[order], probs[order], seqs[order], classes, range_m[order], edges_m)
+    seen = np.asarray(reason) != FALLBACK_REASONS.index("no_points")  # a point left under this interference
+    model = sequence_metrics(
+        true[order], probs[order], seqs[order], classes, range_m[order], edges_m, seen[order]
+    )
     train_ids = class_id[train_indices]
     majority = majority_class(train_ids, len(indices))
     camera, rect_from_lidar = cache.rectified_left, cache.rect_from_lidar
