@@ -126,6 +126,7 @@ def test_cross_validation_trains_every_fold_and_picks_the_best(tiny_cache, tmp_p
     assert vals[0]["test"] == vals[1]["test"] and not set(vals[0]["val"]) & set(vals[1]["val"])
     chosen = run / "folds" / str(summary["selected_fold"]) / "best.ckpt"
     assert (run / "best.ckpt").read_bytes() == chosen.read_bytes()
+    assert (run / "best.ckpt").samefile(chosen)  # one file on disk, linked
     # each finished fold keeps its best.ckpt (a stage-2 fold starts from it), not its last.ckpt (only for resuming)
     assert all((run / "folds" / str(i) / "best.ckpt").is_file() for i in range(2))
     assert not list((run / "folds").rglob("last.ckpt"))

@@ -11,6 +11,7 @@ every fold's (mean ± std). Folds are reused when finished and continued when ki
 from __future__ import annotations
 
 import logging
+import os
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -99,7 +100,10 @@ def fit_cv(out: str | Path, request: RunRequest, stages: bool = False) -> dict:
     if zero:
         src = out / "folds" / str(selected)
         with atomic_path(out / "best.ckpt") as tmp:
-            shutil.copyfile(src / "best.ckpt", tmp)
+            try:  # one file for both names (92 MB at 224 px); every writer replaces a checkpoint, none edits one
+                os.link(src / "best.ckpt", tmp)
+            except OSError:  # a file system without hard links
+                shutil.copyfile(src / "best.ckpt", tmp)
         write_json(out / rundir.NORMALISATION, read_json(src / rundir.NORMALISATION))
         fold_runs = tuple(str((out / "folds" / str(i)).resolve()) for i in range(n_folds))
         cv = CVRecord(n_folds, selected, stages, fold_runs, val_summary)
