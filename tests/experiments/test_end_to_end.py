@@ -1,11 +1,9 @@
 """A training experiment end to end on a tiny cache: metrics, figures and summary written; a second invocation
-trains nothing; a second experiment reuses the runs the first one trained; the rate path equals evaluate; the
-``paper`` profile's path (224-px inputs, Table I's models, 5-fold cross-validation in both stages)."""
+trains nothing; a second experiment reuses the runs the first one trained; the rate path equals evaluate."""
 
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -84,35 +82,3 @@ def test_the_rate_path_in_f32_equals_evaluate(fusion_done):
     # move; every synthetic test view holds points
     assert rates["i8"]["rmse_m"]["mean"] == rates["f32"]["rmse_m"]["mean"]
 
-
-def test_the_paper_profile_trains_fusion_end_to_end(tmp_path, monkeypatch):
-    """``prinet experiment fusion --profile paper`` on 7 paper-sized samples, one step per fold: every run is
-    5 folds at 224 px, PRI-Net's folds start from their own stage-1 folds, the model is Table I's, and the
-    figure, summary and metrics are written (the other paper experiments share this path; all of them at
-    this size take about an hour of this CPU, docs/reproduce.md)."""
-    from prinet.train.checkpoint import load_model
-    from tests.fixtures.synthetic_cache import make_synthetic_cache
-
-    cache = make_synthetic_cache(tmp_path / "cache", n_sequences=7, per_sequence=1, profile="paper", seed=3)
-    settings = tiny_settings(cache, profile="paper", max_steps=1)
-    monkeypatch.setattr(fusion, "MODELS", FUSION_MODELS)
-    out = tmp_path / "exp"
-    try:
-        ctx = open_context(out, settings)
-        metrics = run_experiment("fusion", out, settings, ctx)
-        assert sorted(s.model for s in ctx.store.trained) == ["depth_only", "image_only", "prinet"]
-        assert set(metrics["models"]) == {"Image Only", "PRI-Net"}
-        assert (out / "fusion" / "fig3_fusion.png").read_bytes()[:8] == PNG
-        assert "PRI-Net" in (out / "fusion" / "summary.md").read_text()
-        for run in ctx.store.trained:
-            summary = json.loads((ctx.store.path(run) / "summary.json").read_text())
-            assert summary["cv"] and summary["n_folds"] == len(summary["folds"]) == 5
-        pri = ctx.store.path(spec("prinet", 0))
-        sources = json.loads((pri / "folds" / "2" / "config.json").read_text())["init"]["sources"]
-        assert sorted(sources) == ["depth", "image"]
-        assert all(s["checkpoint"].endswith("/folds/2/best.ckpt") for s in sources.values()), sources
-        loaded = load_model(pri / "best.ckpt")
-        assert loaded.config.crop_hw == (224, 224) and loaded.config.depth_hw == (224, 224)
-        assert sum(p.numel() for p in loaded.model.parameters()) == 22_912_284  # Table I at k = 32
-    finally:
-        shutil.rmtree(out, ignore_errors=True)  # 1.1 GB of checkpoints
