@@ -13,3 +13,11 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     import torch
 
     torch.set_num_threads(1)
+
+#: Files that take minutes, run first: under ``--dist loadfile`` a long file handed out last keeps one worker busy
+#: after the other has finished (the paper profile's end to end, about 3 of the suite's minutes).
+FIRST = ("tests/experiments/test_paper_profile.py",)
+
+
+def pytest_collection_modifyitems(config, items):
+    items.sort(key=lambda item: not any(item.nodeid.startswith(f) for f in FIRST))  # stable: the rest keep order

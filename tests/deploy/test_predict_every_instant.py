@@ -29,7 +29,8 @@ def _template(path, rows):
 
 def template_class(deploy_run, template) -> tuple[tuple[int, float], list[int]]:
     """The offline decision over the frames paired on a one-flight template's rows (the class id of the mean of
-    the in-process server part's probabilities, and that mean's largest value), and the frames' own classes."""
+    the in-process server part's probabilities over the frames with a LiDAR point, all of them where none has
+    one, and that mean's largest value), and the frames' own classes."""
     from prinet.deploy.engine import TorchServer
     from prinet.deploy.pipeline import open_pipeline
     from tests.deploy.conftest import stacked
@@ -37,7 +38,9 @@ def template_class(deploy_run, template) -> tuple[tuple[int, float], list[int]]:
     deployment, pipeline, queries = open_pipeline(deploy_run.run, deploy_run.data, template=template)
     frames = list(pipeline.frames(queries.samples))
     _, _, probs = TorchServer(deployment).locate(*stacked(frames), [f.empty for f in frames])
-    mean, classes = probs.astype(np.float64).mean(axis=0), np.asarray(deployment.classes)
+    seen = ~np.asarray([f.empty for f in frames])
+    voters = probs[seen] if seen.any() else probs
+    mean, classes = voters.astype(np.float64).mean(axis=0), np.asarray(deployment.classes)
     return (int(classes[mean.argmax()]), float(mean.max())), classes[probs.argmax(axis=1)].tolist()
 
 

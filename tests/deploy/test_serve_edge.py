@@ -118,8 +118,9 @@ def test_edge_csv_equals_predict_csv(deploy_run, deployment, test_frames, tmp_pa
 
 
 def check_causal_classes(deployment, frames, detail) -> None:
-    """Each answer's class is the running mean of its flight's frame probabilities up to it (computed here, not by
-    :mod:`prinet.track.classes`), and each frame's own class is the in-process server part's."""
+    """Each answer's class is the running mean of its flight's frame probabilities up to it, over the frames with a
+    LiDAR point once there is one (computed here, not by :mod:`prinet.track.classes`; before the first frame, the
+    first frame's), and each frame's own class is the in-process server part's."""
     classes = np.asarray(deployment.classes)
     _, _, probs = TorchServer(deployment).locate(*stacked(frames), [f.empty for f in frames])
     assert classes.size >= 2 and probs.shape == (len(frames), classes.size)
@@ -127,13 +128,14 @@ def check_causal_classes(deployment, frames, detail) -> None:
         rows = np.flatnonzero(np.asarray(detail.sequence) == name)
         mine = [i for i, f in enumerate(frames) if f.sequence == name]  # in time order
         t_f = np.asarray([frames[i].t for i in mine])
-        p = probs[mine].astype(np.float64)
-        running = np.asarray([p[: i + 1].sum(axis=0) / (i + 1) for i in range(len(p))])  # (n, C)
+        p, lit = probs[mine].astype(np.float64), ~np.asarray([frames[i].empty for i in mine])
+        running = np.asarray(
+            [(p[: i + 1][lit[: i + 1]] if lit[: i + 1].any() else p[: i + 1]).mean(axis=0) for i in range(len(p))]
+        )  # (n, C)
         decided, prob = running.argmax(axis=1), running.max(axis=1)
-        seen = np.searchsorted(t_f, detail.t[rows] + 1e-4, side="right")
-        want = np.where(seen > 0, classes[decided[np.maximum(seen - 1, 0)]], -1)
-        assert detail.class_id[rows].tolist() == want.tolist()
-        np.testing.assert_allclose(detail.class_prob[rows][seen > 0], prob[seen[seen > 0] - 1], rtol=1e-12)
+        upto = np.maximum(np.searchsorted(t_f, detail.t[rows] + 1e-4, side="right"), 1) - 1
+        assert detail.class_id[rows].tolist() == classes[decided[upto]].tolist()
+        np.testing.assert_allclose(detail.class_prob[rows], prob[upto], rtol=1e-12)
         framed = rows[np.isfinite(detail.frame_position[rows]).all(axis=1)]  # the answers a frame gave
         assert framed.size and (detail.frame_class[np.setdiff1d(rows, framed)] == -1).all()
         own = probs[mine][[int(np.abs(t_f - t).argmin()) for t in detail.t[framed]]]
