@@ -20,4 +20,5 @@ FIRST = ("tests/experiments/test_paper_profile.py",)
 
 
 def pytest_collection_modifyitems(config, items):
-    items.sort(key=lambda item: not any(item.nodeid.startswith(f) for f in FIRST))  # stable: the rest keep order
+    # a stable sort: the rest keep their order
+    items.sort(key=lambda item: not any(item.nodeid.startswith(f) for f in FIRST))

@@ -130,7 +130,10 @@ def check_causal_classes(deployment, frames, detail) -> None:
         t_f = np.asarray([frames[i].t for i in mine])
         p, lit = probs[mine].astype(np.float64), ~np.asarray([frames[i].empty for i in mine])
         running = np.asarray(
-            [(p[: i + 1][lit[: i + 1]] if lit[: i + 1].any() else p[: i + 1]).mean(axis=0) for i in range(len(p))]
+            [
+                (p[: i + 1][lit[: i + 1]] if lit[: i + 1].any() else p[: i + 1]).mean(axis=0)
+                for i in range(len(p))
+            ]
         )  # (n, C)
         decided, prob = running.argmax(axis=1), running.max(axis=1)
         upto = np.maximum(np.searchsorted(t_f, detail.t[rows] + 1e-4, side="right"), 1) - 1

@@ -81,4 +81,3 @@ def test_the_rate_path_in_f32_equals_evaluate(fusion_done):
     # under the switch (empty_fallback) a view with points is answered by y^l, which the latent's dtype cannot
     # move; every synthetic test view holds points
     assert rates["i8"]["rmse_m"]["mean"] == rates["f32"]["rmse_m"]["mean"]
-

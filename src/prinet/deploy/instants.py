@@ -5,17 +5,17 @@ camera frame); the estimates are the frames the model answered, with their sigma
 The track (:mod:`prinet.track`) weighs each estimate by its sigma, gates outliers, and answers any query time:
 ``smooth`` looks ahead (forward filter + Rauch-Tung-Striebel, for ``prinet predict``), ``causal`` answers each
 query from the frames up to it (the online filter of ``prinet edge``: one track per sequence, on the edge, which
-holds the timestamps; a query before a sequence's first frame waits for that frame), ``none`` answers only the frames themselves. Every answer says where it came from
-(:data:`SOURCES`); a sequence with no estimate at all gets the run's prior (the training mean, with the ceiling's
-sigma), flagged ``none``.
+holds the timestamps; a query before a sequence's first frame waits for that frame), ``none`` answers only the
+frames themselves. Every answer says where it came from (:data:`SOURCES`); a sequence with no estimate at all
+gets the run's prior (the training mean, with the ceiling's sigma), flagged ``none``.
 
 For a run with a class head each answer also carries the drone's class: the sequence's decision from its frames'
 class probabilities (:mod:`prinet.track.classes`, one decision per sequence as a flight carries one drone; the
 frames with a LiDAR point outvote those without):
 ``smooth`` the mean over all its frames (``offline``), ``causal`` the running mean of the frames up to the query
 (:func:`~prinet.track.classes.online` over the sequence's frames, whose state lives where the position track's
-does; a query before the first frame takes the first frame's), ``none`` each frame's own class. The frame's own class and probability are in
-the side file beside it.
+does; a query before the first frame takes the first frame's), ``none`` each frame's own class. The frame's own
+class and probability are in the side file beside it.
 
 Shapes: positions, sigma (N, 3) m; times (N,) s; probs (N, C) in the order of the run's class ids
 """
