@@ -183,9 +183,8 @@ def test_the_side_file_keeps_the_classes_and_reads_one_from_before_them(tmp_path
         np.testing.assert_array_equal(getattr(back, k), getattr(ans, k))
     lines = path.read_text().splitlines()
     assert lines[0].endswith(",class,class_prob,frame_class,frame_class_prob")
-    assert lines[1].endswith(",7,0.9,,") and lines[-1].endswith(
-        ",,,,"
-    )  # no frame of its own; no frame at all
+    assert lines[1].endswith(",7,0.9,,")  # a class, no frame of its own
+    assert lines[-1].endswith(",,,,")  # a flight without frames: neither
     old = tmp_path / "old.detail.csv"  # the columns before classification
     old.write_text("".join(",".join(line.split(",")[:-4]) + "\n" for line in lines))
     before = read_detail_csv(old)

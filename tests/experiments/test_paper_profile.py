@@ -54,9 +54,8 @@ def test_every_paper_experiment_trains_end_to_end(paper_cache, tmp_path, monkeyp
             assert (out / name / figure).read_bytes()[:8] == PNG, name
             assert (out / name / "summary.md").is_file(), name
         assert (out / "ib-noise" / "table2.md").is_file()
-        assert "skipped" in json.loads(
-            (out / "classify" / "metrics.json").read_text()
-        )  # no class head (Table I)
+        classify = json.loads((out / "classify" / "metrics.json").read_text())
+        assert "skipped" in classify  # the paper profile trains no class head (Table I)
         for source in ("Fig. 2", "Fig. 3", "Fig. 4", "Table II", "Fig. 5"):
             assert f"| {source} |" in report, source
         store = open_context(out, settings).store
