@@ -355,25 +355,22 @@ def _causal(t_f, pos_f, sig_f, query_t, config):
     rejected = np.zeros(len(t_f), bool)
     tracker = OnlineTracker(config)
     q_order = np.argsort(query_t, kind="stable")
-    early = []  # queries before the first frame
-    j = 0
-    for q in q_order:
+    # the queries before the first frame (t_f holds at least one: a sequence without frames never gets here)
+    early = q_order[: np.searchsorted(query_t[q_order], t_f[0] - SAME_INSTANT_S, side="left")]
+    rejected[0] = bool(tracker.update(t_f[0], pos_f[0], sig_f[0]).rejected[0])
+    if len(early):
+        lag = t_f[0] - query_t[early]  # (E,) s
+        at, grown = tracker.answer(t_f[0]), tracker.answer(t_f[0] + lag)
+        pos[early], sig[early], source[early] = at.position[0], grown.sigma, "extrapolated"
+        track[early], gap[early] = at.track_id[0], lag
+    j = 1
+    for q in q_order[len(early) :]:
         while j < len(t_f) and t_f[j] <= query_t[q] + SAME_INSTANT_S:
             rejected[j] = bool(tracker.update(t_f[j], pos_f[j], sig_f[j]).rejected[0])
             j += 1
-        if j == 0:
-            early.append(q)
-            continue
         a = tracker.answer(max(query_t[q], t_f[j - 1]))  # a frame up to SAME_INSTANT_S late is this instant's
         pos[q], sig[q], source[q] = a.position[0], a.sigma[0], a.source[0]
         track[q], gap[q] = a.track_id[0], a.gap_s[0]
-    if early and len(t_f):
-        first = OnlineTracker(config)
-        first.update(t_f[0], pos_f[0], sig_f[0])
-        lag = t_f[0] - query_t[early]  # (E,) s
-        at, grown = first.answer(t_f[0]), first.answer(t_f[0] + lag)
-        pos[early], sig[early], source[early] = at.position[0], grown.sigma, "extrapolated"
-        track[early], gap[early] = at.track_id[0], lag
     return pos, sig, source, track, gap, rejected
 
 

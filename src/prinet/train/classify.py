@@ -283,8 +283,9 @@ def evaluate_classes(
     """The ``classification`` entry of an evaluation of samples ``indices``; None when none carries a class id.
 
     ``classes`` and :func:`sequence_metrics` of the model's ``probs`` (sequences from the cache, range the true
-    range, the samples with a LiDAR point left under this evaluation's interference trusted), and ``baselines``: ``majority`` and ``size`` (:class:`SizeClassifier` on the depth of the
-    ``lidar_cluster`` positions ``lidar_cluster_lidar``; where it fell back to ``box_fit``, ``reason`` >= 0, the
+    range, the samples with a LiDAR point left under this evaluation's interference trusted), and
+    ``baselines``: ``majority`` and ``size`` (:class:`SizeClassifier` on the depth of the ``lidar_cluster``
+    positions ``lidar_cluster_lidar``; where it fell back to ``box_fit``, ``reason`` >= 0, the
     depth came from the box size itself, so the size classifier answers the majority class and ``no_depth``
     counts those evaluated samples), each a :func:`class_metrics` on the same samples.
 
