@@ -5,13 +5,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from prinet.deploy.instants import (
-    answer_instants,
-    detail_path,
-    order_as_template,
-    read_detail_csv,
-    write_detail_csv,
-)
+from prinet.deploy.detail import detail_path, read_detail_csv, write_detail_csv
+from prinet.deploy.instants import answer_instants, order_as_template
 from prinet.track import OnlineTracker, TrackConfig
 
 

@@ -10,7 +10,7 @@ import pytest
 from prinet.cli import main
 from prinet.data.mmaud import open_dataset
 from prinet.data.results import read_results_csv
-from prinet.deploy.instants import read_detail_csv
+from prinet.deploy.detail import read_detail_csv
 
 
 def _test_flight(deploy_run):

@@ -19,8 +19,8 @@ from prinet.cli import main
 from prinet.data.results import read_results_csv
 from prinet.deploy.client import LatentClient
 from prinet.deploy.codec import decode_reply, encode_request
+from prinet.deploy.detail import read_detail_csv
 from prinet.deploy.engine import TorchServer
-from prinet.deploy.instants import read_detail_csv
 from prinet.deploy.keys import client_keys, create_keys
 from tests.deploy.conftest import request_reply, stacked, thread_server
 

@@ -100,8 +100,9 @@ def finish(args: argparse.Namespace, result, queries, deployment) -> int:
     """Answer the queries from the frames' estimates, write the CSV, its side file (and the summary JSON), print
     the summary."""
     from prinet.data.results import write_results_csv
+    from prinet.deploy.detail import detail_path, write_detail_csv
     from prinet.deploy.edge import format_summary
-    from prinet.deploy.instants import detail_path, order_as_template, track_answers, write_detail_csv
+    from prinet.deploy.instants import order_as_template, track_answers
     from prinet.storage import write_json
 
     answers = track_answers(result, queries, deployment, args.track, args.motion)

@@ -59,7 +59,7 @@ def _labels(args: argparse.Namespace) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from prinet.data.results import read_results_csv
-    from prinet.deploy.instants import detail_path, read_detail_csv
+    from prinet.deploy.detail import detail_path, read_detail_csv
     from prinet.plots import plot_confusion
     from prinet.score import format_score, score_results
     from prinet.score_plots import plot_flights
