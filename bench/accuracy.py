@@ -38,9 +38,9 @@ from prinet.preprocess.cache import CacheConfig  # noqa: E402
 from prinet.preprocess.dataset import NoiseConfig  # noqa: E402
 from prinet.storage import read_json  # noqa: E402
 from prinet.train import TrainConfig, evaluate_run, stage1_roles, train_run, train_stages  # noqa: E402
-from prinet.train.fit import quiet_lightning_logs  # noqa: E402
 from prinet.train.records import EvalResult, read_eval, write_eval  # noqa: E402
 from prinet.train.stages import fusion_train  # noqa: E402
+from prinet.train.trainer import quiet_lightning_logs  # noqa: E402
 
 MODELS = (("Image Only", "stage1/image_only"), ("Depth Only", "stage1/depth_only"), ("PRI-Net", "."))
 # Other fusion variants (--fusion), each trained from the same seed's stage-1 runs into <seed>/<variant>.

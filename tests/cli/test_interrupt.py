@@ -158,7 +158,7 @@ def test_a_sigterm_lightning_swallowed_still_stops_the_run():
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
     from prinet.interrupt import Interrupted
-    from prinet.train.fit import sigterm_not_swallowed
+    from prinet.train.trainer import sigterm_not_swallowed
 
     with pytest.raises(Interrupted) as info, sigterm_not_swallowed(SimpleNamespace(received_sigterm=False)):
         raise SIGTERMException

@@ -9,9 +9,9 @@ from prinet.models import STAGE1_ROLES
 from prinet.profiles import model_profile
 from prinet.train.checkpoint import read_checkpoint
 from prinet.train.config import TrainConfig
-from prinet.train.fit import quiet_lightning, run_callbacks
 from prinet.train.module import LocalizationModule, epoch_seed, optimizer_groups
 from prinet.train.targets import TargetSpace
+from prinet.train.trainer import quiet_lightning, run_callbacks
 
 CFG = model_profile("quick")
 

@@ -130,7 +130,7 @@ def class_table(results: dict) -> tuple[str, dict | None]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from prinet.train.fit import quiet_lightning_logs
+    from prinet.train.trainer import quiet_lightning_logs
 
     quiet_lightning_logs(getattr(args, "debug", False))
     from prinet.demodata import preprocess_step, simulate_step

@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     from prinet.experiments import ORDER, run_all, run_experiment
     from prinet.experiments.plan import describe_plan
     from prinet.experiments.runner import cache_path, open_store
-    from prinet.train.fit import quiet_lightning_logs
+    from prinet.train.trainer import quiet_lightning_logs
 
     quiet_lightning_logs(getattr(args, "debug", False))
     usage = usage_error(args)

@@ -169,8 +169,8 @@ def run(args: argparse.Namespace) -> int:
     from prinet.models import ModelConfig
     from prinet.profiles import model_profile
     from prinet.train import RunRequest, fit_cv, fit_run, fit_stages
-    from prinet.train.fit import quiet_lightning_logs
     from prinet.train.stages import fusion_train
+    from prinet.train.trainer import quiet_lightning_logs
 
     quiet_lightning_logs(getattr(args, "debug", False))
 

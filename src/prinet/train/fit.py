@@ -1,9 +1,11 @@
 """One training run, end to end: a :class:`RunRequest` (cache, model name, configs) -> a run directory.
 
-:func:`fit_run` (or :func:`train_run`, the same from plain arguments) checks its inputs before it writes anything (unknown model, empty cache, cache/model size or
-channel mismatch, unreadable stage-1 checkpoints), fixes the split, the target normalisation and the
-initial weights, writes ``config.json`` (a :class:`~prinet.train.records.RunRecord`), then fits with Lightning (early stopping on ``val_loss``,
-:class:`~prinet.train.checkpoint.RunCheckpoint`, CSV log, progress bar) and writes ``summary.json``.
+:func:`fit_run` (or :func:`train_run`, the same from plain arguments) checks its inputs before it writes
+anything (unknown model, empty cache, cache/model size or channel mismatch, unreadable stage-1 checkpoints),
+fixes the split, the target normalisation and the initial weights, writes ``config.json`` (a
+:class:`~prinet.train.records.RunRecord`), then fits with Lightning (:mod:`prinet.train.trainer`: early
+stopping on ``val_loss``, :class:`~prinet.train.checkpoint.RunCheckpoint`, CSV log, progress bar), fits what
+is fitted after training into the best checkpoint (:func:`fit_after_training`) and writes ``summary.json``.
 
 Under DDP every rank runs this function; only rank 0 writes (see :func:`prinet.train.run.is_rank_zero`), and
 every rank derives the same split and initial weights from the same inputs.
@@ -11,34 +13,29 @@ every rank derives the same split and initial weights from the same inputs.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
 import time
-import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import lightning.pytorch as pl
+import numpy as np
 import torch
-from lightning.pytorch.callbacks import EarlyStopping
-from lightning.pytorch.loggers import CSVLogger
-from lightning.pytorch.utilities.exceptions import MisconfigurationException, SIGTERMException
 
 from prinet.config import to_dict
 from prinet.data.splits import PARTS
 from prinet.fields import InputSizes
-from prinet.interrupt import Interrupted
 from prinet.models import STAGE1_ROLES, ModelConfig, variant
+from prinet.models.network import LocalizationModel
 from prinet.preprocess.cache import Cache
 from prinet.storage import read_json, write_json
 from prinet.train import run as rundir
 from prinet.train.checkpoint import (
     BEST,
     LAST,
-    RunCheckpoint,
     load_model,
     model_state,
     read_checkpoint,
@@ -76,6 +73,7 @@ from prinet.train.records import (
     write_run_record,
 )
 from prinet.train.targets import TargetSpace
+from prinet.train.trainer import build_trainer, quiet_lightning, run_callbacks, sigterm_not_swallowed
 
 log = logging.getLogger(__name__)
 
@@ -204,93 +202,6 @@ def copy_stage1(
         keys += copied
         record[role] = Stage1Source(str(path.resolve()), read_meta(ckpt, path).model, len(copied))
     return keys, record
-
-
-# Lightning warnings that do not apply here: the CSV logger appends (it does not delete), the 2-core default of
-# num_workers=0 is deliberate, tiny test runs have fewer batches than the logging interval.
-_HARMLESS = (
-    "Experiment logs directory",
-    "isinstance\\(treespec, LeafSpec\\)",
-    "The number of training batches",
-    "does not have many workers",
-)
-
-
-def quiet_lightning_logs(debug: bool = False) -> None:
-    """Lightning's device banners and tips at INFO hide our own lines: show its warnings only (unless debug)."""
-    for name in ("lightning.pytorch", "lightning.fabric"):
-        logging.getLogger(name).setLevel(logging.DEBUG if debug else logging.WARNING)
-
-
-@contextlib.contextmanager
-def sigterm_not_swallowed(trainer: pl.Trainer):
-    """A SIGTERM that Lightning noted but turned into its ``SIGTERMException`` (a ``SystemExit`` with code 0),
-    as it does when the signal lands while its own handler runs before ours, stops the run as
-    :class:`~prinet.interrupt.Interrupted` (exit 143, the one line), never as success."""
-    import signal
-
-    try:
-        yield
-    except SIGTERMException:
-        raise Interrupted(signal.SIGTERM) from None
-    if trainer.received_sigterm:
-        raise Interrupted(signal.SIGTERM)
-
-
-@contextlib.contextmanager
-def quiet_lightning():
-    """Silence the harmless Lightning warnings above for the duration of a fit."""
-    with warnings.catch_warnings():
-        for message in _HARMLESS:
-            warnings.filterwarnings("ignore", message=f".*{message}")
-        yield
-
-
-def run_callbacks(train: TrainConfig, out: str | Path) -> tuple[EarlyStopping, RunCheckpoint]:
-    """Early stopping on ``val_loss`` (``patience`` epochs without a ``min_delta`` improvement) and the
-    checkpoint writer; early stopping comes first so the checkpoint holds its updated state."""
-    stopper = EarlyStopping(
-        monitor="val_loss",
-        patience=train.patience,
-        min_delta=train.min_delta,
-        mode="min",
-        check_on_train_epoch_end=False,
-    )  # at validation end, like the checkpoint (resume-safe)
-    return stopper, RunCheckpoint(out)
-
-
-def build_trainer(
-    out: Path, train: TrainConfig, hardware: HardwareConfig, callbacks: list, progress: bool
-) -> pl.Trainer:
-    """The Lightning Trainer of a run, built before the run directory is touched: a request Lightning refuses
-    (a strategy that needs a GPU, a precision the machine lacks) is one error and nothing is written."""
-    try:
-        return pl.Trainer(
-            accelerator=hardware.accelerator,
-            devices=hardware.trainer_devices(),
-            num_nodes=hardware.num_nodes,
-            strategy=hardware.strategy,
-            precision=hardware.precision,
-            max_epochs=train.max_epochs,
-            max_steps=train.max_steps,
-            callbacks=callbacks,
-            logger=CSVLogger(out, name="", version=""),
-            enable_checkpointing=False,
-            enable_progress_bar=progress,
-            enable_model_summary=False,
-            num_sanity_val_steps=0,
-            log_every_n_steps=train.log_every_n_steps,
-            deterministic=train.deterministic,
-            gradient_clip_val=train.gradient_clip_norm,
-            use_distributed_sampler=False,
-            default_root_dir=out,
-        )
-    except (ValueError, TypeError, ImportError, MisconfigurationException) as exc:
-        options = (
-            f"--accelerator {hardware.accelerator} --devices {hardware.devices} --strategy {hardware.strategy} "
-            f"--precision {hardware.precision}"
-        )
-        raise ValueError(f"{options}: Lightning refuses them ({str(exc).splitlines()[0]})") from None
 
 
 def train_run(
@@ -438,26 +349,13 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         )
         if saver.best_epoch < 0:  # max_steps ended training before the first epoch-end validation
             trainer.validate(module, datamodule=data, verbose=False)
-    head = getattr(module.model, "image_head", None)
-    trusts = getattr(head, "prior", None) is not None and "image" not in req.init_from  # copied: its own
-    switch = getattr(module.model, "fallback", False)  # its residual's trust, on the views without a point
-    class_fit = residual_trust = None  # the class head's own stage, over the best checkpoint
-    if trainer.is_global_zero and (trusts or switch or module.model.class_head is not None):
-        best, fitted = load_model(out / BEST).model, []
-        val = answered_by_image(best, cache_obj, indices["val"])
-        if trusts:
-            trust = fit_image_trust(best, cache_obj, val, space) if len(val) else None
-            fitted += ["image_head.prior.trust"] if trust is not None else []
-        if switch and len(val):
-            residual_trust = fit_residual_trust(best, cache_obj, val, space)
-            fitted += ["regressor.trust"]
-        if best.class_head is not None:
-            class_fit = fit_class_head(
-                best, cache_obj, train_idx, indices["val"], train.class_steps, train.seed
-            )
-            fitted += [f"class_head.{k}" for k in best.class_head.state_dict()]
-        if fitted:
-            write_state(out / BEST, best, tuple(fitted))
+    if trainer.is_global_zero:
+        fitted_trust, residual_trust, class_fit = fit_after_training(
+            module.model, out / BEST, cache_obj, indices, space, train, copied_image="image" in req.init_from
+        )
+        trust = trust if fitted_trust is None else fitted_trust
+    else:
+        residual_trust = class_fit = None
     summary = {
         "finished": True,
         "model": req.model,
@@ -478,3 +376,40 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     if trainer.is_global_zero:
         write_json(out / rundir.SUMMARY, summary)
     return summary
+
+
+def fit_after_training(
+    model: LocalizationModel,
+    best_path: Path,
+    cache: Cache,
+    indices: Mapping[str, np.ndarray],
+    space: TargetSpace,
+    train: TrainConfig,
+    copied_image: bool,
+) -> tuple[list[float] | None, list[float] | None, dict | None]:
+    """The fits over a run's best checkpoint once training has ended, written back into it: the image head's
+    trust (where the run trained its own image branch; a copied one brought its own), PRI-Net's switch's
+    residual trust (both on the validation samples it answers with its image estimate), and the class head
+    (its own stage over the frozen network). Returns the image trust, the residual trust and the class head's
+    summary, each ``None`` where the model has none."""
+    trusts = getattr(getattr(model, "image_head", None), "prior", None) is not None and not copied_image
+    switch = getattr(model, "fallback", False)
+    trust = residual_trust = class_fit = None
+    if not (trusts or switch or model.class_head is not None):
+        return trust, residual_trust, class_fit
+    best, fitted = load_model(best_path).model, []
+    val = answered_by_image(best, cache, indices["val"])
+    if trusts and len(val):
+        trust = fit_image_trust(best, cache, val, space)
+        fitted += ["image_head.prior.trust"]
+    if switch and len(val):
+        residual_trust = fit_residual_trust(best, cache, val, space)
+        fitted += ["regressor.trust"]
+    if best.class_head is not None:
+        class_fit = fit_class_head(
+            best, cache, indices["train"], indices["val"], train.class_steps, train.seed
+        )
+        fitted += [f"class_head.{k}" for k in best.class_head.state_dict()]
+    if fitted:
+        write_state(best_path, best, tuple(fitted))
+    return trust, residual_trust, class_fit
