@@ -6,8 +6,16 @@ from pathlib import Path
 import pytest
 import torch
 
-from prinet.models import build_model, describe_model, example_batch, list_models, register
-from prinet.models.network import ImageOnly, LocalizationModel, PRINet
+from prinet.models import (
+    ImageOnly,
+    LocalizationModel,
+    PRINet,
+    build_model,
+    describe_model,
+    example_batch,
+    list_models,
+    register,
+)
 from prinet.profiles import model_profile
 
 CFG = model_profile("quick")

@@ -7,18 +7,16 @@ what a variant declared at registration (stage-1 roles, auxiliary losses). The c
 """
 
 from prinet.fields import BATCH_FIELDS, FIELDS, Field, InputSizes, field_shapes
+from prinet.models.baselines import DepthOnly, ImageOnly, SimpleConcat
 from prinet.models.batch import Batch, example_batch
 from prinet.models.bottleneck import kl_divergence
 from prinet.models.config import ModelConfig
 from prinet.models.network import (
     AUXILIARY_LOSSES,
     STAGE1_ROLES,
-    DepthOnly,
-    ImageOnly,
     Latent,
     LocalizationModel,
     PRINet,
-    SimpleConcat,
     Stage1Role,
 )
 from prinet.models.registry import Variant, build_model, describe_model, list_models, register, variant

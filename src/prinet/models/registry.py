@@ -11,16 +11,9 @@ import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from prinet.models.baselines import DepthOnly, ImageOnly, SimpleConcat
 from prinet.models.config import TABLE_I, ModelConfig
-from prinet.models.network import (
-    AUXILIARY_LOSSES,
-    STAGE1_ROLES,
-    DepthOnly,
-    ImageOnly,
-    LocalizationModel,
-    PRINet,
-    SimpleConcat,
-)
+from prinet.models.network import AUXILIARY_LOSSES, STAGE1_ROLES, LocalizationModel, PRINet
 
 Builder = Callable[[ModelConfig], LocalizationModel]
 
