@@ -64,12 +64,12 @@ def test_a_run_record_round_trips_and_reads_typed(run):
         (lambda d: d["data"].pop("cache_hash"), r"config.json: missing required key 'data.cache_hash'"),
         (lambda d: d["train"].update(lr_new="fast"), r"config.json: train.lr_new: expected a number"),
         (
-            lambda d: d.update(version=11),
-            r"config.json: expected format 'prinet-run' version 10, found format 'prinet-run' version 11",
+            lambda d: d.update(version=12),
+            r"config.json: expected format 'prinet-run' version 11, found format 'prinet-run' version 12",
         ),
         (
             lambda d: d.update(format="prinet-eval"),
-            r"config.json: expected format 'prinet-run' version 10, found format 'prinet-eval'",
+            r"config.json: expected format 'prinet-run' version 11, found format 'prinet-eval'",
         ),
     ],
 )
@@ -127,6 +127,16 @@ def test_a_version_9_run_and_checkpoint_read_without_classes(run):
     assert old.model_config.classes == () and old.train_config.class_steps == 0
 
 
+def test_a_version_10_run_and_checkpoint_read_without_the_fill(run):
+    """Version 10 predates fill_black: its encoder read black pixels as they are."""
+
+    record = _as_version(run, 10, model=("fill_black",))
+    assert record.model.config.fill_black is False and record.version == RUN_VERSION
+    meta = json.loads(json.dumps(read_checkpoint(run / "best.ckpt")["prinet"]))
+    del meta["model_config"]["fill_black"]
+    assert checkpoint_meta({**meta, "version": 10}, "x.ckpt").model_config.fill_black is False
+
+
 def test_a_version_6_run_and_checkpoint_read_without_geo_stats(run):
     """Version 6 predates geo_stats (its depth encoder's fc read the ResNet feature alone) and
     fusion_max_steps (stage 2 took stage 1's default 400 steps)."""
@@ -143,7 +153,7 @@ def test_a_version_6_run_and_checkpoint_read_without_geo_stats(run):
 
 def test_a_run_of_another_version_is_refused_by_every_reader(run, tiny_cache):
     _edit(run / "config.json", lambda d: d.update(version=0))
-    with pytest.raises(ValueError, match="version 10, found format 'prinet-run' version 0"):
+    with pytest.raises(ValueError, match="version 11, found format 'prinet-run' version 0"):
         evaluate_run(run, tiny_cache)
     with pytest.raises(FormatError, match="not a prinet run directory"):
         read_run_record(run / "nothing")
@@ -159,9 +169,9 @@ def test_checkpoint_metadata_is_typed_and_strict(run):
     with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): missing required key 'target_std'"):
         checkpoint_meta({k: v for k, v in to_dict(meta).items() if k != "target_std"}, "x.ckpt")
     with pytest.raises(
-        FormatError, match="expected format 'prinet-checkpoint' version 10, found .* version 11"
+        FormatError, match="expected format 'prinet-checkpoint' version 11, found .* version 12"
     ):
-        checkpoint_meta({**to_dict(meta), "version": 11}, "x.ckpt")
+        checkpoint_meta({**to_dict(meta), "version": 12}, "x.ckpt")
 
 
 def test_eval_result_round_trips_and_is_strict(tmp_path):

@@ -32,8 +32,9 @@ class ImageOnly(LocalizationModel):
         self.strategy, self.latent_dim, self.input_fields = strategy, D_FEATURE, fields[strategy]
         views = 1 if strategy == "masked_full" else 2
         with_box = strategy == "roi_bbox"  # cfg.stereo_box extends the box vector: none, nothing to extend
+        fill = cfg.fill_black and strategy != "masked_full"  # the masked image's black is its input
         self.image_encoder = ImageEncoder(
-            views, with_box, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box and with_box
+            views, with_box, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box and with_box, fill
         )
         self.image_head = ImageHead(box_prior=cfg.box_prior and with_box)
 
@@ -89,7 +90,7 @@ class SimpleConcat(LocalizationModel):
         super().__init__(cfg)
         self.latent_dim, self.input_fields = 2 * D_FEATURE, self._image_fields() + ("geo",)
         self.image_encoder = ImageEncoder(
-            2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box
+            2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box, cfg.fill_black
         )
         self.depth_encoder = depth_encoder(cfg)
         self.image_head = ImageHead(box_prior=cfg.box_prior)

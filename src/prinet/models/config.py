@@ -72,6 +72,13 @@ class ModelConfig:
       Measured on held-out flights, a head on the bottleneck's z (or on the branch features) overfits the
       training flights: 50-62 % per frame against 82 % on the cue (docs/accuracy.md, "Classification").
       Not in the paper; on by default (6 more values on the wire).
+    - ``fill_black``: the stereo encoder fills the pixels of its ROI crops that are black in every channel with
+      the crop's mean colour before the ResNet (:func:`prinet.models.encoders.fill_black`; not the masked full
+      image, whose black is its input). Table II's occlusion squares are such pixels; the network never saw
+      one in training: on the demo's test flights one 40-px square took Image Only from 1.40 to 3.20 m, and PRI-Net
+      on the views the signal loss emptied from 1.5 to 3.6 m (docs/accuracy.md, "Regimes"). No parameters;
+      a crop without a black pixel is read exactly as without it. Not in the paper; on by default, off in the
+      ``paper`` profile.
     """
 
     variant: str | None = None
@@ -93,6 +100,7 @@ class ModelConfig:
     box_prior: bool = True
     classes: tuple[int, ...] = ()
     class_cue: bool = True
+    fill_black: bool = True
 
     def __post_init__(self) -> None:
         if self.latent_dim < 1:
@@ -144,4 +152,5 @@ TABLE_I = ModelConfig(
     gated_base=False,
     empty_fallback=False,
     box_prior=False,
+    fill_black=False,
 )

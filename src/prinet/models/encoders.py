@@ -41,7 +41,8 @@ class ImageEncoder(nn.Module):
     (``512 * views + 128 * use_bbox``). Images arrive in [0, 1]; ImageNet mean/std is applied here, so an
     exported graph takes raw [0, 1] crops. ``siamese=True`` shares one ResNet18 between the two views.
     ``stereo_box=True`` (not in the paper) appends the boxes' stereo disparity (:func:`box_disparity`,
-    pixels) to b, so the box MLP is ``9 -> 64 -> 128``.
+    pixels) to b, so the box MLP is ``9 -> 64 -> 128``. ``fill_black=True`` (not in the paper) fills the
+    missing pixels of each view first (:func:`fill_black`).
 
     Shapes: left, right (B, 3, H, W), bbox (B, 8), box_px (B, 2, 4) -> (B, 128)
     """
@@ -54,13 +55,14 @@ class ImageEncoder(nn.Module):
         pretrained: str | None = None,
         dropout: float = 0.3,
         stereo_box: bool = False,
+        fill_black: bool = False,
     ) -> None:
         super().__init__()
         if views not in (1, 2):
             raise ValueError(f"ImageEncoder views: expected 1 or 2, found {views}")
         if stereo_box and not (use_bbox and views == 2):
             raise ValueError("ImageEncoder stereo_box: needs the box vector and both views")
-        self.views, self.stereo_box = views, stereo_box
+        self.views, self.stereo_box, self.fill_black = views, stereo_box, fill_black
         self.backbone = resnet18_backbone(pretrained)
         self.backbone_right = resnet18_backbone(pretrained) if views == 2 and not siamese else None
         self.bbox_mlp = (
@@ -100,7 +102,23 @@ class ImageEncoder(nn.Module):
         return F.relu(self.fc2(x))  # (B, 128)
 
     def _normalise(self, images: Tensor) -> Tensor:
+        if self.fill_black:
+            images = fill_black(images)
         return (images - self.mean) / self.std
+
+
+def fill_black(images: Tensor) -> Tensor:
+    """The crops with their missing pixels filled: a pixel black in every channel (a camera's 8-bit image is never
+    exactly 0, 0, 0 on this rig's sky; Table II's occlusion squares and a rectified view's border are) takes the
+    mean colour of the rest of its crop, so that the encoder reads a crop it knows instead of a black patch it
+    never saw in training. On the demo's test flights one 40-px square (3 % of the crop) took Image Only from 1.40 to
+    3.20 m; filled, 1.56 (docs/accuracy.md, "Regimes"). A crop without a black pixel is returned unchanged.
+    Shapes: (B, 3, H, W) in [0, 1] -> (B, 3, H, W)"""
+    missing = images.amax(dim=1, keepdim=True) == 0  # (B, 1, H, W)
+    present = (~missing).to(images.dtype)
+    count = present.sum(dim=(2, 3), keepdim=True).clamp(min=1.0)  # (B, 1, 1, 1)
+    mean = (images * present).sum(dim=(2, 3), keepdim=True) / count  # (B, 3, 1, 1)
+    return torch.where(missing, mean, images)
 
 
 class DepthStem(nn.Module):

@@ -267,7 +267,7 @@ class PRINet(LocalizationModel):
             else ("points", "n_points")
         )
         self.image_encoder = ImageEncoder(
-            2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box
+            2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box, cfg.fill_black
         )
         if depth_input == "geo":
             self.depth_encoder = depth_encoder(cfg)

@@ -25,8 +25,8 @@ from prinet.storage import FormatError, check_format, read_json, read_versioned_
 from prinet.train.config import HardwareConfig, TrainConfig
 from prinet.train.targets import TargetSpace
 
-RUN_FORMAT, RUN_VERSION = "prinet-run", 10
-CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 10
+RUN_FORMAT, RUN_VERSION = "prinet-run", 11
+CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 11
 #: What older runs and checkpoints were trained with, by the version that lacks it: reading one fills in
 #: exactly that (never today's defaults). Version 1 predates target spaces, AdamW and schedules (LiDAR-frame
 #: positions, Adam at a constant rate); versions 1 and 2 predate training-time point dropout; versions 1 to 3
@@ -35,7 +35,8 @@ CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 10
 #: (no ``fusion_max_steps``); versions 1 to 7 trained on every sample of their cache, the empty views of one
 #: built with ``--keep-no-points`` too (no ``empty_views``); versions 1 to 8 had no training-time occlusion, versions 1 to 9 no classification (``class_steps``). :data:`OLD_MODEL` does the same for the model config: versions 1 to 5
 #: predate ``stereo_box`` (their box MLP read the left box alone), versions 1 to 6 ``geo_stats``, ``depth_prior`` and
-#: ``gated_base``, versions 1 to 8 ``empty_fallback`` and ``box_prior``, versions 1 to 9 ``classes``.
+#: ``gated_base``, versions 1 to 8 ``empty_fallback`` and ``box_prior``, versions 1 to 9 ``classes``, versions 1 to
+#: 10 ``fill_black``.
 OLD_TRAIN = {
     1: {"target": "lidar", "optimizer": "adam", "schedule": "constant"},
     2: {"point_dropout": 0.0, "fusion_point_dropout": 0.0},
@@ -46,12 +47,14 @@ OLD_TRAIN = {
     7: {"empty_views": True},
     8: {"occlusion": 0.0, "fusion_occlusion": 0.0},
     9: {"class_steps": 0},
+    10: {},
 }
 OLD_MODEL = {
     5: {"stereo_box": False},
     6: {"geo_stats": False, "depth_prior": False, "gated_base": False},
     8: {"empty_fallback": False, "box_prior": False},
     9: {"classes": []},
+    10: {"fill_black": False},
 }
 EVAL_FORMAT, EVAL_VERSION = "prinet-eval", 1
 CONFIG = "config.json"
