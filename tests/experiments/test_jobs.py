@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from prinet.cli import main
 from prinet.experiments.jobs import read_plan, run_task
@@ -32,7 +33,9 @@ def plan_of(tmp_path: Path, exp_cache, name: str = "fusion") -> tuple[Path, Path
 def task(plan: Path, index: int) -> subprocess.Popen:
     """``prinet experiment run --plan PLAN --index I`` as a process of its own (a session, killed as a group)."""
     code = f"import sys; from prinet.cli import main; sys.exit(main({['experiment', 'run', '--plan', str(plan), '--index', str(index)]!r}))"
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    # the parent's torch thread count: a CPU reduction's order, so its last bits, depends on it (one thread in
+    # the reference under xdist against two in a fresh process moved a loss 2e-5 relative)
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "OMP_NUM_THREADS": str(torch.get_num_threads())}
     return subprocess.Popen(
         [sys.executable, "-c", code],
         env=env,

@@ -116,6 +116,7 @@ def test_profiles_differ_only_in_input_sizes_and_the_options_table1_lacks():
         "gated_base",
         "empty_fallback",
         "box_prior",
+        "fill_black",
     }
     assert (paper.image_dropout, paper.depth_dropout) == (0.3, 0.2)  # Table I
     assert not paper.stereo_box and not paper.geo_stats and not paper.depth_prior and not paper.gated_base
