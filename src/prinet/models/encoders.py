@@ -115,10 +115,10 @@ def fill_black(images: Tensor) -> Tensor:
     3.20 m; filled, 1.56 (docs/accuracy.md, "Regimes"). A crop without a black pixel is returned unchanged.
     Shapes: (B, 3, H, W) in [0, 1] -> (B, 3, H, W)"""
     missing = images.amax(dim=1, keepdim=True) == 0  # (B, 1, H, W)
-    present = (~missing).double()  # the sums in float64: the same mean whatever the thread count
+    present = (~missing).to(images.dtype)
     count = present.sum(dim=(2, 3), keepdim=True).clamp(min=1.0)  # (B, 1, 1, 1)
-    mean = (images.double() * present).sum(dim=(2, 3), keepdim=True) / count  # (B, 3, 1, 1)
-    return torch.where(missing, mean.to(images.dtype), images)
+    mean = (images * present).sum(dim=(2, 3), keepdim=True) / count  # (B, 3, 1, 1)
+    return torch.where(missing, mean, images)
 
 
 class DepthStem(nn.Module):
