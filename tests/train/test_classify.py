@@ -22,6 +22,7 @@ from prinet.train.classify import (
     physical_size_m,
     published_size_m,
     sequence_metrics,
+    size_ceiling,
 )
 from prinet.train.data import part_indices
 from prinet.train.evaluate import predict_outputs
@@ -146,6 +147,40 @@ def test_size_classifier_finds_the_type_from_box_and_depth():
     np.testing.assert_array_equal(size.predict(no_depth), [2, 2, 2])
     with pytest.raises(ValueError, match=r"training class ids \[4\] are not among \[0, 1, 2, 3\]"):
         SizeClassifier(MMAUD, 0).fit(sizes[:2], np.array([4, 0]))
+
+
+def test_size_ceiling_averages_frame_noise_but_not_a_flight_bias():
+    """Two classes 0.06 apart in log size; each flight carries its own offset (sd 0.03, as the yaw of a flight
+    does) beside frame noise (sd 0.12). Frames are near chance; a flight's mean removes the frame noise only."""
+    rng = np.random.default_rng(1)
+    n_flights, frames = 120, 30
+    flight_ids = np.arange(n_flights) % 2
+    offset = rng.normal(0.0, 0.03, n_flights)
+    ids = np.repeat(flight_ids, frames)
+    groups = np.repeat([f"f{i:02d}" for i in range(n_flights)], frames)
+    log_size = np.repeat(0.06 * flight_ids + offset, frames) + rng.normal(0.0, 0.12, n_flights * frames)
+    fit = np.repeat(np.arange(n_flights) < 80, frames)
+    res = size_ceiling(log_size, ids, groups, fit, (0, 1))
+
+    means = [log_size[fit & (ids == c)].mean() for c in (0, 1)]
+    assert res["class_log_size"]["1"]["mean"] == pytest.approx(means[1])
+    flight_mean = log_size.reshape(n_flights, frames).mean(axis=1)
+    assert res["class_log_size"]["0"]["flight_sd"] == pytest.approx(
+        flight_mean[:80][flight_ids[:80] == 0].std()
+    )
+    assert res["class_log_size"]["0"]["frame_sd"] == pytest.approx(math.hypot(0.12, 0.03), rel=0.1)
+    threshold = sum(means) / 2
+    want_frames = ((log_size[~fit] > threshold).astype(int) == ids[~fit]).sum()
+    want_flights = ((flight_mean[80:] > threshold).astype(int) == flight_ids[80:]).sum()
+    assert res["frame"]["correct"] == want_frames and res["frame"]["count"] == 40 * frames
+    assert res["sequences"]["correct"] == want_flights and res["sequences"]["count"] == 40
+    assert res["frame"]["accuracy"] < 0.7 < res["sequences"]["accuracy"] < 1.0  # the bias stays
+
+    assert size_ceiling(log_size, ids, groups, np.ones_like(fit), (0, 1))["sequences"] is None
+    with pytest.raises(ValueError, match=r"every class of \[0, 1\] needs a fitted frame"):
+        size_ceiling(log_size, ids, groups, fit & (ids == 0), (0, 1))
+    with pytest.raises(ValueError, match="expected finite log_size"):
+        size_ceiling(np.full_like(log_size, np.nan), ids, groups, fit, (0, 1))
 
 
 def test_an_eval_json_without_classification_still_loads(tmp_path):

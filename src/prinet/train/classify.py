@@ -270,6 +270,59 @@ class SizeClassifier:
         }
 
 
+def size_ceiling(log_size: np.ndarray, true_ids, groups: np.ndarray, fit: np.ndarray, classes) -> dict:
+    """What the physical size alone tells: one Gaussian per class in log size (a shared variance), fitted on
+    the ``fit`` frames, deciding every other frame (the nearest class mean) and every other sequence (its
+    frames' mean log size, the nearest class mean: the Bayes decision for independent frames of one variance).
+    Fed the size at the *true* depth (``bench/class_ceiling.py``), it is the ceiling of any size cue.
+
+    Returns ``class_log_size`` (by id as str: ``mean``, ``frame_sd`` the spread of single frames, ``flight_sd``
+    the spread of the fitted sequences' means, what a flight-level decision cannot average away), ``frame``
+    and ``sequences`` (:func:`class_metrics` of the frames and sequences outside ``fit``; None where ``fit``
+    holds every frame).
+
+    Shapes: log_size (N,); true_ids (N,) int, every one among ``classes``; groups (N,); fit (N,) bool.
+    """
+    true_ids, classes = _ids(true_ids, "true_ids"), _classes(classes)
+    log_size, groups, fit = np.asarray(log_size, np.float64), np.asarray(groups), np.asarray(fit, bool)
+    if not (log_size.shape == groups.shape == fit.shape == true_ids.shape) or not np.isfinite(log_size).all():
+        raise ValueError(
+            f"size ceiling: expected finite log_size, groups, fit of the shape of true_ids {true_ids.shape}, "
+            f"found {log_size.shape}, {groups.shape}, {fit.shape}"
+        )
+    fitted = {c: fit & (true_ids == c) for c in classes}
+    if not all(m.any() for m in fitted.values()):
+        raise ValueError(f"size ceiling: every class of {list(classes)} needs a fitted frame")
+    mean = np.array([log_size[m].mean() for m in fitted.values()])  # (C,)
+    ids = np.asarray(classes)
+
+    def nearest(values: np.ndarray) -> np.ndarray:
+        return ids[np.abs(np.asarray(values)[:, None] - mean[None]).argmin(axis=1)]
+
+    def flight_means(sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        names = np.unique(groups[sel])
+        rows = [sel & (groups == g) for g in names]
+        return np.array([log_size[r].mean() for r in rows]), np.array([_mode(true_ids[r]) for r in rows])
+
+    class_log_size = {}
+    for i, (c, m) in enumerate(fitted.items()):
+        flights, _ = flight_means(m)
+        class_log_size[str(c)] = {
+            "mean": float(mean[i]),
+            "frame_sd": float(log_size[m].std()),
+            "flight_sd": float(flights.std()),
+        }
+    scored = ~fit
+    if not scored.any():
+        return {"class_log_size": class_log_size, "frame": None, "sequences": None}
+    flights, flight_ids = flight_means(scored)
+    return {
+        "class_log_size": class_log_size,
+        "frame": class_metrics(true_ids[scored], nearest(log_size[scored]), classes),
+        "sequences": class_metrics(flight_ids, nearest(flights), classes),
+    }
+
+
 def evaluate_classes(
     cache: Cache,
     classes: tuple[int, ...],
@@ -349,4 +402,5 @@ __all__ = [
     "published_size_m",
     "range_accuracy",
     "sequence_metrics",
+    "size_ceiling",
 ]
