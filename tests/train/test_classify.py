@@ -19,6 +19,7 @@ from prinet.train.classify import (
     SizeClassifier,
     class_metrics,
     majority_class,
+    per_sequence,
     physical_size_m,
     published_size_m,
     sequence_metrics,
@@ -183,6 +184,22 @@ def test_size_ceiling_averages_frame_noise_but_not_a_flight_bias():
         size_ceiling(np.full_like(log_size, np.nan), ids, groups, fit, (0, 1))
 
 
+def test_the_size_classifier_decides_a_flight_by_its_mean_log_size():
+    size = SizeClassifier(MMAUD, fallback=2)  # log_scale 0: the published sizes themselves
+    mavic3, phantom4 = published_size_m((0, 3))
+    # flight a: 3 frames read just under the Mavic 3 / Phantom 4 boundary, one far above: the votes say Mavic 3,
+    # the mean log size Phantom 4; flight b has no depth (NaN) and takes the fallback
+    edge = math.sqrt(mavic3 * phantom4)
+    sizes = np.array([edge * 0.99, edge * 0.99, edge * 0.99, phantom4 * 1.04, np.nan, np.nan])
+    groups = np.array(["a", "a", "a", "a", "b", "b"])
+    np.testing.assert_array_equal(size.predict(sizes[:4]), [0, 0, 0, 3])
+    mean = np.exp(np.log(sizes[:4]).mean())
+    assert edge < mean  # the hand computation: nearer Phantom 4 in log scale
+    np.testing.assert_array_equal(size.predict_sequences(sizes, groups), [3, 3, 3, 3, 2, 2])
+    scored = per_sequence(np.array([3, 3, 3, 3, 0, 0]), size.predict_sequences(sizes, groups), groups, MMAUD)
+    assert (scored["count"], scored["correct"], scored["mixed"]) == (2, 1, 0)
+
+
 def test_an_eval_json_without_classification_still_loads(tmp_path):
     metrics = {"rmse_m": {"x": 1.0, "y": 2.0, "z": 3.0}, "rmse_mean_m": 2.0, "count": 4}
     result = EvalResult("run", "prinet", "best.ckpt", "cache", None, "test", ("s1",), NoiseConfig(), metrics,
@@ -219,6 +236,8 @@ def test_evaluate_carries_classification_and_the_confusion_png(tiny_run, tiny_ca
     size = c["baselines"]["size"]
     assert size["count"] == len(idx) and size["no_depth"] == 0  # every synthetic view holds its 40 points
     assert size["params"]["calibrated_on"] == len(train_ids)
+    assert size["sequences"]["count"] == len(record.split.test)
+    assert size["track_offline"]["count"] == len(idx)
 
 
 def test_without_any_lidar_point_the_size_classifier_answers_the_majority(tiny_run):
@@ -227,6 +246,7 @@ def test_without_any_lidar_point_the_size_classifier_answers_the_majority(tiny_r
     size, majority = c["baselines"]["size"], c["baselines"]["majority"]
     assert size["no_depth"] == result.metrics["count"]
     assert size["confusion"] == majority["confusion"]
+    assert size["track_offline"]["confusion"] == majority["confusion"]  # no flight has a size: the fallback
 
 
 def test_a_cache_with_classes_the_run_does_not_know_is_refused(tiny_run, tiny_cache, tmp_path):

@@ -104,13 +104,17 @@ def class_lines(c: dict) -> list[str]:
     def pct(m: dict) -> str:
         return "n/a" if m["accuracy"] is None else f"{100 * m['accuracy']:.1f} %"
 
+    def size_flights(size: dict) -> str:  # evaluations written before the size baseline decided flights
+        flights = size.get("sequences")
+        return f", sequences {flights['correct']}/{flights['count']}" if flights else ""
+
     seq, size = c["sequences"], c["baselines"]["size"]
     return [
         f"class accuracy [{c['frame']['count']} frames]: per frame {pct(c['frame'])}, per track "
         f"{pct(c['track_offline'])} (online {pct(c['track_online'])}), sequences {seq['correct']}/{seq['count']} "
         f"({pct(seq)})",
         f"class baselines: majority {pct(c['baselines']['majority'])}, size {pct(size)} "
-        f"(no depth: {size['no_depth']})",
+        f"(no depth: {size['no_depth']}){size_flights(size)}",
         "confusion per frame:",
         format_confusion(c["frame"]),
     ]

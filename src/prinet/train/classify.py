@@ -6,7 +6,9 @@
   :mod:`prinet.track.classes` (offline and online, scored per frame) and one decision per sequence.
 - Baselines, fitted on the run's training samples and scored on the same samples as the model:
   :func:`majority_class` (the most frequent training class everywhere) and :class:`SizeClassifier` (the
-  physical size the box and the ``lidar_cluster`` depth give, nearest published size).
+  physical size the box and the ``lidar_cluster`` depth give, nearest published size; per flight, the
+  flight's mean log size).
+- :func:`size_ceiling`: what the size alone tells, given the true depth (``bench/class_ceiling.py``).
 - :func:`evaluate_classes`: all of it, the ``classification`` entry of an
   :class:`~prinet.train.records.EvalResult`.
 
@@ -170,15 +172,22 @@ def sequence_metrics(
         "track_online": ids[track_classes.online(probs, groups, trusted)[0]],
     }
     out = {k: class_metrics(true_ids, v, classes, range_m, edges_m) for k, v in decisions.items()}
+    out["sequences"] = per_sequence(true_ids, offline, groups, classes)
+    return out
+
+
+def per_sequence(true_ids: np.ndarray, decision: np.ndarray, groups: np.ndarray, classes) -> dict:
+    """:func:`class_metrics` once per sequence: its class (the most frequent class of its labelled frames)
+    against its decision (that of its first frame; a track decision gives all its frames one), and ``mixed``,
+    the sequences whose frames disagree. Shapes: true_ids, decision, groups (N,)."""
     seq_true, seq_pred, mixed = [], [], 0
     for g in np.unique(groups):
         rows = np.flatnonzero(groups == g)
         known = true_ids[rows][true_ids[rows] >= 0]
         seq_true.append(_mode(known) if len(known) else -1)
-        seq_pred.append(int(offline[rows[0]]))
+        seq_pred.append(int(decision[rows[0]]))
         mixed += int(len(np.unique(known)) > 1)
-    out["sequences"] = class_metrics(np.asarray(seq_true), np.asarray(seq_pred), classes) | {"mixed": mixed}
-    return out
+    return class_metrics(np.asarray(seq_true), np.asarray(seq_pred), classes) | {"mixed": mixed}
 
 
 def majority_class(train_ids, n: int) -> np.ndarray:
@@ -261,6 +270,19 @@ class SizeClassifier:
         out[known] = np.asarray(self.classes)[dist.argmin(axis=1)]
         return out
 
+    def predict_sequences(self, size_m: np.ndarray, groups: np.ndarray) -> np.ndarray:
+        """Every sample given its sequence's class: the class of the sequence's mean log size over its known
+        sizes (a flight's frames average their noise there, not in their votes), ``fallback`` for a sequence
+        without one. Shapes: size_m (N,) m, groups (N,) -> (N,) int64."""
+        size_m, groups = np.asarray(size_m, np.float64), np.asarray(groups)
+        known = np.isfinite(size_m) & (size_m > 0)
+        out = np.full(len(size_m), self.fallback, np.int64)
+        for g in np.unique(groups):
+            rows, use = groups == g, (groups == g) & known
+            if use.any():
+                out[rows] = self.predict(np.exp(np.log(size_m[use]).mean(keepdims=True)))[0]
+        return out
+
     def to_dict(self) -> dict:
         return {
             "size": "sqrt(length * width)",
@@ -340,7 +362,8 @@ def evaluate_classes(
     ``baselines``: ``majority`` and ``size`` (:class:`SizeClassifier` on the depth of the ``lidar_cluster``
     positions ``lidar_cluster_lidar``; where it fell back to ``box_fit``, ``reason`` >= 0, the
     depth came from the box size itself, so the size classifier answers the majority class and ``no_depth``
-    counts those evaluated samples), each a :func:`class_metrics` on the same samples.
+    counts those evaluated samples), each a :func:`class_metrics` on the same samples; ``size`` also holds its
+    flight decision (:meth:`SizeClassifier.predict_sequences`) as ``track_offline`` and ``sequences``.
 
     Shapes: indices (N,); probs (N, C) in the order of ``classes``; lidar_cluster_lidar (N, 3) LiDAR frame;
     reason (N,) the fallback index of :func:`~prinet.train.baselines.predict_baselines`.
@@ -368,10 +391,16 @@ def evaluate_classes(
     no_depth = np.asarray(reason) >= 0
     depth_m = np.where(no_depth, np.nan, transform_points(rect_from_lidar, lidar_cluster_lidar)[:, 2])
     measured = physical_size_m(cache.read(indices, ("bbox",))["bbox"], depth_m, camera)
+    flight = size.predict_sequences(measured, seqs)
     baselines = {
         "majority": class_metrics(true, majority, classes, range_m, edges_m),
         "size": class_metrics(true, size.predict(measured), classes, range_m, edges_m)
-        | {"no_depth": int(no_depth.sum()), "params": size.to_dict()},
+        | {
+            "no_depth": int(no_depth.sum()),
+            "params": size.to_dict(),
+            "track_offline": class_metrics(true, flight, classes, range_m, edges_m),
+            "sequences": per_sequence(true, flight, seqs, classes),
+        },
     }
     return {"classes": list(classes), **model, "baselines": baselines}
 
@@ -398,6 +427,7 @@ __all__ = [
     "evaluate_classes",
     "format_confusion",
     "majority_class",
+    "per_sequence",
     "physical_size_m",
     "published_size_m",
     "range_accuracy",
