@@ -109,9 +109,12 @@ def test_classify_claims_are_computed_from_the_accuracies():
         "inputs": {"fused (PRI-Net)": fused},
         "baselines": {"size": s(0.85, 0.80), "majority": s(0.95, 0.93)},
     }
-    size, majority, flights = classify_claims(m)
+    size, majority, flights = classify_claims(m)  # evaluations without the size classifier's flights
     assert size.verdict == HOLDS and size.margins == pytest.approx((0.05, 0.12))
     assert majority.verdict == FAILS  # 0.90 / 0.92 against 0.95 / 0.93
     assert flights.verdict == HOLDS and flights.margins == pytest.approx((0.05, 0.08))
+    size, majority, size_flights, flights = classify_claims(m | {"size_flights": s(0.8, 0.875)})
+    assert size_flights.text == "PRI-Net's flight decision beats the size classifier's"
+    assert size_flights.verdict == HOLDS and size_flights.margins == pytest.approx((0.15, 0.125))
     assert classify_claims(None)[0].verdict == MISSING
     assert classify_claims({"skipped": "no class head"})[0].verdict == MISSING

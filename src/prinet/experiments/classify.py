@@ -75,6 +75,9 @@ def measure(ctx: Context) -> dict:
                 "size classifier": first.classification["baselines"]["size"],
             }
             baselines = {b: spread([accuracies(r)["baselines"][b] for r in results]) for b in BASELINES}
+            size_flights = [r.classification["baselines"]["size"].get("sequences") for r in results]
+            # evaluations stored before the size classifier decided flights have none
+            size_flights = spread([f["accuracy"] for f in size_flights]) if all(size_flights) else None
     by_k = {
         str(k): {
             d: spread([accuracies(ctx.evaluate(spec("prinet", s, k)))["model"][d] for s in range(sweep)])
@@ -97,6 +100,7 @@ def measure(ctx: Context) -> dict:
         "flights": len(first.sequences),
         "inputs": inputs,
         "baselines": baselines,
+        "size_flights": size_flights,
         "confusion": confusion,
         "k": list(K),
         "by_k": by_k,
@@ -125,15 +129,17 @@ def summary(metrics: dict) -> str:
         f"Test accuracy [%], {metrics['seeds']} seed(s), {metrics['count']} test samples of {metrics['flights']} "
         "flights. frame: each frame's own class; sequence: each frame given its flight's decision (offline, "
         "the mean of its frames' probabilities); online: the causal decision up to the frame; flights: the "
-        "fraction of flights decided right.",
+        "fraction of flights decided right (the size classifier's: the class of a flight's mean size).",
         "",
         "| input | frame | sequence | online | flights |",
         "|---|---|---|---|---|",
     ]
     for label, row in metrics["inputs"].items():
         lines.append(f"| {label} | {' | '.join(pct(row[d]) for d in DECISIONS)} |")
+    size_flights = metrics.get("size_flights")
     for name, entry in metrics["baselines"].items():
-        lines.append(f"| {name} classifier (non-learned) | {pct(entry)} | - | - | - |")
+        flights = pct(size_flights) if name == "size" and size_flights else "-"
+        lines.append(f"| {name} classifier (non-learned) | {pct(entry)} | - | - | {flights} |")
     for title, column, rows in (
         ("PRI-Net over the latent size k:", "k", metrics["by_k"]),
         ("PRI-Net under Table II's interference:", "noise", metrics["noise"]),

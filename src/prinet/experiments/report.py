@@ -214,6 +214,16 @@ def classify_claims(m: dict | None) -> list[Claim]:
         )
         for name, entry in m["baselines"].items()
     ]
+    if m.get("size_flights"):
+        out.append(
+            Claim(
+                src,
+                "PRI-Net's flight decision beats the size classifier's",
+                "-",
+                f"{pm(flights)} vs {pm(m['size_flights'])}",
+                _diff(_vals(flights), _vals(m["size_flights"])),
+            )
+        )
     out.append(
         Claim(
             src,
