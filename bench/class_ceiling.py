@@ -11,8 +11,6 @@ Run: .venv/bin/python bench/class_ceiling.py --cache CACHE [--run RUN] [--out DI
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
 from pathlib import Path
 
@@ -24,7 +22,6 @@ from bench.timing import RESULTS, write_results  # noqa: E402
 from prinet.geometry.se3 import transform_points  # noqa: E402
 from prinet.plots import save_figure  # noqa: E402
 from prinet.preprocess.cache import Cache  # noqa: E402
-from prinet.storage import write_json  # noqa: E402
 from prinet.train.classify import TYPES_BY_ID, format_confusion, physical_size_m, size_ceiling  # noqa: E402
 from prinet.train.data import labelled_mask, part_indices  # noqa: E402
 from prinet.train.records import read_run_record  # noqa: E402
@@ -124,15 +121,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {TYPES_BY_ID[int(c)].name:10s} {v['mean']:+.3f}  {v['frame_sd']:.3f}  {v['flight_sd']:.3f}")
 
     name = f"class_ceiling-{args.tag}" if args.tag else "class_ceiling"
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        machine = {"cpus": os.cpu_count(), "platform": platform.platform()}
-        write_json(out / f"{name}.json", {"bench": name, "machine": machine, **payload})
-        print(f"wrote {out / f'{name}.json'}")
-    else:
-        out = RESULTS
-        write_results(name, payload)
+    out = Path(args.out) if args.out else RESULTS
+    write_results(name, payload, out)
     plot(payload["class_log_size"], out / f"{name}.png", "physical size at the true depth, per class")
     return 0
 

@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
-import platform
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -26,7 +24,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.timing import RESULTS, write_results  # noqa: E402
 from prinet.plots import save_figure  # noqa: E402
 from prinet.preprocess.cache import Cache  # noqa: E402
-from prinet.storage import write_json  # noqa: E402
 from prinet.train.hardware import check_device  # noqa: E402
 from prinet.train.records import read_run_record  # noqa: E402
 from prinet.train.regimes import (  # noqa: E402
@@ -115,15 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         "mean": mean,
         "args": vars(args),
     }
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        machine = {"cpus": os.cpu_count(), "platform": platform.platform()}
-        write_json(out / f"{name}.json", {"bench": name, "machine": machine, **payload})
-        print(f"wrote {out / f'{name}.json'}")
-    else:
-        out = RESULTS
-        write_results(name, payload)
+    out = Path(args.out) if args.out else RESULTS
+    write_results(name, payload, out)
     plot_regimes(mean, out / f"{name}.png", f"{args.split} RMSE per regime, mean over {len(runs)} run(s)")
     return 0
 

@@ -57,11 +57,11 @@ def _fmt(v: object) -> str:
     return "" if v is None else str(v)
 
 
-def write_results(name: str, payload: dict) -> Path:
-    """Write ``bench/results/<name>.json`` atomically, with the machine it ran on."""
-    RESULTS.mkdir(parents=True, exist_ok=True)
+def write_results(name: str, payload: dict, folder: Path = RESULTS) -> Path:
+    """Write ``<folder>/<name>.json`` (default ``bench/results/``) atomically, with the machine it ran on."""
+    folder.mkdir(parents=True, exist_ok=True)
     payload = {"bench": name, "machine": {"cpus": os.cpu_count(), "platform": platform.platform()}, **payload}
-    path = RESULTS / f"{name}.json"
+    path = folder / f"{name}.json"
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(payload, indent=2))
     os.replace(tmp, path)
