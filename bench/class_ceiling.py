@@ -19,19 +19,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.timing import RESULTS, write_results  # noqa: E402
-from prinet.geometry.se3 import transform_points  # noqa: E402
 from prinet.plots import save_figure  # noqa: E402
 from prinet.preprocess.cache import Cache  # noqa: E402
-from prinet.train.classify import TYPES_BY_ID, format_confusion, physical_size_m, size_ceiling  # noqa: E402
+from prinet.train.classify import TYPES_BY_ID, format_confusion, size_ceiling, true_size_m  # noqa: E402
 from prinet.train.data import labelled_mask, part_indices  # noqa: E402
 from prinet.train.records import read_run_record  # noqa: E402
-
-
-def true_log_size(cache: Cache, indices: np.ndarray) -> np.ndarray:
-    """log of the box's physical size (m) at the true rect-frame depth. Shapes: (N,) -> (N,)."""
-    rows = cache.read(indices, ("bbox", "target"))
-    depth = transform_points(cache.rect_from_lidar, rows["target"].astype(np.float64))[:, 2]
-    return np.log(physical_size_m(rows["bbox"], depth, cache.rectified_left))
 
 
 def leave_one_flight_out(log_size, ids, groups, classes) -> dict:
@@ -88,7 +80,11 @@ def main(argv: list[str] | None = None) -> int:
     if not len(every):
         raise SystemExit(f"bench/class_ceiling.py: {args.cache} holds no labelled sample with a class")
     classes = tuple(sorted(set(ids_all[every].tolist())))
-    log_size, ids, groups = true_log_size(cache, every), ids_all[every], cache.sequences[every].astype(str)
+    log_size, ids, groups = (
+        np.log(true_size_m(cache, every)),
+        ids_all[every],
+        cache.sequences[every].astype(str),
+    )
 
     payload: dict = {"cache": str(Path(args.cache).resolve()), "classes": list(classes)}
     payload["leave_one_flight_out"] = lofo = leave_one_flight_out(log_size, ids, groups, classes)

@@ -75,9 +75,9 @@ def measure(ctx: Context) -> dict:
                 "size classifier": first.classification["baselines"]["size"],
             }
             baselines = {b: spread([accuracies(r)["baselines"][b] for r in results]) for b in BASELINES}
-            size_flights = [r.classification["baselines"]["size"].get("sequences") for r in results]
             # evaluations stored before the size classifier decided flights have none
-            size_flights = spread([f["accuracy"] for f in size_flights]) if all(size_flights) else None
+            flights = [r.classification["baselines"]["size"].get("sequences") for r in results]
+            size_flights = spread([f["accuracy"] for f in flights]) if all(flights) else None
     by_k = {
         str(k): {
             d: spread([accuracies(ctx.evaluate(spec("prinet", s, k)))["model"][d] for s in range(sweep)])

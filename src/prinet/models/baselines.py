@@ -10,7 +10,14 @@ from prinet.models.batch import Batch
 from prinet.models.config import ModelConfig
 from prinet.models.encoders import D_FEATURE, ImageEncoder
 from prinet.models.heads import ImageHead, MLPHead
-from prinet.models.network import ImageStrategy, Latent, LocalizationModel, depth_encoder, depth_head
+from prinet.models.network import (
+    ImageStrategy,
+    Latent,
+    LocalizationModel,
+    depth_encoder,
+    depth_head,
+    stereo_encoder,
+)
 
 
 class ImageOnly(LocalizationModel):
@@ -89,9 +96,7 @@ class SimpleConcat(LocalizationModel):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__(cfg)
         self.latent_dim, self.input_fields = 2 * D_FEATURE, self._image_fields() + ("geo",)
-        self.image_encoder = ImageEncoder(
-            2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box, cfg.fill_black
-        )
+        self.image_encoder = stereo_encoder(cfg)
         self.depth_encoder = depth_encoder(cfg)
         self.image_head = ImageHead(box_prior=cfg.box_prior)
         self.depth_head = depth_head(cfg)

@@ -211,6 +211,13 @@ class LocalizationModel(nn.Module):
         return geo
 
 
+def stereo_encoder(cfg: ModelConfig) -> ImageEncoder:
+    """The stereo encoder of the fused models (both ROI crops and the box vector) built from ``cfg``."""
+    return ImageEncoder(
+        2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box, cfg.fill_black
+    )
+
+
 def depth_encoder(cfg: ModelConfig) -> DepthEncoder:
     """The depth encoder every geometric-tensor variant builds from ``cfg``."""
     return DepthEncoder(cfg.geo_channels, cfg.pretrained, cfg.depth_dropout, cfg.geo_stats)
@@ -266,9 +273,7 @@ class PRINet(LocalizationModel):
             if depth_input == "geo"
             else ("points", "n_points")
         )
-        self.image_encoder = ImageEncoder(
-            2, True, cfg.siamese, cfg.pretrained, cfg.image_dropout, cfg.stereo_box, cfg.fill_black
-        )
+        self.image_encoder = stereo_encoder(cfg)
         if depth_input == "geo":
             self.depth_encoder = depth_encoder(cfg)
         else:

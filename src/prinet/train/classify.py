@@ -225,6 +225,14 @@ def physical_size_m(bbox: np.ndarray, depth_m: np.ndarray, camera: PinholeCamera
     return box_size_px(bbox, camera) * np.asarray(depth_m, np.float64) / math.sqrt(camera.fx * camera.fy)
 
 
+def true_size_m(cache: Cache, indices: np.ndarray) -> np.ndarray:
+    """The size the boxes of samples ``indices`` show at their true depth (:func:`physical_size_m` of the
+    labelled rect-frame z). Shapes: (N,) -> (N,) m."""
+    rows = cache.read(indices, ("bbox", "target"))
+    depth = transform_points(cache.rect_from_lidar, rows["target"].astype(np.float64))[:, 2]
+    return physical_size_m(rows["bbox"], depth, cache.rectified_left)
+
+
 @dataclass
 class SizeClassifier:
     """The ``size`` baseline: the type whose published size (:func:`published_size_m`) is nearest in log scale
@@ -383,11 +391,7 @@ def evaluate_classes(
     train_ids = class_id[train_indices]
     majority = majority_class(train_ids, len(indices))
     camera, rect_from_lidar = cache.rectified_left, cache.rect_from_lidar
-    train = cache.read(train_indices, ("bbox", "target"))
-    train_depth = transform_points(rect_from_lidar, train["target"].astype(np.float64))[:, 2]
-    size = SizeClassifier(classes, int(majority[0])).fit(
-        physical_size_m(train["bbox"], train_depth, camera), train_ids
-    )
+    size = SizeClassifier(classes, int(majority[0])).fit(true_size_m(cache, train_indices), train_ids)
     no_depth = np.asarray(reason) >= 0
     depth_m = np.where(no_depth, np.nan, transform_points(rect_from_lidar, lidar_cluster_lidar)[:, 2])
     measured = physical_size_m(cache.read(indices, ("bbox",))["bbox"], depth_m, camera)
@@ -433,4 +437,5 @@ __all__ = [
     "range_accuracy",
     "sequence_metrics",
     "size_ceiling",
+    "true_size_m",
 ]
