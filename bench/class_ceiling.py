@@ -1,4 +1,4 @@
-"""The ceiling of a size cue for drone classification (:func:`prinet.train.classify.size_ceiling`): the box's
+"""The ceiling of a size cue for drone classification (:func:`prinet.train.size_class.size_ceiling`): the box's
 physical size at the *true* depth, one Gaussian per class in log size, each frame and each flight (its frames'
 mean) given the nearest class. No depth estimate, no network: what any classifier reading the size can reach
 on these flights at best. Scored leaving one flight out at a time over every labelled flight of the cache, and
@@ -21,9 +21,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.timing import RESULTS, write_results  # noqa: E402
 from prinet.plots import save_figure  # noqa: E402
 from prinet.preprocess.cache import Cache  # noqa: E402
-from prinet.train.classify import TYPES_BY_ID, format_confusion, size_ceiling, true_size_m  # noqa: E402
+from prinet.train.classify import TYPES_BY_ID, format_confusion  # noqa: E402
 from prinet.train.data import labelled_mask, part_indices  # noqa: E402
 from prinet.train.records import read_run_record  # noqa: E402
+from prinet.train.size_class import size_ceiling, true_size_m  # noqa: E402
 
 
 def leave_one_flight_out(log_size, ids, groups, classes) -> dict:

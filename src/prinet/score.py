@@ -23,7 +23,7 @@ import numpy as np
 
 from prinet.data.results import ResultRow
 from prinet.deploy.instants import Answers, nearest, same_instant
-from prinet.train.classify import class_metrics, format_confusion
+from prinet.train.classify import class_metrics, format_confusion, per_sequence
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics
 
 GAP_EDGES_S = (0.0, 0.5, 1.0, 3.0, float("inf"))
@@ -101,7 +101,9 @@ def score_results(
         by_seq.setdefault(r.sequence, []).append(r)
     det = _detail_index(detail)
     all_pred, all_true, answered, frame_answered, gaps, per_seq = [], [], [], [], [], {}
-    class_parts: list[tuple[np.ndarray, ...]] = []  # per sequence: true ids, answered ids, range, covered
+    class_parts: list[
+        tuple[np.ndarray, ...]
+    ] = []  # per sequence: true ids, answered ids, range, covered, name
     uncovered = 0
     for name, lab in labels.items():
         seq_rows = sorted(by_seq.get(name, []), key=lambda r: r.timestamp)
@@ -113,7 +115,8 @@ def score_results(
             cls_rows = np.asarray([-1 if r.classification is None else r.classification for r in seq_rows])
             answer = cls_rows.astype(np.int64)[filled] if len(t_rows) else np.full(len(lab.t), -1)
             covered = np.full(len(lab.t), len(t_rows) > 0)
-            class_parts.append((lab.class_id, answer, np.linalg.norm(lab.position, axis=1), covered))
+            rng = np.linalg.norm(lab.position, axis=1)
+            class_parts.append((lab.class_id, answer, rng, covered, np.full(len(lab.t), name, object)))
         if not len(t_rows):
             uncovered += len(lab.t)
             per_seq[name] = {"labels": int(len(lab.t)), "answered": 0}
@@ -168,12 +171,13 @@ def score_results(
 
 def _class_score(parts: list[tuple[np.ndarray, ...]], answered: bool, range_edges_m) -> dict | None:
     """:func:`class_metrics` over every label of the sequences with classes (``parts``: per sequence the true
-    ids, the answered ids, the true ranges and whether the sequence has an answer; the classes: the truth's and
-    the answers'), with ``blank`` (labels whose answer has no class) and ``uncovered`` (labels of sequences
-    without any answer); None when the results answer no class or no label carries one."""
+    ids, the answered ids, the true ranges, whether the sequence has an answer and its name; the classes: the
+    truth's and the answers'), with ``blank`` (labels whose answer has no class), ``uncovered`` (labels of
+    sequences without any answer) and ``sequences`` (:func:`per_sequence`: each sequence's most frequent answer
+    against its class); None when the results answer no class or no label carries one."""
     if not answered or not parts:
         return None
-    true, pred, range_m, covered = (np.concatenate(v) for v in zip(*parts))
+    true, pred, range_m, covered, names = (np.concatenate(v) for v in zip(*parts))
     known = true >= 0
     if not known.any():
         return None
@@ -181,6 +185,7 @@ def _class_score(parts: list[tuple[np.ndarray, ...]], answered: bool, range_edge
     return class_metrics(true, pred, ids, range_m, range_edges_m) | {
         "blank": int((known & covered & (pred < 0)).sum()),
         "uncovered": int((known & ~covered).sum()),
+        "sequences": per_sequence(true[known], pred[known], names[known].astype(str), ids),
     }
 
 
@@ -239,7 +244,8 @@ def format_score(score: dict) -> str:
     if c:
         lines.append(
             f"class accuracy over every label [{c['count']}]: {100 * c['accuracy']:.1f} % "
-            f"(blank answers {c['blank']}, labels without any answer {c['uncovered']})"
+            f"(blank answers {c['blank']}, labels without any answer {c['uncovered']}); "
+            f"flights {c['sequences']['correct']}/{c['sequences']['count']}"
         )
         lines.append(format_confusion(c))
     return "\n".join(lines)

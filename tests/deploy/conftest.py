@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
+import math
 import threading
 from pathlib import Path
 
@@ -66,6 +67,7 @@ def deployment(deploy_run):
 
     deployment = load_deployment(deploy_run.run)
     _ = deployment.sigma  # calibrated once here, not inside a server thread at its first request
+    _ = deployment.size_classifier  # fitted once here, as the sigma table
     return deployment
 
 
@@ -144,3 +146,35 @@ def stacked(frames):
         np.stack([f.y_img for f in frames]),
         np.stack([f.box for f in frames]),
     )
+
+
+def size_classes(deployment, frames, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The size decisions of ``frames`` (time order within a flight) at ``positions`` (N, 3), computed here (not by
+    :mod:`prinet.track.classes` nor ``SizeClassifier.posterior``) from the run's size classifier's parameters:
+    each frame's own class probabilities (N, C), and the running ones over its flight's frames up to it (N, C),
+    a Gaussian of each class's published log size plus ``log_scale`` around the mean log size of those frames
+    with a LiDAR point, of variance ``flight_sd^2 + frame_sd^2 / n``; NaN rows where there is no such frame."""
+    from prinet.data.sim.uav import DRONE_TYPES
+
+    size = deployment.size_classifier
+    by_id = {t.class_id: t.size_m for t in DRONE_TYPES.values()}
+    mu = np.log([math.sqrt(by_id[c][0] * by_id[c][1]) for c in deployment.classes]) + size.log_scale
+    rect_from_lidar = np.asarray(deployment.loaded.target_space.rect_from_lidar).reshape(4, 4)
+    z = np.asarray(positions, np.float64) @ rect_from_lidar[2, :3] + rect_from_lidar[2, 3]
+    log_size = np.log(np.asarray([f.angular_size for f in frames]) * z)
+
+    def posterior(m: float, n: int) -> np.ndarray:
+        logit = -0.5 * (m - mu) ** 2 / (size.flight_sd**2 + size.frame_sd**2 / n)
+        p = np.exp(logit - logit.max())
+        return p / p.sum()
+
+    own, running = np.full((2, len(frames), len(mu)), np.nan)
+    for name in dict.fromkeys(f.sequence for f in frames):
+        seen = []
+        for i in (i for i, f in enumerate(frames) if f.sequence == name):
+            if not frames[i].empty:
+                own[i] = posterior(log_size[i], 1)
+                seen.append(log_size[i])
+            if seen:
+                running[i] = posterior(float(np.mean(seen)), len(seen))
+    return own, running

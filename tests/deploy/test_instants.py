@@ -197,3 +197,46 @@ def test_the_frames_with_a_point_decide_the_class():
     assert ans.class_id.tolist() == [2] * 6 and np.allclose(ans.class_prob, 0.6)
     causal = answer_instants(frames, pos, sigma, None, "causal", probs=probs, classes=CLASS_IDS)
     assert causal.class_id.tolist() == [7, 7, 2, 2, 2, 2]
+
+
+def _two_gaussians(mean_log_size: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """A posterior over CLASS_IDS (7, 2) of log sizes 0 and 1, variance 1 / n."""
+    logit = -0.5 * (mean_log_size[:, None] - np.array([0.0, 1.0])[None]) ** 2 * np.asarray(n)[:, None]
+    p = np.exp(logit)
+    return p / p.sum(axis=1, keepdims=True)
+
+
+def test_where_a_frame_measured_the_size_the_size_decides():
+    """Six frames whose probabilities say 2 (0.4 / 0.6): the first two without a point, their sizes not measured;
+    the sizes of the rest (log 0.6, 0.1, 0.1, 0.2) say 7 in the mean; one NaN size is left out."""
+    rng = np.random.default_rng(6)
+    frames, pos, sigma, _ = _flight(rng, n=7)
+    for f in frames[:2]:
+        f.empty = True
+    probs = np.array([[0.4, 0.6]] * 7)
+    log_size = np.array([5.0, 5.0, 0.6, 0.1, 0.1, np.nan, 0.2])
+    size = {"log_size": log_size, "posterior": _two_gaussians}
+
+    def answers(mode: str):
+        return answer_instants(frames, pos, sigma, None, mode, probs=probs, classes=CLASS_IDS, **size)
+
+    smooth, causal, none = answers("smooth"), answers("causal"), answers("none")
+    mean = np.array([0.25])  # by hand: (0.6 + 0.1 + 0.1 + 0.2) / 4
+    assert smooth.class_id.tolist() == [7] * 7
+    np.testing.assert_allclose(smooth.class_prob, _two_gaussians(mean, [4]).max(), rtol=1e-12)
+    # causal: the head until the first measured frame, then the running mean (0.6: class 2; then 0.35, 0.267)
+    assert causal.class_id.tolist() == [2, 2, 2, 7, 7, 7, 7]
+    running = _two_gaussians(np.array([0.6, 0.35, 0.8 / 3, 0.8 / 3, 0.25]), np.array([1, 2, 3, 3, 4]))
+    np.testing.assert_allclose(causal.class_prob[2:], running.max(axis=1), rtol=1e-12)
+    np.testing.assert_allclose(causal.class_prob[:2], 0.6, rtol=1e-12)
+    # each frame's own: its size's where measured, its probabilities where not
+    own = [2, 2, 2, 7, 7, 2, 7]
+    assert none.class_id.tolist() == smooth.frame_class.tolist() == own
+    single = _two_gaussians(np.array([0.6, 0.1, 0.1, 0.2]), np.ones(4)).max(axis=1)
+    np.testing.assert_allclose(smooth.frame_class_prob[[2, 3, 4, 6]], single, rtol=1e-12)
+    # a flight without a measured size: the head decides, as without sizes
+    blind = dict(log_size=np.full(7, np.nan), posterior=_two_gaussians)
+    plain = answer_instants(frames, pos, sigma, None, "smooth", probs=probs, classes=CLASS_IDS, **blind)
+    assert plain.class_id.tolist() == [2] * 7
+    with pytest.raises(ValueError, match=r"sizes: expected log_size \(7,\) with the class probabilities"):
+        answer_instants(frames, pos, sigma, None, "smooth", probs=probs, classes=CLASS_IDS, log_size=log_size)

@@ -28,20 +28,23 @@ def _template(path, rows):
 
 
 def template_class(deploy_run, template) -> tuple[tuple[int, float], list[int]]:
-    """The offline decision over the frames paired on a one-flight template's rows (the class id of the mean of
-    the in-process server part's probabilities over the frames with a LiDAR point, all of them where none has
-    one, and that mean's largest value), and the frames' own classes."""
+    """The offline decision over the frames paired on a one-flight template's rows (the size decision over its
+    frames with a LiDAR point, :func:`size_classes`; where none has one, the class id of the mean of the
+    in-process server part's probabilities, and that mean's largest value), and the frames' own classes."""
     from prinet.deploy.engine import TorchServer
     from prinet.deploy.pipeline import open_pipeline
-    from tests.deploy.conftest import stacked
+    from tests.deploy.conftest import size_classes, stacked
 
     deployment, pipeline, queries = open_pipeline(deploy_run.run, deploy_run.data, template=template)
     frames = list(pipeline.frames(queries.samples))
-    _, _, probs = TorchServer(deployment).locate(*stacked(frames), [f.empty for f in frames])
+    pos, _, probs = TorchServer(deployment).locate(*stacked(frames), [f.empty for f in frames])
+    own_size, running_size = size_classes(deployment, frames, pos)
     seen = ~np.asarray([f.empty for f in frames])
-    voters = probs[seen] if seen.any() else probs
-    mean, classes = voters.astype(np.float64).mean(axis=0), np.asarray(deployment.classes)
-    return (int(classes[mean.argmax()]), float(mean.max())), classes[probs.argmax(axis=1)].tolist()
+    # one flight, in time order: its last running decision is over all of its frames
+    mean = running_size[-1] if seen.any() else probs.astype(np.float64).mean(axis=0)
+    own = np.where(seen[:, None], own_size, probs)
+    classes = np.asarray(deployment.classes)
+    return (int(classes[mean.argmax()]), float(mean.max())), classes[own.argmax(axis=1)].tolist()
 
 
 def test_a_template_is_answered_row_for_row(deploy_run, tmp_path):
@@ -63,11 +66,11 @@ def test_a_template_is_answered_row_for_row(deploy_run, tmp_path):
     assert sum(counts.values()) == len(rows) and counts["frame"] >= len(rows) - 1
     detail = read_detail_csv(tmp_path / "r.detail.csv")
     assert (detail.sigma > 0).all() and np.isfinite(detail.frame_position[-1]).all()
-    # every row gets its flight's class: the mean of the probabilities of every frame paired on its rows
+    # every row gets its flight's class: the size decision over every frame paired on its rows
     (cls, prob), own = template_class(deploy_run, template)
     summary = json.loads((tmp_path / "s.json").read_text())
     assert [r.classification for r in got] == [cls] * len(rows) and len(own) == summary["frames"]
-    np.testing.assert_allclose(detail.class_prob, prob, rtol=1e-12)
+    np.testing.assert_allclose(detail.class_prob, prob, rtol=1e-9)
     framed = np.isfinite(detail.frame_position).all(axis=1)  # the rows a frame answered: its own class
     assert sorted(detail.frame_class[framed].tolist()) == sorted(own)  # one frame per row
     assert (detail.frame_class[~framed] == -1).all() and np.isnan(detail.frame_class_prob[~framed]).all()

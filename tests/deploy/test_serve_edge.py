@@ -22,7 +22,7 @@ from prinet.deploy.codec import decode_reply, encode_request
 from prinet.deploy.detail import read_detail_csv
 from prinet.deploy.engine import TorchServer
 from prinet.deploy.keys import client_keys, create_keys
-from tests.deploy.conftest import request_reply, stacked, thread_server
+from tests.deploy.conftest import request_reply, size_classes, stacked, thread_server
 
 #: Largest position change (m) f16 / i8 latents may cause against f32 (ranges here are 5-40 m).
 TOLERANCE_M = {"f32": 0.0, "f16": 1e-3, "i8": 0.05}
@@ -63,6 +63,10 @@ def test_positions_equal_prinet_evaluate(deploy_run, deployment, test_frames):
     offline = predict_m(deployment.loaded, cache, np.arange(len(cache)))
     online = TorchServer(deployment)(*stacked(test_frames), [f.empty for f in test_frames])
     np.testing.assert_allclose(online, offline, rtol=0, atol=1e-4)  # float32 rounding of other batch sizes
+    # the angle each frame's box spans, kept on the edge for its size: the cached box's, by hand
+    bbox, cam = cache.read(np.arange(len(cache)), ("bbox",))["bbox"].astype(np.float64), cache.rectified_left
+    angle = np.sqrt(bbox[:, 6] * cam.width * bbox[:, 7] * cam.height) / np.sqrt(cam.fx * cam.fy)
+    np.testing.assert_allclose([f.angular_size for f in test_frames], angle, rtol=1e-6)
 
 
 def test_read_ahead_threads_change_nothing(deploy_run, deployment):
@@ -118,12 +122,15 @@ def test_edge_csv_equals_predict_csv(deploy_run, deployment, test_frames, tmp_pa
 
 
 def check_causal_classes(deployment, frames, detail) -> None:
-    """Each answer's class is the running mean of its flight's frame probabilities up to it, over the frames with a
-    LiDAR point once there is one (computed here, not by :mod:`prinet.track.classes`; before the first frame, the
-    first frame's), and each frame's own class is the in-process server part's."""
+    """Each answer's class is its flight's running size decision up to it (:func:`size_classes`; before the first
+    frame, the first frame's), and before any frame with a LiDAR point the running mean of the frame
+    probabilities (computed here, not by :mod:`prinet.track.classes`); each frame's own class is its size's,
+    or where it has no point the in-process server part's."""
     classes = np.asarray(deployment.classes)
-    _, _, probs = TorchServer(deployment).locate(*stacked(frames), [f.empty for f in frames])
+    pos, _, probs = TorchServer(deployment).locate(*stacked(frames), [f.empty for f in frames])
     assert classes.size >= 2 and probs.shape == (len(frames), classes.size)
+    own_size, running_size = size_classes(deployment, frames, pos)
+    assert np.isfinite(running_size).all(axis=1).sum() > len(frames) // 2  # the size decides most answers
     for name in set(detail.sequence):
         rows = np.flatnonzero(np.asarray(detail.sequence) == name)
         mine = [i for i, f in enumerate(frames) if f.sequence == name]  # in time order
@@ -135,15 +142,18 @@ def check_causal_classes(deployment, frames, detail) -> None:
                 for i in range(len(p))
             ]
         )  # (n, C)
+        sized = np.isfinite(running_size[mine]).all(axis=1)
+        running[sized] = running_size[mine][sized]
         decided, prob = running.argmax(axis=1), running.max(axis=1)
         upto = np.maximum(np.searchsorted(t_f, detail.t[rows] + 1e-4, side="right"), 1) - 1
         assert detail.class_id[rows].tolist() == classes[decided[upto]].tolist()
-        np.testing.assert_allclose(detail.class_prob[rows], prob[upto], rtol=1e-12)
+        np.testing.assert_allclose(detail.class_prob[rows], prob[upto], rtol=1e-9)
         framed = rows[np.isfinite(detail.frame_position[rows]).all(axis=1)]  # the answers a frame gave
         assert framed.size and (detail.frame_class[np.setdiff1d(rows, framed)] == -1).all()
-        own = probs[mine][[int(np.abs(t_f - t).argmin()) for t in detail.t[framed]]]
+        at = [mine[int(np.abs(t_f - t).argmin())] for t in detail.t[framed]]
+        own = np.where(lit[[mine.index(i) for i in at]][:, None], own_size[at], probs[at])
         assert detail.frame_class[framed].tolist() == classes[own.argmax(axis=1)].tolist()
-        assert detail.frame_class_prob[framed].tolist() == own.max(axis=1).astype(np.float64).tolist()
+        np.testing.assert_allclose(detail.frame_class_prob[framed], own.max(axis=1), rtol=1e-9)
 
 
 def test_a_run_without_classes_leaves_the_column_blank(plain_run, deploy_run, test_frames, tmp_path, capsys):

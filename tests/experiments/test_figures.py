@@ -116,6 +116,7 @@ METRICS["classify"] = {
     "flights": 4,
     "inputs": {"fused (PRI-Net)": acc(0.9), "image (Image Only)": acc(0.5), "depth (Depth Only)": acc(0.6)},
     "baselines": {"size": s(0.8), "majority": s(0.3)},
+    "deployed": acc(0.93),
     "confusion": {"PRI-Net per frame": confusion(10), "size classifier": confusion(8)},
     "k": K,
     "by_k": {str(k): {"frame": s(0.85), "flights": s(0.95)} for k in K},
@@ -147,6 +148,7 @@ def test_figures_and_summary_from_metrics_json(name, tmp_path):
     assert f"]({FIGURES[name]})" in summary
     if name == "classify":  # its baselines are the class ones
         assert "size classifier" in summary and "majority classifier" in summary
+        assert "| what `predict` writes (PRI-Net: the size where measured, else its head) | 93.0" in summary
         assert (folder / "classify_confusion.png").read_bytes()[:8] == PNG
         return
     assert "lidar_cluster" in summary and ("train_mean" in summary or name == "rate")

@@ -10,21 +10,11 @@ import pytest
 from prinet.cli import main
 from prinet.config import to_dict
 from prinet.data.sim.uav import DRONE_TYPES
-from prinet.geometry.camera import PinholeCamera
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import NoiseConfig
 from prinet.train import evaluate_run
 from prinet.train.checkpoint import load_model
-from prinet.train.classify import (
-    SizeClassifier,
-    class_metrics,
-    majority_class,
-    per_sequence,
-    physical_size_m,
-    published_size_m,
-    sequence_metrics,
-    size_ceiling,
-)
+from prinet.train.classify import class_metrics, majority_class, sequence_metrics
 from prinet.train.data import part_indices
 from prinet.train.evaluate import predict_outputs
 from prinet.train.records import EvalResult, read_eval, read_run_record, write_eval
@@ -106,100 +96,6 @@ def test_majority_class_leaves_out_unknown_ids():
         majority_class([-1, -1], 2)
 
 
-MMAUD = tuple(t.class_id for t in DRONE_TYPES.values() if t.class_id < 4)
-CAMERA = PinholeCamera(600.0, 450.0, 330.0, 250.0, 640, 480)  # fx != fy, non-square
-
-
-def _boxes(ids, depth_m, factor: float) -> np.ndarray:
-    """Box vectors of drones of types ``ids`` at ``depth_m``, each shown ``factor`` times its published size."""
-    size = factor * published_size_m(MMAUD)[np.searchsorted(MMAUD, ids)]
-    w_px, h_px = CAMERA.fx * size / depth_m, CAMERA.fy * size / depth_m
-    bbox = np.zeros((len(ids), 8))
-    bbox[:, 4:6] = 0.5
-    bbox[:, 6], bbox[:, 7] = w_px / CAMERA.width, h_px / CAMERA.height
-    return bbox
-
-
-def test_published_size_is_the_footprint_and_unknown_types_are_refused():
-    mavic3 = DRONE_TYPES["mavic3"].size_m
-    assert published_size_m((0,))[0] == pytest.approx(math.sqrt(mavic3[0] * mavic3[1]))
-    with pytest.raises(
-        ValueError, match=r"class ids \[7\] have no published size .* cannot be size-classified"
-    ):
-        published_size_m((0, 7))
-
-
-def test_size_classifier_finds_the_type_from_box_and_depth():
-    rng = np.random.default_rng(0)
-    ids = rng.choice(MMAUD, 200)
-    depth = rng.uniform(10.0, 40.0, 200)
-    bbox = _boxes(ids, depth, factor=1.6)  # boxes hold the propellers: 1.6 x the published footprint
-    sizes = physical_size_m(bbox, depth, CAMERA)
-    np.testing.assert_allclose(sizes, 1.6 * published_size_m(MMAUD)[np.searchsorted(MMAUD, ids)], rtol=1e-9)
-    size = SizeClassifier(MMAUD, fallback=2).fit(sizes[:100], ids[:100])
-    assert size.log_scale == pytest.approx(math.log(1.6)) and size.calibrated_on == 100
-    # the depth estimate within 2 %: mavic3 and phantom4 differ by 11 % in footprint, so every type is found
-    estimate = depth[100:] * rng.uniform(0.98, 1.02, 100)
-    np.testing.assert_array_equal(size.predict(physical_size_m(bbox[100:], estimate, CAMERA)), ids[100:])
-    # uncalibrated, the propellers make every drone look a size larger: no mavic3 is recognised
-    raw = SizeClassifier(MMAUD, fallback=2).predict(sizes)
-    assert not (raw[ids == 0] == 0).any()
-    no_depth = physical_size_m(bbox[:3], np.full(3, np.nan), CAMERA)
-    np.testing.assert_array_equal(size.predict(no_depth), [2, 2, 2])
-    with pytest.raises(ValueError, match=r"training class ids \[4\] are not among \[0, 1, 2, 3\]"):
-        SizeClassifier(MMAUD, 0).fit(sizes[:2], np.array([4, 0]))
-
-
-def test_size_ceiling_averages_frame_noise_but_not_a_flight_bias():
-    """Two classes 0.06 apart in log size; each flight carries its own offset (sd 0.03, as the yaw of a flight
-    does) beside frame noise (sd 0.12). Frames are near chance; a flight's mean removes the frame noise only."""
-    rng = np.random.default_rng(1)
-    n_flights, frames = 120, 30
-    flight_ids = np.arange(n_flights) % 2
-    offset = rng.normal(0.0, 0.03, n_flights)
-    ids = np.repeat(flight_ids, frames)
-    groups = np.repeat([f"f{i:02d}" for i in range(n_flights)], frames)
-    log_size = np.repeat(0.06 * flight_ids + offset, frames) + rng.normal(0.0, 0.12, n_flights * frames)
-    fit = np.repeat(np.arange(n_flights) < 80, frames)
-    res = size_ceiling(log_size, ids, groups, fit, (0, 1))
-
-    means = [log_size[fit & (ids == c)].mean() for c in (0, 1)]
-    assert res["class_log_size"]["1"]["mean"] == pytest.approx(means[1])
-    flight_mean = log_size.reshape(n_flights, frames).mean(axis=1)
-    assert res["class_log_size"]["0"]["flight_sd"] == pytest.approx(
-        flight_mean[:80][flight_ids[:80] == 0].std()
-    )
-    assert res["class_log_size"]["0"]["frame_sd"] == pytest.approx(math.hypot(0.12, 0.03), rel=0.1)
-    threshold = sum(means) / 2
-    want_frames = ((log_size[~fit] > threshold).astype(int) == ids[~fit]).sum()
-    want_flights = ((flight_mean[80:] > threshold).astype(int) == flight_ids[80:]).sum()
-    assert res["frame"]["correct"] == want_frames and res["frame"]["count"] == 40 * frames
-    assert res["sequences"]["correct"] == want_flights and res["sequences"]["count"] == 40
-    assert res["frame"]["accuracy"] < 0.7 < res["sequences"]["accuracy"] < 1.0  # the bias stays
-
-    assert size_ceiling(log_size, ids, groups, np.ones_like(fit), (0, 1))["sequences"] is None
-    with pytest.raises(ValueError, match=r"every class of \[0, 1\] needs a fitted frame"):
-        size_ceiling(log_size, ids, groups, fit & (ids == 0), (0, 1))
-    with pytest.raises(ValueError, match="expected finite log_size"):
-        size_ceiling(np.full_like(log_size, np.nan), ids, groups, fit, (0, 1))
-
-
-def test_the_size_classifier_decides_a_flight_by_its_mean_log_size():
-    size = SizeClassifier(MMAUD, fallback=2)  # log_scale 0: the published sizes themselves
-    mavic3, phantom4 = published_size_m((0, 3))
-    # flight a: 3 frames read just under the Mavic 3 / Phantom 4 boundary, one far above: the votes say Mavic 3,
-    # the mean log size Phantom 4; flight b has no depth (NaN) and takes the fallback
-    edge = math.sqrt(mavic3 * phantom4)
-    sizes = np.array([edge * 0.99, edge * 0.99, edge * 0.99, phantom4 * 1.04, np.nan, np.nan])
-    groups = np.array(["a", "a", "a", "a", "b", "b"])
-    np.testing.assert_array_equal(size.predict(sizes[:4]), [0, 0, 0, 3])
-    mean = np.exp(np.log(sizes[:4]).mean())
-    assert edge < mean  # the hand computation: nearer Phantom 4 in log scale
-    np.testing.assert_array_equal(size.predict_sequences(sizes, groups), [3, 3, 3, 3, 2, 2])
-    scored = per_sequence(np.array([3, 3, 3, 3, 0, 0]), size.predict_sequences(sizes, groups), groups, MMAUD)
-    assert (scored["count"], scored["correct"], scored["mixed"]) == (2, 1, 0)
-
-
 def test_an_eval_json_without_classification_still_loads(tmp_path):
     metrics = {"rmse_m": {"x": 1.0, "y": 2.0, "z": 3.0}, "rmse_mean_m": 2.0, "count": 4}
     result = EvalResult("run", "prinet", "best.ckpt", "cache", None, "test", ("s1",), NoiseConfig(), metrics,
@@ -213,16 +109,20 @@ def test_an_eval_json_without_classification_still_loads(tmp_path):
     assert read_eval(path).classification is None
 
 
+CLASS_NAMES = ("mavic3", "m30", "m300", "phantom4")  # class ids 0 to 3
+
+
 def test_evaluate_carries_classification_and_the_confusion_png(tiny_run, tiny_cache, tmp_path, capsys):
     out = tmp_path / "test.json"
     assert main(["evaluate", "--run", str(tiny_run), "--out", str(out), "--no-progress"]) == 0
-    assert "class accuracy" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "class accuracy, class head" in printed and "what predict writes (size where measured" in printed
     assert (tmp_path / "test_confusion.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     c = read_eval(out).classification
     # recompute the per-frame decision and the majority baseline from the model and the cache
     record, cache = read_run_record(tiny_run), Cache(tiny_cache)
     idx = part_indices(cache, record.split, "test")
-    _, probs = predict_outputs(load_model(tiny_run / "best.ckpt"), cache, idx)
+    pred, probs = predict_outputs(load_model(tiny_run / "best.ckpt"), cache, idx)
     classes = np.asarray(record.model.config.classes)
     true = cache.column("class_id")[idx]
     assert c["classes"] == list(classes) == [0, 1, 2, 3]
@@ -238,6 +138,20 @@ def test_evaluate_carries_classification_and_the_confusion_png(tiny_run, tiny_ca
     assert size["params"]["calibrated_on"] == len(train_ids)
     assert size["sequences"]["count"] == len(record.split.test)
     assert size["track_offline"]["count"] == len(idx)
+    # what predict writes: each frame (all with a point) the published size nearest, in log scale, to its box's
+    # size at the model's depth
+    cam, bbox = cache.rectified_left, cache.read(idx, ("bbox",))["bbox"]
+    z = (pred @ cache.rect_from_lidar[:3, :3].T + cache.rect_from_lidar[:3, 3])[:, 2]
+    shown = np.sqrt(bbox[:, 6] * cam.width * bbox[:, 7] * cam.height) * z / math.sqrt(cam.fx * cam.fy)
+    published = [math.sqrt(DRONE_TYPES[n].size_m[0] * DRONE_TYPES[n].size_m[1]) for n in CLASS_NAMES]
+    expected = np.log(published) + size["params"]["log_scale"]
+    nearest = classes[np.abs(np.log(shown)[:, None] - expected[None]).argmin(axis=1)]
+    deployed = c["deployed"]
+    assert deployed["frame"]["correct"] == int((nearest == true).sum()) and deployed["frame"]["count"] == len(
+        idx
+    )
+    assert deployed["sequences"]["count"] == len(record.split.test)
+    assert size["params"]["flight_sd"] > 0 and size["params"]["frame_sd"] > 0
 
 
 def test_without_any_lidar_point_the_size_classifier_answers_the_majority(tiny_run):

@@ -108,11 +108,20 @@ def class_lines(c: dict) -> list[str]:
         flights = size.get("sequences")
         return f", sequences {flights['correct']}/{flights['count']}" if flights else ""
 
-    seq, size = c["sequences"], c["baselines"]["size"]
+    def decisions(name: str, m: dict) -> str:
+        seq = m["sequences"]
+        return (
+            f"{name} [{m['frame']['count']} frames]: per frame {pct(m['frame'])}, per track "
+            f"{pct(m['track_offline'])} (online {pct(m['track_online'])}), sequences "
+            f"{seq['correct']}/{seq['count']} ({pct(seq)})"
+        )
+
+    size = c["baselines"]["size"]
+    written = "what predict writes (size where measured, else the head)"
+    deployed = [decisions(written, c["deployed"])] if c.get("deployed") else []  # none in older evaluations
     return [
-        f"class accuracy [{c['frame']['count']} frames]: per frame {pct(c['frame'])}, per track "
-        f"{pct(c['track_offline'])} (online {pct(c['track_online'])}), sequences {seq['correct']}/{seq['count']} "
-        f"({pct(seq)})",
+        decisions("class accuracy, class head", c),
+        *deployed,
         f"class baselines: majority {pct(c['baselines']['majority'])}, size {pct(size)} "
         f"(no depth: {size['no_depth']}){size_flights(size)}",
         "confusion per frame:",

@@ -70,6 +70,13 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, track: str = "smooth") ->
     )
     modes.add_argument("--no-track", dest="track", action="store_const", const="none", help="= --track none")
     p.add_argument("--motion", choices=["cv", "ca"], default="cv", help="track motion model (default cv)")
+    p.add_argument(
+        "--class-from",
+        choices=["size", "head"],
+        default="size",
+        help="size: a flight's class from the size its boxes show at the estimated depth, where a frame has a "
+        "LiDAR point (the class head elsewhere); head: the class head's probabilities only (default size)",
+    )
     p.add_argument("--summary", help="also write the summary as JSON here")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out")
     p.add_argument("--no-progress", action="store_true")
@@ -105,10 +112,15 @@ def finish(args: argparse.Namespace, result, queries, deployment) -> int:
     from prinet.deploy.instants import order_as_template, track_answers
     from prinet.storage import write_json
 
-    answers = track_answers(result, queries, deployment, args.track, args.motion)
+    answers = track_answers(result, queries, deployment, args.track, args.motion, args.class_from)
     if queries.rows is not None and args.track != "none":
         answers = order_as_template(answers, queries.rows)
-    summary = result.summary | {"answers": answers.counts(), "track": args.track, "motion": args.motion}
+    summary = result.summary | {
+        "answers": answers.counts(),
+        "track": args.track,
+        "motion": args.motion,
+        "class_from": args.class_from if deployment.classes else None,
+    }
     write_results_csv(args.out, answers.rows())
     write_detail_csv(detail_path(args.out), answers)
     if args.summary:

@@ -39,7 +39,9 @@ from prinet.preprocess.cache import MANIFEST, CacheConfig
 from prinet.preprocess.cache import VERSION as CACHE_VERSION
 from prinet.storage import read_versioned_json
 from prinet.train.checkpoint import BEST, LoadedModel, load_model
+from prinet.train.classify import TYPES_BY_ID
 from prinet.train.records import read_run_record
+from prinet.train.size_class import SizeClassifier, run_size_classifier
 from prinet.train.targets import TargetSpace
 from prinet.train.uncertainty import SigmaTable, run_sigma_table
 
@@ -107,6 +109,15 @@ class Deployment:
     def sigma(self) -> SigmaTable:
         """The run's sigma table, read (or calibrated) on first use: only the server part needs it."""
         return run_sigma_table(self.run, self.cache)
+
+    @cached_property
+    def size_classifier(self) -> SizeClassifier | None:
+        """The run's size classifier (read, or fitted on its training flights, on first use), what the client
+        decides a flight's class with where its frames' depth was measured; ``None`` for a run without
+        classes, or whose classes have no published size (the class head decides alone)."""
+        if not self.classes or any(c not in TYPES_BY_ID for c in self.classes):
+            return None
+        return run_size_classifier(self.run, self.classes, self.cache)
 
     @property
     def k(self) -> int:

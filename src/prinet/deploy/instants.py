@@ -9,15 +9,20 @@ holds the timestamps; a query before a sequence's first frame waits for that fra
 frames themselves. Every answer says where it came from (:data:`SOURCES`); a sequence with no estimate at all
 gets the run's prior (the training mean, with the ceiling's sigma), flagged ``none``.
 
-For a run with a class head each answer also carries the drone's class: the sequence's decision from its frames'
-class probabilities (:mod:`prinet.track.classes`, one decision per sequence as a flight carries one drone; the
-frames with a LiDAR point outvote those without):
-``smooth`` the mean over all its frames (``offline``), ``causal`` the running mean of the frames up to the query
+For a run with a class head each answer also carries the drone's class: the sequence's decision from its frames
+(:mod:`prinet.track.classes`, one decision per sequence as a flight carries one drone). By default
+(``class_from="size"``) the drone's size decides wherever a frame with a LiDAR point measured it: the angle its box
+spans times the depth of its estimate, the run's :class:`~prinet.train.size_class.SizeClassifier` on the mean log
+size of those frames; the class head's probabilities decide a sequence without one (their mean, the frames with a
+point outvoting those without), and every frame with ``class_from="head"``.
+``smooth`` decides from all of a sequence's frames (``offline``), ``causal`` from the frames up to the query
 (:func:`~prinet.track.classes.online` over the sequence's frames, whose state lives where the position track's
-does; a query before the first frame takes the first frame's), ``none`` each frame's own class. The frame's own
-class and probability are in the side file beside it (:mod:`prinet.deploy.detail`).
+does; a query before the first frame takes the first frame's), ``none`` gives each frame's own class. The frame's
+own class and probability (:func:`~prinet.track.classes.per_frame`) are in the side file beside it
+(:mod:`prinet.deploy.detail`).
 
-Shapes: positions, sigma (N, 3) m; times (N,) s; probs (N, C) in the order of the run's class ids
+Shapes: positions, sigma (N, 3) m; times (N,) s; probs (N, C) in the order of the run's class ids; log_size (N,)
+log m, NaN where unknown
 """
 
 from __future__ import annotations
@@ -28,8 +33,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from prinet.data.results import ResultRow
+from prinet.geometry.se3 import transform_points
 from prinet.track import OnlineTracker, TrackConfig, smooth
-from prinet.track.classes import offline, online
+from prinet.track.classes import Posterior, offline, online, per_frame
 
 SOURCES = ("frame", "track", "extrapolated", "none")
 #: How far (s) from every frame with a LiDAR point a frame without one must be to enter the track: its image-only
@@ -40,6 +46,8 @@ SOURCES = ("frame", "track", "extrapolated", "none")
 #: best offline.
 LIDAR_REACH_S = 5.0
 MODES = ("smooth", "causal", "none")
+#: What decides a flight's class: its frames' sizes where measured (then the class head), or the class head alone.
+CLASS_FROM = ("size", "head")
 #: Two timestamps closer than this are one instant (results CSVs write ``repr`` floats; labels parse from names).
 SAME_INSTANT_S = 1e-4
 
@@ -92,6 +100,8 @@ def answer_instants(
     lidar_reach_s: float | None = None,
     probs: np.ndarray | None = None,
     classes: tuple[int, ...] = (),
+    log_size: np.ndarray | None = None,
+    posterior: Posterior | None = None,
 ) -> Answers:
     """Answers at ``queries`` (sequence name -> times; ``None``: the frames' own times) from the per-frame
     estimates ``positions`` / ``sigma`` (N, 3) of ``frames`` (``EdgeFrame``: ``sequence``, ``t``, ``empty``).
@@ -99,7 +109,9 @@ def answer_instants(
     ``mode`` is one of :data:`MODES`; with ``none`` only the instants a frame answered get an answer (the rest of
     ``queries`` is dropped). ``prior``: (position (3,), sigma (3,)) for a sequence without any estimate.
     ``lidar_reach_s`` (default :data:`LIDAR_REACH_S`): see :func:`in_track`. ``probs``: the frames' class
-    probabilities (N, C) for the class ids ``classes`` (C of them), ``None`` for a run without a class head.
+    probabilities (N, C) for the class ids ``classes`` (C of them), ``None`` for a run without a class head;
+    ``log_size`` (N,) and ``posterior`` (over the same ``classes``): the frames' sizes and the size classifier
+    that decides from them (see the module docstring; ``None``: the probabilities decide).
     """
     if mode not in MODES:
         raise ValueError(f"--track: expected one of {list(MODES)}, found {mode!r}")
@@ -111,6 +123,13 @@ def answer_instants(
             f"class probabilities: expected ({len(frames)}, {len(classes)}) for classes {list(classes)}, "
             f"found {found}"
         )
+    if log_size is not None:
+        log_size = np.asarray(log_size, np.float64)
+        if probs is None or posterior is None or log_size.shape != (len(frames),):
+            raise ValueError(
+                f"sizes: expected log_size ({len(frames)},) with the class probabilities and a posterior, "
+                f"found {log_size.shape}"
+            )
     lidar_reach_s = LIDAR_REACH_S if lidar_reach_s is None else lidar_reach_s
     config = config or TrackConfig()
     positions = np.asarray(positions, np.float64).reshape(-1, 3)
@@ -138,17 +157,31 @@ def answer_instants(
                 prior,
                 lidar_reach_s,
                 None if probs is None else (probs[idx], tuple(classes)),
+                None if log_size is None else (log_size[idx], posterior),
             )
         )
     return _concat(parts)
 
 
-def track_answers(result, queries, deployment, mode: str = "smooth", motion: str = "cv") -> Answers:
+def track_answers(
+    result, queries, deployment, mode: str = "smooth", motion: str = "cv", class_from: str = "size"
+) -> Answers:
     """:func:`answer_instants` of a ``predict`` / ``edge`` run: ``result`` (its ``RunResult``), ``queries`` (its
-    ``Queries``), the run's prior (``deployment.sigma``) and classes."""
+    ``Queries``), the run's prior (``deployment.sigma``) and classes; ``class_from`` one of :data:`CLASS_FROM`
+    (``size`` needs the run's size classifier, ``deployment.size_classifier``: without one the head decides)."""
+    if class_from not in CLASS_FROM:
+        raise ValueError(f"--class-from: expected one of {list(CLASS_FROM)}, found {class_from!r}")
     table = deployment.sigma
     prior = (np.asarray(table.prior_m, np.float64), np.asarray(table.prior_sigma_m, np.float64))
     config = TrackConfig(motion=motion)
+    size = deployment.size_classifier if class_from == "size" and result.probs is not None else None
+    log_size = None
+    if size is not None:
+        space = deployment.loaded.target_space
+        rect_from_lidar = np.asarray(space.rect_from_lidar, np.float64).reshape(4, 4)
+        depth = transform_points(rect_from_lidar, result.positions)[:, 2]
+        size_m = np.asarray([f.angular_size for f in result.frames], np.float64) * depth
+        log_size = np.log(np.where(size_m > 0, size_m, np.nan))  # NaN: no angle, or behind the camera
     return answer_instants(
         result.frames,
         result.positions,
@@ -159,6 +192,8 @@ def track_answers(result, queries, deployment, mode: str = "smooth", motion: str
         prior,
         probs=result.probs,
         classes=deployment.classes,
+        log_size=log_size,
+        posterior=None if size is None else size.posterior,
     )
 
 
@@ -226,7 +261,7 @@ def in_track(t: np.ndarray, empty: np.ndarray, reach_s: float, causal: bool = Fa
 
 
 def _answer_sequence(
-    name, t_f, pos_f, sig_f, empty_f, query_t, mode, config, prior, reach_s, class_probs
+    name, t_f, pos_f, sig_f, empty_f, query_t, mode, config, prior, reach_s, class_probs, sizes
 ) -> Answers:
     n = len(query_t)
     order = np.argsort(t_f, kind="stable")
@@ -265,7 +300,10 @@ def _answer_sequence(
         no_class = (np.full(n, -1, np.int64), np.full(n, np.nan))
         classes = no_class + no_class
     else:
-        classes = _answer_classes(mode, t_f, empty_f, class_probs[0][order], class_probs[1], query_t, at)
+        size = () if sizes is None else (sizes[0][order], sizes[1])
+        classes = _answer_classes(
+            mode, t_f, empty_f, class_probs[0][order], class_probs[1], query_t, at, *size
+        )
     return Answers(
         [name] * n,
         query_t,
@@ -282,23 +320,27 @@ def _answer_sequence(
     )
 
 
-def _answer_classes(mode, t_f, empty_f, probs_f, classes, query_t, at) -> tuple[np.ndarray, ...]:
+def _answer_classes(
+    mode, t_f, empty_f, probs_f, classes, query_t, at, log_size_f=None, posterior=None
+) -> tuple[np.ndarray, ...]:
     """The class answers of one sequence's queries ``query_t`` (Q,) from its frames' probabilities ``probs_f``
-    (M, C) at the sorted times ``t_f`` (``empty_f``: no LiDAR point, outvoted by the frames with one; ``at``: the
-    frame at each query's instant, -1 for none): the decided class id and probability (see the module
-    docstring) and the frame's own. Shapes: -> 4 x (Q,)."""
+    (M, C) and sizes ``log_size_f`` (M,) at the sorted times ``t_f`` (``empty_f``: no LiDAR point, outvoted by the
+    frames with one, its size not measured; ``at``: the frame at each query's instant, -1 for none): the decided
+    class id and probability (see the module docstring) and the frame's own. Shapes: -> 4 x (Q,)."""
     n = len(query_t)
     decided, decided_p = np.full(n, -1, np.int64), np.full(n, np.nan)
     own, own_p = np.full(n, -1, np.int64), np.full(n, np.nan)
     has = at >= 0
-    own[has], own_p[has] = probs_f[at[has]].argmax(axis=1), probs_f[at[has]].max(axis=1)
+    size, one = (log_size_f, posterior), np.zeros(len(t_f), np.int64)  # one sequence: one group
+    frame_index, frame_prob = per_frame(probs_f, ~empty_f, *size)
+    own[has], own_p[has] = frame_index[at[has]], frame_prob[at[has]]
     if mode == "none":
         decided, decided_p = own, own_p.copy()
     elif mode == "smooth" and len(t_f):
-        index, prob = offline(probs_f, np.zeros(len(t_f), np.int64), ~empty_f)
+        index, prob = offline(probs_f, one, ~empty_f, *size)
         decided[:], decided_p[:] = index[0], prob[0]
     elif mode == "causal" and len(t_f):
-        index, prob = online(probs_f, np.zeros(len(t_f), np.int64), ~empty_f)
+        index, prob = online(probs_f, one, ~empty_f, *size)
         # the frames up to each query; a query before the first frame waits for it, as its position does
         seen = np.maximum(np.searchsorted(t_f, query_t + SAME_INSTANT_S, side="right"), 1)
         decided[:], decided_p[:] = index[seen - 1], prob[seen - 1]
@@ -353,6 +395,7 @@ def _concat(parts: list[Answers]) -> Answers:
 
 
 __all__ = [
+    "CLASS_FROM",
     "nearest",
     "order_as_template",
     "track_answers",

@@ -31,6 +31,7 @@ from prinet.preprocess.cache import fields_of
 from prinet.preprocess.dataset import batch_from_fields
 from prinet.preprocess.sample import SampleProcessor, Skip
 from prinet.train.records import read_run_record
+from prinet.train.size_class import angular_size
 
 PARTS = ("all", "train", "val", "test")
 
@@ -38,7 +39,8 @@ PARTS = ("all", "train", "val", "test")
 @dataclass(frozen=True)
 class EdgeFrame:
     """One encoded frame: the results-CSV identity (sequence name, time), what goes on the wire (``empty``: no
-    LiDAR point in its depth view) and its label."""
+    LiDAR point in its depth view), its label, and the angle its box spans (rad; it stays on the edge: times the
+    depth the server answers, the drone's size, :mod:`prinet.train.size_class`)."""
 
     sequence: str
     t: float
@@ -47,6 +49,7 @@ class EdgeFrame:
     box: np.ndarray
     target: np.ndarray
     empty: bool = False
+    angular_size: float = float("nan")
 
 
 def select_sequences(ds: Dataset, deployment: Deployment, part: str = "all") -> list:
@@ -179,6 +182,7 @@ class EdgePipeline:
         _check_calib(deployment, calib)
         every_frame = dataclasses.replace(config.sample, require_points=False)
         self.processor = SampleProcessor(calib, every_frame, config.detector)
+        self.camera = calib.left.rectified
         shapes = fields_of(config.sample)
         self.shapes = {f.name: shapes[f.name] for f in BATCH_FIELDS}
         self.encoder = encoder
@@ -210,8 +214,8 @@ class EdgePipeline:
         z, y_img = self.encoder(batch_from_fields(fields))
         self.seconds["encode"] += time.perf_counter() - t1
         name = sample.sequence.rsplit("/", 1)[-1]
-        box = record.bbox[4:6].copy()
-        return EdgeFrame(name, record.t, z[0], y_img[0], box, record.target, record.n_points == 0)
+        box, angle = record.bbox[4:6].copy(), float(angular_size(record.bbox[None], self.camera)[0])
+        return EdgeFrame(name, record.t, z[0], y_img[0], box, record.target, record.n_points == 0, angle)
 
     def frames(self, samples: list[Sample]) -> Iterator[EdgeFrame]:
         """The encoded frames of ``samples`` in order (skipped ones counted in ``skipped``)."""

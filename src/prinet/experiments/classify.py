@@ -78,6 +78,11 @@ def measure(ctx: Context) -> dict:
             # evaluations stored before the size classifier decided flights have none
             flights = [r.classification["baselines"]["size"].get("sequences") for r in results]
             size_flights = spread([f["accuracy"] for f in flights]) if all(flights) else None
+            # what predict writes (the size where measured, the head elsewhere); none in older evaluations
+            written = [r.classification.get("deployed") for r in results]
+            deployed = None
+            if all(written):
+                deployed = {d: spread([w[key]["accuracy"] for w in written]) for d, key in DECISIONS.items()}
     by_k = {
         str(k): {
             d: spread([accuracies(ctx.evaluate(spec("prinet", s, k)))["model"][d] for s in range(sweep)])
@@ -101,6 +106,7 @@ def measure(ctx: Context) -> dict:
         "inputs": inputs,
         "baselines": baselines,
         "size_flights": size_flights,
+        "deployed": deployed,
         "confusion": confusion,
         "k": list(K),
         "by_k": by_k,
@@ -136,6 +142,12 @@ def summary(metrics: dict) -> str:
     ]
     for label, row in metrics["inputs"].items():
         lines.append(f"| {label} | {' | '.join(pct(row[d]) for d in DECISIONS)} |")
+    if metrics.get("deployed"):
+        row = metrics["deployed"]
+        lines.append(
+            f"| what `predict` writes (PRI-Net: the size where measured, else its head) | "
+            f"{' | '.join(pct(row[d]) for d in DECISIONS)} |"
+        )
     size_flights = metrics.get("size_flights")
     for name, entry in metrics["baselines"].items():
         flights = pct(size_flights) if name == "size" and size_flights else "-"

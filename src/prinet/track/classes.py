@@ -16,13 +16,27 @@ times depth, and without a LiDAR point the depth is the box's own guess. On held
 ``heldout_classes``, 16 test flights) the offline decision from the frames with points is right on 13 flights,
 from every frame on 12.
 
+Given each frame's physical size (``log_size``, box times depth) and a :data:`Posterior` over it, the size
+decides instead, wherever the track has a trusted frame with a size: the posterior of their mean log size, the
+probabilities left as they are elsewhere. The per-frame noise of a size averages out over a flight where a
+network's votes do not (on seeds 31 and 37 of ``heldout_classes`` the size decides 31 of 32 test flights right,
+the mean probability 23; docs/accuracy.md, "Classification"), so this is what ``predict`` and ``edge`` decide
+with; :func:`per_frame` is each frame's own decision, the same way.
+
 Shapes: probs (N, C) per frame, rows summing to 1; groups (N,) the track (sequence) of each frame, frames in
-time order within a group; trusted (N,) bool (default: all); -> index (N,) int64, probability (N,) float64
+time order within a group; trusted (N,) bool (default: all); log_size (N,) log metres, NaN where unknown;
+-> index (N,) int64, probability (N,) float64
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
+
+#: ``posterior(mean_log_size, n)``: the class probabilities (M, C) of a track whose ``n`` (M,) measured frames
+#: have the mean log size ``mean_log_size`` (M,) (:meth:`prinet.train.size_class.SizeClassifier.posterior`).
+Posterior = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def _check(probs: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -37,14 +51,47 @@ def _check(probs: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return probs, groups
 
 
-def online(
-    probs: np.ndarray, groups: np.ndarray, trusted: np.ndarray | None = None
+def _sized(n: int, trusted: np.ndarray | None, log_size: np.ndarray | None, posterior: Posterior | None):
+    trusted = np.ones(n, bool) if trusted is None else np.asarray(trusted, bool)
+    if trusted.shape != (n,):
+        raise ValueError(f"track classes: expected trusted ({n},), found {trusted.shape}")
+    if (log_size is None) != (posterior is None):
+        raise ValueError("track classes: log_size and posterior go together")
+    if log_size is None:
+        return trusted, None, None
+    log_size = np.asarray(log_size, np.float64)
+    if log_size.shape != (n,):
+        raise ValueError(f"track classes: expected log_size ({n},), found {log_size.shape}")
+    return trusted, trusted & np.isfinite(log_size), log_size
+
+
+def per_frame(
+    probs: np.ndarray,
+    trusted: np.ndarray | None = None,
+    log_size: np.ndarray | None = None,
+    posterior: Posterior | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Each frame's causal decision: argmax of the mean probability of its group's (trusted) frames up to it."""
+    """Each frame's own decision: its argmax, or where it is trusted and has a size, its size's posterior."""
+    probs, _ = _check(probs, np.zeros(len(probs)))
+    probs = probs.copy()
+    _, sized, log_size = _sized(len(probs), trusted, log_size, posterior)
+    if sized is not None and sized.any():
+        probs[sized] = posterior(log_size[sized], np.ones(int(sized.sum())))
+    return probs.argmax(axis=1), probs.max(axis=1)
+
+
+def online(
+    probs: np.ndarray,
+    groups: np.ndarray,
+    trusted: np.ndarray | None = None,
+    log_size: np.ndarray | None = None,
+    posterior: Posterior | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each frame's causal decision: argmax of the mean probability of its group's (trusted) frames up to it;
+    with ``log_size`` and ``posterior``, the posterior of the mean log size of its group's trusted frames with
+    a size up to it, once there is one."""
     probs, groups = _check(probs, groups)
-    trusted = np.ones(len(probs), bool) if trusted is None else np.asarray(trusted, bool)
-    if trusted.shape != (len(probs),):
-        raise ValueError(f"track classes: expected trusted ({len(probs)},), found {trusted.shape}")
+    trusted, sized, log_size = _sized(len(probs), trusted, log_size, posterior)
     index = np.empty(len(probs), np.int64)
     prob = np.empty(len(probs), np.float64)
     for g in np.unique(groups):
@@ -54,20 +101,28 @@ def online(
         n_trusted = np.cumsum(w)[:, None]
         mine = np.cumsum(p * w[:, None], axis=0) / np.maximum(n_trusted, 1)
         running = np.where(n_trusted > 0, mine, every)
+        if sized is not None:
+            n = np.cumsum(sized[rows])
+            mean = np.cumsum(np.where(sized[rows], log_size[rows], 0.0)) / np.maximum(n, 1)
+            running = np.where((n > 0)[:, None], posterior(mean, n), running)
         index[rows], prob[rows] = running.argmax(axis=1), running.max(axis=1)
     return index, prob
 
 
 def offline(
-    probs: np.ndarray, groups: np.ndarray, trusted: np.ndarray | None = None
+    probs: np.ndarray,
+    groups: np.ndarray,
+    trusted: np.ndarray | None = None,
+    log_size: np.ndarray | None = None,
+    posterior: Posterior | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each frame's track decision from every frame of its group: the causal decision at its last frame, whose
     running mean is the group's mean (over its trusted frames, where it has one)."""
-    index, prob = online(probs, groups, trusted)
+    index, prob = online(probs, groups, trusted, log_size, posterior)
     for g in np.unique(groups):
         rows = np.flatnonzero(np.asarray(groups) == g)
         index[rows], prob[rows] = index[rows[-1]], prob[rows[-1]]
     return index, prob
 
 
-__all__ = ["offline", "online"]
+__all__ = ["Posterior", "offline", "online", "per_frame"]

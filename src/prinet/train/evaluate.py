@@ -5,7 +5,9 @@ the sequences its training never saw. Optional test-time interference (``NoiseCo
 squares and LiDAR signal loss, paper section V-D) is seeded per sample. Next to the model's metrics the
 result carries those of the predict-the-training-mean baseline (the ceiling) and of the geometric baselines
 (the floor the inputs allow, :mod:`prinet.train.baselines`) on the same samples, under the same interference.
-A run with a class head adds its class metrics beside the class baselines' (:mod:`prinet.train.classify`).
+A run with a class head adds its class metrics, and those of what ``predict`` decides with the run's size
+classifier, beside the class baselines' (:func:`evaluate_classes`; :mod:`prinet.train.classify`,
+:mod:`prinet.train.size_class`).
 For a cross-validation run every fold's model is evaluated too (mean ± std over folds).
 """
 
@@ -20,15 +22,17 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from prinet.geometry.se3 import transform_points
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
-from prinet.train.baselines import BASELINES, evaluate_baselines
+from prinet.train.baselines import BASELINES, FALLBACK_REASONS, evaluate_baselines
 from prinet.train.checkpoint import LoadedModel, load_model
-from prinet.train.classify import evaluate_classes
+from prinet.train.classify import class_metrics, majority_class, per_sequence, sequence_metrics
 from prinet.train.data import NO_NOISE, check_classes, part_indices
 from prinet.train.hardware import check_device
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics, mean_std
 from prinet.train.records import EvalResult, read_run_record
+from prinet.train.size_class import fit_size_classifier, physical_size_m
 from prinet.train.uncertainty import coverage, run_sigma_table
 
 log = logging.getLogger(__name__)
@@ -109,7 +113,7 @@ def evaluate_run(
     point, and on the others), ``uncertainty`` (the fractions of errors within 1 and 2 of the run's calibrated
     sigma), ``noise``, ``classification`` for a run with a class head (the model's per-frame, per-track and
     per-sequence class metrics and the ``majority`` and ``size`` baselines',
-    :func:`~prinet.train.classify.evaluate_classes`), and for a CV run ``folds`` and ``folds_summary``.
+    :func:`evaluate_classes`), and for a CV run ``folds`` and ``folds_summary``.
     """
     from prinet.train.fit import resolve_model_config
 
@@ -160,7 +164,7 @@ def evaluate_run(
     if classes:
         lidar_pos, reason = geometric_pred["lidar_cluster"], geometric_pred["reason"]
         classification = evaluate_classes(
-            cache_obj, classes, train_indices, indices, probs, lidar_pos, reason, edges_m
+            cache_obj, classes, train_indices, indices, probs, pred, lidar_pos, reason, edges_m
         )
     result = EvalResult(
         run=str(run.resolve()),
@@ -196,6 +200,70 @@ def evaluate_run(
         summary = {k: mean_std([f(m) for m in folds]) for k, f in keys.items()}
         result = replace(result, folds=tuple(folds), folds_summary=summary, selected_fold=cv.selected)
     return result
+
+
+def evaluate_classes(
+    cache: Cache,
+    classes: tuple[int, ...],
+    train_indices: np.ndarray,
+    indices: np.ndarray,
+    probs: np.ndarray,
+    pred_lidar: np.ndarray,
+    lidar_cluster_lidar: np.ndarray,
+    reason: np.ndarray,
+    edges_m: tuple[float, ...] = DEFAULT_RANGE_EDGES_M,
+) -> dict | None:
+    """The ``classification`` entry of an evaluation of samples ``indices``; None when none carries a class id.
+
+    ``classes`` and :func:`~prinet.train.classify.sequence_metrics` of the class head's ``probs`` (sequences
+    from the cache, range the true range, the samples with a LiDAR point left under this evaluation's
+    interference trusted); ``deployed``, the same of what ``predict`` and ``edge`` decide (the run's size
+    classifier on the size its boxes show at the model's depth ``pred_lidar``, on the trusted samples; the head
+    elsewhere); and ``baselines``: ``majority`` and ``size`` (a
+    :class:`~prinet.train.size_class.SizeClassifier` alone, on the depth of the ``lidar_cluster`` positions
+    ``lidar_cluster_lidar``; where it fell back to ``box_fit``, ``reason`` >= 0, the depth came from the box size
+    itself, so the size classifier answers the majority class and ``no_depth`` counts those evaluated samples),
+    each a :func:`~prinet.train.classify.class_metrics` on the same samples; ``size`` also holds its flight
+    decision (``predict_sequences``) as ``track_offline`` and ``sequences``.
+
+    Shapes: indices (N,); probs (N, C) in the order of ``classes``; pred_lidar, lidar_cluster_lidar (N, 3) LiDAR
+    frame; reason (N,) the fallback index of :func:`~prinet.train.baselines.predict_baselines`.
+    """
+    class_id = cache.column("class_id").astype(np.int64)
+    true = class_id[indices]
+    if not (true >= 0).any():
+        return None
+    target = cache.target[indices].astype(np.float64)
+    range_m = np.linalg.norm(target, axis=1)
+    seqs = cache.sequences[indices].astype(str)
+    order = np.lexsort((cache.t[indices], seqs))  # time order within each sequence, for the online decision
+    seen = np.asarray(reason) != FALLBACK_REASONS.index("no_points")  # a point left under this interference
+    size = fit_size_classifier(cache, train_indices, classes)
+    camera, rect_from_lidar = cache.rectified_left, cache.rect_from_lidar
+    bbox = cache.read(indices, ("bbox",))["bbox"]
+
+    def log_size_at(position_lidar: np.ndarray) -> np.ndarray:  # NaN where the depth is not in front
+        size = physical_size_m(bbox, transform_points(rect_from_lidar, position_lidar)[:, 2], camera)
+        return np.log(np.where(size > 0, size, np.nan))
+
+    common = (true[order], probs[order], seqs[order], classes, range_m[order], edges_m, seen[order])
+    model = sequence_metrics(*common)
+    deployed = sequence_metrics(*common, log_size_at(pred_lidar)[order], size.posterior)
+    no_depth = np.asarray(reason) >= 0
+    measured = np.exp(np.where(no_depth, np.nan, log_size_at(lidar_cluster_lidar)))
+    flight = size.predict_sequences(measured, seqs)
+    majority = majority_class(class_id[train_indices], len(indices))
+    baselines = {
+        "majority": class_metrics(true, majority, classes, range_m, edges_m),
+        "size": class_metrics(true, size.predict(measured), classes, range_m, edges_m)
+        | {
+            "no_depth": int(no_depth.sum()),
+            "params": size.to_dict(),
+            "track_offline": class_metrics(true, flight, classes, range_m, edges_m),
+            "sequences": per_sequence(true, flight, seqs, classes),
+        },
+    }
+    return {"classes": list(classes), **model, "deployed": deployed, "baselines": baselines}
 
 
 def _part(mask: np.ndarray, pred, target, geometric_pred: dict, edges_m) -> dict:

@@ -185,7 +185,7 @@ class EvalResult:
     without a LiDAR point (their count, and the model's and the baselines' metrics on them), ``with_points`` the
     others (None when no sample is empty), ``uncertainty`` the calibration of the per-frame sigma (fractions of
     errors within 1 and 2 sigma per axis, all samples and per part), ``classification`` the class metrics of a
-    run with a class head (:func:`prinet.train.classify.evaluate_classes`; None without one, and in files
+    run with a class head (:func:`prinet.train.evaluate.evaluate_classes`; None without one, and in files
     written before classification);
     a cross-validation run adds every fold's ``folds``, their ``folds_summary`` and the ``selected_fold``.
     """
