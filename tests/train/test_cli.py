@@ -159,14 +159,17 @@ def test_demo_class_table_puts_the_baselines_beside_the_models():
     c = {
         "frame": acc(0.85),
         "sequences": acc(1.0, 4),
-        "baselines": {"majority": acc(0.3), "size": acc(0.8)},
+        "baselines": {"majority": acc(0.3), "size": acc(0.8) | {"sequences": acc(0.75, 4)}},
+        "deployed": {"frame": acc(0.9), "sequences": acc(1.0, 4)},
     }
     results = {
         "Image Only": _result(1.0, 1.0, 2.0),
         "PRI-Net": dataclasses.replace(_result(0.9, 0.9, 1.5), classification=c),
     }
     text, rows = class_table(results)
-    assert list(rows) == ["PRI-Net", "majority classifier", "size classifier"]  # Image Only: no class head
-    assert rows["PRI-Net"] == {"frame": 0.85, "flights": 1.0} and rows["size classifier"]["flights"] is None
+    # Image Only: no class head
+    assert list(rows) == ["PRI-Net", "PRI-Net as predicted", "majority classifier", "size classifier"]
+    assert rows["PRI-Net"] == {"frame": 0.85, "flights": 1.0} and rows["PRI-Net as predicted"]["frame"] == 0.9
+    assert rows["size classifier"]["flights"] == 0.75 and rows["majority classifier"]["flights"] is None
     assert "40 test frames of 4 flights" in text and "85.0%" in text
     assert class_table({"Image Only": _result(1.0, 1.0, 2.0)}) == ("", None)

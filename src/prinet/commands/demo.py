@@ -105,21 +105,25 @@ def rmse_table(results: dict) -> tuple[str, dict]:
 
 
 def class_table(results: dict) -> tuple[str, dict | None]:
-    """The printed class table and its numbers: each model's test accuracy per frame and per flight (its frames'
-    mean probability), and the non-learned baselines on the same samples; ``("", None)`` without class heads."""
-    rows = {
-        name: {
-            "frame": r.classification["frame"]["accuracy"],
-            "flights": r.classification["sequences"]["accuracy"],
-        }
-        for name, r in results.items()
-        if r.classification
-    }
+    """The printed class table and its numbers: each model's class head's test accuracy per frame and per flight
+    (its frames' mean probability), what ``predict`` writes with it (``deployed``: the size where measured), and
+    the non-learned baselines on the same samples; ``("", None)`` without class heads."""
+
+    def accuracies(c: dict) -> dict:
+        return {"frame": c["frame"]["accuracy"], "flights": c["sequences"]["accuracy"]}
+
+    rows = {}
+    for name, r in results.items():
+        if r.classification:
+            rows[name] = accuracies(r.classification)
+            if r.classification.get("deployed"):
+                rows[f"{name} as predicted"] = accuracies(r.classification["deployed"])
     if not rows:
         return "", None
     first = next(r.classification for r in results.values() if r.classification)
     for name, entry in first["baselines"].items():
-        rows[f"{name} classifier"] = {"frame": entry["accuracy"], "flights": None}
+        flights = entry.get("sequences")
+        rows[f"{name} classifier"] = {"frame": entry["accuracy"], "flights": flights and flights["accuracy"]}
     pct = lambda v: f"{'-':>8s}" if v is None else f"{100 * v:7.1f}%"  # noqa: E731
     lines = [
         f"class accuracy on {first['frame']['count']} test frames of {first['sequences']['count']} flights",

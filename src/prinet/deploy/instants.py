@@ -33,9 +33,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from prinet.data.results import ResultRow
-from prinet.geometry.se3 import transform_points
 from prinet.track import OnlineTracker, TrackConfig, smooth
 from prinet.track.classes import Posterior, offline, online, per_frame
+from prinet.train.size_class import log_size_at
 
 SOURCES = ("frame", "track", "extrapolated", "none")
 #: How far (s) from every frame with a LiDAR point a frame without one must be to enter the track: its image-only
@@ -177,11 +177,9 @@ def track_answers(
     size = deployment.size_classifier if class_from == "size" and result.probs is not None else None
     log_size = None
     if size is not None:
-        space = deployment.loaded.target_space
-        rect_from_lidar = np.asarray(space.rect_from_lidar, np.float64).reshape(4, 4)
-        depth = transform_points(rect_from_lidar, result.positions)[:, 2]
-        size_m = np.asarray([f.angular_size for f in result.frames], np.float64) * depth
-        log_size = np.log(np.where(size_m > 0, size_m, np.nan))  # NaN: no angle, or behind the camera
+        rect_from_lidar = np.reshape(deployment.loaded.target_space.rect_from_lidar, (4, 4))
+        angle = [f.angular_size for f in result.frames]
+        log_size = log_size_at(angle, result.positions.reshape(-1, 3), rect_from_lidar)
     return answer_instants(
         result.frames,
         result.positions,

@@ -22,7 +22,6 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from prinet.geometry.se3 import transform_points
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
 from prinet.train.baselines import BASELINES, FALLBACK_REASONS, evaluate_baselines
@@ -32,7 +31,7 @@ from prinet.train.data import NO_NOISE, check_classes, part_indices
 from prinet.train.hardware import check_device
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics, mean_std
 from prinet.train.records import EvalResult, read_run_record
-from prinet.train.size_class import fit_size_classifier, physical_size_m
+from prinet.train.size_class import angular_size, fit_size_classifier, log_size_at
 from prinet.train.uncertainty import coverage, run_sigma_table
 
 log = logging.getLogger(__name__)
@@ -239,18 +238,15 @@ def evaluate_classes(
     order = np.lexsort((cache.t[indices], seqs))  # time order within each sequence, for the online decision
     seen = np.asarray(reason) != FALLBACK_REASONS.index("no_points")  # a point left under this interference
     size = fit_size_classifier(cache, train_indices, classes)
-    camera, rect_from_lidar = cache.rectified_left, cache.rect_from_lidar
-    bbox = cache.read(indices, ("bbox",))["bbox"]
-
-    def log_size_at(position_lidar: np.ndarray) -> np.ndarray:  # NaN where the depth is not in front
-        size = physical_size_m(bbox, transform_points(rect_from_lidar, position_lidar)[:, 2], camera)
-        return np.log(np.where(size > 0, size, np.nan))
-
+    angle = angular_size(cache.read(indices, ("bbox",))["bbox"], cache.rectified_left)
     common = (true[order], probs[order], seqs[order], classes, range_m[order], edges_m, seen[order])
     model = sequence_metrics(*common)
-    deployed = sequence_metrics(*common, log_size_at(pred_lidar)[order], size.posterior)
+    deployed_size = log_size_at(angle, pred_lidar, cache.rect_from_lidar)[order]
+    deployed = sequence_metrics(*common, deployed_size, size.posterior)
     no_depth = np.asarray(reason) >= 0
-    measured = np.exp(np.where(no_depth, np.nan, log_size_at(lidar_cluster_lidar)))
+    measured = np.exp(
+        np.where(no_depth, np.nan, log_size_at(angle, lidar_cluster_lidar, cache.rect_from_lidar))
+    )
     flight = size.predict_sequences(measured, seqs)
     majority = majority_class(class_id[train_indices], len(indices))
     baselines = {

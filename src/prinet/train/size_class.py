@@ -7,7 +7,8 @@ it decides more flights right than the learned class head (docs/accuracy.md, "Cl
 ``prinet predict`` and ``prinet edge`` decide a flight's class with wherever a frame's depth was measured
 (:func:`run_size_classifier`, :mod:`prinet.deploy.instants`).
 
-- :func:`published_size_m`, :func:`angular_size`, :func:`physical_size_m`, :func:`true_size_m`: the sizes.
+- :func:`published_size_m`, :func:`angular_size`, :func:`physical_size_m`, :func:`log_size_at`,
+  :func:`true_size_m`: the sizes.
 - :class:`SizeClassifier`: the rule, its one calibration (``log_scale``) and its spreads (``frame_sd``,
   ``flight_sd``), which give a decision its probability (:meth:`SizeClassifier.posterior`).
 - :func:`fit_size_classifier`, :func:`run_size_classifier`: fitted on a run's training flights at their true
@@ -68,6 +69,17 @@ def physical_size_m(bbox: np.ndarray, depth_m: np.ndarray, camera: PinholeCamera
     Shapes: bbox (N, 8) box vectors of ``camera``, depth_m (N,) rect-frame z -> (N,) m.
     """
     return angular_size(bbox, camera) * np.asarray(depth_m, np.float64)
+
+
+def log_size_at(angle: np.ndarray, position_lidar: np.ndarray, rect_from_lidar: np.ndarray) -> np.ndarray:
+    """The log size (log m) boxes spanning ``angle`` (:func:`angular_size`) show at the depth of positions
+    ``position_lidar`` (LiDAR frame; the depth is their rect-frame z); NaN where that is not in front of the
+    camera, or the angle is unknown. Shapes: (N,), (N, 3), (4, 4) -> (N,)."""
+    depth = transform_points(np.asarray(rect_from_lidar, np.float64), np.asarray(position_lidar, np.float64))[
+        :, 2
+    ]
+    size = np.asarray(angle, np.float64) * depth
+    return np.log(np.where(size > 0, size, np.nan))
 
 
 def true_size_m(cache: Cache, indices: np.ndarray) -> np.ndarray:
@@ -275,6 +287,7 @@ __all__ = [
     "SizeClassifier",
     "angular_size",
     "fit_size_classifier",
+    "log_size_at",
     "physical_size_m",
     "published_size_m",
     "run_size_classifier",
