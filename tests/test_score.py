@@ -101,6 +101,11 @@ def test_classes_are_scored_over_every_label_blank_and_uncovered_ones_wrong():
     bins = {b["lo_m"]: (b["count"], b["accuracy"]) for b in c["range_bins"]}  # seq2 at 1.7 m, seq1 at 10-11 m
     assert bins[0.0] == (2, 0.0) and bins[10.0] == (6, pytest.approx(1 / 6))
     assert s["all_labels"]["count"] == 6  # the position score is unchanged: seq2 stays uncovered there
+    # per flight, its most frequent answer: seq1's is 2 (three labels), seq2's none
+    assert (c["sequences"]["count"], c["sequences"]["correct"]) == (2, 0)
+    rows = [ResultRow("seq1", float(t[i]), (float(i), 0.0, 10.0), 3 if i < 5 else 2) for i in range(6)]
+    flights = score_results(rows, labels)["classification"]["sequences"]
+    assert (flights["count"], flights["correct"]) == (2, 1) and flights["confusion"][2] == [0, 0, 1]
 
 
 def test_without_classes_on_either_side_the_class_part_is_null():

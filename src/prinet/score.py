@@ -101,9 +101,8 @@ def score_results(
         by_seq.setdefault(r.sequence, []).append(r)
     det = _detail_index(detail)
     all_pred, all_true, answered, frame_answered, gaps, per_seq = [], [], [], [], [], {}
-    class_parts: list[
-        tuple[np.ndarray, ...]
-    ] = []  # per sequence: true ids, answered ids, range, covered, name
+    # per sequence: true ids, answered ids, range, covered, name
+    class_parts: list[tuple[np.ndarray, ...]] = []
     uncovered = 0
     for name, lab in labels.items():
         seq_rows = sorted(by_seq.get(name, []), key=lambda r: r.timestamp)
