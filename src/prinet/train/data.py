@@ -22,6 +22,7 @@ from torch.utils.data import DataLoader, Sampler
 from prinet.data.splits import PARTS, RunSplit, SplitConfig, frame_split, kfold, train_test_split
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, Occlusion, PointDropout, collate_batches
+from prinet.train.records import RunRecord, read_run_record
 
 NO_NOISE = NoiseConfig()
 
@@ -106,6 +107,20 @@ def plan_frame_split(cache: Cache, cfg: SplitConfig, fold: int) -> RunSplit:
         by="frame",
         **{f"{p}_frames": tuple(int(i) for i in frames[p]) for p in PARTS},
     )
+
+
+def open_run_cache(run: Path, cache: str | Path | None, missing: str, to: str) -> tuple[RunRecord, Cache]:
+    """The record of ``run`` and its training cache (``cache``: where it now is, default the path the run
+    recorded), for a file ``missing`` from the run that the cache is needed ``to`` make; a cache that is gone is
+    an error saying so."""
+    record = read_run_record(run)
+    root = Path(cache) if cache is not None else Path(record.data.cache)
+    if not (root / "manifest.json").is_file():
+        raise ValueError(
+            f"--run {run}: no {missing} and its cache {root} is gone; pass --cache with a cache built by the "
+            f"same config, to {to}"
+        )
+    return record, Cache(root)
 
 
 def part_indices(cache: Cache, split: RunSplit, part: str) -> np.ndarray:

@@ -32,8 +32,7 @@ from prinet.preprocess.cache import Cache
 from prinet.storage import read_versioned_json, write_json
 from prinet.train.baselines import box_size_px
 from prinet.train.classify import TYPES_BY_ID, _classes, _columns, _ids, _mode, class_metrics, majority_class
-from prinet.train.data import part_indices
-from prinet.train.records import read_run_record
+from prinet.train.data import open_run_cache, part_indices
 
 SIZE_CLASSIFIER_FILE = "size_classifier.json"
 FORMAT, VERSION = "prinet-size-classifier", 1
@@ -214,17 +213,11 @@ def run_size_classifier(
         if size.classes != classes:
             raise ValueError(f"{path}: classes {list(size.classes)}, the run's are {list(classes)}")
         return size
-    record = read_run_record(run)
-    cache_root = Path(cache) if cache is not None else Path(record.data.cache)
-    if not (cache_root / "manifest.json").is_file():
-        raise ValueError(
-            f"--run {run}: no {SIZE_CLASSIFIER_FILE} and its cache {cache_root} is gone; pass --cache with a "
-            "cache built by the same config, to fit the size classifier on the training flights"
-        )
-    cache_obj = Cache(cache_root)
-    size = fit_size_classifier(cache_obj, part_indices(cache_obj, record.split, "train"), classes)
+    to = "fit the size classifier on the training flights"
+    record, found = open_run_cache(run, cache, SIZE_CLASSIFIER_FILE, to)
+    size = fit_size_classifier(found, part_indices(found, record.split, "train"), classes)
     if write:
-        write_json(path, {"format": FORMAT, "version": VERSION, "source": str(cache_root), **size.to_dict()})
+        write_json(path, {"format": FORMAT, "version": VERSION, "source": str(found.root), **size.to_dict()})
     return size
 
 

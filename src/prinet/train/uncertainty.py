@@ -150,27 +150,19 @@ def run_sigma_table(run: str | Path, cache: str | Path | None = None, write: boo
     path = run / UNCERTAINTY_FILE
     if path.is_file():
         return SigmaTable.from_dict(read_versioned_json(path, FORMAT, VERSION), str(path))
-    from prinet.preprocess.cache import Cache
     from prinet.train.checkpoint import BEST, load_model
-    from prinet.train.data import part_indices
+    from prinet.train.data import open_run_cache, part_indices
     from prinet.train.evaluate import predict_m
-    from prinet.train.records import read_run_record
 
-    record = read_run_record(run)
-    cache_root = Path(cache) if cache is not None else Path(record.data.cache)
-    if not (cache_root / "manifest.json").is_file():
-        raise ValueError(
-            f"--run {run}: no {UNCERTAINTY_FILE} and its cache {cache_root} is gone; pass --cache with a cache "
-            "built by the same config, to calibrate the per-frame sigma on the validation flights"
-        )
-    cache_obj = Cache(cache_root)
+    to = "calibrate the per-frame sigma on the validation flights"
+    record, cache_obj = open_run_cache(run, cache, UNCERTAINTY_FILE, to)
     part = "val" if record.split.sequences("val") else "test"
     indices = part_indices(cache_obj, record.split, part)
     target = cache_obj.target[indices].astype(np.float64)
     pred = predict_m(load_model(run / BEST), cache_obj, indices)
     empty = cache_obj.column("n_points")[indices] == 0
     train_mean = cache_obj.target[part_indices(cache_obj, record.split, "train")].astype(np.float64).mean(0)
-    table = calibrate_sigma(pred, target, empty, train_mean, source=f"{part} split of {cache_root}")
+    table = calibrate_sigma(pred, target, empty, train_mean, source=f"{part} split of {cache_obj.root}")
     if part != "val":
         log.warning("%s: no validation flights; sigma calibrated on the %s split", run, part)
     if write:
