@@ -20,7 +20,7 @@ import numpy as np
 from torch.utils.data import DataLoader, Sampler
 
 from prinet.data.splits import PARTS, RunSplit, SplitConfig, frame_split, kfold, train_test_split
-from prinet.preprocess.cache import Cache
+from prinet.preprocess.cache import MANIFEST, Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, Occlusion, PointDropout, collate_batches
 from prinet.train.records import RunRecord, read_run_record
 
@@ -115,7 +115,7 @@ def open_run_cache(run: Path, cache: str | Path | None, missing: str, to: str) -
     an error saying so."""
     record = read_run_record(run)
     root = Path(cache) if cache is not None else Path(record.data.cache)
-    if not (root / "manifest.json").is_file():
+    if not (root / MANIFEST).is_file():
         raise ValueError(
             f"--run {run}: no {missing} and its cache {root} is gone; pass --cache with a cache built by the "
             f"same config, to {to}"

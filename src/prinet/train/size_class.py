@@ -30,6 +30,7 @@ from prinet.geometry.camera import PinholeCamera
 from prinet.geometry.se3 import transform_points
 from prinet.preprocess.cache import Cache
 from prinet.storage import read_versioned_json, write_json
+from prinet.track import classes as track_classes
 from prinet.train.baselines import box_size_px
 from prinet.train.classify import TYPES_BY_ID, _classes, _columns, _ids, _mode, class_metrics, majority_class
 from prinet.train.data import open_run_cache, part_indices
@@ -152,16 +153,15 @@ class SizeClassifier:
 
     def predict_sequences(self, size_m: np.ndarray, groups: np.ndarray) -> np.ndarray:
         """Every sample given its sequence's class: the class of the sequence's mean log size over its known
-        sizes (a flight's frames average their noise there, not in their votes), ``fallback`` for a sequence
-        without one. Shapes: size_m (N,) m, groups (N,) -> (N,) int64."""
-        size_m, groups = np.asarray(size_m, np.float64), np.asarray(groups)
-        known = np.isfinite(size_m) & (size_m > 0)
-        out = np.full(len(size_m), self.fallback, np.int64)
-        for g in np.unique(groups):
-            rows, use = groups == g, (groups == g) & known
-            if use.any():
-                out[rows] = self.predict(np.exp(np.log(size_m[use]).mean(keepdims=True)))[0]
-        return out
+        sizes (a flight's frames average their noise there, not in their votes; the size decision of
+        :func:`prinet.track.classes.offline`), ``fallback`` for a sequence without one.
+        Shapes: size_m (N,) m, groups (N,) -> (N,) int64."""
+        size_m = np.asarray(size_m, np.float64)
+        votes = np.zeros((len(size_m), len(self.classes)))
+        votes[:, self.classes.index(self.fallback)] = 1.0  # what a sequence without a size decides
+        log_size = np.log(np.where(size_m > 0, size_m, np.nan))
+        index, _ = track_classes.offline(votes, np.asarray(groups), None, log_size, self.posterior)
+        return np.asarray(self.classes, np.int64)[index]
 
     def posterior(self, mean_log_size: np.ndarray, n: np.ndarray) -> np.ndarray:
         """Class probabilities of a flight whose ``n`` frames' mean log size (m) is ``mean_log_size``: a Gaussian
