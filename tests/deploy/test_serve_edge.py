@@ -40,12 +40,19 @@ def served(address: str, frames, dtype: str, window: int, empty: bool = False) -
 
 @pytest.mark.parametrize("dtype", ["f32", "f16", "i8"])
 def test_server_equals_in_process_model(deployment, test_frames, dtype):
-    # every frame sent as empty: the answer is then the image base plus the residual of z, which the dtype rounds
+    # every frame sent as empty: the answer is then the image base plus the residual of z, which the dtype rounds;
+    # at full residual trust, whatever this tiny run's validation views fitted (a trust of 0 would not read z)
     empty = np.ones(len(test_frames), bool)
-    expected = TorchServer(deployment)(*stacked(test_frames), empty)  # all rows in one call
-    with thread_server(deployment) as address:
-        # batches of whatever arrived together
-        got = served(address, test_frames, dtype, window=5, empty=True)
+    trust = deployment.loaded.model.regressor.trust
+    fitted = trust.clone()
+    trust.fill_(1.0)
+    try:
+        expected = TorchServer(deployment)(*stacked(test_frames), empty)  # all rows in one call
+        with thread_server(deployment) as address:
+            # batches of whatever arrived together
+            got = served(address, test_frames, dtype, window=5, empty=True)
+    finally:
+        trust.copy_(fitted)
     if dtype == "f32":
         assert got.tobytes() == expected.tobytes()  # bit for bit
     else:

@@ -10,6 +10,7 @@ import torch
 from prinet.models import ModelConfig, build_model
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.splat import CHANNELS
+from prinet.train.baselines import BoxFit
 from prinet.train.prior import fit_box_prior, fit_depth_prior, fit_image_trust, fit_residual_trust
 from prinet.train.targets import TargetSpace
 
@@ -107,57 +108,95 @@ def test_models_without_a_box_prior_are_left_alone(tiny_cache):
         assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
 
 
-def _target_correction(model, cache, idx, space) -> np.ndarray:
-    """What the image head's network would have to add to its line to hit every target exactly."""
-    bbox = torch.as_tensor(cache.column("bbox")[idx], dtype=torch.float32)
-    y = space.encode(torch.as_tensor(cache.target[idx], dtype=torch.float64), bbox.double())
-    return (y - model.image_head.prior(bbox).double()).numpy()
-
-
-def test_the_image_trust_is_the_clamped_least_squares_scale_of_the_correction(tiny_cache, monkeypatch):
+def test_the_image_trust_is_the_clamped_least_squares_scale_of_the_departure_from_the_anchor(
+    tiny_cache, monkeypatch
+):
     cache = Cache(tiny_cache)
     idx = np.arange(len(cache))
     space = space_of(cache, idx)
     model = build_model("image_only", CFG)
     fit_box_prior(model, cache, idx, space)
-    with (
-        torch.no_grad()
-    ):  # the synthetic targets lie on the fitted line: move it, so that it needs correcting
-        model.image_head.prior.weight.mul_(0.5)
-        model.image_head.prior.bias.add_(0.3)
-    needed = _target_correction(model, cache, idx, space)  # (N, 3)
-    rng = np.random.default_rng(0)
-    noise = rng.standard_normal(needed.shape)
-    # a network whose correction is half the needed one on x, the needed one plus noise on y, its negative on z
-    correction = np.stack([0.5 * needed[:, 0], needed[:, 1] + noise[:, 1], -needed[:, 2]], axis=1)
-    by_index = {int(i): torch.as_tensor(c, dtype=torch.float32) for i, c in zip(idx, correction)}
+    prior = model.image_head.prior
+    assert bool(prior.ranged)  # a ray space: box_fit is the anchor
+    with torch.no_grad():  # the synthetic targets lie on box_fit's ray: move it, so that it needs correcting
+        prior.range_map[:, 0].add_(0.3)
+        prior.range_coef[0].add_(0.2)
+    bbox = torch.as_tensor(cache.column("bbox")[idx], dtype=torch.float32)
+    y = space.encode(torch.as_tensor(cache.target[idx], dtype=torch.float64), bbox.double())
+    needed = (
+        y - prior.anchor(bbox).double()
+    ).numpy()  # what the head must add to box_fit to hit every target
+    noise = np.random.default_rng(0).standard_normal(needed.shape)
+    # a network whose estimate departs from the anchor by half the needed amount on x, by the needed one plus noise
+    # on y, by its negative on z
+    departure = np.stack([0.5 * needed[:, 0], needed[:, 1] + noise[:, 1], -needed[:, 2]], axis=1)
+    by_index = {int(i): torch.as_tensor(d, dtype=torch.float32) for i, d in zip(idx, departure)}
 
-    def fc_output(batch):  # the head's fc output of each sample, looked up by the sample's cache index
-        return torch.stack([by_index[int(i)] for i in batch.index])
+    def image_estimate(batch):  # the head's answer at its trust, for the full estimate anchor + departure
+        anchor = prior.anchor(batch.bbox)
+        full = anchor + torch.stack([by_index[int(i)] for i in batch.index])
+        return full + (1 - prior.trust) * (anchor - full)
 
     encode = model.encode
-    monkeypatch.setattr(
-        model,
-        "encode",
-        lambda batch: dataclasses.replace(
-            encode(batch),
-            y_img=model.image_head.prior(batch.bbox) + model.image_head.prior.trust * fc_output(batch),
-        ),
-    )
+    monkeypatch.setattr(model, "encode", lambda b: dataclasses.replace(encode(b), y_img=image_estimate(b)))
     trust = fit_image_trust(model, cache, idx, space)
-    c, n = correction, needed  # by hand: argmin_a |n - a c|^2 per axis, clamped to [0, 1]
-    expected = np.clip((c * n).sum(0) / (c * c).sum(0), 0, 1)
+    d, n = departure, needed  # by hand: argmin_a |n - a d|^2 per axis, clamped to [0, 1]
+    expected = np.clip((d * n).sum(0) / (d * d).sum(0), 0, 1)
     assert trust == pytest.approx(expected.tolist(), abs=1e-5)
     assert trust[0] == 1.0 and trust[2] == 0.0 and 0 < trust[1] < 1  # 2 (clamped), -1 (clamped), shrunk
-    assert model.image_head.prior.trust.tolist() == pytest.approx(trust)
+    assert prior.trust.tolist() == pytest.approx(trust)
 
 
-def test_a_checkpoint_without_the_trust_loads_with_full_trust():
+def test_the_anchor_is_box_fit_and_the_head_answers_it_at_zero_trust(tiny_cache):
+    cache = Cache(tiny_cache)
+    idx = np.arange(len(cache))
+    space = space_of(cache, idx)
+    model = build_model("image_only", CFG).eval()
+    fit_box_prior(model, cache, idx, space)
+    bbox = cache.column("bbox")[idx]
+    reference = BoxFit(cache.rectified_left, cache.rect_from_lidar).fit(bbox, cache.target[idx]).predict(bbox)
+    head, prior = model.image_head, model.image_head.prior
+    anchor = space.decode(
+        prior.anchor(torch.as_tensor(bbox)).double(), torch.as_tensor(bbox).double()
+    ).numpy()
+    np.testing.assert_allclose(anchor, reference, atol=2e-4 * np.abs(reference).max())
+    x_c = torch.randn(len(idx), 128)
+    b = torch.as_tensor(bbox)
+    with torch.no_grad():
+        full = prior(b) + head.fc(x_c)
+        assert torch.equal(head(x_c, b), full)  # full trust (training): the full estimate, bit for bit
+        prior.trust.copy_(torch.tensor([0.0, 0.25, 1.0]))
+        mixed = head(x_c, b)
+    anchor = prior.anchor(b)
+    torch.testing.assert_close(mixed[:, 0], anchor[:, 0])
+    torch.testing.assert_close(mixed[:, 1], anchor[:, 1] + 0.25 * (full[:, 1] - anchor[:, 1]))
+    torch.testing.assert_close(mixed[:, 2], full[:, 2])
+    # a lidar target space has no closed form here: the line stays the anchor
+    lidar = TargetSpace.fit("lidar", cache.target, bbox, cache.rectified_left, cache.rect_from_lidar)
+    other = build_model("image_only", CFG)
+    fit_box_prior(other, cache, idx, lidar)
+    assert not bool(other.image_head.prior.ranged)
+    torch.testing.assert_close(other.image_head.prior.anchor(b), other.image_head.prior(b))
+
+
+def test_a_checkpoint_without_the_trust_or_the_anchor_loads_with_full_trust_and_the_line():
     model = build_model("image_only", CFG)
-    state = {k: v for k, v in model.state_dict().items() if not k.endswith("prior.trust")}
-    model.image_head.prior.trust.zero_()
+    later = ("prior.trust", "prior.ranged", "prior.range_coef", "prior.range_map")
+    state = {k: v for k, v in model.state_dict().items() if not k.endswith(later)}
+    prior = model.image_head.prior
+    prior.trust.zero_()
+    prior.ranged.fill_(True)
+    prior.range_coef.fill_(1.0)
     model.load_state_dict(state)  # a version-9 state dict: strict loading still succeeds
-    assert model.image_head.prior.trust.tolist() == [1.0, 1.0, 1.0]
+    assert prior.trust.tolist() == [1.0, 1.0, 1.0]
+    assert not bool(prior.ranged) and prior.range_coef.tolist() == [0.0, 0.0]
+    bbox = torch.rand(4, 8) * 0.1 + 0.01
+    x_c = torch.randn(4, 128)
+    with torch.no_grad():
+        prior.trust.copy_(torch.tensor([0.0, 0.5, 1.0]))  # the behaviour then: line + trust * fc
+        torch.testing.assert_close(
+            model.image_head(x_c, bbox), prior(bbox) + prior.trust * model.image_head.fc(x_c)
+        )
     fusion = build_model("prinet", CFG)
     fusion.image_head.prior.trust.zero_()
     fusion.load_stage1("image", state)  # and stage 2 copies it from an old stage-1 run

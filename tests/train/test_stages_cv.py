@@ -70,15 +70,15 @@ def test_two_stage_copies_encoders_and_fine_tunes_them_slowly(tiny_cache, tmp_pa
         for k, v in depth.items()
         if k.startswith("depth_head.") and k in params
     )
-    # the box prior's buffers come with the head, as fitted in stage 1; its trust is the one stage 1 fitted on
-    # every validation sample, or stage 2's on the validation samples without a point (the switch's image part)
+    # the box prior's buffers (line, anchor and trust) come with the head, as stage 1 fitted them: its trust on
+    # every validation sample, which the switch keeps for its image part
     buffers = dict(fused.named_buffers())
-    line = [k for k in image if k.startswith("image_head.prior.") and not k.endswith(".trust")]
-    assert len(line) == 4 and all(torch.equal(buffers[k], image[k]) for k in line)
-    trust = summary["image_trust"] or image["image_head.prior.trust"].tolist()
-    assert buffers["image_head.prior.trust"].tolist() == pytest.approx(trust)
+    prior = [k for k in image if k.startswith("image_head.prior.")]
+    assert len(prior) == 8 and all(torch.equal(buffers[k], image[k]) for k in prior)
+    assert bool(buffers["image_head.prior.ranged"])  # the default ray space: box_fit is the anchor
     stage1_summary = json.loads((run / "stage1" / "image_only" / "summary.json").read_text())
     assert image["image_head.prior.trust"].tolist() == pytest.approx(stage1_summary["image_trust"])
+    assert summary["image_trust"] == pytest.approx(stage1_summary["image_trust"])
     assert 0 < enc_shift <= 3e-6 and head_shift > 5e-4
     # the switch's residual trust is fitted on the validation views without a point: here there is none
     assert summary["residual_trust"] is None

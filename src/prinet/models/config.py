@@ -57,9 +57,10 @@ class ModelConfig:
     - ``box_prior``: the image head adds a fixed linear map of the box's size features ``[1/s, log s]``
       (``s`` the geometric mean of the box's normalised width and height), set before training to the
       least-squares fit of the training targets on them (:func:`prinet.train.prior.fit_box_prior`): the
-      closed form ``box_fit`` draws, which the network then corrects. The head is then computed on the edge
-      for Image Only too (the server needs the box size it does not receive). Not in the paper; on by default,
-      off in the ``paper`` profile.
+      closed form ``box_fit`` draws, which the network then corrects; after training its answer is shrunk
+      towards ``box_fit`` itself as far as the validation flights ask (``BoxPrior.trust``). The head is then
+      computed on the edge for Image Only too (the server needs the box size it does not receive). Not in the
+      paper; on by default, off in the ``paper`` profile.
     - ``classes``: the drone class ids (the cache's ``class_id`` labels, in the order of the class head's
       outputs) of the class head :meth:`~prinet.models.network.LocalizationModel.classify` reads from the
       latent z (``Linear->64 -> ReLU -> Linear_64->C``), so the server classifies from what the edge sends

@@ -24,13 +24,18 @@ class BoxPrior(nn.Module):
     prior under ``ModelConfig.box_prior``. Buffers, not parameters: set once before training to the
     least-squares fit of the training targets (:func:`prinet.train.prior.fit_box_prior`), zero until then.
 
-    ``trust`` (3,) scales the network's correction of the line, per axis: ``y^c = W f + b + trust * fc(x^c)``.
-    It is the least-squares scale of the correction, clamped to [0, 1], on the validation samples the model
-    answers with y^c (:func:`prinet.train.prior.fit_image_trust`): fitted after training where the image branch
-    trains (1 until then), and before stage 2 for PRI-Net's switch, which answers with its copied image branch
-    on empty depth views only. On held-out flights the correction a ResNet learns from 2-px boxes made those
-    answers worse than the line alone (docs/accuracy.md, "Regimes"). A state dict from before it existed loads
-    with 1 (the behaviour then).
+    ``trust`` (3,) scales, per axis, how far the head's answer leaves its *anchor* for the full estimate
+    ``line + fc(x^c)`` (:meth:`ImageHead.forward`): 1 (while training) the full estimate, 0 the anchor. The anchor
+    is the closed form ``box_fit`` (:class:`prinet.train.baselines.BoxFit`: depth from ``log z = a + b log s``,
+    bearing from the box centre's ray) where the run fitted it (``ranged``: a ``ray`` target space), else the line
+    (a checkpoint from before it, or a ``lidar`` target space). ``trust`` is the least-squares scale on the
+    validation flights, clamped to [0, 1] (:func:`prinet.train.prior.fit_image_trust`), fitted after the image
+    branch trains (1 until then); on held-out flights the correction a ResNet learns from 2-px boxes carries to
+    other flights only in part (docs/accuracy.md, "Regimes"). A state dict from before ``trust`` loads with 1,
+    one from before the anchor with the line as the anchor (the behaviour then).
+
+    ``range_coef`` (2,): ``(a, b)`` of ``log z = a + b log s`` (``s`` as :func:`box_size_features`'s);
+    ``range_map`` (3, 2): the anchor's standardised target coordinates ``range_map[:, 0] + range_map[:, 1] z``.
 
     Shapes: bbox (B, 8) -> (B, 3)
     """
@@ -42,9 +47,14 @@ class BoxPrior(nn.Module):
         self.register_buffer("weight", torch.zeros(3, 2))
         self.register_buffer("bias", torch.zeros(3))
         self.register_buffer("trust", torch.ones(3))
+        self.register_buffer("ranged", torch.tensor(False))
+        self.register_buffer("range_coef", torch.zeros(2))
+        self.register_buffer("range_map", torch.zeros(3, 2))
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
         state_dict.setdefault(prefix + "trust", torch.ones(3))  # a version-9 checkpoint: full trust
+        for name in ("ranged", "range_coef", "range_map"):  # from before the anchor: the line is the anchor
+            state_dict.setdefault(prefix + name, torch.zeros_like(getattr(self, name)))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def features(self, bbox: Tensor) -> Tensor:
@@ -55,11 +65,18 @@ class BoxPrior(nn.Module):
     def forward(self, bbox: Tensor) -> Tensor:
         return self.features(bbox) @ self.weight.T + self.bias
 
+    def anchor(self, bbox: Tensor) -> Tensor:
+        """What the head answers at zero trust: ``box_fit``'s position where ``ranged``, else the line.
+        Shapes: (B, 8) -> (B, 3)"""
+        depth = torch.exp(self.range_coef[0] + self.range_coef[1] * box_size_features(bbox)[:, 1:])  # (B, 1)
+        return torch.where(self.ranged, self.range_map[:, 0] + self.range_map[:, 1] * depth, self(bbox))
+
 
 class ImageHead(nn.Module):
     """``H_c`` of eq. (11): the image base estimate ``y^c = Linear_128->3(x^c)``, with ``box_prior``
     (``ModelConfig.box_prior``, not in the paper) a correction of the fixed :class:`BoxPrior` line of the box
-    vector, scaled by its ``trust``.
+    vector: ``y^c = full + (1 - trust) (anchor - full)``, ``full = line + fc(x^c)`` (exactly ``full`` at the
+    full trust it trains with).
 
     Shapes: x_c (B, 128), bbox (B, 8) -> (B, 3)
     """
@@ -75,7 +92,8 @@ class ImageHead(nn.Module):
             return y
         if bbox is None:
             raise ValueError("ImageHead: a head with a box prior needs the box vector (bbox)")
-        return self.prior(bbox) + self.prior.trust * y
+        full = self.prior(bbox) + y
+        return full + (1.0 - self.prior.trust) * (self.prior.anchor(bbox) - full)
 
 
 class MLPHead(nn.Module):

@@ -50,6 +50,8 @@ STAGE1_ROLES = {
 #: The Latent estimates that can carry an auxiliary loss (eq. (12)): ``img`` is y^c, ``depth`` is y^l.
 AUXILIARY_LOSSES = ("img", "depth")
 GATE_BIAS_INIT = 3.0  # prinet_gated's base gate starts at sigmoid(3) = 0.95 towards y^l
+#: The :class:`~prinet.models.heads.BoxPrior` buffers a stage-1 state dict may lack (written before they existed).
+LATER_PRIOR_BUFFERS = tuple(f".prior.{name}" for name in ("trust", "ranged", "range_coef", "range_map"))
 #: What ``ModelConfig.class_cue`` appends to PRI-Net's z: the box's 2 size features, y^l (3), the seen flag.
 CLASS_CUE_DIM = 6
 #: The switch's residual output layer starts this small (not zero, so that its first layer gets a gradient).
@@ -167,8 +169,9 @@ class LocalizationModel(nn.Module):
         keys = [k for k in own if k.startswith(prefixes)]
         if not keys:
             raise ValueError(f"load_submodules: this model has nothing under {prefixes}")
-        # a buffer added since the source was written keeps this model's default (BoxPrior.trust: 1)
-        missing = [k for k in keys if k not in state and not k.endswith(".prior.trust")]
+        # a buffer added since the source was written keeps this model's default (BoxPrior.trust: 1; its anchor:
+        # the line)
+        missing = [k for k in keys if k not in state and not k.endswith(LATER_PRIOR_BUFFERS)]
         keys = [k for k in keys if k in state]
         if missing:
             raise ValueError(

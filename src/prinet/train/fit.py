@@ -272,7 +272,6 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     torch.manual_seed(train.seed)  # initial weights
     module = LocalizationModule(req.model, model_config, train, space, pretrained_keys)
     sources: dict[str, Stage1Source] = {}
-    trust = None  # the image head's trust (BoxPrior.trust), where this run fits it
     if state == "fresh" and "depth" not in req.init_from:  # a copied depth branch brings its own prior
         fit_depth_prior(module.model, cache_obj, train_idx, space)
     if state == "fresh" and "image" not in req.init_from:  # so does a copied image branch
@@ -280,10 +279,6 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
     if state == "fresh" and req.init_from:
         pretrained_keys, sources = copy_stage1(module, stage1)
         module.pretrained_keys = tuple(pretrained_keys)
-        if "image" in req.init_from and getattr(module.model, "fallback", False):
-            # the switch answers with the copied image branch on empty views only: trust it as far as they ask
-            val = answered_by_image(module.model, cache_obj, indices["val"])
-            trust = fit_image_trust(module.model, cache_obj, val, space) if len(val) else None
     groups = describe_groups(optimizer_groups(module.model, module.pretrained_keys, train))
     stopper, saver = run_callbacks(train, out)
     trainer = build_trainer(out, train, hardware, [stopper, saver, *req.callbacks], req.progress)
@@ -350,12 +345,14 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         if saver.best_epoch < 0:  # max_steps ended training before the first epoch-end validation
             trainer.validate(module, datamodule=data, verbose=False)
     if trainer.is_global_zero:
-        fitted_trust, residual_trust, class_fit = fit_after_training(
+        trust, residual_trust, class_fit = fit_after_training(
             module.model, out / BEST, cache_obj, indices, space, train, copied_image="image" in req.init_from
         )
-        trust = trust if fitted_trust is None else fitted_trust
+        prior = getattr(getattr(module.model, "image_head", None), "prior", None)
+        if trust is None and prior is not None:  # a copied image branch: the trust it brought
+            trust = [float(t) for t in prior.trust]
     else:
-        residual_trust = class_fit = None
+        trust = residual_trust = class_fit = None
     summary = {
         "finished": True,
         "model": req.model,
@@ -388,9 +385,9 @@ def fit_after_training(
     copied_image: bool,
 ) -> tuple[list[float] | None, list[float] | None, dict | None]:
     """The fits over a run's best checkpoint once training has ended, written back into it: the image head's
-    trust (where the run trained its own image branch; a copied one brought its own), PRI-Net's switch's
-    residual trust (both on the validation samples it answers with its image estimate), and the class head
-    (its own stage over the frozen network). Returns the image trust, the residual trust and the class head's
+    trust (on every validation sample, where the run trained its own image branch; a copied one brought its
+    own), PRI-Net's switch's residual trust (on the validation samples it answers with its image estimate),
+    and the class head (its own stage over the frozen network). Returns the image trust, the residual trust and the class head's
     summary, each ``None`` where the model has none."""
     trusts = getattr(getattr(model, "image_head", None), "prior", None) is not None and not copied_image
     switch = getattr(model, "fallback", False)
@@ -398,10 +395,10 @@ def fit_after_training(
     if not (trusts or switch or model.class_head is not None):
         return trust, residual_trust, class_fit
     best, fitted = load_model(best_path).model, []
-    val = answered_by_image(best, cache, indices["val"])
-    if trusts and len(val):
-        trust = fit_image_trust(best, cache, val, space)
+    if trusts and len(indices["val"]):
+        trust = fit_image_trust(best, cache, indices["val"], space)
         fitted += ["image_head.prior.trust"]
+    val = answered_by_image(best, cache, indices["val"])
     if switch and len(val):
         residual_trust = fit_residual_trust(best, cache, val, space)
         fitted += ["regressor.trust"]

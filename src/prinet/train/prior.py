@@ -10,10 +10,10 @@ the line misses. Fitted on the samples whose view holds a point, like the depth 
 
 The image head's box prior (:class:`prinet.models.heads.BoxPrior`) is the same idea for the box: the closed form
 ``box_fit`` draws (depth from the box size), as a least-squares line of the standardised targets on the box size
-features, fitted on every training sample (:func:`fit_box_prior`). Without it Image Only, trained by MSE, pulls
-the far (small-box) drones towards the mean range and loses to ``box_fit`` there (docs/accuracy.md, "Regimes").
-After training, :func:`fit_image_trust` shrinks the network's correction of that line towards zero as far as the
-validation flights ask (``BoxPrior.trust``).
+features, fitted on every training sample (:func:`fit_box_prior`), with ``box_fit`` itself beside it as the
+anchor. Without the line Image Only, trained by MSE, pulls the far (small-box) drones towards the mean range and
+loses to ``box_fit`` there (docs/accuracy.md, "Regimes"). After training, :func:`fit_image_trust` shrinks the
+network's estimate towards ``box_fit`` as far as the validation flights ask (``BoxPrior.trust``).
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from prinet.models.heads import DepthHead, ImageHead, box_size_features
 from prinet.models.network import LocalizationModel
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, collate_batches
+from prinet.train.baselines import BoxFit
 from prinet.train.targets import TargetSpace
 
 log = logging.getLogger(__name__)
@@ -76,8 +77,9 @@ def fit_depth_prior(
 def fit_box_prior(
     model: LocalizationModel, cache: Cache, indices: np.ndarray, space: TargetSpace
 ) -> float | None:
-    """Fit ``model.image_head``'s box prior on the samples ``indices`` of ``cache`` (targets in ``space``);
-    returns the fit's RMSE in standardised units, or ``None`` where the model has no box prior."""
+    """Fit ``model.image_head``'s box prior on the samples ``indices`` of ``cache`` (targets in ``space``): the
+    line, and in a ``ray`` space the anchor, ``box_fit`` fitted on the same samples (``BoxPrior.ranged``); returns
+    the line's RMSE in standardised units, or ``None`` where the model has no box prior."""
     head = getattr(model, "image_head", None)
     if not isinstance(head, ImageHead) or head.prior is None:
         return None
@@ -95,6 +97,18 @@ def fit_box_prior(
         prior.std.copy_(std)
         prior.weight.copy_(solution[:-1].T)
         prior.bias.copy_(solution[-1])
+        if space.kind == "ray":  # box_fit there is (0, 0, z): no lateral offset from the box's ray
+            camera = cache.rectified_left
+            a, b = BoxFit(camera, cache.rect_from_lidar).fit(bbox.numpy(), cache.target[indices]).coef
+            # box_fit reads the size in pixels: log s_px = log s + log sqrt(width * height)
+            prior.range_coef.copy_(torch.tensor([a + 0.5 * b * np.log(camera.width * camera.height), b]))
+            mean, std = space.mean, space.std
+            prior.range_map.copy_(
+                torch.tensor(
+                    [[-mean[0] / std[0], 0.0], [-mean[1] / std[1], 0.0], [-mean[2] / std[2], 1 / std[2]]]
+                )
+            )
+            prior.ranged.fill_(True)
     rmse = float((design @ solution - y).square().mean().sqrt())
     log.info("box prior: least squares on %d training samples, RMSE %.4f (standardised)", len(indices), rmse)
     return rmse
@@ -111,19 +125,19 @@ def answered_by_image(model: LocalizationModel, cache: Cache, indices: np.ndarra
 def fit_image_trust(
     model: LocalizationModel, cache: Cache, indices: np.ndarray, space: TargetSpace
 ) -> list[float] | None:
-    """Set ``model.image_head.prior.trust`` to the per-axis least-squares scale of the network's correction of
-    the box line on the samples ``indices`` (the validation flights' samples the model answers with its image
-    estimate, clean: :func:`answered_by_image`), clamped to [0, 1]; returns it, or ``None`` where the model has
-    no box prior. The image estimate is ``line + trust * correction``: 0 keeps the closed-form line alone, 1
-    the network's full correction (as trained)."""
+    """Set ``model.image_head.prior.trust`` to the per-axis least-squares scale of the image branch's departure
+    from its anchor (``box_fit``, or the line: :meth:`~prinet.models.heads.BoxPrior.anchor`) on the samples
+    ``indices`` (every validation sample, clean), clamped to [0, 1]; returns it, or ``None`` where the model has
+    no box prior. The image estimate is ``anchor + trust * (full - anchor)``: 0 keeps the closed form alone, 1
+    the network's full estimate (as trained)."""
     head = getattr(model, "image_head", None)
     if not isinstance(head, ImageHead) or head.prior is None:
         return None
     prior = head.prior
 
     def parts(batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-        line = prior(batch.bbox)
-        return line, model.encode(batch).y_img - line
+        anchor = prior.anchor(batch.bbox)
+        return anchor, model.encode(batch).y_img - anchor
 
     trust = _fit_trust(model, cache, indices, space, prior.trust, parts, "the image head's trust")
     log.info("image trust: %s on %d validation samples", [round(t, 3) for t in trust], len(indices))
