@@ -177,7 +177,7 @@ def test_by_default_only_the_models_that_read_an_image_train_on_empty_views(tmp_
     assert norms["image_only"] == norms["depth_only"] and norms["depth_only"]["samples"] == len(train_idx)
 
 
-def test_the_switch_s_residual_trust_is_fitted_on_the_validation_views_without_a_point(tmp_path):
+def test_the_switch_s_residual_trust_is_fitted_after_training_into_the_best_checkpoint(tmp_path):
     root = half_empty_cache(tmp_path / "cache")
     summary = train_run(
         tmp_path / "run",

@@ -11,7 +11,8 @@ from prinet.models import ModelConfig, build_model
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.splat import CHANNELS
 from prinet.train.baselines import BoxFit
-from prinet.train.prior import fit_box_prior, fit_depth_prior, fit_image_trust, fit_residual_trust
+from prinet.train.data import NO_NOISE
+from prinet.train.prior import EMPTIED, fit_box_prior, fit_depth_prior, fit_image_trust, fit_residual_trust
 from prinet.train.targets import TargetSpace
 
 CFG = ModelConfig(crop_hw=(64, 64), depth_hw=(64, 64), max_points=16)
@@ -218,8 +219,12 @@ def test_the_residual_trust_is_the_clamped_least_squares_scale_of_the_switch_s_r
         return encode(batch)
 
     monkeypatch.setattr(model, "encode", encode_and_remember)
-    with torch.inference_mode():
-        base = torch.cat([encode(b).base for b in _batches(cache, idx)]).double()
+    with (
+        torch.inference_mode()
+    ):  # the fit reads every view emptied: the base is the image estimate throughout
+        base = torch.cat([encode(b).base for b in _batches(cache, idx, EMPTIED)]).double()
+        image = torch.cat([encode(b).y_img for b in _batches(cache, idx)]).double()
+    torch.testing.assert_close(base, image)
     y = space.encode(
         torch.as_tensor(cache.target[idx]).double(), torch.as_tensor(cache.column("bbox")[idx]).double()
     )
@@ -265,9 +270,9 @@ def test_the_switch_answers_its_image_estimate_on_an_empty_view_where_the_residu
     assert model.regressor.trust.tolist() == [1.0, 1.0, 1.0]
 
 
-def _batches(cache: Cache, idx: np.ndarray):
+def _batches(cache: Cache, idx: np.ndarray, noise=NO_NOISE):
     from torch.utils.data import DataLoader
 
     from prinet.preprocess.dataset import CacheDataset, collate_batches
 
-    return DataLoader(CacheDataset(cache, idx), batch_size=64, collate_fn=collate_batches)
+    return DataLoader(CacheDataset(cache, idx, noise=noise), batch_size=64, collate_fn=collate_batches)

@@ -80,9 +80,10 @@ def test_two_stage_copies_encoders_and_fine_tunes_them_slowly(tiny_cache, tmp_pa
     assert image["image_head.prior.trust"].tolist() == pytest.approx(stage1_summary["image_trust"])
     assert summary["image_trust"] == pytest.approx(stage1_summary["image_trust"])
     assert 0 < enc_shift <= 3e-6 and head_shift > 5e-4
-    # the switch's residual trust is fitted on the validation views without a point: here there is none
-    assert summary["residual_trust"] is None
-    assert load_model(run / "best.ckpt").model.regressor.trust.tolist() == [1.0, 1.0, 1.0]
+    # the switch's residual trust is fitted on every validation view, emptied, into the best checkpoint
+    residual_trust = summary["residual_trust"]
+    assert len(residual_trust) == 3 and all(0.0 <= t <= 1.0 for t in residual_trust)
+    assert load_model(run / "best.ckpt").model.regressor.trust.tolist() == pytest.approx(residual_trust)
     # rerunning reuses every finished stage; without --resume an existing run is refused
     assert train_stages(run, tiny_cache, "prinet", train=cfg, resume=True, progress=False) == summary
     with pytest.raises(ValueError, match="already holds a training run"):

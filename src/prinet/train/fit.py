@@ -55,7 +55,6 @@ from prinet.train.data import (
 from prinet.train.hardware import check_hardware, check_loader_workers
 from prinet.train.module import LocalizationModule, describe_groups, optimizer_groups
 from prinet.train.prior import (
-    answered_by_image,
     fit_box_prior,
     fit_depth_prior,
     fit_image_trust,
@@ -386,9 +385,9 @@ def fit_after_training(
 ) -> tuple[list[float] | None, list[float] | None, dict | None]:
     """The fits over a run's best checkpoint once training has ended, written back into it: the image head's
     trust (on every validation sample, where the run trained its own image branch; a copied one brought its
-    own), PRI-Net's switch's residual trust (on the validation samples it answers with its image estimate),
-    and the class head (its own stage over the frozen network). Returns the image trust, the residual trust and the class head's
-    summary, each ``None`` where the model has none."""
+    own), PRI-Net's switch's residual trust (on every validation sample, its depth view emptied), and the class
+    head (its own stage over the frozen network). Returns the image trust, the residual trust and the class
+    head's summary, each ``None`` where the model has none."""
     trusts = getattr(getattr(model, "image_head", None), "prior", None) is not None and not copied_image
     switch = getattr(model, "fallback", False)
     trust = residual_trust = class_fit = None
@@ -398,9 +397,8 @@ def fit_after_training(
     if trusts and len(indices["val"]):
         trust = fit_image_trust(best, cache, indices["val"], space)
         fitted += ["image_head.prior.trust"]
-    val = answered_by_image(best, cache, indices["val"])
-    if switch and len(val):
-        residual_trust = fit_residual_trust(best, cache, val, space)
+    if switch and len(indices["val"]):
+        residual_trust = fit_residual_trust(best, cache, indices["val"], space)
         fitted += ["regressor.trust"]
     if best.class_head is not None:
         class_fit = fit_class_head(

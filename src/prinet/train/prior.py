@@ -29,12 +29,15 @@ from prinet.models.encoders import geo_channel_means
 from prinet.models.heads import DepthHead, ImageHead, box_size_features
 from prinet.models.network import LocalizationModel
 from prinet.preprocess.cache import Cache
-from prinet.preprocess.dataset import CacheDataset, collate_batches
+from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
 from prinet.train.baselines import BoxFit
+from prinet.train.data import NO_NOISE
 from prinet.train.targets import TargetSpace
 
 log = logging.getLogger(__name__)
 CHUNK = 256  # samples read per step: the geometric tensors of a large cache are never all in memory
+#: Every LiDAR point dropped: a view as the switch answers it with its image estimate (and the residual).
+EMPTIED = NoiseConfig(mask_ratio=1.0)
 
 
 def fit_depth_prior(
@@ -114,14 +117,6 @@ def fit_box_prior(
     return rmse
 
 
-def answered_by_image(model: LocalizationModel, cache: Cache, indices: np.ndarray) -> np.ndarray:
-    """The samples of ``indices`` that ``model`` answers with its image estimate: those without a LiDAR point
-    for PRI-Net's switch (``ModelConfig.empty_fallback``), every one otherwise."""
-    if getattr(model, "fallback", False):
-        return indices[cache.column("n_points")[indices] == 0]
-    return indices
-
-
 def fit_image_trust(
     model: LocalizationModel, cache: Cache, indices: np.ndarray, space: TargetSpace
 ) -> list[float] | None:
@@ -148,11 +143,12 @@ def fit_residual_trust(
     model: LocalizationModel, cache: Cache, indices: np.ndarray, space: TargetSpace
 ) -> list[float] | None:
     """Set PRI-Net's switch's ``regressor.trust`` to the per-axis least-squares scale of the residual on the
-    samples ``indices`` (the validation samples it answers with its image estimate: :func:`answered_by_image`),
-    clamped to [0, 1]; returns it, or ``None`` where the model is not a switch (``ModelConfig.empty_fallback``).
-    The answer there is ``y^c + trust * residual``: 0 keeps the image estimate alone. On held-out flights the
-    residual, trained on the few training views without a point, moved the image estimate more than it
-    corrected it (docs/accuracy.md, "Regimes")."""
+    samples ``indices`` (every validation sample) with their depth views emptied (:data:`EMPTIED`: the switch
+    then answers each with its image estimate plus the residual), clamped to [0, 1]; returns it, or ``None``
+    where the model is not a switch (``ModelConfig.empty_fallback``). The answer on an empty view is
+    ``y^c + trust * residual``: 0 keeps the image estimate alone. On held-out flights the residual, trained on the
+    few training views without a point, moved the image estimate more than it corrected it, and the validation
+    views without a point (20-54) were too few to tell (docs/accuracy.md, "Regimes")."""
     if not getattr(model, "fallback", False):
         return None
 
@@ -160,8 +156,12 @@ def fit_residual_trust(
         latent = model.encode(batch)
         return latent.base, model.residual(latent)
 
-    trust = _fit_trust(model, cache, indices, space, model.regressor.trust, parts, "the residual's trust")
-    log.info("residual trust: %s on %d validation samples", [round(t, 3) for t in trust], len(indices))
+    trust = _fit_trust(
+        model, cache, indices, space, model.regressor.trust, parts, "the residual's trust", noise=EMPTIED
+    )
+    log.info(
+        "residual trust: %s on %d validation samples, emptied", [round(t, 3) for t in trust], len(indices)
+    )
     return trust
 
 
@@ -173,10 +173,11 @@ def _fit_trust(
     trust: torch.Tensor,
     parts: Callable[[Batch], tuple[torch.Tensor, torch.Tensor]],
     what: str,
+    noise: NoiseConfig = NO_NOISE,
 ) -> list[float]:
     """Set the buffer ``trust`` (3,) to ``argmin_s ||y - (base + s * correction)||^2`` per axis, clamped to
-    [0, 1], over the samples ``indices`` (``parts(batch)`` gives base and correction at full trust, standardised
-    like the targets ``y``); returns it."""
+    [0, 1], over the samples ``indices`` read under ``noise`` (``parts(batch)`` gives base and correction at full
+    trust, standardised like the targets ``y``); returns it."""
     if len(indices) == 0:
         raise ValueError(f"{cache.root}: no validation sample to fit {what} on")
     was_training = model.training
@@ -184,7 +185,7 @@ def _fit_trust(
     trust.fill_(1.0)
     num, den = torch.zeros(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64)
     loader = torch.utils.data.DataLoader(
-        CacheDataset(cache, indices), batch_size=64, collate_fn=collate_batches
+        CacheDataset(cache, indices, noise=noise), batch_size=64, collate_fn=collate_batches
     )
     with torch.inference_mode():
         for batch in loader:
