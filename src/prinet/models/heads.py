@@ -151,7 +151,8 @@ class ResidualRegressor(nn.Module):
     except for PRI-Net's switch (``ModelConfig.empty_fallback``), where the residual corrects the image estimate
     on empty depth views only: there it is fitted after training as the least-squares scale of the residual,
     clamped to [0, 1], on every validation sample with its depth view emptied
-    (:func:`prinet.train.prior.fit_residual_trust`), as the image head's :class:`BoxPrior` trust is. A state dict from before it existed loads with 1.
+    (:func:`prinet.train.prior.fit_residual_trust`), as the image head's :class:`BoxPrior` trust is. A state
+    dict from before it existed loads with 1.
 
     Shapes: z (B, k), y_img (B, 3) -> (B, 3)
     """

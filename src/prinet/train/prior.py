@@ -105,11 +105,9 @@ def fit_box_prior(
             a, b = BoxFit(camera, cache.rect_from_lidar).fit(bbox.numpy(), cache.target[indices]).coef
             # box_fit reads the size in pixels: log s_px = log s + log sqrt(width * height)
             prior.range_coef.copy_(torch.tensor([a + 0.5 * b * np.log(camera.width * camera.height), b]))
-            mean, std = space.mean, space.std
+            m, sd = space.mean, space.std  # the anchor standardised as the targets are
             prior.range_map.copy_(
-                torch.tensor(
-                    [[-mean[0] / std[0], 0.0], [-mean[1] / std[1], 0.0], [-mean[2] / std[2], 1 / std[2]]]
-                )
+                torch.tensor([[-m[0] / sd[0], 0.0], [-m[1] / sd[1], 0.0], [-m[2] / sd[2], 1 / sd[2]]])
             )
             prior.ranged.fill_(True)
     rmse = float((design @ solution - y).square().mean().sqrt())
