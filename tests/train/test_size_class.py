@@ -18,6 +18,7 @@ from prinet.train.size_class import (
     published_size_m,
     run_size_classifier,
     size_ceiling,
+    unpublished,
 )
 
 MMAUD = tuple(t.class_id for t in DRONE_TYPES.values() if t.class_id < 4)
@@ -41,6 +42,7 @@ def test_published_size_is_the_footprint_and_unknown_types_are_refused():
         ValueError, match=r"class ids \[7\] have no published size .* cannot be size-classified"
     ):
         published_size_m((0, 7))
+    assert unpublished((0, 7, 3, 9)) == [7, 9] and unpublished(MMAUD) == []
 
 
 def test_size_classifier_finds_the_type_from_box_and_depth():

@@ -39,9 +39,8 @@ from prinet.preprocess.cache import MANIFEST, CacheConfig
 from prinet.preprocess.cache import VERSION as CACHE_VERSION
 from prinet.storage import read_versioned_json
 from prinet.train.checkpoint import BEST, LoadedModel, load_model
-from prinet.train.classify import TYPES_BY_ID
 from prinet.train.records import read_run_record
-from prinet.train.size_class import SizeClassifier, run_size_classifier
+from prinet.train.size_class import SizeClassifier, run_size_classifier, unpublished
 from prinet.train.targets import TargetSpace
 from prinet.train.uncertainty import SigmaTable, run_sigma_table
 
@@ -115,7 +114,7 @@ class Deployment:
         """The run's size classifier (read, or fitted on its training flights, on first use), what the client
         decides a flight's class with where its frames' depth was measured; ``None`` for a run without
         classes, or whose classes have no published size (the class head decides alone)."""
-        if not self.classes or any(c not in TYPES_BY_ID for c in self.classes):
+        if not self.classes or unpublished(self.classes):
             return None
         return run_size_classifier(self.run, self.classes, self.cache)
 

@@ -41,6 +41,11 @@ FORMAT, VERSION = "prinet-size-classifier", 1
 MIN_SD = 1e-3
 
 
+def unpublished(classes) -> list[int]:
+    """The class ids of ``classes`` without a published size (``prinet.data.sim.uav.DRONE_TYPES``)."""
+    return [c for c in _classes(classes) if c not in TYPES_BY_ID]
+
+
 def published_size_m(classes) -> np.ndarray:
     """One characteristic size per drone type: ``sqrt(length * width)`` of its published ``size_m``.
 
@@ -48,7 +53,7 @@ def published_size_m(classes) -> np.ndarray:
     height; the geometric mean matches :func:`~prinet.train.baselines.box_size_px`'s. Shapes: (C,) -> (C,) m.
     """
     classes = _classes(classes)
-    missing = [c for c in classes if c not in TYPES_BY_ID]
+    missing = unpublished(classes)
     if missing:
         raise ValueError(
             f"size classifier: class ids {missing} have no published size (prinet.data.sim.uav.DRONE_TYPES "
@@ -286,4 +291,5 @@ __all__ = [
     "run_size_classifier",
     "size_ceiling",
     "true_size_m",
+    "unpublished",
 ]
