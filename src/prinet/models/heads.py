@@ -65,11 +65,12 @@ class BoxPrior(nn.Module):
     def forward(self, bbox: Tensor) -> Tensor:
         return self.features(bbox) @ self.weight.T + self.bias
 
-    def anchor(self, bbox: Tensor) -> Tensor:
-        """What the head answers at zero trust: ``box_fit``'s position where ``ranged``, else the line.
-        Shapes: (B, 8) -> (B, 3)"""
+    def anchor(self, bbox: Tensor, line: Tensor | None = None) -> Tensor:
+        """What the head answers at zero trust: ``box_fit``'s position where ``ranged``, else the line (``line``:
+        ``self(bbox)`` where the caller has it). Shapes: (B, 8) -> (B, 3)"""
+        line = self(bbox) if line is None else line
         depth = torch.exp(self.range_coef[0] + self.range_coef[1] * box_size_features(bbox)[:, 1:])  # (B, 1)
-        return torch.where(self.ranged, self.range_map[:, 0] + self.range_map[:, 1] * depth, self(bbox))
+        return torch.where(self.ranged, self.range_map[:, 0] + self.range_map[:, 1] * depth, line)
 
 
 class ImageHead(nn.Module):
@@ -92,8 +93,9 @@ class ImageHead(nn.Module):
             return y
         if bbox is None:
             raise ValueError("ImageHead: a head with a box prior needs the box vector (bbox)")
-        full = self.prior(bbox) + y
-        return full + (1.0 - self.prior.trust) * (self.prior.anchor(bbox) - full)
+        line = self.prior(bbox)
+        full = line + y
+        return full + (1.0 - self.prior.trust) * (self.prior.anchor(bbox, line) - full)
 
 
 class MLPHead(nn.Module):
