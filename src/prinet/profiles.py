@@ -78,7 +78,7 @@ PROFILES: dict[str, Profile] = {
         ),
         TABLE_I,  # Table I exactly
         # epochs with early stopping in both stages: MMAUD-sized data on a GPU; no class head (Table I)
-        TrainConfig(max_steps=-1, fusion_max_steps=-1, class_steps=0),
+        TrainConfig(max_steps=-1, fusion_max_steps=-1, class_steps=0, crop_epochs=0),
     ),
 }
 

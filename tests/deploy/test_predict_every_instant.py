@@ -138,3 +138,5 @@ def test_every_label_answered_and_score_agrees_with_evaluate(deploy_run, tmp_pat
         assert abs(frames["answered_labels"]["rmse_m"][axis] - ev.metrics["rmse_m"][axis]) <= 1e-6
     assert (tmp_path / "track.plots" / f"{seq.name}.png").stat().st_size > 10_000
     assert ev.uncertainty["all"]["count"] == ev.metrics["count"]
+    crop = ev.classification["crop"]  # the run's crop classifier alone, beside what predict writes with it
+    assert crop["frame"]["count"] == ev.classification["deployed"]["frame"]["count"] == ev.metrics["count"]

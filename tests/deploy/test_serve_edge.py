@@ -132,8 +132,16 @@ def check_causal_classes(deployment, frames, detail) -> None:
     """Each answer's class is its flight's running size decision up to it (:func:`size_classes`; before the first
     frame, the first frame's), and before any frame with a LiDAR point the running mean of the frame
     probabilities (computed here, not by :mod:`prinet.track.classes`); each frame's own class is its size's,
-    or where it has no point the in-process server part's."""
+    or where it has no point the in-process server part's; each of them times the crop classifier's probabilities
+    (the frame's own; over the flight their geometric mean up to it), which the edge computed beside the encoder."""
+
+    def times(p, q):
+        out = p * q
+        return out / out.sum(axis=1, keepdims=True)
+
     classes = np.asarray(deployment.classes)
+    appearance = np.stack([f.appearance for f in frames])  # (N, C), the run has a crop classifier
+    assert deployment.crop_classifier is not None and appearance.shape == (len(frames), classes.size)
     pos, _, probs = TorchServer(deployment).locate(*stacked(frames), [f.empty for f in frames])
     assert classes.size >= 2 and probs.shape == (len(frames), classes.size)
     own_size, running_size = size_classes(deployment, frames, pos)
@@ -151,6 +159,8 @@ def check_causal_classes(deployment, frames, detail) -> None:
         )  # (n, C)
         sized = np.isfinite(running_size[mine]).all(axis=1)
         running[sized] = running_size[mine][sized]
+        log_app = np.log(appearance[mine])
+        running = times(running, np.exp(np.cumsum(log_app, axis=0) / np.arange(1, len(mine) + 1)[:, None]))
         decided, prob = running.argmax(axis=1), running.max(axis=1)
         upto = np.maximum(np.searchsorted(t_f, detail.t[rows] + 1e-4, side="right"), 1) - 1
         assert detail.class_id[rows].tolist() == classes[decided[upto]].tolist()
@@ -158,7 +168,9 @@ def check_causal_classes(deployment, frames, detail) -> None:
         framed = rows[np.isfinite(detail.frame_position[rows]).all(axis=1)]  # the answers a frame gave
         assert framed.size and (detail.frame_class[np.setdiff1d(rows, framed)] == -1).all()
         at = [mine[int(np.abs(t_f - t).argmin())] for t in detail.t[framed]]
-        own = np.where(lit[[mine.index(i) for i in at]][:, None], own_size[at], probs[at])
+        own = times(
+            np.where(lit[[mine.index(i) for i in at]][:, None], own_size[at], probs[at]), appearance[at]
+        )
         assert detail.frame_class[framed].tolist() == classes[own.argmax(axis=1)].tolist()
         np.testing.assert_allclose(detail.frame_class_prob[framed], own.max(axis=1), rtol=1e-9)
 
@@ -287,3 +299,17 @@ def test_workers_behind_one_address(deploy_run, deployment, test_frames):
         assert proc.wait(20) == 130
     finally:
         stop(proc)
+
+
+def test_the_edge_s_crop_probabilities_are_the_evaluation_s(deploy_run, deployment, test_frames):
+    """The edge runs the run's crop classifier on the crops it cut itself: those of the cache, so its
+    probabilities are what an evaluation reads (to float rounding: one frame against a batch)."""
+    from prinet.preprocess.cache import Cache
+    from prinet.train.crop_class import crop_probs
+
+    cache = Cache(deploy_run.cache)
+    names = [s.rsplit("/", 1)[-1] for s in cache.sequences.astype(str)]
+    index = {(n, round(float(t), 6)): i for i, (n, t) in enumerate(zip(names, cache.t))}
+    rows = np.asarray([index[(f.sequence, round(f.t, 6))] for f in test_frames])
+    expected = crop_probs(deployment.crop_classifier, cache, rows)
+    np.testing.assert_allclose(np.stack([f.appearance for f in test_frames]), expected, rtol=1e-5, atol=1e-7)

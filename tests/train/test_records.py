@@ -64,12 +64,12 @@ def test_a_run_record_round_trips_and_reads_typed(run):
         (lambda d: d["data"].pop("cache_hash"), r"config.json: missing required key 'data.cache_hash'"),
         (lambda d: d["train"].update(lr_new="fast"), r"config.json: train.lr_new: expected a number"),
         (
-            lambda d: d.update(version=12),
-            r"config.json: expected format 'prinet-run' version 11, found format 'prinet-run' version 12",
+            lambda d: d.update(version=13),
+            r"config.json: expected format 'prinet-run' version 12, found format 'prinet-run' version 13",
         ),
         (
             lambda d: d.update(format="prinet-eval"),
-            r"config.json: expected format 'prinet-run' version 11, found format 'prinet-eval'",
+            r"config.json: expected format 'prinet-run' version 12, found format 'prinet-eval'",
         ),
     ],
 )
@@ -153,7 +153,7 @@ def test_a_version_6_run_and_checkpoint_read_without_geo_stats(run):
 
 def test_a_run_of_another_version_is_refused_by_every_reader(run, tiny_cache):
     _edit(run / "config.json", lambda d: d.update(version=0))
-    with pytest.raises(ValueError, match="version 11, found format 'prinet-run' version 0"):
+    with pytest.raises(ValueError, match="version 12, found format 'prinet-run' version 0"):
         evaluate_run(run, tiny_cache)
     with pytest.raises(FormatError, match="not a prinet run directory"):
         read_run_record(run / "nothing")
@@ -169,9 +169,9 @@ def test_checkpoint_metadata_is_typed_and_strict(run):
     with pytest.raises(FormatError, match=r"x.ckpt \(prinet metadata\): missing required key 'target_std'"):
         checkpoint_meta({k: v for k, v in to_dict(meta).items() if k != "target_std"}, "x.ckpt")
     with pytest.raises(
-        FormatError, match="expected format 'prinet-checkpoint' version 11, found .* version 12"
+        FormatError, match="expected format 'prinet-checkpoint' version 12, found .* version 13"
     ):
-        checkpoint_meta({**to_dict(meta), "version": 12}, "x.ckpt")
+        checkpoint_meta({**to_dict(meta), "version": 13}, "x.ckpt")
 
 
 def test_eval_result_round_trips_and_is_strict(tmp_path):

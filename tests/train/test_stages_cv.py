@@ -84,6 +84,12 @@ def test_two_stage_copies_encoders_and_fine_tunes_them_slowly(tiny_cache, tmp_pa
     residual_trust = summary["residual_trust"]
     assert len(residual_trust) == 3 and all(0.0 <= t <= 1.0 for t in residual_trust)
     assert load_model(run / "best.ckpt").model.regressor.trust.tolist() == pytest.approx(residual_trust)
+    # the crop classifier is fitted once, by the image stage, and copied (Depth Only reads no crop)
+    crop = (run / "stage1" / "image_only" / "crop_classifier.pt").read_bytes()
+    assert (run / "crop_classifier.pt").read_bytes() == crop
+    assert summary["crop_classifier"] == {"copied_from": str(run / "stage1" / "image_only")}
+    assert stage1_summary["crop_classifier"]["train_samples"] > 0
+    assert not (run / "stage1" / "depth_only" / "crop_classifier.pt").exists()
     # rerunning reuses every finished stage; without --resume an existing run is refused
     assert train_stages(run, tiny_cache, "prinet", train=cfg, resume=True, progress=False) == summary
     with pytest.raises(ValueError, match="already holds a training run"):

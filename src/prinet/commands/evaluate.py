@@ -117,15 +117,19 @@ def class_lines(c: dict) -> list[str]:
         )
 
     size = c["baselines"]["size"]
-    written = "what predict writes (size where measured, else the head)"
+    crop = [decisions("crop classifier alone", c["crop"])] if c.get("crop") else []
+    written = "what predict writes (size where measured, else the head" + (
+        ", times the crops)" if crop else ")"
+    )
     deployed = [decisions(written, c["deployed"])] if c.get("deployed") else []  # none in older evaluations
     return [
         decisions("class accuracy, class head", c),
+        *crop,
         *deployed,
         f"class baselines: majority {pct(c['baselines']['majority'])}, size {pct(size)} "
         f"(no depth: {size['no_depth']}){size_flights(size)}",
-        "confusion per frame:",
-        format_confusion(c["frame"]),
+        f"confusion per frame ({'what predict writes' if deployed else 'class head'}):",
+        format_confusion(c["deployed"]["frame"] if deployed else c["frame"]),
     ]
 
 

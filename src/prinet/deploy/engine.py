@@ -32,6 +32,7 @@ from torch import Tensor, nn
 
 from prinet.config import from_dict
 from prinet.models import Batch, LocalizationModel
+from prinet.models.crop_class import CropClassifier
 from prinet.models.network import Latent
 from prinet.models.registry import variant
 from prinet.preprocess.cache import FORMAT as CACHE_FORMAT
@@ -39,6 +40,7 @@ from prinet.preprocess.cache import MANIFEST, CacheConfig
 from prinet.preprocess.cache import VERSION as CACHE_VERSION
 from prinet.storage import read_versioned_json
 from prinet.train.checkpoint import BEST, LoadedModel, load_model
+from prinet.train.crop_class import run_crop_classifier
 from prinet.train.records import read_run_record
 from prinet.train.size_class import SizeClassifier, run_size_classifier, unpublished
 from prinet.train.targets import TargetSpace
@@ -117,6 +119,12 @@ class Deployment:
         if not self.classes or unpublished(self.classes):
             return None
         return run_size_classifier(self.run, self.classes, self.cache)
+
+    @cached_property
+    def crop_classifier(self) -> CropClassifier | None:
+        """The run's crop classifier (``RUN/crop_classifier.pt``), which the edge runs beside the encoder;
+        ``None`` for a run without classes or without one."""
+        return run_crop_classifier(self.run, self.classes) if self.classes else None
 
     @property
     def k(self) -> int:

@@ -14,7 +14,9 @@ For a run with a class head each answer also carries the drone's class: the sequ
 (``class_from="size"``) the drone's size decides wherever a frame with a LiDAR point measured it: the angle its box
 spans times the depth of its estimate, the run's :class:`~prinet.train.size_class.SizeClassifier` on the mean log
 size of those frames; the class head's probabilities decide a sequence without one (their mean, the frames with a
-point outvoting those without), and every frame with ``class_from="head"``.
+point outvoting those without), and every frame with ``class_from="head"``. Where the run has a crop
+classifier (:mod:`prinet.train.crop_class`, run on the edge beside the encoder) its probabilities multiply that
+decision under ``class_from="size"``: the drone's shape, where its size cannot tell.
 ``smooth`` decides from all of a sequence's frames (``offline``), ``causal`` from the frames up to the query
 (:func:`~prinet.track.classes.online` over the sequence's frames, whose state lives where the position track's
 does; a query before the first frame takes the first frame's), ``none`` gives each frame's own class. The frame's
@@ -102,6 +104,7 @@ def answer_instants(
     classes: tuple[int, ...] = (),
     log_size: np.ndarray | None = None,
     posterior: Posterior | None = None,
+    appearance: np.ndarray | None = None,
 ) -> Answers:
     """Answers at ``queries`` (sequence name -> times; ``None``: the frames' own times) from the per-frame
     estimates ``positions`` / ``sigma`` (N, 3) of ``frames`` (``EdgeFrame``: ``sequence``, ``t``, ``empty``).
@@ -111,7 +114,8 @@ def answer_instants(
     ``lidar_reach_s`` (default :data:`LIDAR_REACH_S`): see :func:`in_track`. ``probs``: the frames' class
     probabilities (N, C) for the class ids ``classes`` (C of them), ``None`` for a run without a class head;
     ``log_size`` (N,) and ``posterior`` (over the same ``classes``): the frames' sizes and the size classifier
-    that decides from them (see the module docstring; ``None``: the probabilities decide).
+    that decides from them (see the module docstring; ``None``: the probabilities decide); ``appearance`` (N, C):
+    the crop classifier's probabilities, which multiply the decision (``None``: none).
     """
     if mode not in MODES:
         raise ValueError(f"--track: expected one of {list(MODES)}, found {mode!r}")
@@ -129,6 +133,13 @@ def answer_instants(
             raise ValueError(
                 f"sizes: expected log_size ({len(frames)},) with the class probabilities and a posterior, "
                 f"found {log_size.shape}"
+            )
+    if appearance is not None:
+        appearance = np.asarray(appearance, np.float64)
+        if probs is None or appearance.shape != probs.shape:
+            raise ValueError(
+                f"crop class probabilities: expected {None if probs is None else probs.shape} beside the class "
+                f"probabilities, found {appearance.shape}"
             )
     lidar_reach_s = LIDAR_REACH_S if lidar_reach_s is None else lidar_reach_s
     config = config or TrackConfig()
@@ -156,7 +167,9 @@ def answer_instants(
                 config,
                 prior,
                 lidar_reach_s,
-                None if probs is None else (probs[idx], tuple(classes)),
+                None
+                if probs is None
+                else (probs[idx], tuple(classes), None if appearance is None else appearance[idx]),
                 None if log_size is None else (log_size[idx], posterior),
             )
         )
@@ -175,7 +188,9 @@ def track_answers(
     prior = (np.asarray(table.prior_m, np.float64), np.asarray(table.prior_sigma_m, np.float64))
     config = TrackConfig(motion=motion)
     size = deployment.size_classifier if class_from == "size" and result.probs is not None else None
-    log_size = None
+    log_size = appearance = None
+    if class_from == "size" and result.probs is not None and deployment.crop_classifier is not None:
+        appearance = np.stack([f.appearance for f in result.frames]) if result.frames else None
     if size is not None:
         rect_from_lidar = np.reshape(deployment.loaded.target_space.rect_from_lidar, (4, 4))
         angle = [f.angular_size for f in result.frames]
@@ -192,6 +207,7 @@ def track_answers(
         classes=deployment.classes,
         log_size=log_size,
         posterior=None if size is None else size.posterior,
+        appearance=appearance,
     )
 
 
@@ -299,8 +315,9 @@ def _answer_sequence(
         classes = no_class + no_class
     else:
         size = () if sizes is None else (sizes[0][order], sizes[1])
+        crop = None if class_probs[2] is None else class_probs[2][order]
         classes = _answer_classes(
-            mode, t_f, empty_f, class_probs[0][order], class_probs[1], query_t, at, *size
+            mode, t_f, empty_f, class_probs[0][order], class_probs[1], query_t, at, *size, appearance_f=crop
         )
     return Answers(
         [name] * n,
@@ -319,17 +336,17 @@ def _answer_sequence(
 
 
 def _answer_classes(
-    mode, t_f, empty_f, probs_f, classes, query_t, at, log_size_f=None, posterior=None
+    mode, t_f, empty_f, probs_f, classes, query_t, at, log_size_f=None, posterior=None, appearance_f=None
 ) -> tuple[np.ndarray, ...]:
     """The class answers of one sequence's queries ``query_t`` (Q,) from its frames' probabilities ``probs_f``
-    (M, C) and sizes ``log_size_f`` (M,) at the sorted times ``t_f`` (``empty_f``: no LiDAR point, outvoted by the
+    (M, C), sizes ``log_size_f`` (M,) and crop probabilities ``appearance_f`` (M, C) at the sorted times ``t_f`` (``empty_f``: no LiDAR point, outvoted by the
     frames with one, its size not measured; ``at``: the frame at each query's instant, -1 for none): the decided
     class id and probability (see the module docstring) and the frame's own. Shapes: -> 4 x (Q,)."""
     n = len(query_t)
     decided, decided_p = np.full(n, -1, np.int64), np.full(n, np.nan)
     own, own_p = np.full(n, -1, np.int64), np.full(n, np.nan)
     has = at >= 0
-    size, one = (log_size_f, posterior), np.zeros(len(t_f), np.int64)  # one sequence: one group
+    size, one = (log_size_f, posterior, appearance_f), np.zeros(len(t_f), np.int64)  # one sequence: one group
     frame_index, frame_prob = per_frame(probs_f, ~empty_f, *size)
     own[has], own_p[has] = frame_index[at[has]], frame_prob[at[has]]
     if mode == "none":

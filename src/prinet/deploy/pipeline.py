@@ -39,8 +39,10 @@ PARTS = ("all", "train", "val", "test")
 @dataclass(frozen=True)
 class EdgeFrame:
     """One encoded frame: the results-CSV identity (sequence name, time), what goes on the wire (``empty``: no
-    LiDAR point in its depth view), its label, and the angle its box spans (rad; it stays on the edge: times the
-    depth the server answers, the drone's size, :mod:`prinet.train.size_class`)."""
+    LiDAR point in its depth view), its label, the angle its box spans (rad; it stays on the edge: times the
+    depth the server answers, the drone's size, :mod:`prinet.train.size_class`) and, for a run with a crop
+    classifier, its class probabilities from the crops (C,) (``appearance``; also edge-side,
+    :mod:`prinet.train.crop_class`)."""
 
     sequence: str
     t: float
@@ -50,6 +52,7 @@ class EdgeFrame:
     target: np.ndarray
     empty: bool = False
     angular_size: float = float("nan")
+    appearance: np.ndarray | None = None
 
 
 def select_sequences(ds: Dataset, deployment: Deployment, part: str = "all") -> list:
@@ -187,6 +190,7 @@ class EdgePipeline:
         self.shapes = {f.name: shapes[f.name] for f in BATCH_FIELDS}
         self.encoder = encoder
         self.classes = deployment.classes
+        self.crop = deployment.crop_classifier
         self.read_ahead = read_ahead
         self._lock = threading.Lock()  # the preprocessing threads add to ``seconds``
         self.skipped: Counter = Counter()
@@ -211,11 +215,18 @@ class EdgePipeline:
         for name, (shape, dtype) in self.shapes.items():
             fields[name] = np.empty((1, *shape), dtype)  # (1, ...) as a cache shard stores it
             fields[name][0] = getattr(record, name)
-        z, y_img = self.encoder(batch_from_fields(fields))
+        batch = batch_from_fields(fields)
+        z, y_img = self.encoder(batch)
         self.seconds["encode"] += time.perf_counter() - t1
+        appearance = None
+        if self.crop is not None:
+            t2 = time.perf_counter()
+            appearance = self.crop.probs(batch.left, batch.right)[0].double().numpy()
+            self.seconds["crop_classify"] += time.perf_counter() - t2
         name = sample.sequence.rsplit("/", 1)[-1]
         box, angle = record.bbox[4:6].copy(), float(angular_size(record.bbox[None], self.camera)[0])
-        return EdgeFrame(name, record.t, z[0], y_img[0], box, record.target, record.n_points == 0, angle)
+        empty = record.n_points == 0
+        return EdgeFrame(name, record.t, z[0], y_img[0], box, record.target, empty, angle, appearance)
 
     def frames(self, samples: list[Sample]) -> Iterator[EdgeFrame]:
         """The encoded frames of ``samples`` in order (skipped ones counted in ``skipped``)."""

@@ -23,9 +23,15 @@ network's votes do not (on seeds 31 and 37 of ``heldout_classes`` the size decid
 the mean probability 23; docs/accuracy.md, "Classification"), so this is what ``predict`` and ``edge`` decide
 with; :func:`per_frame` is each frame's own decision, the same way.
 
-Shapes: probs (N, C) per frame, rows summing to 1; groups (N,) the track (sequence) of each frame, frames in
-time order within a group; trusted (N,) bool (default: all); log_size (N,) log metres, NaN where unknown;
--> index (N,) int64, probability (N,) float64
+Given each frame's ``appearance`` (the crop classifier's probabilities, :mod:`prinet.models.crop_class`: the
+drone's shape, from a crop scaled to its box, so independent of its size), it multiplies what the rest decides:
+per frame its own, over a track the geometric mean of its frames' up to the decision (the mean log probability:
+a track's many frames count as one, for the reason the vote is a mean). Where the size cannot tell two types
+apart (a Mavic 3 and a Phantom 4, 11 % apart) their shape does, and the other way round (an M30 and an M300).
+
+Shapes: probs, appearance (N, C) per frame, rows summing to 1; groups (N,) the track (sequence) of each frame,
+frames in time order within a group; trusted (N,) bool (default: all); log_size (N,) log metres, NaN where
+unknown; -> index (N,) int64, probability (N,) float64
 """
 
 from __future__ import annotations
@@ -65,18 +71,39 @@ def _sized(n: int, trusted: np.ndarray | None, log_size: np.ndarray | None, post
     return trusted, trusted & np.isfinite(log_size), log_size
 
 
+def _log_appearance(appearance: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray | None:
+    if appearance is None:
+        return None
+    appearance, _ = _check(appearance, np.zeros(len(appearance)))
+    if appearance.shape != shape:
+        raise ValueError(f"track classes: expected appearance {shape}, found {appearance.shape}")
+    return np.log(np.maximum(appearance, 1e-12))
+
+
+def _times(p: np.ndarray, log_appearance: np.ndarray | None) -> np.ndarray:
+    """``p`` times ``exp(log_appearance)``, rows renormalised (``p`` itself without an appearance)."""
+    if log_appearance is None:
+        return p
+    logit = np.log(np.maximum(p, 1e-300)) + log_appearance
+    q = np.exp(logit - logit.max(axis=1, keepdims=True))
+    return q / q.sum(axis=1, keepdims=True)
+
+
 def per_frame(
     probs: np.ndarray,
     trusted: np.ndarray | None = None,
     log_size: np.ndarray | None = None,
     posterior: Posterior | None = None,
+    appearance: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Each frame's own decision: its argmax, or where it is trusted and has a size, its size's posterior."""
+    """Each frame's own decision: its argmax, or where it is trusted and has a size, its size's posterior; times
+    its ``appearance`` where given."""
     probs, _ = _check(probs, np.zeros(len(probs)))
     probs = probs.copy()
     _, sized, log_size = _sized(len(probs), trusted, log_size, posterior)
     if sized is not None and sized.any():
         probs[sized] = posterior(log_size[sized], np.ones(int(sized.sum())))
+    probs = _times(probs, _log_appearance(appearance, probs.shape))
     return probs.argmax(axis=1), probs.max(axis=1)
 
 
@@ -86,12 +113,14 @@ def online(
     trusted: np.ndarray | None = None,
     log_size: np.ndarray | None = None,
     posterior: Posterior | None = None,
+    appearance: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each frame's causal decision: argmax of the mean probability of its group's (trusted) frames up to it;
     with ``log_size`` and ``posterior``, the posterior of the mean log size of its group's trusted frames with
-    a size up to it, once there is one."""
+    a size up to it, once there is one; times the geometric mean of its group's ``appearance`` up to it."""
     probs, groups = _check(probs, groups)
     trusted, sized, log_size = _sized(len(probs), trusted, log_size, posterior)
+    log_app = _log_appearance(appearance, probs.shape)
     index = np.empty(len(probs), np.int64)
     prob = np.empty(len(probs), np.float64)
     for g in np.unique(groups):
@@ -105,6 +134,9 @@ def online(
             n = np.cumsum(sized[rows])
             mean = np.cumsum(np.where(sized[rows], log_size[rows], 0.0)) / np.maximum(n, 1)
             running = np.where((n > 0)[:, None], posterior(mean, n), running)
+        if log_app is not None:
+            count = np.arange(1, len(rows) + 1)[:, None]
+            running = _times(running, np.cumsum(log_app[rows], axis=0) / count)
         index[rows], prob[rows] = running.argmax(axis=1), running.max(axis=1)
     return index, prob
 
@@ -115,10 +147,11 @@ def offline(
     trusted: np.ndarray | None = None,
     log_size: np.ndarray | None = None,
     posterior: Posterior | None = None,
+    appearance: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each frame's track decision from every frame of its group: the causal decision at its last frame, whose
     running mean is the group's mean (over its trusted frames, where it has one)."""
-    index, prob = online(probs, groups, trusted, log_size, posterior)
+    index, prob = online(probs, groups, trusted, log_size, posterior, appearance)
     for g in np.unique(groups):
         rows = np.flatnonzero(np.asarray(groups) == g)
         index[rows], prob[rows] = index[rows[-1]], prob[rows[-1]]

@@ -139,17 +139,19 @@ def sequence_metrics(
     trusted: np.ndarray | None = None,
     log_size: np.ndarray | None = None,
     posterior: track_classes.Posterior | None = None,
+    appearance: np.ndarray | None = None,
 ) -> dict:
     """The class decisions scored per frame and per sequence (``groups``: each frame's sequence, frames in time
     order within one): ``frame`` (:func:`prinet.track.classes.per_frame`), ``track_offline`` and
     ``track_online`` (every frame given its track's decision, :func:`prinet.track.classes.offline` /
     ``online``, where the ``trusted`` frames, those with a LiDAR point, outvote the others; with ``log_size``
-    and ``posterior``, their size decides), each a :func:`class_metrics`, and ``sequences``: the offline
+    and ``posterior``, their size decides; times the crop classifier's ``appearance`` where given), each a
+    :func:`class_metrics`, and ``sequences``: the offline
     decision once per sequence against the sequence's class (the most frequent class of its labelled frames;
     ``mixed`` counts the sequences whose frames disagree).
 
-    Shapes: true_ids (N,); probs (N, C) in the order of ``classes``; groups (N,); range_m (N,) m; trusted (N,);
-    log_size (N,) log m.
+    Shapes: true_ids (N,); probs, appearance (N, C) in the order of ``classes``; groups (N,); range_m (N,) m;
+    trusted (N,); log_size (N,) log m.
     """
     true_ids, classes = _ids(true_ids, "true_ids"), _classes(classes)
     probs, groups = np.asarray(probs, np.float64), np.asarray(groups)
@@ -157,7 +159,7 @@ def sequence_metrics(
         raise ValueError(
             f"class metrics: expected probs of shape ({len(true_ids)}, {len(classes)}), found {probs.shape}"
         )
-    ids, size = np.asarray(classes), (log_size, posterior)
+    ids, size = np.asarray(classes), (log_size, posterior, appearance)
     offline = ids[track_classes.offline(probs, groups, trusted, *size)[0]]
     decisions = {
         "frame": ids[track_classes.per_frame(probs, trusted, *size)[0]],

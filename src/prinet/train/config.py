@@ -50,6 +50,10 @@ class TrainConfig:
       the position's early stopping does (stage 2's best epoch was its first, 45 steps, with or without the term)
       and reached 28-45 % per frame (docs/accuracy.md, "Classification"). Not in the paper; 2000 by
       default, 0 (no class head) in the ``paper`` profile, whose Table I has none.
+    - ``crop_epochs``: at most this many epochs of the crop classifier (:mod:`prinet.train.crop_class`, early
+      stopped on the validation cross-entropy), fitted after the position training of a run with classes whose
+      model reads the crops (a two-stage run copies its image stage's); 0: none. It tells the types apart by
+      their shape where the size cannot (docs/accuracy.md, "Classification"). Not in the paper; 40 by default.
     - ``split_by``: ``sequence`` (default: no flight is in two parts) or ``frame`` (frames split at random, so
       neighbouring, near-duplicate frames of one flight land in train and test; the ``split`` experiment).
     - ``test_fraction``, ``n_folds``, ``split_seed``: the 8:2 sequence split and the grouped folds of its
@@ -127,6 +131,7 @@ class TrainConfig:
     fusion_occlusion: float = 0.0
     fusion_max_steps: int = 800
     class_steps: int = 2000
+    crop_epochs: int = 40
     freeze_copied: bool = True
     empty_views: bool | None = None
     split_by: Literal["sequence", "frame"] = "sequence"
@@ -179,6 +184,10 @@ class TrainConfig:
         for name, value in non_negative.items():
             if value < 0:
                 raise ValueError(f"TrainConfig.{name}: expected >= 0, found {value}")
+        if self.crop_epochs < 0:
+            raise ValueError(
+                f"TrainConfig.crop_epochs: expected >= 0 (0: no crop classifier), found {self.crop_epochs}"
+            )
         if self.class_steps < 0:
             raise ValueError(
                 f"TrainConfig.class_steps: expected >= 0 (0: no class head), found {self.class_steps}"

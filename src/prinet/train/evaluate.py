@@ -27,6 +27,7 @@ from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
 from prinet.train.baselines import BASELINES, FALLBACK_REASONS, evaluate_baselines
 from prinet.train.checkpoint import LoadedModel, load_model
 from prinet.train.classify import class_metrics, majority_class, per_sequence, sequence_metrics
+from prinet.train.crop_class import crop_probs, run_crop_classifier
 from prinet.train.data import NO_NOISE, check_classes, part_indices
 from prinet.train.hardware import check_device
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics, mean_std
@@ -162,8 +163,10 @@ def evaluate_run(
     classification = None
     if classes:
         lidar_pos, reason = geometric_pred["lidar_cluster"], geometric_pred["reason"]
+        crop = run_crop_classifier(run, classes)
+        appearance = None if crop is None else crop_probs(crop, cache_obj, indices, noise)
         classification = evaluate_classes(
-            cache_obj, classes, train_indices, indices, probs, pred, lidar_pos, reason, edges_m
+            cache_obj, classes, train_indices, indices, probs, pred, lidar_pos, reason, edges_m, appearance
         )
     result = EvalResult(
         run=str(run.resolve()),
@@ -211,6 +214,7 @@ def evaluate_classes(
     lidar_cluster_lidar: np.ndarray,
     reason: np.ndarray,
     edges_m: tuple[float, ...] = DEFAULT_RANGE_EDGES_M,
+    appearance: np.ndarray | None = None,
 ) -> dict | None:
     """The ``classification`` entry of an evaluation of samples ``indices``; None when none carries a class id.
 
@@ -218,14 +222,15 @@ def evaluate_classes(
     from the cache, range the true range, the samples with a LiDAR point left under this evaluation's
     interference trusted); ``deployed``, the same of what ``predict`` and ``edge`` decide (the run's size
     classifier on the size its boxes show at the model's depth ``pred_lidar``, on the trusted samples; the head
-    elsewhere); and ``baselines``: ``majority`` and ``size`` (a
+    elsewhere; times the run's crop classifier's probabilities ``appearance``, where it has one); ``crop``, the
+    crop classifier alone (where given); and ``baselines``: ``majority`` and ``size`` (a
     :class:`~prinet.train.size_class.SizeClassifier` alone, on the depth of the ``lidar_cluster`` positions
     ``lidar_cluster_lidar``; where it fell back to ``box_fit``, ``reason`` >= 0, the depth came from the box size
     itself, so the size classifier answers the majority class and ``no_depth`` counts those evaluated samples),
     each a :func:`~prinet.train.classify.class_metrics` on the same samples; ``size`` also holds its flight
     decision (``predict_sequences``) as ``track_offline`` and ``sequences``.
 
-    Shapes: indices (N,); probs (N, C) in the order of ``classes``; pred_lidar, lidar_cluster_lidar (N, 3) LiDAR
+    Shapes: indices (N,); probs, appearance (N, C) in the order of ``classes``; pred_lidar, lidar_cluster_lidar (N, 3) LiDAR
     frame; reason (N,) the fallback index of :func:`~prinet.train.baselines.predict_baselines`.
     """
     class_id = cache.column("class_id").astype(np.int64)
@@ -242,7 +247,8 @@ def evaluate_classes(
     common = (true[order], probs[order], seqs[order], classes, range_m[order], edges_m, seen[order])
     model = sequence_metrics(*common)
     deployed_size = log_size_at(angle, pred_lidar, cache.rect_from_lidar)[order]
-    deployed = sequence_metrics(*common, deployed_size, size.posterior)
+    crop = None if appearance is None else np.asarray(appearance, np.float64)[order]
+    deployed = sequence_metrics(*common, deployed_size, size.posterior, crop)
     no_depth = np.asarray(reason) >= 0
     measured = np.exp(
         np.where(no_depth, np.nan, log_size_at(angle, lidar_cluster_lidar, cache.rect_from_lidar))
@@ -259,7 +265,10 @@ def evaluate_classes(
             "sequences": per_sequence(true, flight, seqs, classes),
         },
     }
-    return {"classes": list(classes), **model, "deployed": deployed, "baselines": baselines}
+    out = {"classes": list(classes), **model, "deployed": deployed, "baselines": baselines}
+    if crop is not None:
+        out["crop"] = sequence_metrics(true[order], crop, seqs[order], classes, range_m[order], edges_m)
+    return out
 
 
 def _part(mask: np.ndarray, pred, target, geometric_pred: dict, edges_m) -> dict:

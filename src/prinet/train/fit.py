@@ -44,6 +44,7 @@ from prinet.train.checkpoint import (
 )
 from prinet.train.class_head import fit_class_head
 from prinet.train.config import DEFAULT_HARDWARE, DEFAULT_TRAIN, HardwareConfig, TrainConfig
+from prinet.train.crop_class import crop_stage
 from prinet.train.data import (
     CacheDataModule,
     cache_classes,
@@ -350,8 +351,12 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         prior = getattr(getattr(module.model, "image_head", None), "prior", None)
         if trust is None and prior is not None:  # a copied image branch: the trust it brought
             trust = [float(t) for t in prior.trust]
+        crop_fit = None
+        if "left" in module.model.input_fields:  # the crop classifier of a model that reads the crops
+            classes, source = module.model.cfg.classes, req.init_from.get("image")
+            crop_fit = crop_stage(out, cache_obj, indices, classes, train.crop_epochs, train.seed, source)
     else:
-        trust = residual_trust = class_fit = None
+        trust = residual_trust = class_fit = crop_fit = None
     summary = {
         "finished": True,
         "model": req.model,
@@ -368,6 +373,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         "image_trust": trust,
         "residual_trust": residual_trust,
         "class_head": class_fit,
+        "crop_classifier": crop_fit,
     }
     if trainer.is_global_zero:
         write_json(out / rundir.SUMMARY, summary)

@@ -25,15 +25,15 @@ from prinet.storage import FormatError, check_format, read_json, read_versioned_
 from prinet.train.config import HardwareConfig, TrainConfig
 from prinet.train.targets import TargetSpace
 
-RUN_FORMAT, RUN_VERSION = "prinet-run", 11
-CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 11
+RUN_FORMAT, RUN_VERSION = "prinet-run", 12
+CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "prinet-checkpoint", 12
 #: What older runs and checkpoints were trained with, by the version that lacks it: reading one fills in
 #: exactly that (never today's defaults). Version 1 predates target spaces, AdamW and schedules (LiDAR-frame
 #: positions, Adam at a constant rate); versions 1 and 2 predate training-time point dropout; versions 1 to 3
 #: predate frame splits (they split by sequence; their RunSplit's ``by`` default says so); versions 1 to 4 fine-tuned
 #: every copied module (no ``freeze_copied``); versions 1 to 6 trained stage 2 for the default 400 steps of stage 1
 #: (no ``fusion_max_steps``); versions 1 to 7 trained on every sample of their cache, the empty views of one
-#: built with ``--keep-no-points`` too (no ``empty_views``); versions 1 to 8 had no training-time occlusion, versions 1 to 9 no classification (``class_steps``). :data:`OLD_MODEL` does the same for the model config: versions 1 to 5
+#: built with ``--keep-no-points`` too (no ``empty_views``); versions 1 to 8 had no training-time occlusion, versions 1 to 9 no classification (``class_steps``), versions 1 to 11 no crop classifier (``crop_epochs``). :data:`OLD_MODEL` does the same for the model config: versions 1 to 5
 #: predate ``stereo_box`` (their box MLP read the left box alone), versions 1 to 6 ``geo_stats``, ``depth_prior`` and
 #: ``gated_base``, versions 1 to 8 ``empty_fallback`` and ``box_prior``, versions 1 to 9 ``classes``, versions 1 to
 #: 10 ``fill_black``.
@@ -48,6 +48,7 @@ OLD_TRAIN = {
     8: {"occlusion": 0.0, "fusion_occlusion": 0.0},
     9: {"class_steps": 0},
     10: {},
+    11: {"crop_epochs": 0},
 }
 OLD_MODEL = {
     5: {"stereo_box": False},

@@ -1,0 +1,72 @@
+"""The crop classifier: the drone's type from its two ROI crops alone (beyond the paper; MMAUD's class column).
+
+The class cue (:mod:`prinet.models.network`) and the size classifier read the box's size times its depth, which
+separates the M30 and M300 from the rest; the Mavic 3 and the Phantom 4 are 11 % apart in size, and what tells
+them apart is their shape and shade (a long dark body against a square white shell). A ROI crop is scaled to its
+box, so it holds that shape and no size: the two cues are independent, and :mod:`prinet.track.classes` multiplies
+their probabilities. Whether the shape shows depends on the pixels the drone spans: measured on held-out flights
+(docs/accuracy.md, "Classification"), at MMAUD's resolution (5-20 px) the crops alone are right on about 80 % of
+frames and, with the size, on 96 %; at the quick rig's quarter resolution (2 px) they hold little.
+
+Four blocks of ``Conv 3x3 -> BatchNorm -> ReLU -> MaxPool 2x2`` (16, 32, 64, 64 channels) over the left and
+right crops stacked (6 channels; black pixels filled as the stereo encoder fills them,
+:func:`~prinet.models.encoders.fill_black`), a global mean pool, dropout 0.3 and a linear layer to C logits,
+divided by ``temperature`` (fitted on the validation flights, :mod:`prinet.train.crop_class`, so a crop that
+tells nothing gives near-uniform probabilities rather than confident ones).
+
+Shapes: left, right (B, 3, H, W) float in [0, 1] -> (B, C) logits / probabilities in the order of ``classes``
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from prinet.models.encoders import fill_black
+
+CHANNELS = (16, 32, 64, 64)
+
+
+def _block(c_in: int, c_out: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, 3, padding=1), nn.BatchNorm2d(c_out), nn.ReLU(), nn.MaxPool2d(2)
+    )
+
+
+class CropClassifier(nn.Module):
+    """The drone's class from its stereo crops; ``classes`` the class ids of its outputs, in order."""
+
+    def __init__(self, classes: tuple[int, ...]) -> None:
+        super().__init__()
+        if len(classes) < 2:
+            raise ValueError(f"CropClassifier: expected at least 2 classes, found {list(classes)}")
+        self.classes = tuple(int(c) for c in classes)
+        widths = (6, *CHANNELS)
+        self.features = nn.Sequential(*(_block(i, o) for i, o in zip(widths, widths[1:])))
+        self.drop = nn.Dropout(0.3)
+        self.fc = nn.Linear(CHANNELS[-1], len(classes))
+        self.register_buffer("temperature", torch.ones(()))
+
+    def forward(self, left: Tensor, right: Tensor) -> Tensor:
+        """Logits (B, C), divided by the temperature."""
+        if left.ndim != 4 or left.shape != right.shape or left.shape[1] != 3:
+            raise ValueError(
+                f"CropClassifier: expected left and right crops (B, 3, H, W) of one shape, found "
+                f"{tuple(left.shape)} and {tuple(right.shape)}"
+            )
+        x = torch.cat([fill_black(left), fill_black(right)], dim=1)  # (B, 6, H, W)
+        x = self.features(x).mean(dim=(2, 3))  # (B, 64)
+        return self.fc(self.drop(x)) / self.temperature
+
+    def probs(self, left: Tensor, right: Tensor) -> Tensor:
+        """Class probabilities (B, C), in eval mode and without gradients."""
+        was = self.training
+        self.eval()
+        try:
+            with torch.inference_mode():
+                return torch.softmax(self(left, right), dim=1)
+        finally:
+            self.train(was)
+
+
+__all__ = ["CropClassifier"]

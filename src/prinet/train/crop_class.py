@@ -1,0 +1,220 @@
+"""The crop classifier's own stage and file: fitted on a run's training crops, kept in ``RUN/crop_classifier.pt``.
+
+:class:`~prinet.models.crop_class.CropClassifier` is trained with AdamW and cross-entropy on the left and right
+crops of the training samples, both views under one random flip / quarter turn (a drone seen from below under
+another yaw) and one brightness scale; validated once an epoch, it keeps the epoch with the lowest validation
+cross-entropy and stops ``PATIENCE`` epochs after it. Then its temperature is the one that minimises the
+validation cross-entropy (a grid), so an uninformative crop (a 2-px drone) gives near-uniform probabilities.
+It reads the cache, not the position model, so a two-stage run copies its image stage's file instead of fitting
+a second (:func:`crop_stage`). The client (``predict``, ``edge``, the evaluations) runs it beside the model.
+
+Shapes: probabilities (N, C) in the order of the classifier's ``classes``
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import shutil
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from prinet.models.crop_class import CropClassifier
+from prinet.preprocess.cache import Cache
+from prinet.preprocess.dataset import CacheDataset, NoiseConfig
+from prinet.storage import FormatError, atomic_path
+from prinet.train.class_head import class_indices
+
+log = logging.getLogger(__name__)
+CROP_CLASSIFIER_FILE = "crop_classifier.pt"
+FORMAT, VERSION = "prinet-crop-classifier", 1
+BATCH_SIZE = 64
+LR, WEIGHT_DECAY = 1e-3, 1e-3
+PATIENCE = 10  # epochs without a lower validation cross-entropy before the fit stops
+TEMPERATURES = np.exp(np.linspace(math.log(0.5), math.log(50.0), 61))
+
+
+def _crops(cache: Cache, indices: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    rows = cache.read(indices, ("left", "right"))
+    return torch.from_numpy(rows["left"]), torch.from_numpy(rows["right"])  # uint8 (N, 3, H, W)
+
+
+def _logits(net: CropClassifier, cache: Cache, indices: np.ndarray) -> torch.Tensor:
+    """Eval-mode logits of samples ``indices``, read 256 at a time. Shapes: (N,) -> (N, C)."""
+    net.eval()
+    parts = [torch.zeros(0, len(net.classes))]
+    with torch.inference_mode():
+        for i in range(0, len(indices), 256):
+            left, right = _crops(cache, indices[i : i + 256])
+            parts.append(net(left.float() / 255, right.float() / 255))
+    net.train()
+    return torch.cat(parts)
+
+
+def _augment(
+    left: torch.Tensor, right: torch.Tensor, g: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Both views under one of the 8 flips and quarter turns, and one brightness scale in [0.8, 1.2] per sample."""
+    turns, flip = (int(v) for v in torch.randint(0, 4, (2,), generator=g))
+    scale = 0.8 + 0.4 * torch.rand(len(left), 1, 1, 1, generator=g)
+    out = []
+    for view in (left, right):
+        view = torch.rot90(view.float() / 255, turns, dims=(2, 3))
+        view = view.flip(3) if flip % 2 else view
+        out.append((view * scale).clamp(0.0, 1.0))
+    return out[0], out[1]
+
+
+def fit_crop_classifier(
+    cache: Cache, train_indices: np.ndarray, val_indices: np.ndarray, classes, epochs: int, seed: int = 0
+) -> tuple[CropClassifier, dict]:
+    """A :class:`CropClassifier` of ``classes`` trained on the samples ``train_indices`` for at most ``epochs``
+    epochs, chosen and its temperature fitted on ``val_indices`` (without validation samples: the last epoch,
+    temperature 1); returns it and what the fit did."""
+    classes = tuple(int(c) for c in classes)
+    class_id = torch.from_numpy(cache.column("class_id").astype(np.int64))
+    y = class_indices(class_id[train_indices], classes)
+    yv = class_indices(class_id[val_indices], classes)
+    train_indices, y = np.asarray(train_indices)[(y >= 0).numpy()], y[y >= 0]
+    val_indices, yv = np.asarray(val_indices)[(yv >= 0).numpy()], yv[yv >= 0]
+    if not len(y):
+        raise ValueError(f"{cache.root}: no training sample carries a class of {list(classes)}")
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        net = CropClassifier(classes)
+    g = torch.Generator().manual_seed(seed)
+    optimizer = torch.optim.AdamW(net.parameters(), lr=LR, weight_decay=WEIGHT_DECAY)
+    per_epoch = max(1, math.ceil(len(y) / BATCH_SIZE))
+    best = {"loss": math.inf, "epoch": epochs, "state": None}
+    epoch = 0
+    while epoch < epochs and (best["state"] is None or epoch - best["epoch"] < PATIENCE):
+        epoch += 1
+        for _ in range(per_epoch):
+            rows = torch.randint(0, len(y), (min(BATCH_SIZE, len(y)),), generator=g)
+            left, right = _crops(cache, train_indices[rows.numpy()])
+            loss = F.cross_entropy(net(*_augment(left, right, g)), y[rows])
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        if len(yv):
+            val = float(F.cross_entropy(_logits(net, cache, val_indices), yv))
+            if val < best["loss"]:
+                best = {
+                    "loss": val,
+                    "epoch": epoch,
+                    "state": {k: v.clone() for k, v in net.state_dict().items()},
+                }
+    if best["state"] is not None:
+        net.load_state_dict(best["state"])
+    accuracy = cross_entropy = None
+    if len(yv):
+        logits = _logits(net, cache, val_indices)
+        losses = [float(F.cross_entropy(logits / t, yv)) for t in TEMPERATURES]
+        net.temperature.fill_(float(TEMPERATURES[int(np.argmin(losses))]))
+        accuracy, cross_entropy = float((logits.argmax(1) == yv).float().mean()), min(losses)
+    net.eval()
+    fit = {
+        "epochs": epochs,
+        "stopped_epoch": epoch,
+        "best_epoch": best["epoch"],
+        "steps_per_epoch": per_epoch,
+        "train_samples": int(len(y)),
+        "val_samples": int(len(yv)),
+        "val_accuracy": accuracy,
+        "val_cross_entropy": cross_entropy,
+        "temperature": float(net.temperature),
+    }
+    log.info("crop classifier: %s", fit)
+    return net, fit
+
+
+def crop_probs(
+    net: CropClassifier, cache: Cache, indices: np.ndarray, noise: NoiseConfig | None = None
+) -> np.ndarray:
+    """The classifier's probabilities of samples ``indices``, their crops under ``noise`` (the evaluation's
+    occlusion squares; default none) as :class:`CacheDataset` reads them. Shapes: (N,) -> (N, C) float64."""
+    data = CacheDataset(cache, indices, noise=noise or NoiseConfig())
+    out = [np.zeros((0, len(net.classes)))]
+    for start in range(0, len(data), 256):
+        batch = data.__getitems__(list(range(start, min(start + 256, len(data)))))
+        out.append(net.probs(batch.left, batch.right).double().numpy())
+    return np.concatenate(out)
+
+
+def save_crop_classifier(path: str | Path, net: CropClassifier, fit: Mapping) -> None:
+    """Write ``net`` and its fit summary to ``path`` atomically."""
+    blob = {
+        "format": FORMAT,
+        "version": VERSION,
+        "classes": list(net.classes),
+        "fit": dict(fit),
+        "state_dict": net.state_dict(),
+    }
+    with atomic_path(path) as tmp:
+        torch.save(blob, tmp)
+
+
+def read_crop_classifier(path: str | Path) -> CropClassifier:
+    """The classifier of file ``path`` (eval mode); a missing, truncated or foreign file is an error naming it."""
+    path = Path(path)
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise FormatError(f"{path}: missing") from None
+    except Exception as exc:  # torch raises several types for a truncated or foreign file
+        raise FormatError(
+            f"{path}: unreadable crop classifier, truncated or corrupt ({type(exc).__name__})"
+        ) from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT or blob.get("version") != VERSION:
+        raise FormatError(f"{path}: not a {FORMAT} file of version {VERSION}")
+    net = CropClassifier(tuple(int(c) for c in blob["classes"]))
+    try:
+        net.load_state_dict(blob["state_dict"])
+    except (RuntimeError, KeyError, TypeError) as exc:
+        raise FormatError(f"{path}: its weights do not fit a crop classifier ({exc})") from None
+    return net.eval()
+
+
+def run_crop_classifier(run: str | Path, classes) -> CropClassifier | None:
+    """The run's crop classifier (``RUN/crop_classifier.pt``), ``None`` where it has none; one of other classes
+    than the run's (``classes``) is an error."""
+    path = Path(run) / CROP_CLASSIFIER_FILE
+    if not path.is_file():
+        return None
+    net = read_crop_classifier(path)
+    if net.classes != tuple(classes):
+        raise FormatError(f"{path}: classes {list(net.classes)}, the run's are {list(classes)}")
+    return net
+
+
+def crop_stage(
+    out: Path, cache: Cache, indices: Mapping[str, np.ndarray], classes, epochs: int, seed: int, source=None
+) -> dict | None:
+    """The crop classifier of run ``out``: copied from the stage-1 run ``source`` where that has one of the same
+    classes (it read the same training crops), else fitted (:func:`fit_crop_classifier`) and written. Returns
+    its fit summary (``copied_from`` set where copied); ``None`` without classes or with ``epochs`` 0."""
+    if not classes or epochs == 0:
+        return None
+    target = Path(out) / CROP_CLASSIFIER_FILE
+    if source is not None and run_crop_classifier(source, classes) is not None:
+        with atomic_path(target) as tmp:
+            shutil.copyfile(Path(source) / CROP_CLASSIFIER_FILE, tmp)
+        return {"copied_from": str(source)}
+    net, fit = fit_crop_classifier(cache, indices["train"], indices["val"], classes, epochs, seed)
+    save_crop_classifier(target, net, fit)
+    return fit
+
+
+__all__ = [
+    "CROP_CLASSIFIER_FILE",
+    "crop_probs",
+    "crop_stage",
+    "fit_crop_classifier",
+    "read_crop_classifier",
+    "run_crop_classifier",
+    "save_crop_classifier",
+]

@@ -1,0 +1,162 @@
+"""The crop classifier: it learns a shape, says nothing where the crops carry nothing, round-trips its file, refuses
+a bad one, and multiplies the track's class decision."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from prinet.models.crop_class import CropClassifier
+from prinet.preprocess.cache import Cache
+from prinet.profiles import cache_profile
+from prinet.storage import FormatError
+from prinet.track import classes as track_classes
+from prinet.train.crop_class import (
+    CROP_CLASSIFIER_FILE,
+    TEMPERATURES,
+    crop_probs,
+    crop_stage,
+    fit_crop_classifier,
+    read_crop_classifier,
+    run_crop_classifier,
+    save_crop_classifier,
+)
+from tests.fixtures.synthetic_cache import class_shape, make_synthetic_cache
+
+CLASSES = (0, 1, 2, 3)
+
+
+@pytest.fixture(scope="module")
+def shape_cache(tmp_path_factory):
+    """8 sequences x 16 samples whose 32 x 32 crops show their class's shape (class ``i % 4``)."""
+    quick = cache_profile("quick")
+    sample = dataclasses.replace(quick.sample, roi=dataclasses.replace(quick.sample.roi, crop_hw=(32, 32)))
+    root = make_synthetic_cache(
+        tmp_path_factory.mktemp("shapes"),
+        n_sequences=8,
+        per_sequence=16,
+        seed=3,
+        config=dataclasses.replace(quick, sample=sample),
+        shapes=True,
+    )
+    return Cache(root)
+
+
+def _parts(cache: Cache) -> dict[str, np.ndarray]:
+    seq = cache.sequences.astype(str)
+    names = sorted(set(seq.tolist()))
+    return {
+        "train": np.flatnonzero(np.isin(seq, names[:5])),
+        "val": np.flatnonzero(np.isin(seq, names[5:6])),
+        "test": np.flatnonzero(np.isin(seq, names[6:])),
+    }
+
+
+def test_the_shapes_survive_every_flip_and_quarter_turn():
+    for c in CLASSES:
+        mark = class_shape(c, 64, 64)
+        assert mark.any()
+        for turned in (np.rot90(mark), mark[:, ::-1], mark[::-1]):
+            np.testing.assert_array_equal(turned, mark)
+    assert len({class_shape(c, 64, 64).tobytes() for c in CLASSES}) == 4
+
+
+def test_the_classifier_learns_the_shapes_and_round_trips_its_file(shape_cache, tmp_path):
+    parts = _parts(shape_cache)
+    net, fit = fit_crop_classifier(shape_cache, parts["train"], parts["val"], CLASSES, epochs=100, seed=0)
+    assert fit["train_samples"] == 80 and fit["val_samples"] == 16 and fit["stopped_epoch"] <= 100
+    assert np.isclose(TEMPERATURES, fit["temperature"], rtol=1e-6).any()
+    probs = crop_probs(net, shape_cache, parts["test"])
+    true = shape_cache.column("class_id")[parts["test"]]
+    assert probs.shape == (32, 4)
+    np.testing.assert_allclose(probs.sum(axis=1), 1.0, rtol=1e-6)
+    assert (np.asarray(CLASSES)[probs.argmax(axis=1)] == true).mean() >= 0.9
+    path = tmp_path / CROP_CLASSIFIER_FILE
+    save_crop_classifier(path, net, fit)
+    again = read_crop_classifier(path)
+    np.testing.assert_array_equal(crop_probs(again, shape_cache, parts["test"]), probs)
+    assert float(again.temperature) == fit["temperature"]
+    # the temperature is the grid's lowest validation cross-entropy of the logits before it
+    again.temperature.fill_(1.0)
+    left, right = (
+        torch.from_numpy(shape_cache.read(parts["val"], (v,))[v]).float() / 255 for v in ("left", "right")
+    )
+    with torch.no_grad():
+        logits = again(left, right)
+    labels = torch.from_numpy(shape_cache.column("class_id")[parts["val"]].astype(np.int64))
+    losses = [float(torch.nn.functional.cross_entropy(logits / t, labels)) for t in TEMPERATURES]
+    assert np.isclose(TEMPERATURES[int(np.argmin(losses))], fit["temperature"], rtol=1e-6)
+
+
+def test_crops_that_carry_no_class_give_near_uniform_probabilities(tiny_cache):
+    """The plain synthetic crops do not depend on the class (i % 4): the fitted temperature flattens them."""
+    cache = Cache(tiny_cache)
+    train, val = np.arange(16), np.arange(16, 24)  # two sequences and the third
+    net, fit = fit_crop_classifier(cache, train, val, CLASSES, epochs=40, seed=0)
+    probs = crop_probs(net, cache, np.arange(len(cache)))
+    assert probs.max() < 0.4, (fit, probs.max())
+
+
+def test_a_bad_file_is_named(tmp_path):
+    net = CropClassifier(CLASSES)
+    path = tmp_path / CROP_CLASSIFIER_FILE
+    save_crop_classifier(path, net, {})
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(
+        FormatError, match="crop_classifier.pt: unreadable crop classifier, truncated or corrupt"
+    ):
+        read_crop_classifier(path)
+    torch.save({"format": "something-else"}, path)
+    with pytest.raises(FormatError, match="not a prinet-crop-classifier file"):
+        read_crop_classifier(path)
+    save_crop_classifier(path, CropClassifier((0, 1)), {})
+    with pytest.raises(FormatError, match=r"classes \[0, 1\], the run's are \[0, 1, 2, 3\]"):
+        run_crop_classifier(tmp_path, CLASSES)
+    assert run_crop_classifier(tmp_path / "nothing", CLASSES) is None
+    with pytest.raises(ValueError, match=r"expected left and right crops \(B, 3, H, W\) of one shape"):
+        net(torch.zeros(1, 3, 8, 8), torch.zeros(1, 3, 8, 9))
+
+
+def test_a_stage_copies_its_source_and_fits_none_without_classes(shape_cache, tmp_path):
+    parts = _parts(shape_cache)
+    source, out = tmp_path / "source", tmp_path / "out"
+    source.mkdir(), out.mkdir()
+    fit = crop_stage(source, shape_cache, parts, CLASSES, epochs=2, seed=0)
+    assert fit["stopped_epoch"] == 2 and (source / CROP_CLASSIFIER_FILE).is_file()
+    assert crop_stage(out, shape_cache, parts, CLASSES, epochs=2, seed=0, source=source) == {
+        "copied_from": str(source)
+    }
+    assert (out / CROP_CLASSIFIER_FILE).read_bytes() == (source / CROP_CLASSIFIER_FILE).read_bytes()
+    assert crop_stage(tmp_path, shape_cache, parts, (), epochs=2, seed=0) is None
+    assert crop_stage(tmp_path, shape_cache, parts, CLASSES, epochs=0, seed=0) is None
+    assert not (tmp_path / CROP_CLASSIFIER_FILE).exists()
+
+
+def test_the_crops_multiply_the_track_decision():
+    probs = np.array([[0.6, 0.4], [0.55, 0.45], [0.7, 0.3]])
+    appearance = np.array([[0.2, 0.8], [0.3, 0.7], [0.5, 0.5]])
+    groups = np.zeros(3, np.int64)
+    # per frame: the product, renormalised
+    product = probs * appearance
+    product /= product.sum(axis=1, keepdims=True)
+    index, prob = track_classes.per_frame(probs, appearance=appearance)
+    np.testing.assert_array_equal(index, product.argmax(axis=1))
+    np.testing.assert_allclose(prob, product.max(axis=1), rtol=1e-12)
+    assert index.tolist() == [1, 1, 0] and track_classes.per_frame(probs)[0].tolist() == [0, 0, 0]
+    # online: the running mean of probs times the geometric mean of the crops up to each frame
+    n = np.arange(1, 4)[:, None]
+    running = (np.cumsum(probs, axis=0) / n) * np.exp(np.cumsum(np.log(appearance), axis=0) / n)
+    running /= running.sum(axis=1, keepdims=True)
+    index, prob = track_classes.online(probs, groups, appearance=appearance)
+    np.testing.assert_allclose(prob, running.max(axis=1), rtol=1e-12)
+    np.testing.assert_array_equal(index, running.argmax(axis=1))
+    offline = track_classes.offline(probs, groups, appearance=appearance)
+    assert offline[0].tolist() == [index[-1]] * 3
+    # with a size: its posterior, times the crops
+    posterior = lambda mean, k: np.tile([0.9, 0.1], (len(mean), 1))  # noqa: E731
+    sized = track_classes.per_frame(probs, None, np.log([0.5, 0.5, 0.5]), posterior, appearance)
+    expect = np.array([0.9, 0.1]) * appearance
+    np.testing.assert_allclose(sized[1], (expect / expect.sum(axis=1, keepdims=True)).max(axis=1), rtol=1e-12)
+    with pytest.raises(ValueError, match=r"expected appearance \(3, 2\), found \(3, 3\)"):
+        track_classes.per_frame(probs, appearance=np.full((3, 3), 1 / 3))
