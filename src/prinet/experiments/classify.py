@@ -83,6 +83,11 @@ def measure(ctx: Context) -> dict:
             deployed = None
             if all(written):
                 deployed = {d: spread([w[key]["accuracy"] for w in written]) for d, key in DECISIONS.items()}
+            crops = [r.classification.get("crop") for r in results]  # runs with a crop classifier
+            crop = None
+            if all(crops):
+                crop = {d: spread([c[key]["accuracy"] for c in crops]) for d, key in DECISIONS.items()}
+                confusion["what predict writes"] = first.classification["deployed"]["frame"]
     by_k = {
         str(k): {
             d: spread([accuracies(ctx.evaluate(spec("prinet", s, k)))["model"][d] for s in range(sweep)])
@@ -107,6 +112,7 @@ def measure(ctx: Context) -> dict:
         "baselines": baselines,
         "size_flights": size_flights,
         "deployed": deployed,
+        "crop": crop,
         "confusion": confusion,
         "k": list(K),
         "by_k": by_k,
@@ -142,10 +148,14 @@ def summary(metrics: dict) -> str:
     ]
     for label, row in metrics["inputs"].items():
         lines.append(f"| {label} | {' | '.join(pct(row[d]) for d in DECISIONS)} |")
+    if metrics.get("crop"):
+        row = metrics["crop"]
+        lines.append(f"| the crops alone (crop classifier) | {' | '.join(pct(row[d]) for d in DECISIONS)} |")
     if metrics.get("deployed"):
         row = metrics["deployed"]
+        crops = ", times the crop classifier" if metrics.get("crop") else ""
         lines.append(
-            f"| what `predict` writes (PRI-Net: the size where measured, else its head) | "
+            f"| what `predict` writes (PRI-Net: the size where measured, else its head{crops}) | "
             f"{' | '.join(pct(row[d]) for d in DECISIONS)} |"
         )
     size_flights = metrics.get("size_flights")
