@@ -270,3 +270,20 @@ def test_the_held_out_scenario_differs_from_quick_in_drones_and_trees_only_where
     held, quick = load_scenario("heldout"), load_scenario("quick")
     assert held.drones == ("mavic2", "avata", "phantom4", "m300") and held.scene.n_trees == (6, 14)
     assert (held.clocks.camera_hz, held.clocks.label_hz, held.rig) == (10.0, 5.0, quick.rig)
+
+
+def test_the_full_resolution_classes_scenario_is_heldout_classes_at_mmaud_s_resolution():
+    import dataclasses
+
+    from prinet.data.sim.simulator import load_scenario
+
+    full, quarter = load_scenario("heldout_classes_full"), load_scenario("heldout_classes")
+    assert (full.rig.lens_scale, quarter.rig.lens_scale) == (1.0, 0.25)
+    same = dataclasses.replace(
+        full,
+        name=quarter.name,
+        description=quarter.description,
+        rig=quarter.rig,
+        image=dataclasses.replace(full.image, noise_bank_frames=quarter.image.noise_bank_frames),
+    )
+    assert same == quarter

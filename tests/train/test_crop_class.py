@@ -160,3 +160,16 @@ def test_the_crops_multiply_the_track_decision():
     np.testing.assert_allclose(sized[1], (expect / expect.sum(axis=1, keepdims=True)).max(axis=1), rtol=1e-12)
     with pytest.raises(ValueError, match=r"expected appearance \(3, 2\), found \(3, 3\)"):
         track_classes.per_frame(probs, appearance=np.full((3, 3), 1 / 3))
+
+
+def test_the_layer_sizes():
+    """Four conv blocks 6-16-32-64-64 (3x3 with bias, batch norm) and a linear layer to C: 61 556 at C = 4."""
+    net = CropClassifier(CLASSES)
+    widths = (6, 16, 32, 64, 64)
+    convs = sum(
+        i * o * 9 + o + 2 * o for i, o in zip(widths, widths[1:])
+    )  # weights, bias, BN scale and shift
+    assert sum(p.numel() for p in net.parameters()) == convs + 64 * 4 + 4 == 61556
+    assert net(torch.rand(2, 3, 64, 64), torch.rand(2, 3, 64, 64)).shape == (2, 4)
+    with pytest.raises(ValueError, match="at least 2 classes"):
+        CropClassifier((3,))

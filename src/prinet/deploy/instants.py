@@ -339,23 +339,24 @@ def _answer_classes(
     mode, t_f, empty_f, probs_f, classes, query_t, at, log_size_f=None, posterior=None, appearance_f=None
 ) -> tuple[np.ndarray, ...]:
     """The class answers of one sequence's queries ``query_t`` (Q,) from its frames' probabilities ``probs_f``
-    (M, C), sizes ``log_size_f`` (M,) and crop probabilities ``appearance_f`` (M, C) at the sorted times ``t_f`` (``empty_f``: no LiDAR point, outvoted by the
-    frames with one, its size not measured; ``at``: the frame at each query's instant, -1 for none): the decided
-    class id and probability (see the module docstring) and the frame's own. Shapes: -> 4 x (Q,)."""
+    (M, C), sizes ``log_size_f`` (M,) and crop probabilities ``appearance_f`` (M, C) at the sorted times ``t_f``
+    (``empty_f``: no LiDAR point, outvoted by the frames with one, its size not measured; ``at``: the frame at
+    each query's instant, -1 for none): the decided class id and probability (see the module docstring) and the
+    frame's own. Shapes: -> 4 x (Q,)."""
     n = len(query_t)
     decided, decided_p = np.full(n, -1, np.int64), np.full(n, np.nan)
     own, own_p = np.full(n, -1, np.int64), np.full(n, np.nan)
     has = at >= 0
-    size, one = (log_size_f, posterior, appearance_f), np.zeros(len(t_f), np.int64)  # one sequence: one group
-    frame_index, frame_prob = per_frame(probs_f, ~empty_f, *size)
+    cues, one = (log_size_f, posterior, appearance_f), np.zeros(len(t_f), np.int64)  # one sequence: one group
+    frame_index, frame_prob = per_frame(probs_f, ~empty_f, *cues)
     own[has], own_p[has] = frame_index[at[has]], frame_prob[at[has]]
     if mode == "none":
         decided, decided_p = own, own_p.copy()
     elif mode == "smooth" and len(t_f):
-        index, prob = offline(probs_f, one, ~empty_f, *size)
+        index, prob = offline(probs_f, one, ~empty_f, *cues)
         decided[:], decided_p[:] = index[0], prob[0]
     elif mode == "causal" and len(t_f):
-        index, prob = online(probs_f, one, ~empty_f, *size)
+        index, prob = online(probs_f, one, ~empty_f, *cues)
         # the frames up to each query; a query before the first frame waits for it, as its position does
         seen = np.maximum(np.searchsorted(t_f, query_t + SAME_INSTANT_S, side="right"), 1)
         decided[:], decided_p[:] = index[seen - 1], prob[seen - 1]
