@@ -301,15 +301,29 @@ def test_workers_behind_one_address(deploy_run, deployment, test_frames):
         stop(proc)
 
 
-def test_the_edge_s_crop_probabilities_are_the_evaluation_s(deploy_run, deployment, test_frames):
+def test_the_edge_s_crop_probabilities_are_the_evaluation_s(deploy_run, deployment):
     """The edge runs the run's crop classifier on the crops it cut itself: those of the cache, so its
-    probabilities are what an evaluation reads (to float rounding: one frame against a batch)."""
+    probabilities are what an evaluation reads (to float rounding: one frame against a batch). At the weight 1
+    here, whatever the tiny run fitted (0 would make every answer uniform)."""
+    from prinet.data.mmaud import open_dataset
+    from prinet.deploy.engine import TorchEdge
+    from prinet.deploy.pipeline import EdgePipeline, select_samples
     from prinet.preprocess.cache import Cache
     from prinet.train.crop_class import crop_probs
 
-    cache = Cache(deploy_run.cache)
-    names = [s.rsplit("/", 1)[-1] for s in cache.sequences.astype(str)]
-    index = {(n, round(float(t), 6)): i for i, (n, t) in enumerate(zip(names, cache.t))}
-    rows = np.asarray([index[(f.sequence, round(f.t, 6))] for f in test_frames])
-    expected = crop_probs(deployment.crop_classifier, cache, rows)
-    np.testing.assert_allclose(np.stack([f.appearance for f in test_frames]), expected, rtol=1e-5, atol=1e-7)
+    net = deployment.crop_classifier
+    fitted = float(net.temperature)
+    net.temperature.fill_(1.0)
+    try:
+        ds = open_dataset(deploy_run.data)
+        pipeline = EdgePipeline(deployment, ds.calib, TorchEdge(deployment))
+        frames = list(pipeline.frames(select_samples(ds, deployment)))
+        cache = Cache(deploy_run.cache)
+        names = [s.rsplit("/", 1)[-1] for s in cache.sequences.astype(str)]
+        index = {(n, round(float(t), 6)): i for i, (n, t) in enumerate(zip(names, cache.t))}
+        rows = np.asarray([index[(f.sequence, round(f.t, 6))] for f in frames])
+        expected = crop_probs(net, cache, rows)
+    finally:
+        net.temperature.fill_(fitted)
+    assert expected.max() > 0.26  # not uniform: the test can fail
+    np.testing.assert_allclose(np.stack([f.appearance for f in frames]), expected, rtol=1e-5, atol=1e-7)

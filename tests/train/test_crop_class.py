@@ -14,13 +14,14 @@ from prinet.storage import FormatError
 from prinet.track import classes as track_classes
 from prinet.train.crop_class import (
     CROP_CLASSIFIER_FILE,
-    TEMPERATURES,
+    WEIGHTS,
     crop_probs,
     crop_stage,
     fit_crop_classifier,
     read_crop_classifier,
     run_crop_classifier,
     save_crop_classifier,
+    size_log_posterior,
 )
 from tests.fixtures.synthetic_cache import class_shape, make_synthetic_cache
 
@@ -66,7 +67,7 @@ def test_the_classifier_learns_the_shapes_and_round_trips_its_file(shape_cache, 
     parts = _parts(shape_cache)
     net, fit = fit_crop_classifier(shape_cache, parts["train"], parts["val"], CLASSES, epochs=100, seed=0)
     assert fit["train_samples"] == 80 and fit["val_samples"] == 16 and fit["stopped_epoch"] <= 100
-    assert np.isclose(TEMPERATURES, fit["temperature"], rtol=1e-6).any()
+    assert np.isclose(WEIGHTS, fit["weight"], rtol=1e-6).any() and fit["weight"] > 0
     probs = crop_probs(net, shape_cache, parts["test"])
     true = shape_cache.column("class_id")[parts["test"]]
     assert probs.shape == (32, 4)
@@ -76,8 +77,8 @@ def test_the_classifier_learns_the_shapes_and_round_trips_its_file(shape_cache, 
     save_crop_classifier(path, net, fit)
     again = read_crop_classifier(path)
     np.testing.assert_array_equal(crop_probs(again, shape_cache, parts["test"]), probs)
-    assert float(again.temperature) == fit["temperature"]
-    # the temperature is the grid's lowest validation cross-entropy of the logits before it
+    assert float(again.temperature) == pytest.approx(1 / fit["weight"])
+    # the weight is the grid's most likely product with the size's posterior, on the validation frames
     again.temperature.fill_(1.0)
     left, right = (
         torch.from_numpy(shape_cache.read(parts["val"], (v,))[v]).float() / 255 for v in ("left", "right")
@@ -85,12 +86,14 @@ def test_the_classifier_learns_the_shapes_and_round_trips_its_file(shape_cache, 
     with torch.no_grad():
         logits = again(left, right)
     labels = torch.from_numpy(shape_cache.column("class_id")[parts["val"]].astype(np.int64))
-    losses = [float(torch.nn.functional.cross_entropy(logits / t, labels)) for t in TEMPERATURES]
-    assert np.isclose(TEMPERATURES[int(np.argmin(losses))], fit["temperature"], rtol=1e-6)
+    base = size_log_posterior(shape_cache, parts["train"], parts["val"], CLASSES)
+    assert base.shape == (16, 4) and (base <= 0).all()
+    losses = [float(torch.nn.functional.cross_entropy(base + w * logits, labels)) for w in WEIGHTS]
+    assert np.isclose(WEIGHTS[int(np.argmin(losses))], fit["weight"], rtol=1e-6)
 
 
 def test_crops_that_carry_no_class_give_near_uniform_probabilities(tiny_cache):
-    """The plain synthetic crops do not depend on the class (i % 4): the fitted temperature flattens them."""
+    """The plain synthetic crops do not depend on the class (i % 4): their fitted weight flattens them."""
     cache = Cache(tiny_cache)
     train, val = np.arange(16), np.arange(16, 24)  # two sequences and the third
     net, fit = fit_crop_classifier(cache, train, val, CLASSES, epochs=40, seed=0)

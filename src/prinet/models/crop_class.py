@@ -11,8 +11,8 @@ frames and, with the size, on 96 %; at the quick rig's quarter resolution (2 px)
 Four blocks of ``Conv 3x3 -> BatchNorm -> ReLU -> MaxPool 2x2`` (16, 32, 64, 64 channels) over the left and
 right crops stacked (6 channels; black pixels filled as the stereo encoder fills them,
 :func:`~prinet.models.encoders.fill_black`), a global mean pool, dropout 0.3 and a linear layer to C logits,
-divided by ``temperature`` (fitted on the validation flights, :mod:`prinet.train.crop_class`, so a crop that
-tells nothing gives near-uniform probabilities rather than confident ones).
+divided by ``temperature`` (the inverse of its weight beside the size, fitted on the validation flights,
+:mod:`prinet.train.crop_class`: a crop that adds nothing to the size gives uniform probabilities).
 
 Shapes: left, right (B, 3, H, W) float in [0, 1] -> (B, C) logits / probabilities in the order of ``classes``
 """

@@ -3,8 +3,10 @@
 :class:`~prinet.models.crop_class.CropClassifier` is trained with AdamW and cross-entropy on the left and right
 crops of the training samples, both views under one random flip / quarter turn (a drone seen from below under
 another yaw) and one brightness scale; validated once an epoch, it keeps the epoch with the lowest validation
-cross-entropy and stops ``PATIENCE`` epochs after it. Then its temperature is the one that minimises the
-validation cross-entropy (a grid), so an uninformative crop (a 2-px drone) gives near-uniform probabilities.
+cross-entropy and stops ``PATIENCE`` epochs after it. Then its weight beside the size (``1 / temperature``, a
+grid from 0) is the one under which its probabilities times the size classifier's are most likely on the
+validation frames (:func:`size_log_posterior`): the crops count for what they add to the size, and a crop that
+adds nothing (a 2-px drone, whose dot mostly repeats its size) counts for nothing.
 It reads the cache, not the position model, so a two-stage run copies its image stage's file instead of fitting
 a second (:func:`crop_stage`). The client (``predict``, ``edge``, the evaluations) runs it beside the model.
 
@@ -27,7 +29,9 @@ from prinet.models.crop_class import CropClassifier
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig
 from prinet.storage import FormatError, atomic_path
+from prinet.train.baselines import fit_baselines, predict_baselines
 from prinet.train.class_head import class_indices
+from prinet.train.size_class import angular_size, fit_size_classifier, log_size_at, unpublished
 
 log = logging.getLogger(__name__)
 CROP_CLASSIFIER_FILE = "crop_classifier.pt"
@@ -35,7 +39,30 @@ FORMAT, VERSION = "prinet-crop-classifier", 1
 BATCH_SIZE = 64
 LR, WEIGHT_DECAY = 1e-3, 1e-3
 PATIENCE = 10  # epochs without a lower validation cross-entropy before the fit stops
-TEMPERATURES = np.exp(np.linspace(math.log(0.5), math.log(50.0), 61))
+#: The crop classifier's weight beside the size, ``1 / temperature`` (0: it says nothing), the grid of its fit.
+WEIGHTS = np.concatenate([[0.0], np.exp(np.linspace(math.log(0.02), math.log(2.0), 61))])
+
+
+def size_log_posterior(
+    cache: Cache, train_indices: np.ndarray, val_indices: np.ndarray, classes
+) -> torch.Tensor:
+    """What the crops are weighed beside: the log of the size classifier's one-frame posterior of samples
+    ``val_indices`` at ``lidar_cluster``'s depth (both fitted on ``train_indices``, the evaluations' baselines), 0
+    where there is no depth or no published size. Shapes: -> (N, C)."""
+    out = torch.zeros(len(val_indices), len(classes))
+    if unpublished(classes) or not len(val_indices):
+        return out
+    size = fit_size_classifier(cache, train_indices, classes)
+    found = predict_baselines(fit_baselines(cache, train_indices), cache, val_indices, NoiseConfig())
+    bbox = cache.read(val_indices, ("bbox",))["bbox"]
+    log_size = log_size_at(
+        angular_size(bbox, cache.rectified_left), found["lidar_cluster"], cache.rect_from_lidar
+    )
+    sized = (found["reason"] < 0) & np.isfinite(log_size)
+    if sized.any():
+        post = size.posterior(log_size[sized], np.ones(int(sized.sum())))
+        out[torch.from_numpy(sized)] = torch.from_numpy(np.log(np.maximum(post, 1e-12))).float()
+    return out
 
 
 def _crops(cache: Cache, indices: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
@@ -113,8 +140,10 @@ def fit_crop_classifier(
     accuracy = cross_entropy = None
     if len(yv):
         logits = _logits(net, cache, val_indices)
-        losses = [float(F.cross_entropy(logits / t, yv)) for t in TEMPERATURES]
-        net.temperature.fill_(float(TEMPERATURES[int(np.argmin(losses))]))
+        base = size_log_posterior(cache, train_indices, val_indices, classes)
+        losses = [float(F.cross_entropy(base + w * logits, yv)) for w in WEIGHTS]
+        weight = float(WEIGHTS[int(np.argmin(losses))])
+        net.temperature.fill_(1.0 / weight if weight > 0 else math.inf)
         accuracy, cross_entropy = float((logits.argmax(1) == yv).float().mean()), min(losses)
     net.eval()
     fit = {
@@ -126,7 +155,7 @@ def fit_crop_classifier(
         "val_samples": int(len(yv)),
         "val_accuracy": accuracy,
         "val_cross_entropy": cross_entropy,
-        "temperature": float(net.temperature),
+        "weight": 1.0 / float(net.temperature),
     }
     log.info("crop classifier: %s", fit)
     return net, fit
