@@ -100,8 +100,8 @@ def fit_crop_classifier(
     cache: Cache, train_indices: np.ndarray, val_indices: np.ndarray, classes, epochs: int, seed: int = 0
 ) -> tuple[CropClassifier, dict]:
     """A :class:`CropClassifier` of ``classes`` trained on the samples ``train_indices`` for at most ``epochs``
-    epochs, chosen and its temperature fitted on ``val_indices`` (without validation samples: the last epoch,
-    temperature 1); returns it and what the fit did."""
+    epochs, chosen and its weight beside the size fitted on ``val_indices`` (without validation samples: the
+    last epoch, weight 1); returns it and what the fit did."""
     classes = tuple(int(c) for c in classes)
     class_id = torch.from_numpy(cache.column("class_id").astype(np.int64))
     y = class_indices(class_id[train_indices], classes)
@@ -246,4 +246,5 @@ __all__ = [
     "read_crop_classifier",
     "run_crop_classifier",
     "save_crop_classifier",
+    "size_log_posterior",
 ]
