@@ -187,10 +187,11 @@ def track_answers(
     table = deployment.sigma
     prior = (np.asarray(table.prior_m, np.float64), np.asarray(table.prior_sigma_m, np.float64))
     config = TrackConfig(motion=motion)
-    size = deployment.size_classifier if class_from == "size" and result.probs is not None else None
+    by_size = class_from == "size" and result.probs is not None
+    size = deployment.size_classifier if by_size else None
     log_size = appearance = None
-    if class_from == "size" and result.probs is not None and deployment.crop_classifier is not None:
-        appearance = np.stack([f.appearance for f in result.frames]) if result.frames else None
+    if by_size and deployment.crop_classifier is not None and result.frames:
+        appearance = np.stack([f.appearance for f in result.frames])
     if size is not None:
         rect_from_lidar = np.reshape(deployment.loaded.target_space.rect_from_lidar, (4, 4))
         angle = [f.angular_size for f in result.frames]

@@ -352,7 +352,7 @@ def fit_run(out: str | Path, request: RunRequest) -> dict:
         if trust is None and prior is not None:  # a copied image branch: the trust it brought
             trust = [float(t) for t in prior.trust]
         crop_fit = None
-        if "left" in module.model.input_fields:  # the crop classifier of a model that reads the crops
+        if variant(req.model).reads_image:  # the crop classifier of a model that reads the crops
             classes, source = module.model.cfg.classes, req.init_from.get("image")
             crop_fit = crop_stage(out, cache_obj, indices, classes, train.crop_epochs, train.seed, source)
     else:
