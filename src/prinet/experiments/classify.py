@@ -83,11 +83,11 @@ def measure(ctx: Context) -> dict:
             deployed = None
             if all(written):
                 deployed = {d: spread([w[key]["accuracy"] for w in written]) for d, key in DECISIONS.items()}
+                confusion["what predict writes"] = first.classification["deployed"]["frame"]
             crops = [r.classification.get("crop") for r in results]  # runs with a crop classifier
             crop = None
             if all(crops):
                 crop = {d: spread([c[key]["accuracy"] for c in crops]) for d, key in DECISIONS.items()}
-                confusion["what predict writes"] = first.classification["deployed"]["frame"]
     by_k = {
         str(k): {
             d: spread([accuracies(ctx.evaluate(spec("prinet", s, k)))["model"][d] for s in range(sweep)])

@@ -128,18 +128,20 @@ def fit_crop_classifier(
             loss.backward()
             optimizer.step()
         if len(yv):
-            val = float(F.cross_entropy(_logits(net, cache, val_indices), yv))
+            logits = _logits(net, cache, val_indices)
+            val = float(F.cross_entropy(logits, yv))
             if val < best["loss"]:
                 best = {
                     "loss": val,
                     "epoch": epoch,
                     "state": {k: v.clone() for k, v in net.state_dict().items()},
+                    "logits": logits,
                 }
     if best["state"] is not None:
         net.load_state_dict(best["state"])
     accuracy = cross_entropy = None
     if len(yv):
-        logits = _logits(net, cache, val_indices)
+        logits = best["logits"]  # the kept epoch's validation logits (eval mode: its state gives the same)
         base = size_log_posterior(cache, train_indices, val_indices, classes)
         losses = [float(F.cross_entropy(base + w * logits, yv)) for w in WEIGHTS]
         weight = float(WEIGHTS[int(np.argmin(losses))])
