@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from prinet.models.crop_class import CropClassifier
+from prinet.models.encoders import fill_black
 from prinet.preprocess.cache import Cache
 from prinet.profiles import cache_profile
 from prinet.storage import FormatError
@@ -65,8 +66,9 @@ def test_the_shapes_survive_every_flip_and_quarter_turn():
 
 def test_the_classifier_learns_the_shapes_and_round_trips_its_file(shape_cache, tmp_path):
     parts = _parts(shape_cache)
-    net, fit = fit_crop_classifier(shape_cache, parts["train"], parts["val"], CLASSES, epochs=100, seed=0)
-    assert fit["train_samples"] == 80 and fit["val_samples"] == 16 and fit["stopped_epoch"] <= 100
+    net, fit = fit_crop_classifier(shape_cache, parts["train"], parts["val"], CLASSES, epochs=40, seed=0)
+    assert fit["train_samples"] == 80 and fit["val_samples"] == 16
+    assert len(fit["val_accuracy_by_epoch"]) == 40 and fit["val_accuracy"] >= 0.9
     assert np.isclose(WEIGHTS, fit["weight"], rtol=1e-6).any() and fit["weight"] > 0
     probs = crop_probs(net, shape_cache, parts["test"])
     true = shape_cache.column("class_id")[parts["test"]]
@@ -92,13 +94,35 @@ def test_the_classifier_learns_the_shapes_and_round_trips_its_file(shape_cache, 
     assert np.isclose(WEIGHTS[int(np.argmin(losses))], fit["weight"], rtol=1e-6)
 
 
-def test_crops_that_carry_no_class_give_near_uniform_probabilities(tiny_cache):
-    """The plain synthetic crops do not depend on the class (i % 4): their fitted weight flattens them."""
-    cache = Cache(tiny_cache)
-    train, val = np.arange(16), np.arange(16, 24)  # two sequences and the third
-    net, fit = fit_crop_classifier(cache, train, val, CLASSES, epochs=40, seed=0)
+def test_the_fit_ends_with_the_plain_training_crops_batch_statistics(shape_cache):
+    """The first batch norm's running mean and variance are those of its input over the un-augmented training
+    crops, not a moving average of the last augmented batches; the fit is the same twice."""
+    parts = _parts(shape_cache)
+    net, fit = fit_crop_classifier(shape_cache, parts["train"], parts["val"], CLASSES, epochs=3, seed=0)
+    left, right = (
+        torch.from_numpy(shape_cache.read(parts["train"], (v,))[v]).float() / 255 for v in ("left", "right")
+    )
+    with torch.no_grad():
+        x = torch.cat([fill_black(left), fill_black(right)], dim=1)
+        a = net.features[0][0](x).double()  # (N, 16, H, W) the first convolution's output
+    norm = net.features[0][1]
+    n = a.numel() / a.shape[1]
+    np.testing.assert_allclose(norm.running_mean.double(), a.mean(dim=(0, 2, 3)), rtol=1e-4, atol=1e-6)
+    unbiased = a.var(dim=(0, 2, 3), unbiased=False) * n / (n - 1)
+    np.testing.assert_allclose(norm.running_var.double(), unbiased, rtol=1e-4, atol=1e-6)
+    assert norm.momentum == 0.1 and not net.training
+    again, _ = fit_crop_classifier(shape_cache, parts["train"], parts["val"], CLASSES, epochs=3, seed=0)
+    for key, value in net.state_dict().items():
+        torch.testing.assert_close(again.state_dict()[key], value, rtol=0, atol=0)
+
+
+def test_crops_that_carry_no_class_give_near_uniform_probabilities(tmp_path):
+    """The plain synthetic crops do not depend on the class (i % 4): their fitted weight flattens them. Two
+    training flights and four validation flights (on one flight of 8 frames the weight follows chance)."""
+    cache = Cache(make_synthetic_cache(tmp_path, n_sequences=6, per_sequence=8, seed=1))
+    net, fit = fit_crop_classifier(cache, np.arange(16), np.arange(16, 48), CLASSES, epochs=40, seed=0)
     probs = crop_probs(net, cache, np.arange(len(cache)))
-    assert probs.max() < 0.4, (fit, probs.max())
+    assert fit["weight"] < 0.1 and probs.max() < 0.4, (fit, probs.max())
 
 
 def test_a_bad_file_is_named(tmp_path):
@@ -126,7 +150,7 @@ def test_a_stage_copies_its_source_and_fits_none_without_classes(shape_cache, tm
     source, out = tmp_path / "source", tmp_path / "out"
     source.mkdir(), out.mkdir()
     fit = crop_stage(source, shape_cache, parts, CLASSES, epochs=2, seed=0)
-    assert fit["stopped_epoch"] == 2 and (source / CROP_CLASSIFIER_FILE).is_file()
+    assert len(fit["val_accuracy_by_epoch"]) == 2 and (source / CROP_CLASSIFIER_FILE).is_file()
     assert crop_stage(out, shape_cache, parts, CLASSES, epochs=2, seed=0, source=source) == {
         "copied_from": str(source)
     }

@@ -2,8 +2,11 @@
 
 :class:`~prinet.models.crop_class.CropClassifier` is trained with AdamW and cross-entropy on the left and right
 crops of the training samples, both views under one random flip / quarter turn (a drone seen from below under
-another yaw) and one brightness scale; validated once an epoch, it keeps the epoch with the lowest validation
-cross-entropy and stops ``PATIENCE`` epochs after it. Then its weight beside the size (``1 / temperature``, a
+another yaw) and one brightness scale, its learning rate annealed to zero over the fit (cosine), and ends with
+its batch-norm statistics recomputed over the plain training crops (the running averages of the last augmented
+batches are one more draw of noise). It keeps its last epoch: picking an epoch by the validation cross-entropy
+while the rate is high picked one draw of a curve that swings 10-20 points from epoch to epoch
+(docs/accuracy.md, "Classification"). Then its weight beside the size (``1 / temperature``, a
 grid from 0) is the one under which its probabilities times the size classifier's are most likely on the
 validation frames (:func:`size_log_posterior`): the crops count for what they add to the size, and a crop that
 adds nothing (a 2-px drone, whose dot mostly repeats its size) counts for nothing.
@@ -38,7 +41,6 @@ CROP_CLASSIFIER_FILE = "crop_classifier.pt"
 FORMAT, VERSION = "prinet-crop-classifier", 1
 BATCH_SIZE = 64
 LR, WEIGHT_DECAY = 1e-3, 1e-3
-PATIENCE = 10  # epochs without a lower validation cross-entropy before the fit stops
 #: The crop classifier's weight beside the size, ``1 / temperature`` (0: it says nothing), the grid of its fit.
 WEIGHTS = np.concatenate([[0.0], np.exp(np.linspace(math.log(0.02), math.log(2.0), 61))])
 
@@ -96,12 +98,28 @@ def _augment(
     return out[0], out[1]
 
 
+def _settle_batch_norm(net: CropClassifier, cache: Cache, indices: np.ndarray) -> None:
+    """Set ``net``'s batch-norm running statistics to their plain averages over the un-augmented crops of samples
+    ``indices``, read 256 at a time (what an eval-mode forward then normalises by)."""
+    norms = [m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None  # a cumulative average over the batches below
+    net.train()
+    with torch.no_grad():
+        for i in range(0, len(indices), 256):
+            left, right = _crops(cache, indices[i : i + 256])
+            net(left.float() / 255, right.float() / 255)
+    for m in norms:
+        m.momentum = 0.1
+
+
 def fit_crop_classifier(
     cache: Cache, train_indices: np.ndarray, val_indices: np.ndarray, classes, epochs: int, seed: int = 0
 ) -> tuple[CropClassifier, dict]:
-    """A :class:`CropClassifier` of ``classes`` trained on the samples ``train_indices`` for at most ``epochs``
-    epochs, chosen and its weight beside the size fitted on ``val_indices`` (without validation samples: the
-    last epoch, weight 1); returns it and what the fit did."""
+    """A :class:`CropClassifier` of ``classes`` trained on the samples ``train_indices`` for ``epochs`` epochs,
+    its weight beside the size fitted on ``val_indices`` (without validation samples: weight 1); returns it and
+    what the fit did (``val_accuracy_by_epoch``: its learning curve on the validation frames, for the record)."""
     classes = tuple(int(c) for c in classes)
     class_id = torch.from_numpy(cache.column("class_id").astype(np.int64))
     y = class_indices(class_id[train_indices], classes)
@@ -110,38 +128,30 @@ def fit_crop_classifier(
     val_indices, yv = np.asarray(val_indices)[(yv >= 0).numpy()], yv[yv >= 0]
     if not len(y):
         raise ValueError(f"{cache.root}: no training sample carries a class of {list(classes)}")
+    per_epoch = max(1, math.ceil(len(y) / BATCH_SIZE))
+    curve = []
+    # the initial weights and the dropout's masks under the seed: the same fit for the same seed
     with torch.random.fork_rng():
         torch.manual_seed(seed)
         net = CropClassifier(classes)
-    g = torch.Generator().manual_seed(seed)
-    optimizer = torch.optim.AdamW(net.parameters(), lr=LR, weight_decay=WEIGHT_DECAY)
-    per_epoch = max(1, math.ceil(len(y) / BATCH_SIZE))
-    best = {"loss": math.inf, "epoch": epochs, "state": None}
-    epoch = 0
-    while epoch < epochs and (best["state"] is None or epoch - best["epoch"] < PATIENCE):
-        epoch += 1
-        for _ in range(per_epoch):
-            rows = torch.randint(0, len(y), (min(BATCH_SIZE, len(y)),), generator=g)
-            left, right = _crops(cache, train_indices[rows.numpy()])
-            loss = F.cross_entropy(net(*_augment(left, right, g)), y[rows])
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-        if len(yv):
-            logits = _logits(net, cache, val_indices)
-            val = float(F.cross_entropy(logits, yv))
-            if val < best["loss"]:
-                best = {
-                    "loss": val,
-                    "epoch": epoch,
-                    "state": {k: v.clone() for k, v in net.state_dict().items()},
-                    "logits": logits,
-                }
-    if best["state"] is not None:
-        net.load_state_dict(best["state"])
+        g = torch.Generator().manual_seed(seed)
+        optimizer = torch.optim.AdamW(net.parameters(), lr=LR, weight_decay=WEIGHT_DECAY)
+        schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(1, epochs * per_epoch))
+        for _ in range(epochs):
+            for _ in range(per_epoch):
+                rows = torch.randint(0, len(y), (min(BATCH_SIZE, len(y)),), generator=g)
+                left, right = _crops(cache, train_indices[rows.numpy()])
+                loss = F.cross_entropy(net(*_augment(left, right, g)), y[rows])
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                schedule.step()
+            if len(yv):
+                curve.append(float((_logits(net, cache, val_indices).argmax(1) == yv).float().mean()))
+    _settle_batch_norm(net, cache, train_indices)
     accuracy = cross_entropy = None
     if len(yv):
-        logits = best["logits"]  # the kept epoch's validation logits (eval mode: its state gives the same)
+        logits = _logits(net, cache, val_indices)
         base = size_log_posterior(cache, train_indices, val_indices, classes)
         losses = [float(F.cross_entropy(base + w * logits, yv)) for w in WEIGHTS]
         weight = float(WEIGHTS[int(np.argmin(losses))])
@@ -150,16 +160,15 @@ def fit_crop_classifier(
     net.eval()
     fit = {
         "epochs": epochs,
-        "stopped_epoch": epoch,
-        "best_epoch": best["epoch"],
         "steps_per_epoch": per_epoch,
         "train_samples": int(len(y)),
         "val_samples": int(len(yv)),
         "val_accuracy": accuracy,
         "val_cross_entropy": cross_entropy,
+        "val_accuracy_by_epoch": curve,
         "weight": 1.0 / float(net.temperature),
     }
-    log.info("crop classifier: %s", fit)
+    log.info("crop classifier: %s", {k: v for k, v in fit.items() if k != "val_accuracy_by_epoch"})
     return net, fit
 
 
