@@ -131,7 +131,10 @@ def request_reply(address: str, message: bytes | list[bytes], timeout_s: float =
         sock.curve_publickey, sock.curve_secretkey, sock.curve_serverkey = curve
     sock.connect(address)
     try:
-        sock.send_multipart(message if isinstance(message, list) else [message])
+        try:  # without a peer (a refused CURVE handshake) a DEALER's send would block for ever
+            sock.send_multipart(message if isinstance(message, list) else [message], zmq.NOBLOCK)
+        except zmq.Again:
+            return None
         if not sock.poll(int(timeout_s * 1000)):
             return None
         return sock.recv_multipart()[-1]

@@ -221,6 +221,23 @@ def test_auth_keyless_client_gets_no_answer(deployment, test_frames, tmp_path):
     assert reply is not None and decode_reply(reply).ok
 
 
+def test_a_client_the_server_refuses_gives_up_after_its_retries(deployment, test_frames, tmp_path):
+    """Keys of another deployment: the server drops the handshake, so the client's socket has no peer to send
+    to; its sends do not block, and it stops after its retries with an error naming the server."""
+    create_keys(tmp_path / "keys")
+    create_keys(tmp_path / "other")
+    f = test_frames[0]
+    message = encode_request(3, f.t, f.z, f.y_img, f.box)
+    with thread_server(deployment, auth_dir=tmp_path / "keys") as address:
+        client = LatentClient(address, timeout_s=0.3, retries=2, auth_dir=tmp_path / "other")
+        start = time.perf_counter()
+        with client, pytest.raises(OSError, match=rf"--server {address}: no reply for 1 requests after 2"):
+            client.submit(0, message)
+            for _ in range(10):
+                client.wait()
+        assert time.perf_counter() - start < 5.0 and client.resends == 2 and not client.replies
+
+
 def start_server(run: Path, address: str, *extra: str) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path.cwd() / "src"), str(Path.cwd())])}
     return subprocess.Popen(

@@ -94,7 +94,7 @@ class LatentClient:
                 f"in flight (version 2 and 3 numbers in flight must differ mod {SEQ_MODULUS})"
             )
         now = time.perf_counter()
-        self.socket.send(message, copy=True)
+        self._send(message)
         self.pending[seq] = (message, now)
         if short:
             self._wire[seq % SEQ_MODULUS] = seq
@@ -176,8 +176,16 @@ class LatentClient:
         self._connect()
         now = time.perf_counter()
         for seq, (message, _) in list(self.pending.items()):
-            self.socket.send(message, copy=True)
+            self._send(message)
             self.pending[seq] = (message, now)
+
+    def _send(self, message: bytes) -> None:
+        """Send without blocking: a socket with no peer to take it (a CURVE handshake the server refused drops
+        the connection) leaves the request pending, resent when its timeout passes, so the retries bound it."""
+        try:
+            self.socket.send(message, zmq.NOBLOCK, copy=True)
+        except zmq.Again:
+            log.debug("client: %s took no request (no connected peer)", self.address)
 
     def close(self) -> None:
         if self.socket is not None:
