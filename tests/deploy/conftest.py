@@ -131,7 +131,7 @@ def request_reply(address: str, message: bytes | list[bytes], timeout_s: float =
         sock.curve_publickey, sock.curve_secretkey, sock.curve_serverkey = curve
     sock.connect(address)
     try:
-        try:  # without a peer (a refused CURVE handshake) a DEALER's send would block for ever
+        try:  # a DEALER with no pipe would block its sender for ever (seen once under a full suite's load)
             sock.send_multipart(message if isinstance(message, list) else [message], zmq.NOBLOCK)
         except zmq.Again:
             return None

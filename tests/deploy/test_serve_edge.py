@@ -222,8 +222,8 @@ def test_auth_keyless_client_gets_no_answer(deployment, test_frames, tmp_path):
 
 
 def test_a_client_the_server_refuses_gives_up_after_its_retries(deployment, test_frames, tmp_path):
-    """Keys of another deployment: the server drops the handshake, so the client's socket has no peer to send
-    to; its sends do not block, and it stops after its retries with an error naming the server."""
+    """Keys of another deployment: the server refuses the handshake, no reply comes, and the client stops after
+    its retries (each a reconnect) with an error naming the server, instead of waiting for ever."""
     create_keys(tmp_path / "keys")
     create_keys(tmp_path / "other")
     f = test_frames[0]

@@ -180,8 +180,8 @@ class LatentClient:
             self.pending[seq] = (message, now)
 
     def _send(self, message: bytes) -> None:
-        """Send without blocking: a socket with no peer to take it (a CURVE handshake the server refused drops
-        the connection) leaves the request pending, resent when its timeout passes, so the retries bound it."""
+        """Send without blocking: a request a socket cannot take (a DEALER with no pipe blocks its sender for
+        ever) stays pending and is resent when its timeout passes, so the retries bound it."""
         try:
             self.socket.send(message, zmq.NOBLOCK, copy=True)
         except zmq.Again:

@@ -101,7 +101,7 @@ def _augment(
 def _settle_batch_norm(net: CropClassifier, cache: Cache, indices: np.ndarray) -> None:
     """Set ``net``'s batch-norm running statistics to their plain averages over the un-augmented crops of samples
     ``indices``, read 256 at a time (what an eval-mode forward then normalises by)."""
-    norms = [m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    norms = {m: m.momentum for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)}
     for m in norms:
         m.reset_running_stats()
         m.momentum = None  # a cumulative average over the batches below
@@ -110,8 +110,8 @@ def _settle_batch_norm(net: CropClassifier, cache: Cache, indices: np.ndarray) -
         for i in range(0, len(indices), 256):
             left, right = _crops(cache, indices[i : i + 256])
             net(left.float() / 255, right.float() / 255)
-    for m in norms:
-        m.momentum = 0.1
+    for m, momentum in norms.items():
+        m.momentum = momentum
 
 
 def fit_crop_classifier(
