@@ -72,14 +72,13 @@ def _crops(cache: Cache, indices: np.ndarray) -> tuple[torch.Tensor, torch.Tenso
     return torch.from_numpy(rows["left"]), torch.from_numpy(rows["right"])  # uint8 (N, 3, H, W)
 
 
-def _logits(net: CropClassifier, cache: Cache, indices: np.ndarray) -> torch.Tensor:
-    """Eval-mode logits of samples ``indices``, read 256 at a time. Shapes: (N,) -> (N, C)."""
+def _logits(net: CropClassifier, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """Eval-mode logits of uint8 crops (N, 3, H, W), 256 at a time. Shapes: -> (N, C)."""
     net.eval()
     parts = [torch.zeros(0, len(net.classes))]
     with torch.inference_mode():
-        for i in range(0, len(indices), 256):
-            left, right = _crops(cache, indices[i : i + 256])
-            parts.append(net(left.float() / 255, right.float() / 255))
+        for i in range(0, len(left), 256):
+            parts.append(net(left[i : i + 256].float() / 255, right[i : i + 256].float() / 255))
     net.train()
     return torch.cat(parts)
 
@@ -129,6 +128,8 @@ def fit_crop_classifier(
     if not len(y):
         raise ValueError(f"{cache.root}: no training sample carries a class of {list(classes)}")
     per_epoch = max(1, math.ceil(len(y) / BATCH_SIZE))
+    # read once: every epoch's learning curve and the weight read them
+    val_crops = _crops(cache, val_indices) if len(yv) else None
     curve = []
     # the initial weights and the dropout's masks under the seed: the same fit for the same seed
     with torch.random.fork_rng():
@@ -147,11 +148,11 @@ def fit_crop_classifier(
                 optimizer.step()
                 schedule.step()
             if len(yv):
-                curve.append(float((_logits(net, cache, val_indices).argmax(1) == yv).float().mean()))
+                curve.append(float((_logits(net, *val_crops).argmax(1) == yv).float().mean()))
     _settle_batch_norm(net, cache, train_indices)
     accuracy = cross_entropy = None
     if len(yv):
-        logits = _logits(net, cache, val_indices)
+        logits = _logits(net, *val_crops)
         base = size_log_posterior(cache, train_indices, val_indices, classes)
         losses = [float(F.cross_entropy(base + w * logits, yv)) for w in WEIGHTS]
         weight = float(WEIGHTS[int(np.argmin(losses))])
