@@ -52,8 +52,9 @@ class TrainConfig:
       default, 0 (no class head) in the ``paper`` profile, whose Table I has none.
     - ``crop_epochs``: this many epochs of the crop classifier (:mod:`prinet.train.crop_class`, its learning
       rate annealed to zero over them, its last epoch kept), fitted after the position training of a run with
-      classes whose model reads the crops (a two-stage run copies its image stage's); 0: none. It tells the types apart by
-      their shape where the size cannot (docs/accuracy.md, "Classification"). Not in the paper; 40 by default.
+      classes whose model reads the crops (a two-stage run copies its image stage's); 0: none. It tells the
+      types apart by their shape where the size cannot (docs/accuracy.md, "Classification"). Not in the paper;
+      40 by default.
     - ``split_by``: ``sequence`` (default: no flight is in two parts) or ``frame`` (frames split at random, so
       neighbouring, near-duplicate frames of one flight land in train and test; the ``split`` experiment).
     - ``test_fraction``, ``n_folds``, ``split_seed``: the 8:2 sequence split and the grouped folds of its
