@@ -41,9 +41,11 @@ from prinet.preprocess.cache import VERSION as CACHE_VERSION
 from prinet.storage import read_versioned_json
 from prinet.train.checkpoint import BEST, LoadedModel, load_model
 from prinet.train.crop_class import run_crop_classifier
+from prinet.train.evaluate import answers_by_type
 from prinet.train.records import read_run_record
 from prinet.train.size_class import SizeClassifier, run_size_classifier, unpublished
 from prinet.train.targets import TargetSpace
+from prinet.train.typed_box import TypedBox, run_typed_box
 from prinet.train.uncertainty import SigmaTable, run_sigma_table
 
 Engine = Literal["torch", "onnx"]
@@ -125,6 +127,15 @@ class Deployment:
         """The run's crop classifier (``RUN/crop_classifier.pt``), which the edge runs beside the encoder;
         ``None`` for a run without classes or without one."""
         return run_crop_classifier(self.run, self.classes) if self.classes else None
+
+    @cached_property
+    def typed_box(self) -> TypedBox | None:
+        """The run's box line per type (read, or fitted on its training and validation flights, on first use),
+        what the client answers a frame with an empty depth view with, its flight's class decided; ``None``
+        where the run does not answer so (:func:`prinet.train.evaluate.answers_by_type`)."""
+        if not answers_by_type(self.loaded):
+            return None
+        return run_typed_box(self.run, self.classes, self.cache)
 
     @property
     def k(self) -> int:

@@ -30,16 +30,22 @@ log m, NaN where unknown
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
 from prinet.data.results import ResultRow
+from prinet.geometry.camera import PinholeCamera
 from prinet.track import OnlineTracker, TrackConfig, smooth
 from prinet.track.classes import Posterior, offline, online, per_frame
 from prinet.train.size_class import log_size_at
 
 SOURCES = ("frame", "track", "extrapolated", "none")
+#: ``box_answer(rows, positions, class_ids)``: the answers (M, 3) of frames ``rows`` (M,) whose depth views are
+#: empty, from the network's ``positions`` (M, 3) and their flights' decided ``class_ids`` (M,).
+BoxAnswer = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 #: How far (s) from every frame with a LiDAR point a frame without one must be to enter the track: its image-only
 #: error is biased per flight, so near LiDAR frames the track does better bridging them. One value for both
 #: modes, chosen on the validation flights of a held-out scenario (bench/instants.py --split val; docs/accuracy.md,
@@ -105,6 +111,7 @@ def answer_instants(
     log_size: np.ndarray | None = None,
     posterior: Posterior | None = None,
     appearance: np.ndarray | None = None,
+    box_answer: BoxAnswer | None = None,
 ) -> Answers:
     """Answers at ``queries`` (sequence name -> times; ``None``: the frames' own times) from the per-frame
     estimates ``positions`` / ``sigma`` (N, 3) of ``frames`` (``EdgeFrame``: ``sequence``, ``t``, ``empty``).
@@ -115,7 +122,10 @@ def answer_instants(
     probabilities (N, C) for the class ids ``classes`` (C of them), ``None`` for a run without a class head;
     ``log_size`` (N,) and ``posterior`` (over the same ``classes``): the frames' sizes and the size classifier
     that decides from them (see the module docstring; ``None``: the probabilities decide); ``appearance`` (N, C):
-    the crop classifier's probabilities, which multiply the decision (``None``: none).
+    the crop classifier's probabilities, which multiply the decision (``None``: none). ``box_answer``: where
+    given (with ``probs``), a frame whose depth view is empty is answered by ``box_answer(rows, positions,
+    class_ids)`` (its flight's box line, :mod:`prinet.train.typed_box`) before it enters the track, the class
+    its sequence decided by then (``smooth``: over every frame; ``causal``: up to it; ``none``: its own).
     """
     if mode not in MODES:
         raise ValueError(f"--track: expected one of {list(MODES)}, found {mode!r}")
@@ -171,6 +181,7 @@ def answer_instants(
                 if probs is None
                 else (probs[idx], tuple(classes), None if appearance is None else appearance[idx]),
                 None if log_size is None else (log_size[idx], posterior),
+                None if box_answer is None else partial(_rows_of, box_answer, idx),
             )
         )
     return _concat(parts)
@@ -192,10 +203,22 @@ def track_answers(
     log_size = appearance = None
     if by_size and deployment.crop_classifier is not None and result.frames:
         appearance = np.stack([f.appearance for f in result.frames])
+    space = deployment.loaded.target_space
+    rect_from_lidar = np.reshape(space.rect_from_lidar, (4, 4))
     if size is not None:
-        rect_from_lidar = np.reshape(deployment.loaded.target_space.rect_from_lidar, (4, 4))
         angle = [f.angular_size for f in result.frames]
         log_size = log_size_at(angle, result.positions.reshape(-1, 3), rect_from_lidar)
+    box_answer = None
+    typed = deployment.typed_box if result.probs is not None and result.frames else None
+    if typed is not None:  # a frame without a LiDAR point: its flight's box line
+        camera = PinholeCamera(*space.camera[:4], int(space.camera[4]), int(space.camera[5]))
+        centre = np.stack([f.box for f in result.frames])
+        size_px = np.array([f.angular_size for f in result.frames]) * np.sqrt(camera.fx * camera.fy)
+
+        def box_answer(rows: np.ndarray, positions: np.ndarray, class_ids: np.ndarray) -> np.ndarray:
+            rect = typed.centre_position(centre[rows], size_px[rows], class_ids, camera)
+            return typed.towards(positions, rect, rect_from_lidar)
+
     return answer_instants(
         result.frames,
         result.positions,
@@ -209,6 +232,7 @@ def track_answers(
         log_size=log_size,
         posterior=None if size is None else size.posterior,
         appearance=appearance,
+        box_answer=box_answer,
     )
 
 
@@ -276,11 +300,30 @@ def in_track(t: np.ndarray, empty: np.ndarray, reach_s: float, causal: bool = Fa
 
 
 def _answer_sequence(
-    name, t_f, pos_f, sig_f, empty_f, query_t, mode, config, prior, reach_s, class_probs, sizes
+    name,
+    t_f,
+    pos_f,
+    sig_f,
+    empty_f,
+    query_t,
+    mode,
+    config,
+    prior,
+    reach_s,
+    class_probs,
+    sizes,
+    box_answer=None,
 ) -> Answers:
     n = len(query_t)
     order = np.argsort(t_f, kind="stable")
     t_f, pos_f, sig_f, empty_f = t_f[order], pos_f[order], sig_f[order], empty_f[order]
+    size = () if sizes is None else (sizes[0][order], sizes[1])
+    crop = None if class_probs is None or class_probs[2] is None else class_probs[2][order]
+    if box_answer is not None and class_probs is not None and empty_f.any():
+        decided = _frame_classes(mode, empty_f, class_probs[0][order], *size, crop)
+        ids = np.asarray(class_probs[1], np.int64)[decided[empty_f]]
+        pos_f = pos_f.copy()
+        pos_f[empty_f] = box_answer(order[empty_f], pos_f[empty_f], ids)
     at = same_instant(t_f, query_t)  # the frame answering each query
     has = at >= 0
     frame_pos = np.full((n, 3), np.nan)
@@ -315,8 +358,6 @@ def _answer_sequence(
         no_class = (np.full(n, -1, np.int64), np.full(n, np.nan))
         classes = no_class + no_class
     else:
-        size = () if sizes is None else (sizes[0][order], sizes[1])
-        crop = None if class_probs[2] is None else class_probs[2][order]
         classes = _answer_classes(
             mode, t_f, empty_f, class_probs[0][order], class_probs[1], query_t, at, *size, appearance_f=crop
         )
@@ -363,6 +404,22 @@ def _answer_classes(
         decided[:], decided_p[:] = index[seen - 1], prob[seen - 1]
     ids = np.asarray((*classes, -1), np.int64)  # head index -> class id, and -1 (none) -> -1
     return ids[decided], decided_p, ids[own], own_p
+
+
+def _frame_classes(mode, empty_f, probs_f, log_size_f=None, posterior=None, appearance_f=None) -> np.ndarray:
+    """Each frame's class index as its sequence decides it by then under ``mode`` (one sequence, frames in time
+    order; see :func:`_answer_classes`). Shapes: -> (M,)"""
+    cues, one = (log_size_f, posterior, appearance_f), np.zeros(len(probs_f), np.int64)
+    if mode == "smooth":
+        return offline(probs_f, one, ~empty_f, *cues)[0]
+    if mode == "causal":
+        return online(probs_f, one, ~empty_f, *cues)[0]
+    return per_frame(probs_f, ~empty_f, *cues)[0]
+
+
+def _rows_of(box_answer: BoxAnswer, idx: np.ndarray, rows: np.ndarray, positions, class_ids) -> np.ndarray:
+    """``box_answer`` of a sequence's frames ``rows`` (positions within the sequence) as rows of every frame."""
+    return box_answer(idx[rows], positions, class_ids)
 
 
 def _gaps(t_f: np.ndarray, query_t: np.ndarray) -> np.ndarray:

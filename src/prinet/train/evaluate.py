@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
+from prinet.track import classes as track_classes
 from prinet.train.baselines import BASELINES, FALLBACK_REASONS, evaluate_baselines
 from prinet.train.checkpoint import LoadedModel, load_model
 from prinet.train.classify import class_metrics, majority_class, per_sequence, sequence_metrics
@@ -33,6 +34,7 @@ from prinet.train.hardware import check_device
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics, mean_std
 from prinet.train.records import EvalResult, read_run_record
 from prinet.train.size_class import angular_size, fit_size_classifier, log_size_at
+from prinet.train.typed_box import TypedBox, run_typed_box
 from prinet.train.uncertainty import coverage, run_sigma_table
 
 log = logging.getLogger(__name__)
@@ -148,10 +150,21 @@ def evaluate_run(
         )
         return localization_metrics(pred, target, edges_m), pred, probs
 
-    metrics, pred, probs = one(run / "best.ckpt")
+    loaded = load_model(run / "best.ckpt")
+    pred, probs = predict_outputs(loaded, cache_obj, indices, noise, batch_size, device, progress)
     # Where fusion should pay off: samples whose depth view holds no LiDAR point (kept by a cache built with
     # require_points: false, or emptied by --mask-ratio); lidar_cluster falls back to box_fit on all of them.
     empty = geometric_pred["n_points"] == 0
+    crop = run_crop_classifier(run, classes) if classes else None
+    appearance = None if crop is None else crop_probs(crop, cache_obj, indices, noise)
+    typed_box = None
+    if answers_by_type(loaded) and probs is not None:
+        box, network = run_typed_box(run, classes, cache_obj, device), pred
+        pred = typed_answers(box, cache_obj, train_indices, indices, pred, probs, empty, appearance)
+        typed_box = {"answered": int(empty.sum()), **box.to_dict()}
+        if empty.any():
+            typed_box["network_no_points"] = localization_metrics(network[empty], target[empty], edges_m)
+    metrics = localization_metrics(pred, target, edges_m)
     no_points, with_points = _part(empty, pred, target, geometric_pred, edges_m), None
     if empty.any():
         with_points = _part(~empty, pred, target, geometric_pred, edges_m)
@@ -163,8 +176,6 @@ def evaluate_run(
     classification = None
     if classes:
         lidar_pos, reason = geometric_pred["lidar_cluster"], geometric_pred["reason"]
-        crop = run_crop_classifier(run, classes)
-        appearance = None if crop is None else crop_probs(crop, cache_obj, indices, noise)
         classification = evaluate_classes(
             cache_obj, classes, train_indices, indices, probs, pred, lidar_pos, reason, edges_m, appearance
         )
@@ -186,6 +197,7 @@ def evaluate_run(
         with_points=with_points,
         uncertainty=uncertainty,
         classification=classification,
+        typed_box=typed_box,
     )
     cv = record.cv
     if cv:
@@ -202,6 +214,69 @@ def evaluate_run(
         summary = {k: mean_std([f(m) for m in folds]) for k, f in keys.items()}
         result = replace(result, folds=tuple(folds), folds_summary=summary, selected_fold=cv.selected)
     return result
+
+
+def answers_by_type(loaded: LoadedModel) -> bool:
+    """Whether the run of ``loaded`` answers its empty views with its flight's box line
+    (:mod:`prinet.train.typed_box`): a switch (``ModelConfig.empty_fallback``) with classes."""
+    return bool(getattr(loaded.model, "fallback", False) and loaded.config.classes)
+
+
+def deployed_classes(
+    cache: Cache,
+    classes: tuple[int, ...],
+    train_indices: np.ndarray,
+    indices: np.ndarray,
+    probs: np.ndarray,
+    pred_lidar: np.ndarray,
+    seen: np.ndarray,
+    appearance: np.ndarray | None = None,
+) -> np.ndarray:
+    """Each sample's flight class as ``predict`` decides it (``--track smooth``): the size its boxes show at the
+    model's depth ``pred_lidar`` over the flight's ``seen`` samples (a LiDAR point left), the class head's
+    ``probs`` elsewhere, times the crop classifier's ``appearance`` (:func:`prinet.track.classes.offline`).
+
+    Shapes: indices, seen (N,); probs, appearance (N, C) in the order of ``classes``; pred_lidar (N, 3) -> (N,) ids
+    """
+    seqs = cache.sequences[indices].astype(str)
+    order = np.lexsort((cache.t[indices], seqs))  # time order within each sequence
+    size = fit_size_classifier(cache, train_indices, classes)
+    angle = angular_size(cache.read(indices, ("bbox",))["bbox"], cache.rectified_left)
+    log_size = log_size_at(angle, pred_lidar, cache.rect_from_lidar)
+    crop = None if appearance is None else np.asarray(appearance, np.float64)[order]
+    index, _ = track_classes.offline(
+        np.asarray(probs, np.float64)[order],
+        seqs[order],
+        np.asarray(seen)[order],
+        log_size[order],
+        size.posterior,
+        crop,
+    )
+    out = np.empty(len(indices), np.int64)
+    out[order] = np.asarray(classes, np.int64)[index]
+    return out
+
+
+def typed_answers(
+    box: TypedBox,
+    cache: Cache,
+    train_indices: np.ndarray,
+    indices: np.ndarray,
+    pred_lidar: np.ndarray,
+    probs: np.ndarray,
+    empty: np.ndarray,
+    appearance: np.ndarray | None = None,
+) -> np.ndarray:
+    """A run's positions ``pred_lidar`` of samples ``indices`` with those of its ``empty`` views (no LiDAR point
+    left) answered by their flight's box line (``box``, the run's :func:`~prinet.train.typed_box.run_typed_box`),
+    the flight's class decided as :func:`deployed_classes` does. Shapes: (N, 3) -> (N, 3)."""
+    out = np.array(pred_lidar, np.float64)
+    if not empty.any():
+        return out
+    flight = deployed_classes(cache, box.classes, train_indices, indices, probs, out, ~empty, appearance)
+    bbox = cache.read(indices[empty], ("bbox",))["bbox"]
+    out[empty] = box.answer(out[empty], bbox, flight[empty], cache.rectified_left, cache.rect_from_lidar)
+    return out
 
 
 def evaluate_classes(

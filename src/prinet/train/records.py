@@ -187,7 +187,8 @@ class EvalResult:
     others (None when no sample is empty), ``uncertainty`` the calibration of the per-frame sigma (fractions of
     errors within 1 and 2 sigma per axis, all samples and per part), ``classification`` the class metrics of a
     run with a class head (:func:`prinet.train.evaluate.evaluate_classes`; None without one, and in files
-    written before classification);
+    written before classification), ``typed_box`` where the run answers its empty views with their flight's box
+    line (:mod:`prinet.train.typed_box`: how many, its lines and trust, and the network's own metrics on them);
     a cross-validation run adds every fold's ``folds``, their ``folds_summary`` and the ``selected_fold``.
     """
 
@@ -208,6 +209,7 @@ class EvalResult:
     with_points: dict[str, Any] | None = None
     uncertainty: dict[str, Any] | None = None
     classification: dict[str, Any] | None = None
+    typed_box: dict[str, Any] | None = None
     folds: tuple[dict[str, Any], ...] | None = None
     folds_summary: dict[str, dict[str, Any]] | None = None
     selected_fold: int | None = None

@@ -25,10 +25,12 @@ from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import NoiseConfig
 from prinet.train.baselines import fit_baselines, predict_baselines
 from prinet.train.checkpoint import load_model
+from prinet.train.crop_class import crop_probs, run_crop_classifier
 from prinet.train.data import part_indices
-from prinet.train.evaluate import eval_tag, predict_m
+from prinet.train.evaluate import answers_by_type, eval_tag, predict_outputs, typed_answers
 from prinet.train.metrics import mean_std, rmse_per_axis
 from prinet.train.records import read_run_record
+from prinet.train.typed_box import run_typed_box
 
 log = logging.getLogger(__name__)
 
@@ -174,7 +176,8 @@ def predict_run(
     for name, r in regimes.items():
         rows_by_noise[r.noise] = np.union1d(rows_by_noise.get(r.noise, samples[name]), samples[name])
 
-    cluster = fit_baselines(cache, part_indices(cache, record.split, "train"))
+    train = part_indices(cache, record.split, "train")
+    cluster = fit_baselines(cache, train)
     by_noise: dict[NoiseConfig, dict[str, np.ndarray]] = {}
     for noise, rows in rows_by_noise.items():
         t0 = time.perf_counter()
@@ -189,9 +192,17 @@ def predict_run(
             raise ValueError(f"{stage}: its {split} samples are not {run}'s; not the same two-stage run")
         resolve_model_config(cache, stage_record.model.config)  # other crop/depth sizes or channels: an error
         loaded = load_model(stage / "best.ckpt")
+        typed = name == OURS and answers_by_type(loaded)
+        box = run_typed_box(run, loaded.config.classes, cache, device) if typed else None
+        crop = run_crop_classifier(run, loaded.config.classes) if typed else None
         for noise, rows in rows_by_noise.items():
             t0 = time.perf_counter()
-            by_noise[noise][name] = predict_m(loaded, cache, indices[rows], noise, device=device)
+            pred, probs = predict_outputs(loaded, cache, indices[rows], noise, device=device)
+            if box is not None:  # its empty views: the flight's box line, the flight decided under this noise
+                appearance = None if crop is None else crop_probs(crop, cache, indices[rows], noise)
+                empty = by_noise[noise]["n_points"] == 0
+                pred = typed_answers(box, cache, train, indices[rows], pred, probs, empty, appearance)
+            by_noise[noise][name] = pred
             tag, wall = eval_tag(split, noise), time.perf_counter() - t0
             log.info("  %s %s: %d samples (%.1f s)", name, tag, len(rows), wall)
 

@@ -1,0 +1,86 @@
+"""Empty views answered by their flight's box line (prinet.train.typed_box) in the evaluations of a PRI-Net run."""
+
+import numpy as np
+import pytest
+
+from prinet.geometry.se3 import transform_points
+from prinet.preprocess.cache import Cache
+from prinet.preprocess.dataset import NoiseConfig
+from prinet.storage import read_json, write_json
+from prinet.train import evaluate_run
+from prinet.train.typed_box import TYPED_BOX_FILE
+
+EMPTIED = NoiseConfig(mask_ratio=1.0)  # every point dropped: every test view is empty
+
+
+def linked(run, root):
+    """A run folder whose files are links to ``run``'s, so that its ``typed_box.json`` is its own."""
+    root.mkdir()
+    for f in run.iterdir():
+        if f.name != TYPED_BOX_FILE:
+            (root / f.name).symlink_to(f)
+    return root
+
+
+def test_an_empty_view_gets_its_flights_box_line_moved_by_the_trust(deploy_run, tmp_path):
+    run = linked(deploy_run.run, tmp_path / "run")
+    result = evaluate_run(run, noise=EMPTIED)
+    typed = result.typed_box
+    assert typed["answered"] == result.metrics["count"] == result.no_points["count"]
+    assert (
+        read_json(run / TYPED_BOX_FILE)["trust"] == typed["trust"]
+    )  # fitted once, on the validation flights
+    assert all(0.0 <= t <= 1.0 for t in typed["trust"])
+    network = typed["network_no_points"]["rmse_mean_m"]
+    # trust 1 on every axis: the network's own answer
+    write_json(run / TYPED_BOX_FILE, read_json(run / TYPED_BOX_FILE) | {"trust": [1.0, 1.0, 1.0]})
+    assert evaluate_run(run, noise=EMPTIED).metrics["rmse_mean_m"] == pytest.approx(network, rel=1e-9)
+    # half the points dropped: the views that keep one are the network's whatever the trust, the others move
+    half = NoiseConfig(mask_ratio=0.5)
+    one = evaluate_run(run, noise=half)
+    write_json(run / TYPED_BOX_FILE, read_json(run / TYPED_BOX_FILE) | {"trust": [0.0, 0.0, 0.0]})
+    zero = evaluate_run(run, noise=half)
+    assert 0 < one.no_points["count"] < one.metrics["count"]
+    assert zero.with_points["model"] == one.with_points["model"]
+    assert zero.no_points["model"]["rmse_mean_m"] != one.no_points["model"]["rmse_mean_m"]
+
+
+def test_trust_zero_answers_on_the_box_ray_at_a_types_depth(deploy_run, tmp_path):
+    from prinet.train.baselines import box_rays
+    from prinet.train.checkpoint import load_model
+    from prinet.train.data import part_indices
+    from prinet.train.evaluate import predict_outputs, typed_answers
+    from prinet.train.records import read_run_record
+    from prinet.train.typed_box import run_typed_box
+
+    run = linked(deploy_run.run, tmp_path / "run")
+    cache = Cache(deploy_run.cache)
+    split = read_run_record(run).split
+    test, train = part_indices(cache, split, "test"), part_indices(cache, split, "train")
+    box = run_typed_box(run, read_run_record(run).model.config.classes, cache)
+    box.trust = np.zeros(3)
+    pred, probs = predict_outputs(load_model(run / "best.ckpt"), cache, test, EMPTIED)
+    empty = np.ones(len(test), bool)
+    answer = typed_answers(box, cache, train, test, pred, probs, empty)
+    rect = transform_points(cache.rect_from_lidar, answer)
+    bbox = cache.read(test, ("bbox",))["bbox"]
+    np.testing.assert_allclose(
+        rect / np.linalg.norm(rect, axis=1, keepdims=True), box_rays(bbox, cache.rectified_left), atol=1e-9
+    )
+    depths = np.stack(
+        [box.rect_position(bbox, np.full(len(test), c), cache.rectified_left)[:, 2] for c in box.classes]
+    )
+    assert np.isclose(depths, rect[:, 2]).any(axis=0).all()  # each at the depth of one of the types
+    # one flight, one type: every frame of a sequence got the same class's line
+    seqs = cache.sequences[test].astype(str)
+    for s in np.unique(seqs):
+        rows = seqs == s
+        which = {int(np.flatnonzero(np.isclose(depths[:, i], rect[i, 2]))[0]) for i in np.flatnonzero(rows)}
+        assert len(which) == 1
+    # nothing empty: nothing changed
+    np.testing.assert_array_equal(typed_answers(box, cache, train, test, pred, probs, ~empty), pred)
+
+
+def test_a_run_without_classes_answers_with_its_network(plain_run):
+    assert evaluate_run(plain_run.run, noise=EMPTIED).typed_box is None
+    assert not (plain_run.run / TYPED_BOX_FILE).exists()

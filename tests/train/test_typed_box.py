@@ -1,0 +1,113 @@
+"""The box line of the drone's type (prinet.train.typed_box): per-type lines, the trust, the file."""
+
+import numpy as np
+import pytest
+
+from prinet.geometry.camera import PinholeCamera
+from prinet.geometry.se3 import invert, transform_points
+from prinet.storage import write_json
+from prinet.train.baselines import BoxFit, box_size_px
+from prinet.train.typed_box import FORMAT, TYPED_BOX_FILE, VERSION, TypedBox, fit_typed_box, run_typed_box
+
+CAMERA = PinholeCamera(fx=400.0, fy=380.0, cx=322.0, cy=236.0, width=640, height=480)
+RECT_FROM_LIDAR = np.array(
+    [[0.0, -1.0, 0.0, 0.1], [0.0, 0.0, -1.0, 0.2], [1.0, 0.0, 0.0, -0.05], [0, 0, 0, 1]]
+)
+SIZES_M = {0: 0.3, 2: 0.75}  # two drone types, 2.5x apart
+
+
+def boxes(class_ids, depth_m, rng):
+    """Box vectors of drones of ``SIZES_M`` at ``depth_m`` (rect z) at random pixels, and their LiDAR positions:
+    a pinhole images a drone of size s at depth z as f s / z pixels."""
+    n = len(depth_m)
+    f = np.sqrt(CAMERA.fx * CAMERA.fy)
+    side_px = f * np.array([SIZES_M[c] for c in class_ids]) / depth_m
+    uv = rng.uniform([100, 100], [540, 380], size=(n, 2))
+    bbox = np.zeros((n, 8))
+    bbox[:, 4:6] = uv / (CAMERA.width, CAMERA.height)
+    bbox[:, 6], bbox[:, 7] = side_px / CAMERA.width, side_px / CAMERA.height
+    rect = CAMERA.unproject(uv, depth_m)
+    return bbox, transform_points(invert(RECT_FROM_LIDAR), rect)
+
+
+def fitted(rng, n=200):
+    ids = rng.choice([0, 2], size=n)
+    bbox, target = boxes(ids, rng.uniform(5.0, 40.0, n), rng)
+    lines = [BoxFit(CAMERA, RECT_FROM_LIDAR).fit(bbox[ids == c], target[ids == c]).coef for c in (0, 2)]
+    generic = BoxFit(CAMERA, RECT_FROM_LIDAR).fit(bbox, target).coef
+    return TypedBox((0, 2), np.stack(lines), generic), ids, bbox, target
+
+
+def test_each_type_gets_its_own_line_and_the_mix_a_flat_one():
+    rng = np.random.default_rng(0)
+    box, ids, bbox, target = fitted(rng)
+    np.testing.assert_allclose(box.coef[:, 1], -1.0, atol=1e-9)  # one size: z = f s / size_px exactly
+    np.testing.assert_allclose(
+        np.exp(box.coef[:, 0]), [np.sqrt(CAMERA.fx * CAMERA.fy) * SIZES_M[c] for c in (0, 2)]
+    )
+    assert box.generic[1] > -0.9  # two sizes mixed: a flatter compromise
+    # trust 0: the answer is the type's box position, whatever the network said
+    answer = box.answer(np.zeros_like(target), bbox, ids, CAMERA, RECT_FROM_LIDAR)
+    np.testing.assert_allclose(answer, target, atol=1e-9)
+    wrong = box.answer(np.zeros_like(target), bbox, 2 - ids, CAMERA, RECT_FROM_LIDAR)  # the other type
+    depth = transform_points(RECT_FROM_LIDAR, wrong)[:, 2] / transform_points(RECT_FROM_LIDAR, target)[:, 2]
+    np.testing.assert_allclose(depth, np.where(ids == 0, 2.5, 0.4), rtol=1e-9)
+
+
+def test_an_unknown_class_gets_the_line_over_every_type():
+    rng = np.random.default_rng(1)
+    box, ids, bbox, _ = fitted(rng)
+    unknown = box.rect_position(bbox, np.full(len(ids), -1), CAMERA)
+    depth = np.exp(box.generic[0] + box.generic[1] * np.log(box_size_px(bbox, CAMERA)))
+    np.testing.assert_allclose(unknown[:, 2], depth, rtol=1e-12)
+
+
+def test_the_trust_is_the_least_squares_factor_clamped():
+    rng = np.random.default_rng(2)
+    box, ids, bbox, target = fitted(rng)
+    biased = 2.0 * np.ones_like(target)  # a network answer 2 m off on every axis: the box (exact) wins
+    assert box.fit_trust(target + biased, bbox, ids, target, CAMERA, RECT_FROM_LIDAR).trust == pytest.approx(
+        np.zeros(3), abs=1e-9
+    )
+    # the box answering the other type, the network exact: trust 1 on every axis the two differ on
+    other = TypedBox(box.classes, box.coef[::-1].copy(), box.generic)
+    trust = other.fit_trust(target, bbox, ids, target, CAMERA, RECT_FROM_LIDAR).trust
+    np.testing.assert_allclose(trust, 1.0, atol=1e-9)
+    np.testing.assert_allclose(other.answer(target, bbox, ids, CAMERA, RECT_FROM_LIDAR), target, atol=1e-9)
+    # halfway: the network halfway between the box and the truth on every axis
+    rect_box = transform_points(invert(RECT_FROM_LIDAR), other.rect_position(bbox, ids, CAMERA))
+    half = other.fit_trust(
+        rect_box + 2 * (target - rect_box), bbox, ids, target, CAMERA, RECT_FROM_LIDAR
+    ).trust
+    np.testing.assert_allclose(half, 0.5, atol=1e-9)
+    with pytest.raises(ValueError, match="no validation sample"):
+        box.fit_trust(target[:0], bbox[:0], ids[:0], target[:0], CAMERA, RECT_FROM_LIDAR)
+
+
+def test_fit_typed_box_on_a_cache_and_the_run_file(tiny_cache, tiny_run, tmp_path):
+    from prinet.preprocess.cache import Cache
+    from prinet.train.data import part_indices
+    from prinet.train.records import read_run_record
+
+    cache = Cache(tiny_cache)
+    train = part_indices(cache, read_run_record(tiny_run).split, "train")
+    box = fit_typed_box(cache, train, (0, 1, 2, 3, 7))  # class 7 has no training sample
+    ids = cache.column("class_id")[train]
+    for i, c in enumerate((0, 1, 2, 3)):
+        rows = train[ids == c]
+        expected = BoxFit(cache.rectified_left, cache.rect_from_lidar).fit(
+            cache.column("bbox")[rows], cache.target[rows]
+        )
+        np.testing.assert_allclose(box.coef[i], expected.coef)
+    np.testing.assert_array_equal(box.coef[4], box.generic)
+    # the run's file: read back as written; another class list, or a corrupt file, is an error naming it
+    run = tmp_path / "run"
+    run.mkdir()
+    write_json(run / TYPED_BOX_FILE, {"format": FORMAT, "version": VERSION, **box.to_dict()})
+    back = run_typed_box(run, (0, 1, 2, 3, 7), cache)
+    np.testing.assert_array_equal(back.coef, box.coef)
+    with pytest.raises(ValueError, match="the run's are"):
+        run_typed_box(run, (0, 1), cache)
+    write_json(run / TYPED_BOX_FILE, {"format": FORMAT, "version": VERSION, "classes": [0], "coef": [[1.0]]})
+    with pytest.raises(ValueError, match=f"{TYPED_BOX_FILE}: not a typed box"):
+        run_typed_box(run, (0,), cache)
