@@ -32,7 +32,7 @@ from bench.timing import print_table, write_results  # noqa: E402
 from prinet.data.mmaud import open_dataset  # noqa: E402
 from prinet.deploy.edge import per_axis_rmse, run_predict  # noqa: E402
 from prinet.deploy.engine import server_engine  # noqa: E402
-from prinet.deploy.instants import LIDAR_REACH_S, answer_instants, nearest, same_instant  # noqa: E402
+from prinet.deploy.instants import LIDAR_REACH_S, answer_instants, client_cues, nearest, same_instant  # noqa: E402
 from prinet.deploy.pipeline import open_pipeline  # noqa: E402
 from prinet.score import labels_of_dataset, score_results  # noqa: E402
 from prinet.track import TrackConfig  # noqa: E402
@@ -189,7 +189,10 @@ def main() -> None:
         reach = changes.pop("lidar_reach_s", LIDAR_REACH_S)
         config = TrackConfig(motion=motion, **changes)
         t1 = time.perf_counter()
-        answers = answer_instants(fr, p_, s_, queries.times, mode, config, prior, reach)
+        cues = (
+            client_cues(result, deployment) if fr is frames else {}
+        )  # the run's classes, its box line per type
+        answers = answer_instants(fr, p_, s_, queries.times, mode, config, prior, reach, **cues)
         track_s = time.perf_counter() - t1
         score = score_results(answers.rows(), labels, answers)
         m = score["all_labels"]

@@ -240,3 +240,47 @@ def test_where_a_frame_measured_the_size_the_size_decides():
     assert plain.class_id.tolist() == [2] * 7
     with pytest.raises(ValueError, match=r"sizes: expected log_size \(7,\) with the class probabilities"):
         answer_instants(frames, pos, sigma, None, "smooth", probs=probs, classes=CLASS_IDS, log_size=log_size)
+
+
+def test_an_empty_frame_is_answered_by_its_flights_box_line_with_the_class_decided_by_then():
+    """Six frames, the first two and the last without a point: ``box_answer`` replaces exactly those, given their
+    rows among every frame and the class each mode has decided at them (test_the_frames_with_a_point_decide_the_class:
+    smooth 2 throughout, causal 7 at the first two); the frames with a point keep theirs."""
+    rng = np.random.default_rng(7)
+    frames, pos, sigma, _ = _flight(rng, n=6)
+    other, _, _, _ = _flight(rng, name="seq0002", n=2)
+    frames, pos, sigma = frames + other, np.vstack([pos, pos[:2] + 1]), np.vstack([sigma, sigma[:2]])
+    for i in (0, 1, 5, 6):
+        frames[i].empty = True
+    probs = np.array([[0.95, 0.05]] * 2 + [[0.4, 0.6]] * 4 + [[0.9, 0.1]] * 2)
+    calls = []
+
+    def box_answer(rows, positions, class_ids):
+        calls.append((rows.tolist(), class_ids.tolist()))
+        np.testing.assert_array_equal(positions, pos[rows])
+        return 100.0 + rows[:, None] + np.zeros((1, 3))  # a mark: 100 + the frame's row
+
+    def answers(mode):
+        calls.clear()
+        ans = answer_instants(
+            frames, pos, sigma, None, mode, probs=probs, classes=CLASS_IDS, box_answer=box_answer
+        )
+        return ans, sorted(calls)
+
+    for mode, expected in (
+        ("smooth", [([0, 1, 5], [2, 2, 2]), ([6], [7])]),
+        ("causal", [([0, 1, 5], [7, 7, 2]), ([6], [7])]),
+    ):
+        ans, seen = answers(mode)
+        assert seen == expected, mode
+        marked = np.isin(np.arange(8), [0, 1, 5, 6])
+        np.testing.assert_array_equal(
+            ans.frame_position[marked], 100.0 + np.flatnonzero(marked)[:, None] + np.zeros((1, 3))
+        )
+        np.testing.assert_array_equal(ans.frame_position[~marked], pos[~marked])
+    # without the class probabilities, or without a flight (none), there is no class to answer by: the frames
+    # keep the network's answers
+    none, seen = answers("none")
+    assert seen == [] and np.array_equal(none.frame_position, pos)
+    plain = answer_instants(frames, pos, sigma, None, "smooth", box_answer=box_answer)
+    assert calls == [] and np.array_equal(plain.frame_position, pos)

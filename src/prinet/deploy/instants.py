@@ -23,6 +23,10 @@ does; a query before the first frame takes the first frame's), ``none`` gives ea
 own class and probability (:func:`~prinet.track.classes.per_frame`) are in the side file beside it
 (:mod:`prinet.deploy.detail`).
 
+Where the run answers so (:mod:`prinet.train.typed_box`), a frame whose depth view is empty enters the track with
+its flight's box line (the decided class's, ``smooth`` over the whole flight, ``causal`` up to the frame) in place
+of the network's image estimate, moved towards it by the run's trust; ``none`` keeps the network's answer.
+
 Shapes: positions, sigma (N, 3) m; times (N,) s; probs (N, C) in the order of the run's class ids; log_size (N,)
 log m, NaN where unknown
 """
@@ -125,7 +129,8 @@ def answer_instants(
     the crop classifier's probabilities, which multiply the decision (``None``: none). ``box_answer``: where
     given (with ``probs``), a frame whose depth view is empty is answered by ``box_answer(rows, positions,
     class_ids)`` (its flight's box line, :mod:`prinet.train.typed_box`) before it enters the track, the class
-    its sequence decided by then (``smooth``: over every frame; ``causal``: up to it; ``none``: its own).
+    its sequence decided by then (``smooth``: over every frame; ``causal``: up to it; ``none`` has no flight to
+    decide by and keeps the network's answer).
     """
     if mode not in MODES:
         raise ValueError(f"--track: expected one of {list(MODES)}, found {mode!r}")
@@ -191,13 +196,24 @@ def track_answers(
     result, queries, deployment, mode: str = "smooth", motion: str = "cv", class_from: str = "size"
 ) -> Answers:
     """:func:`answer_instants` of a ``predict`` / ``edge`` run: ``result`` (its ``RunResult``), ``queries`` (its
-    ``Queries``), the run's prior (``deployment.sigma``) and classes; ``class_from`` one of :data:`CLASS_FROM`
-    (``size`` needs the run's size classifier, ``deployment.size_classifier``: without one the head decides)."""
-    if class_from not in CLASS_FROM:
-        raise ValueError(f"--class-from: expected one of {list(CLASS_FROM)}, found {class_from!r}")
+    ``Queries``), the run's prior (``deployment.sigma``) and its cues (:func:`client_cues`)."""
     table = deployment.sigma
     prior = (np.asarray(table.prior_m, np.float64), np.asarray(table.prior_sigma_m, np.float64))
     config = TrackConfig(motion=motion)
+    cues = client_cues(result, deployment, class_from)
+    return answer_instants(
+        result.frames, result.positions, result.sigma, queries.times, mode, config, prior, **cues
+    )
+
+
+def client_cues(result, deployment, class_from: str = "size") -> dict:
+    """The class and box-line arguments of :func:`answer_instants` for a ``predict`` / ``edge`` run's ``result``:
+    the classes, the class head's probabilities, the sizes and the size classifier's posterior, the crop
+    classifier's probabilities, and the box line per type (``deployment.typed_box``, where the run answers
+    so); ``class_from`` one of :data:`CLASS_FROM` (``size`` needs the run's size classifier,
+    ``deployment.size_classifier``: without one the head decides)."""
+    if class_from not in CLASS_FROM:
+        raise ValueError(f"--class-from: expected one of {list(CLASS_FROM)}, found {class_from!r}")
     by_size = class_from == "size" and result.probs is not None
     size = deployment.size_classifier if by_size else None
     log_size = appearance = None
@@ -219,21 +235,14 @@ def track_answers(
             rect = typed.centre_position(centre[rows], size_px[rows], class_ids, camera)
             return typed.towards(positions, rect, rect_from_lidar)
 
-    return answer_instants(
-        result.frames,
-        result.positions,
-        result.sigma,
-        queries.times,
-        mode,
-        config,
-        prior,
-        probs=result.probs,
-        classes=deployment.classes,
-        log_size=log_size,
-        posterior=None if size is None else size.posterior,
-        appearance=appearance,
-        box_answer=box_answer,
-    )
+    return {
+        "probs": result.probs,
+        "classes": deployment.classes,
+        "log_size": log_size,
+        "posterior": None if size is None else size.posterior,
+        "appearance": appearance,
+        "box_answer": box_answer,
+    }
 
 
 def order_as_template(answers: Answers, rows: list[tuple[str, float, str]]) -> Answers:
@@ -319,7 +328,7 @@ def _answer_sequence(
     t_f, pos_f, sig_f, empty_f = t_f[order], pos_f[order], sig_f[order], empty_f[order]
     size = () if sizes is None else (sizes[0][order], sizes[1])
     crop = None if class_probs is None or class_probs[2] is None else class_probs[2][order]
-    if box_answer is not None and class_probs is not None and empty_f.any():
+    if box_answer is not None and class_probs is not None and mode != "none" and empty_f.any():
         decided = _frame_classes(mode, empty_f, class_probs[0][order], *size, crop)
         ids = np.asarray(class_probs[1], np.int64)[decided[empty_f]]
         pos_f = pos_f.copy()
@@ -407,14 +416,10 @@ def _answer_classes(
 
 
 def _frame_classes(mode, empty_f, probs_f, log_size_f=None, posterior=None, appearance_f=None) -> np.ndarray:
-    """Each frame's class index as its sequence decides it by then under ``mode`` (one sequence, frames in time
-    order; see :func:`_answer_classes`). Shapes: -> (M,)"""
-    cues, one = (log_size_f, posterior, appearance_f), np.zeros(len(probs_f), np.int64)
-    if mode == "smooth":
-        return offline(probs_f, one, ~empty_f, *cues)[0]
-    if mode == "causal":
-        return online(probs_f, one, ~empty_f, *cues)[0]
-    return per_frame(probs_f, ~empty_f, *cues)[0]
+    """Each frame's class index as its sequence decides it by then under ``mode`` (``smooth`` or ``causal``; one
+    sequence, frames in time order; see :func:`_answer_classes`). Shapes: -> (M,)"""
+    decide = offline if mode == "smooth" else online
+    return decide(probs_f, np.zeros(len(probs_f), np.int64), ~empty_f, log_size_f, posterior, appearance_f)[0]
 
 
 def _rows_of(box_answer: BoxAnswer, idx: np.ndarray, rows: np.ndarray, positions, class_ids) -> np.ndarray:
@@ -472,6 +477,7 @@ __all__ = [
     "CLASS_FROM",
     "nearest",
     "order_as_template",
+    "client_cues",
     "track_answers",
     "MODES",
     "SOURCES",

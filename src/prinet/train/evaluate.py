@@ -14,7 +14,7 @@ For a cross-validation run every fold's model is evaluated too (mean ± std over
 from __future__ import annotations
 
 import logging
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +33,7 @@ from prinet.train.data import NO_NOISE, check_classes, part_indices
 from prinet.train.hardware import check_device
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics, mean_std
 from prinet.train.records import EvalResult, read_run_record
-from prinet.train.size_class import angular_size, fit_size_classifier, log_size_at
+from prinet.train.size_class import angular_size, fit_size_classifier, log_size_at, unpublished
 from prinet.train.typed_box import TypedBox, run_typed_box
 from prinet.train.uncertainty import coverage, run_sigma_table
 
@@ -150,20 +150,28 @@ def evaluate_run(
         )
         return localization_metrics(pred, target, edges_m), pred, probs
 
-    loaded = load_model(run / "best.ckpt")
-    pred, probs = predict_outputs(loaded, cache_obj, indices, noise, batch_size, device, progress)
     # Where fusion should pay off: samples whose depth view holds no LiDAR point (kept by a cache built with
     # require_points: false, or emptied by --mask-ratio); lidar_cluster falls back to box_fit on all of them.
     empty = geometric_pred["n_points"] == 0
-    crop = run_crop_classifier(run, classes) if classes else None
-    appearance = None if crop is None else crop_probs(crop, cache_obj, indices, noise)
-    typed_box = None
-    if answers_by_type(loaded) and probs is not None:
-        box, network = run_typed_box(run, classes, cache_obj, device), pred
-        pred = typed_answers(box, cache_obj, train_indices, indices, pred, probs, empty, appearance)
-        typed_box = {"answered": int(empty.sum()), **box.to_dict()}
+    answers = run_answers(
+        run,
+        load_model(run / "best.ckpt"),
+        cache_obj,
+        train_indices,
+        indices,
+        empty,
+        noise,
+        batch_size,
+        device,
+        progress,
+    )
+    pred, probs, appearance, typed_box = answers.position, answers.probs, answers.appearance, None
+    if answers.box is not None:
+        typed_box = {"answered": int(empty.sum()), **answers.box.to_dict()}
         if empty.any():
-            typed_box["network_no_points"] = localization_metrics(network[empty], target[empty], edges_m)
+            typed_box["network_no_points"] = localization_metrics(
+                answers.network[empty], target[empty], edges_m
+            )
     metrics = localization_metrics(pred, target, edges_m)
     no_points, with_points = _part(empty, pred, target, geometric_pred, edges_m), None
     if empty.any():
@@ -216,6 +224,47 @@ def evaluate_run(
     return result
 
 
+@dataclass(frozen=True)
+class RunAnswers:
+    """What the client of a run answers for a set of samples (:func:`run_answers`): ``position`` (N, 3) m, the
+    model's own ``network`` answer (the same but where ``box``, the run's
+    :class:`~prinet.train.typed_box.TypedBox`, answered the empty views; ``None`` where the run does not answer
+    so), the class head's ``probs`` and the crop classifier's ``appearance`` (N, C) (``None`` without them)."""
+
+    position: np.ndarray
+    network: np.ndarray
+    probs: np.ndarray | None
+    appearance: np.ndarray | None
+    box: TypedBox | None
+
+
+def run_answers(
+    run: Path,
+    loaded: LoadedModel,
+    cache: Cache,
+    train_indices: np.ndarray,
+    indices: np.ndarray,
+    empty: np.ndarray,
+    noise: NoiseConfig = NO_NOISE,
+    batch_size: int = 64,
+    device: str = "cpu",
+    progress: bool = False,
+) -> RunAnswers:
+    """The :class:`RunAnswers` of ``run`` (its model ``loaded``) for samples ``indices`` of ``cache`` under
+    ``noise``, whose depth views are ``empty`` (N,) under it: the model's positions and probabilities, the crop
+    classifier's, and where the run answers by type (:func:`answers_by_type`) its empty views answered by
+    their flight's box line (:func:`typed_answers`)."""
+    pred, probs = predict_outputs(loaded, cache, indices, noise, batch_size, device, progress)
+    classes = loaded.config.classes
+    crop = run_crop_classifier(run, classes) if classes else None
+    appearance = None if crop is None else crop_probs(crop, cache, indices, noise)
+    box, position = None, pred
+    if answers_by_type(loaded) and probs is not None:
+        box = run_typed_box(run, classes, cache, device)
+        position = typed_answers(box, cache, train_indices, indices, pred, probs, empty, appearance)
+    return RunAnswers(position, pred, probs, appearance, box)
+
+
 def answers_by_type(loaded: LoadedModel) -> bool:
     """Whether the run of ``loaded`` answers its empty views with its flight's box line
     (:mod:`prinet.train.typed_box`): a switch (``ModelConfig.empty_fallback``) with classes."""
@@ -240,18 +289,14 @@ def deployed_classes(
     """
     seqs = cache.sequences[indices].astype(str)
     order = np.lexsort((cache.t[indices], seqs))  # time order within each sequence
-    size = fit_size_classifier(cache, train_indices, classes)
-    angle = angular_size(cache.read(indices, ("bbox",))["bbox"], cache.rectified_left)
-    log_size = log_size_at(angle, pred_lidar, cache.rect_from_lidar)
+    sizes: tuple = (None, None)  # classes without a published size: the class head (and the crops) decide
+    if not unpublished(classes):
+        angle = angular_size(cache.read(indices, ("bbox",))["bbox"], cache.rectified_left)
+        log_size = log_size_at(angle, pred_lidar, cache.rect_from_lidar)[order]
+        sizes = (log_size, fit_size_classifier(cache, train_indices, classes).posterior)
     crop = None if appearance is None else np.asarray(appearance, np.float64)[order]
-    index, _ = track_classes.offline(
-        np.asarray(probs, np.float64)[order],
-        seqs[order],
-        np.asarray(seen)[order],
-        log_size[order],
-        size.posterior,
-        crop,
-    )
+    probs, seen = np.asarray(probs, np.float64)[order], np.asarray(seen)[order]
+    index, _ = track_classes.offline(probs, seqs[order], seen, *sizes, crop)
     out = np.empty(len(indices), np.int64)
     out[order] = np.asarray(classes, np.int64)[index]
     return out

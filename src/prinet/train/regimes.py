@@ -25,12 +25,10 @@ from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import NoiseConfig
 from prinet.train.baselines import fit_baselines, predict_baselines
 from prinet.train.checkpoint import load_model
-from prinet.train.crop_class import crop_probs, run_crop_classifier
 from prinet.train.data import part_indices
-from prinet.train.evaluate import answers_by_type, eval_tag, predict_outputs, typed_answers
+from prinet.train.evaluate import eval_tag, predict_m, run_answers
 from prinet.train.metrics import mean_std, rmse_per_axis
 from prinet.train.records import read_run_record
-from prinet.train.typed_box import run_typed_box
 
 log = logging.getLogger(__name__)
 
@@ -192,16 +190,15 @@ def predict_run(
             raise ValueError(f"{stage}: its {split} samples are not {run}'s; not the same two-stage run")
         resolve_model_config(cache, stage_record.model.config)  # other crop/depth sizes or channels: an error
         loaded = load_model(stage / "best.ckpt")
-        typed = name == OURS and answers_by_type(loaded)
-        box = run_typed_box(run, loaded.config.classes, cache, device) if typed else None
-        crop = run_crop_classifier(run, loaded.config.classes) if typed else None
         for noise, rows in rows_by_noise.items():
             t0 = time.perf_counter()
-            pred, probs = predict_outputs(loaded, cache, indices[rows], noise, device=device)
-            if box is not None:  # its empty views: the flight's box line, the flight decided under this noise
-                appearance = None if crop is None else crop_probs(crop, cache, indices[rows], noise)
+            if name == OURS:  # what its client answers (its empty views by their flight's box line)
                 empty = by_noise[noise]["n_points"] == 0
-                pred = typed_answers(box, cache, train, indices[rows], pred, probs, empty, appearance)
+                pred = run_answers(
+                    run, loaded, cache, train, indices[rows], empty, noise, device=device
+                ).position
+            else:
+                pred = predict_m(loaded, cache, indices[rows], noise, device=device)
             by_noise[noise][name] = pred
             tag, wall = eval_tag(split, noise), time.perf_counter() - t0
             log.info("  %s %s: %d samples (%.1f s)", name, tag, len(rows), wall)

@@ -3,8 +3,10 @@
 A frame's error depends mostly on two things the deployed edge and server both know: whether its depth view
 held a LiDAR point (with one the depth branch measures the range, 0.1 m; without, only the image speaks, metres)
 and how far the drone is (the box shrinks and the LiDAR thins with range). So the sigma of an estimate is a
-table over those regimes, filled from the run's own validation predictions (flights it never trained on):
-``points`` / ``no_points`` x range bins of the *predicted* range (the truth is not known at run time).
+table over those regimes, filled from the run's own validation predictions (flights it never trained on; its
+client's answers, :func:`prinet.train.evaluate.run_answers`, so the empty views' answered by their flight's box
+line where the run answers so): ``points`` / ``no_points`` x range bins of the *predicted* range (the truth is
+not known at run time).
 
 The per-bin scale is chosen so that the fractions of errors within 1 and 2 sigma are those of a Gaussian where
 possible: ``max(q68, q95 / 2)`` of ``|error|`` per axis, with q68 / q95 the 68.27 / 95.45 % quantiles. The RMS
@@ -152,16 +154,19 @@ def run_sigma_table(run: str | Path, cache: str | Path | None = None, write: boo
         return SigmaTable.from_dict(read_versioned_json(path, FORMAT, VERSION), str(path))
     from prinet.train.checkpoint import BEST, load_model
     from prinet.train.data import open_run_cache, part_indices
-    from prinet.train.evaluate import predict_m
+    from prinet.train.evaluate import run_answers
 
     to = "calibrate the per-frame sigma on the validation flights"
     record, cache_obj = open_run_cache(run, cache, UNCERTAINTY_FILE, to)
     part = "val" if record.split.sequences("val") else "test"
     indices = part_indices(cache_obj, record.split, part)
     target = cache_obj.target[indices].astype(np.float64)
-    pred = predict_m(load_model(run / BEST), cache_obj, indices)
     empty = cache_obj.column("n_points")[indices] == 0
-    train_mean = cache_obj.target[part_indices(cache_obj, record.split, "train")].astype(np.float64).mean(0)
+    train = part_indices(cache_obj, record.split, "train")
+    pred = run_answers(
+        run, load_model(run / BEST), cache_obj, train, indices, empty
+    ).position  # as the client
+    train_mean = cache_obj.target[train].astype(np.float64).mean(0)
     table = calibrate_sigma(pred, target, empty, train_mean, source=f"{part} split of {cache_obj.root}")
     if part != "val":
         log.warning("%s: no validation flights; sigma calibrated on the %s split", run, part)
