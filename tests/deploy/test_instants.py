@@ -245,7 +245,7 @@ def test_where_a_frame_measured_the_size_the_size_decides():
 def test_an_empty_frame_is_answered_by_its_flights_box_line_with_the_class_decided_by_then():
     """Six frames, the first two and the last without a point: ``box_answer`` replaces exactly those, given their
     rows among every frame and the class each mode has decided at them (test_the_frames_with_a_point_decide_the_class:
-    smooth 2 throughout, causal 7 at the first two); the frames with a point keep theirs."""
+    smooth and none 2 throughout, causal 7 at the first two); the frames with a point keep theirs."""
     rng = np.random.default_rng(7)
     frames, pos, sigma, _ = _flight(rng, n=6)
     other, _, _, _ = _flight(rng, name="seq0002", n=2)
@@ -270,6 +270,7 @@ def test_an_empty_frame_is_answered_by_its_flights_box_line_with_the_class_decid
     for mode, expected in (
         ("smooth", [([0, 1, 5], [2, 2, 2]), ([6], [7])]),
         ("causal", [([0, 1, 5], [7, 7, 2]), ([6], [7])]),
+        ("none", [([0, 1, 5], [2, 2, 2]), ([6], [7])]),  # each frame alone, by the class of its whole flight
     ):
         ans, seen = answers(mode)
         assert seen == expected, mode
@@ -278,9 +279,7 @@ def test_an_empty_frame_is_answered_by_its_flights_box_line_with_the_class_decid
             ans.frame_position[marked], 100.0 + np.flatnonzero(marked)[:, None] + np.zeros((1, 3))
         )
         np.testing.assert_array_equal(ans.frame_position[~marked], pos[~marked])
-    # without the class probabilities, or without a flight (none), there is no class to answer by: the frames
-    # keep the network's answers
-    none, seen = answers("none")
-    assert seen == [] and np.array_equal(none.frame_position, pos)
+    # without the class probabilities there is no class to answer by: the frames keep the network's answers
+    calls.clear()
     plain = answer_instants(frames, pos, sigma, None, "smooth", box_answer=box_answer)
     assert calls == [] and np.array_equal(plain.frame_position, pos)

@@ -24,8 +24,8 @@ own class and probability (:func:`~prinet.track.classes.per_frame`) are in the s
 (:mod:`prinet.deploy.detail`).
 
 Where the run answers so (:mod:`prinet.train.typed_box`), a frame whose depth view is empty enters the track with
-its flight's box line (the decided class's, ``smooth`` over the whole flight, ``causal`` up to the frame) in place
-of the network's image estimate, moved towards it by the run's trust; ``none`` keeps the network's answer.
+its flight's box line (the decided class's: ``causal`` from the frames up to it, ``smooth`` and ``none`` from the
+whole flight) in place of the network's image estimate, moved towards it by the run's trust.
 
 Shapes: positions, sigma (N, 3) m; times (N,) s; probs (N, C) in the order of the run's class ids; log_size (N,)
 log m, NaN where unknown
@@ -129,8 +129,8 @@ def answer_instants(
     the crop classifier's probabilities, which multiply the decision (``None``: none). ``box_answer``: where
     given (with ``probs``), a frame whose depth view is empty is answered by ``box_answer(rows, positions,
     class_ids)`` (its flight's box line, :mod:`prinet.train.typed_box`) before it enters the track, the class
-    its sequence decided by then (``smooth``: over every frame; ``causal``: up to it; ``none`` has no flight to
-    decide by and keeps the network's answer).
+    its sequence decided for it (``causal``: from the frames up to it; ``smooth`` and ``none``: from all of them,
+    so that ``none`` answers each frame as :func:`prinet.train.evaluate.evaluate_run` scores it).
     """
     if mode not in MODES:
         raise ValueError(f"--track: expected one of {list(MODES)}, found {mode!r}")
@@ -328,7 +328,7 @@ def _answer_sequence(
     t_f, pos_f, sig_f, empty_f = t_f[order], pos_f[order], sig_f[order], empty_f[order]
     size = () if sizes is None else (sizes[0][order], sizes[1])
     crop = None if class_probs is None or class_probs[2] is None else class_probs[2][order]
-    if box_answer is not None and class_probs is not None and mode != "none" and empty_f.any():
+    if box_answer is not None and class_probs is not None and empty_f.any():
         decided = _frame_classes(mode, empty_f, class_probs[0][order], *size, crop)
         ids = np.asarray(class_probs[1], np.int64)[decided[empty_f]]
         pos_f = pos_f.copy()
@@ -416,9 +416,10 @@ def _answer_classes(
 
 
 def _frame_classes(mode, empty_f, probs_f, log_size_f=None, posterior=None, appearance_f=None) -> np.ndarray:
-    """Each frame's class index as its sequence decides it by then under ``mode`` (``smooth`` or ``causal``; one
-    sequence, frames in time order; see :func:`_answer_classes`). Shapes: -> (M,)"""
-    decide = offline if mode == "smooth" else online
+    """Each frame's class index as its flight decides it for its box line under ``mode``: ``causal`` from the
+    frames up to it, else (``smooth``, ``none``) from all of them (one sequence, frames in time order; see
+    :func:`_answer_classes`). Shapes: -> (M,)"""
+    decide = online if mode == "causal" else offline
     return decide(probs_f, np.zeros(len(probs_f), np.int64), ~empty_f, log_size_f, posterior, appearance_f)[0]
 
 

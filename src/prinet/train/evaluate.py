@@ -7,8 +7,11 @@ result carries those of the predict-the-training-mean baseline (the ceiling) and
 (the floor the inputs allow, :mod:`prinet.train.baselines`) on the same samples, under the same interference.
 A run with a class head adds its class metrics, and those of what ``predict`` decides with the run's size
 classifier, beside the class baselines' (:func:`evaluate_classes`; :mod:`prinet.train.classify`,
-:mod:`prinet.train.size_class`).
-For a cross-validation run every fold's model is evaluated too (mean ± std over folds).
+:mod:`prinet.train.size_class`). The positions scored are those its client answers (:func:`run_answers`): a
+PRI-Net with a switch and classes answers a view left without a LiDAR point with its flight's box line
+(:mod:`prinet.train.typed_box`), the flight's class decided as ``predict`` decides it.
+For a cross-validation run every fold's model is evaluated too (mean ± std over folds; each fold's network
+alone).
 """
 
 from __future__ import annotations
@@ -226,10 +229,10 @@ def evaluate_run(
 
 @dataclass(frozen=True)
 class RunAnswers:
-    """What the client of a run answers for a set of samples (:func:`run_answers`): ``position`` (N, 3) m, the
-    model's own ``network`` answer (the same but where ``box``, the run's
-    :class:`~prinet.train.typed_box.TypedBox`, answered the empty views; ``None`` where the run does not answer
-    so), the class head's ``probs`` and the crop classifier's ``appearance`` (N, C) (``None`` without them)."""
+    """What the client of a run answers for a set of samples (:func:`run_answers`): ``position`` (N, 3) m; the
+    model's own answer ``network`` (N, 3) m, which it differs from only on the empty views that ``box`` (the
+    run's :class:`~prinet.train.typed_box.TypedBox`; ``None`` where the run does not answer so) answered; the
+    class head's ``probs`` and the crop classifier's ``appearance`` (N, C) (``None`` without them)."""
 
     position: np.ndarray
     network: np.ndarray
