@@ -12,9 +12,11 @@ the rectified camera frame, the least-squares factor on the validation flights, 
 head's trust is: :func:`prinet.train.prior.fit_image_trust`).
 
 It is an answer of the flight, not of the frame: :func:`run_typed_box` fits it for a PRI-Net run with a switch
-(``ModelConfig.empty_fallback``) and classes, kept in ``RUN/typed_box.json``; the evaluations
-(:func:`prinet.train.evaluate.evaluate_run`, :mod:`prinet.train.regimes`) apply it to the views the
-interference leaves without a point, with each flight's deployed decision under that interference.
+(``ModelConfig.empty_fallback``) and classes, kept in ``RUN/typed_box.json``. The evaluations and the sigma
+calibration (through :func:`prinet.train.evaluate.run_answers`) apply it to the views the interference leaves
+without a point, with each flight's decision under that interference; ``predict`` and ``edge``
+(:mod:`prinet.deploy.instants`) to the frames without one before they enter the track, with the class their
+track has decided.
 
 Frames: ``bbox`` box vectors of the rectified left camera (eq. (6)); positions in the LiDAR frame.
 Shapes: bbox (N, 8); class_ids (N,) int (an id not among ``classes``, e.g. -1: the line over every type)
