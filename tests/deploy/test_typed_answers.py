@@ -84,3 +84,17 @@ def test_trust_zero_answers_on_the_box_ray_at_a_types_depth(deploy_run, tmp_path
 def test_a_run_without_classes_answers_with_its_network(plain_run):
     assert evaluate_run(plain_run.run, noise=EMPTIED).typed_box is None
     assert not (plain_run.run / TYPED_BOX_FILE).exists()
+
+
+def test_evaluate_prints_the_network_beside_the_box_line(deploy_run, tmp_path, capsys):
+    from prinet.cli import main
+
+    run = linked(deploy_run.run, tmp_path / "run")
+    out = tmp_path / "eval.json"
+    assert (
+        main(["evaluate", "--run", str(run), "--mask-ratio", "1.0", "--out", str(out), "--no-progress"]) == 0
+    )
+    printed = capsys.readouterr().out
+    network = read_json(out)["typed_box"]["network_no_points"]["rmse_mean_m"]
+    line = next(x for x in printed.splitlines() if ".. its network alone" in x)
+    assert f"{network:8.4f}" in line and "answered by their flight's box line" in line

@@ -84,6 +84,15 @@ def format_table(result) -> str:
                 + " ".join(f"{r['rmse_m'][a]:8.4f}" for a in "xyz")
                 + f" {r['rmse_mean_m']:8.4f} {r['rmse_3d_m']:8.4f}"
             )
+    typed = result.typed_box
+    if typed and typed.get("network_no_points"):
+        r = typed["network_no_points"]
+        lines.append(
+            f"{'.. its network alone':>22s} "
+            + " ".join(f"{r['rmse_m'][a]:8.4f}" for a in "xyz")
+            + f" {r['rmse_mean_m']:8.4f} {r['rmse_3d_m']:8.4f}  (the {typed['answered']} views without a point are"
+            + " answered by their flight's box line)"
+        )
     if result.uncertainty:
         cal = result.uncertainty["all"]
         lines.append(
