@@ -130,8 +130,8 @@ class Deployment:
 
     @cached_property
     def typed_box(self) -> TypedBox | None:
-        """The run's box line per type (read, or fitted on its training and validation flights, on first use),
-        what the client answers a frame with an empty depth view with, its flight's class decided; ``None``
+        """The run's box line per type (read, or fitted on its training and validation flights, on first use):
+        how the client answers a frame whose depth view is empty, by the class its flight decided; ``None``
         where the run does not answer so (:func:`prinet.train.evaluate.answers_by_type`)."""
         if not answers_by_type(self.loaded):
             return None

@@ -3,10 +3,10 @@
 A frame's error depends mostly on two things the deployed edge and server both know: whether its depth view
 held a LiDAR point (with one the depth branch measures the range, 0.1 m; without, only the image speaks, metres)
 and how far the drone is (the box shrinks and the LiDAR thins with range). So the sigma of an estimate is a
-table over those regimes, filled from the run's own validation predictions (flights it never trained on; its
-client's answers, :func:`prinet.train.evaluate.run_answers`, so the empty views' answered by their flight's box
-line where the run answers so): ``points`` / ``no_points`` x range bins of the *predicted* range (the truth is
-not known at run time).
+table over those regimes, filled from the run's own validation predictions (flights it never trained on), as its
+client answers them (:func:`prinet.train.evaluate.run_answers`: the empty views by their flight's box line where
+the run answers so): ``points`` / ``no_points`` x range bins of the *predicted* range (the truth is not known at
+run time).
 
 The per-bin scale is chosen so that the fractions of errors within 1 and 2 sigma are those of a Gaussian where
 possible: ``max(q68, q95 / 2)`` of ``|error|`` per axis, with q68 / q95 the 68.27 / 95.45 % quantiles. The RMS
