@@ -75,23 +75,20 @@ def format_table(result) -> str:
             f"{name:>22s} {axes} {r['rmse_mean_m']:8.4f} {r['rmse_3d_m']:8.4f} "
             f"{r['error_median_m']:8.4f} {r['error_p95_m']:8.4f}"
         )
-    parts = [(k, getattr(result, k)) for k in ("with_points", "no_points")]
-    for name, part in parts:
+
+    def part_line(label: str, r: dict) -> str:
+        axes = " ".join(f"{r['rmse_m'][a]:8.4f}" for a in "xyz")
+        return f"{label:>22s} {axes} {r['rmse_mean_m']:8.4f} {r['rmse_3d_m']:8.4f}"
+
+    for name in ("with_points", "no_points"):
+        part = getattr(result, name)
         if part and part.get("model"):
-            r = part["model"]
-            lines.append(
-                f"{name.replace('_', ' ') + ' [' + str(part['count']) + ']':>22s} "
-                + " ".join(f"{r['rmse_m'][a]:8.4f}" for a in "xyz")
-                + f" {r['rmse_mean_m']:8.4f} {r['rmse_3d_m']:8.4f}"
-            )
+            lines.append(part_line(f"{name.replace('_', ' ')} [{part['count']}]", part["model"]))
     typed = result.typed_box
     if typed and typed.get("network_no_points"):
-        r = typed["network_no_points"]
         lines.append(
-            f"{'.. its network alone':>22s} "
-            + " ".join(f"{r['rmse_m'][a]:8.4f}" for a in "xyz")
-            + f" {r['rmse_mean_m']:8.4f} {r['rmse_3d_m']:8.4f}  (the {typed['answered']} views without a point are"
-            + " answered by their flight's box line)"
+            part_line(".. its network alone", typed["network_no_points"])
+            + f"  (the {typed['answered']} views without a point are answered by their flight's box line)"
         )
     if result.uncertainty:
         cal = result.uncertainty["all"]
