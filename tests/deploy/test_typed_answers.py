@@ -98,3 +98,19 @@ def test_evaluate_prints_the_network_beside_the_box_line(deploy_run, tmp_path, c
     network = read_json(out)["typed_box"]["network_no_points"]["rmse_mean_m"]
     line = next(x for x in printed.splitlines() if ".. its network alone" in x)
     assert f"{network:8.4f}" in line and "answered by their flight's box line" in line
+
+
+def test_the_demo_compares_the_edge_with_evaluate_on_the_frames_with_a_point():
+    from prinet.deploy.demo import dtype_table
+
+    def rmse(mean):
+        return {"x": mean, "y": mean, "z": mean, "mean": mean}
+
+    edge = {"frames": 10, "frames_per_s": 5.0, "latency_p50_ms": 1.0, "latency_p99_ms": 2.0}
+    edge |= {"rmse_m": rmse(0.9), "rmse_parts_m": {"with_points": rmse(0.08), "no_points": rmse(2.5)}}
+    deploy = {"edge": edge, "dtypes": {"f32": {"bytes_per_frame": 179.0, "rmse_m": rmse(0.9)}}}
+    last = dtype_table(deploy, 0.08).splitlines()[-1]
+    assert (
+        "on the frames with a point 0.0800 m vs offline `prinet evaluate` 0.0800 m (difference 0.0e+00 m)"
+        in last
+    )

@@ -214,7 +214,8 @@ def run(args: argparse.Namespace) -> int:
     if classes:
         print(classes)
     print(format_table(regimes, "test mean per-axis RMSE [m] by regime (ratio: PRI-Net over the best other)"))
-    print(dtype_table(deploy, results["PRI-Net"].metrics["rmse_mean_m"]))
+    ours = results["PRI-Net"]  # the frames with a point, as the server answers them
+    print(dtype_table(deploy, (ours.with_points or {}).get("model", ours.metrics)["rmse_mean_m"]))
     print(track_table(deploy["every_label"]))
     print(
         f"chart: {out / 'rmse.png'}   one flight: {out / 'flight.png'}   numbers: {out / 'demo.json'}   "

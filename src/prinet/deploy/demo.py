@@ -67,7 +67,7 @@ def deploy_step(run: Path, data: Path, onnx_dir: Path, progress: bool = False, p
         for dtype in DTYPE_ORDER[1:]:
             with LatentClient(bound[0]) as client:
                 for i, f in enumerate(frames):
-                    client.submit(i, encode_request(i, f.t, f.z, f.y_img, f.box, dtype))
+                    client.submit(i, encode_request(i, f.t, f.z, f.y_img, f.box, dtype, empty=f.empty))
                 client.drain()
                 pos = np.asarray([client.replies[i].pos for i in range(len(frames))], np.float64)
                 dtypes[dtype] = {
@@ -127,16 +127,21 @@ def track_table(every: dict) -> str:
 
 
 def dtype_table(deploy: dict, offline_rmse_mean: float) -> str:
-    """Printed lines: bytes per frame and test RMSE per dtype, and the edge's f32 RMSE against offline."""
+    """Printed lines: bytes per frame and test RMSE per dtype (the server's answers), and the edge's f32 RMSE on
+    the frames with a LiDAR point against the offline evaluation's on the same samples, ``offline_rmse_mean``
+    (the frames without one its client answers by their flight's box line, :mod:`prinet.train.typed_box`, in the
+    tracks and in ``prinet evaluate``, not the server)."""
     lines = [f"{'payload':<8s} {'bytes/frame':>11s} {'RMSE mean [m]':>14s} {'vs f32':>9s}"]
     base = deploy["dtypes"]["f32"]["rmse_m"]["mean"]
     for name, d in deploy["dtypes"].items():
         mean = d["rmse_m"]["mean"]
         lines.append(f"{name:<8s} {d['bytes_per_frame']:11.1f} {mean:14.4f} {mean - base:+9.5f}")
     e = deploy["edge"]
+    seen = (e.get("rmse_parts_m") or {}).get("with_points") or e["rmse_m"]
     lines.append(
         f"edge over loopback: {e['frames']} frames at {e['frames_per_s']:.1f} frames/s, latency p50 "
-        f"{e['latency_p50_ms']:.2f} ms p99 {e['latency_p99_ms']:.2f} ms; f32 RMSE {base:.4f} m vs offline "
-        f"`prinet evaluate` {offline_rmse_mean:.4f} m (difference {abs(base - offline_rmse_mean):.1e} m)"
+        f"{e['latency_p50_ms']:.2f} ms p99 {e['latency_p99_ms']:.2f} ms; f32 RMSE on the frames with a point "
+        f"{seen['mean']:.4f} m vs offline `prinet evaluate` {offline_rmse_mean:.4f} m (difference "
+        f"{abs(seen['mean'] - offline_rmse_mean):.1e} m)"
     )
     return "\n".join(lines)
