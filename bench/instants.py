@@ -185,14 +185,13 @@ def main() -> None:
         cases += [("offline cv, learned sigma", "smooth", "cv", frames, pos, sigmas["learned"], {})]
     cases += baseline_cases(args.run, args.split)
     rows, out = [], {}
+    cues = client_cues(result, deployment)  # the run's classes and its box line per type, for its own frames
     for name, mode, motion, fr, p_, s_, changes in cases:
         reach = changes.pop("lidar_reach_s", LIDAR_REACH_S)
         config = TrackConfig(motion=motion, **changes)
         t1 = time.perf_counter()
-        cues = (
-            client_cues(result, deployment) if fr is frames else {}
-        )  # the run's classes, its box line per type
-        answers = answer_instants(fr, p_, s_, queries.times, mode, config, prior, reach, **cues)
+        mine = cues if fr is frames else {}
+        answers = answer_instants(fr, p_, s_, queries.times, mode, config, prior, reach, **mine)
         track_s = time.perf_counter() - t1
         score = score_results(answers.rows(), labels, answers)
         m = score["all_labels"]

@@ -279,22 +279,24 @@ def deployed_classes(
     classes: tuple[int, ...],
     train_indices: np.ndarray,
     indices: np.ndarray,
+    bbox: np.ndarray,
     probs: np.ndarray,
     pred_lidar: np.ndarray,
     seen: np.ndarray,
     appearance: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Each sample's flight class as ``predict`` decides it (``--track smooth``): the size its boxes show at the
-    model's depth ``pred_lidar`` over the flight's ``seen`` samples (a LiDAR point left), the class head's
-    ``probs`` elsewhere, times the crop classifier's ``appearance`` (:func:`prinet.track.classes.offline`).
+    """Each sample's flight class as ``predict`` decides it (``--track smooth``): the size its boxes ``bbox``
+    show at the model's depth ``pred_lidar`` over the flight's ``seen`` samples (a LiDAR point left), the class
+    head's ``probs`` elsewhere, times the crop classifier's ``appearance`` (:func:`prinet.track.classes.offline`).
 
-    Shapes: indices, seen (N,); probs, appearance (N, C) in the order of ``classes``; pred_lidar (N, 3) -> (N,) ids
+    Shapes: indices, seen (N,); bbox (N, 8); probs, appearance (N, C) in the order of ``classes``; pred_lidar
+    (N, 3) -> (N,) ids
     """
     seqs = cache.sequences[indices].astype(str)
     order = np.lexsort((cache.t[indices], seqs))  # time order within each sequence
     sizes: tuple = (None, None)  # classes without a published size: the class head (and the crops) decide
     if not unpublished(classes):
-        angle = angular_size(cache.read(indices, ("bbox",))["bbox"], cache.rectified_left)
+        angle = angular_size(bbox, cache.rectified_left)
         log_size = log_size_at(angle, pred_lidar, cache.rect_from_lidar)[order]
         sizes = (log_size, fit_size_classifier(cache, train_indices, classes).posterior)
     crop = None if appearance is None else np.asarray(appearance, np.float64)[order]
@@ -321,9 +323,13 @@ def typed_answers(
     out = np.array(pred_lidar, np.float64)
     if not empty.any():
         return out
-    flight = deployed_classes(cache, box.classes, train_indices, indices, probs, out, ~empty, appearance)
-    bbox = cache.read(indices[empty], ("bbox",))["bbox"]
-    out[empty] = box.answer(out[empty], bbox, flight[empty], cache.rectified_left, cache.rect_from_lidar)
+    bbox = cache.read(indices, ("bbox",))["bbox"]
+    flight = deployed_classes(
+        cache, box.classes, train_indices, indices, bbox, probs, out, ~empty, appearance
+    )
+    out[empty] = box.answer(
+        out[empty], bbox[empty], flight[empty], cache.rectified_left, cache.rect_from_lidar
+    )
     return out
 
 
