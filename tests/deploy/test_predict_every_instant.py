@@ -121,7 +121,21 @@ def test_every_label_answered_and_score_agrees_with_evaluate(deploy_run, tmp_pat
         "test",
         "--no-progress",
     ]
-    assert main(["predict", *common, "--no-track", "--out", str(tmp_path / "frames.csv")]) == 0
+    summary = tmp_path / "frames.json"
+    assert (
+        main(
+            [
+                "predict",
+                *common,
+                "--no-track",
+                "--out",
+                str(tmp_path / "frames.csv"),
+                "--summary",
+                str(summary),
+            ]
+        )
+        == 0
+    )
     assert main(["predict", *common, "--out", str(tmp_path / "track.csv")]) == 0
     seq = _test_flight(deploy_run)
     tracked = read_results_csv(tmp_path / "track.csv")
@@ -134,8 +148,13 @@ def test_every_label_answered_and_score_agrees_with_evaluate(deploy_run, tmp_pat
     assert track["coverage"] == 1.0 and track["answered"] == track["labels"] == len(tracked)
     ev = evaluate_run(deploy_run.run, deploy_run.cache, NoiseConfig(), "test")
     assert frames["answered_labels"]["count"] == ev.metrics["count"]
+    printed = json.loads(summary.read_text())  # predict's own per-frame RMSE: what its CSV holds
     for axis in "xyz":
         assert abs(frames["answered_labels"]["rmse_m"][axis] - ev.metrics["rmse_m"][axis]) <= 1e-6
+        assert abs(printed["rmse_m"][axis] - ev.metrics["rmse_m"][axis]) <= 1e-6
+    assert ev.no_points["count"] > 0  # frames the client answers by their flight's box line
+    network = printed["rmse_parts_m"]["no_points_network"]["mean"]
+    assert network == pytest.approx(ev.typed_box["network_no_points"]["rmse_mean_m"], abs=1e-6)
     assert (tmp_path / "track.plots" / f"{seq.name}.png").stat().st_size > 10_000
     assert ev.uncertainty["all"]["count"] == ev.metrics["count"]
     crop = ev.classification["crop"]  # the run's crop classifier alone, beside what predict writes with it

@@ -68,17 +68,31 @@ def per_axis_rmse(err: np.ndarray) -> dict | None:
     return rmse | {"mean": float(np.mean(list(rmse.values())))}
 
 
-def _summary(
-    pipeline: EdgePipeline, frames: list[EdgeFrame], wall_s: float, targets: np.ndarray, positions: np.ndarray
+def rmse_summary(
+    targets: np.ndarray, positions: np.ndarray, empty: np.ndarray, network: np.ndarray | None = None
 ) -> dict:
-    n = len(frames)
+    """The summary's per-frame RMSE of answers ``positions`` (N, 3) against ``targets`` (N, 3; NaN: withheld), over
+    every labelled frame and its parts with and without a LiDAR point (``empty`` (N,)); with ``network`` (the
+    server's own answers, where the client answered the frames without a point otherwise), its RMSE there too."""
     labelled = np.isfinite(targets).all(axis=1)
-    empty = np.asarray([f.empty for f in frames], bool)
-    rmse = per_axis_rmse(positions[labelled] - targets[labelled])
     parts = {
         part: per_axis_rmse(positions[labelled & mask] - targets[labelled & mask])
         for part, mask in (("with_points", ~empty), ("no_points", empty))
     }
+    if network is not None:
+        parts["no_points_network"] = per_axis_rmse(network[labelled & empty] - targets[labelled & empty])
+    return {
+        "labelled": int(labelled.sum()),
+        "rmse_m": per_axis_rmse(positions[labelled] - targets[labelled]),
+        "rmse_parts_m": parts,
+    }
+
+
+def _summary(
+    pipeline: EdgePipeline, frames: list[EdgeFrame], wall_s: float, targets: np.ndarray, positions: np.ndarray
+) -> dict:
+    n = len(frames)
+    empty = np.asarray([f.empty for f in frames], bool)
     return {
         "frames": n,
         "empty_frames": int(empty.sum()),
@@ -86,9 +100,7 @@ def _summary(
         "wall_s": wall_s,
         "frames_per_s": n / wall_s if wall_s > 0 else None,
         "seconds": dict(pipeline.seconds),
-        "labelled": int(labelled.sum()),
-        "rmse_m": rmse,
-        "rmse_parts_m": parts,
+        **rmse_summary(targets, positions, empty),
     }
 
 
@@ -218,6 +230,10 @@ def _reply_probs(replies: list, classes: tuple[int, ...], address: str) -> np.nd
     return probs
 
 
+#: How the summary names its RMSE parts where the key does not say it plainly.
+PART_NAMES = {"no_points_network": "no points, the network alone"}
+
+
 def format_summary(summary: dict) -> str:
     """The human-readable lines of a run's summary."""
     skipped = ", ".join(f"{k} {v}" for k, v in summary["skipped"].items()) or "none"
@@ -238,7 +254,7 @@ def format_summary(summary: dict) -> str:
             f"per-frame RMSE on {summary['labelled']} labelled frames [m]: x {r['x']:.4f} y {r['y']:.4f} "
             f"z {r['z']:.4f} mean {r['mean']:.4f}"
             + "".join(
-                f"; {part.replace('_', ' ')} {p['mean']:.4f}"
+                f"; {PART_NAMES.get(part, part.replace('_', ' '))} {p['mean']:.4f}"
                 for part, p in summary["rmse_parts_m"].items()
                 if p is not None
             )

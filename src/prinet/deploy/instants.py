@@ -206,6 +206,25 @@ def track_answers(
     )
 
 
+def frame_answers(result, deployment, mode: str = "smooth", class_from: str = "size") -> np.ndarray:
+    """What the client answers at each frame of a ``predict`` / ``edge`` run (N, 3), in frame order: the server's
+    answer, except where the frame's depth view is empty and the run answers it by its flight's box line, under the
+    class ``mode`` decides for it (:func:`answer_instants`)."""
+    cues = client_cues(result, deployment, class_from)
+    if cues["box_answer"] is None or not result.empty.any():
+        return result.positions
+    mode = "causal" if mode == "causal" else "none"  # smooth decides a flight's class as none does
+    answers = answer_instants(result.frames, result.positions, result.sigma, None, mode, **cues)
+    by_seq: dict[str, list[int]] = {}
+    for i, f in enumerate(result.frames):
+        by_seq.setdefault(f.sequence, []).append(i)
+    out = np.empty((len(result.frames), 3))
+    out[np.concatenate(list(by_seq.values()))] = (
+        answers.frame_position
+    )  # the frames' own times, in that order
+    return out
+
+
 def client_cues(result, deployment, class_from: str = "size") -> dict:
     """The class and box-line arguments of :func:`answer_instants` for a ``predict`` / ``edge`` run's ``result``:
     the classes, the class head's probabilities, the sizes and the size classifier's posterior, the crop
@@ -479,6 +498,7 @@ __all__ = [
     "nearest",
     "order_as_template",
     "client_cues",
+    "frame_answers",
     "track_answers",
     "MODES",
     "SOURCES",
