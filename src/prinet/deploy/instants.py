@@ -219,9 +219,8 @@ def frame_answers(result, deployment, mode: str = "smooth", class_from: str = "s
     for i, f in enumerate(result.frames):
         by_seq.setdefault(f.sequence, []).append(i)
     out = np.empty((len(result.frames), 3))
-    out[np.concatenate(list(by_seq.values()))] = (
-        answers.frame_position
-    )  # the frames' own times, in that order
+    # the queries were the frames' own times, sequence by sequence
+    out[np.concatenate(list(by_seq.values()))] = answers.frame_position
     return out
 
 
