@@ -30,9 +30,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.timing import print_table, write_results  # noqa: E402
 from prinet.data.mmaud import open_dataset  # noqa: E402
+from prinet.deploy.client_answers import client_cues  # noqa: E402
 from prinet.deploy.edge import per_axis_rmse, run_predict  # noqa: E402
 from prinet.deploy.engine import server_engine  # noqa: E402
-from prinet.deploy.instants import LIDAR_REACH_S, answer_instants, client_cues, nearest, same_instant  # noqa: E402
+from prinet.deploy.instants import LIDAR_REACH_S, answer_instants, nearest, same_instant  # noqa: E402
 from prinet.deploy.pipeline import open_pipeline  # noqa: E402
 from prinet.score import labels_of_dataset, score_results  # noqa: E402
 from prinet.track import TrackConfig  # noqa: E402

@@ -107,16 +107,18 @@ def finish(args: argparse.Namespace, result, queries, deployment) -> int:
     """Answer the queries from the frames' estimates, write the CSV, its side file (and the summary JSON), print
     the summary."""
     from prinet.data.results import write_results_csv
+    from prinet.deploy.client_answers import client_cues, frame_answers, track_answers
     from prinet.deploy.detail import detail_path, write_detail_csv
     from prinet.deploy.edge import format_summary, rmse_summary
-    from prinet.deploy.instants import frame_answers, order_as_template, track_answers
+    from prinet.deploy.instants import order_as_template
     from prinet.storage import write_json
 
-    answers = track_answers(result, queries, deployment, args.track, args.motion, args.class_from)
+    cues = client_cues(result, deployment, args.class_from)
+    answers = track_answers(result, queries, deployment, cues, args.track, args.motion)
     if queries.rows is not None and args.track != "none":
         answers = order_as_template(answers, queries.rows)
     summary = result.summary
-    own = frame_answers(result, deployment, args.track, args.class_from)
+    own = frame_answers(result, cues, args.track)
     if own is not result.positions:  # the frames without a point answered by their flight's box line
         summary = summary | rmse_summary(result.targets, own, result.empty, network=result.positions)
     summary = summary | {

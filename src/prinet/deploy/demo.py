@@ -88,14 +88,15 @@ def deploy_step(run: Path, data: Path, onnx_dir: Path, progress: bool = False, p
 def track_step(result, queries, deployment, data: Path, plot=None) -> dict:
     """Scores over every labelled instant of the test flights of the frames alone and of both tracks."""
     from prinet.data.mmaud import open_dataset
-    from prinet.deploy.instants import track_answers
+    from prinet.deploy.client_answers import client_cues, track_answers
     from prinet.score import labels_of_dataset, score_results
     from prinet.score_plots import plot_flight
 
     labels = labels_of_dataset(open_dataset(data), list(queries.times))
     out = {}
+    cues = client_cues(result, deployment)
     for name, mode in TRACKS:
-        answers = track_answers(result, queries, deployment, mode)
+        answers = track_answers(result, queries, deployment, cues, mode)
         score = score_results(answers.rows(), labels, answers)
         out[name] = {k: score[k] for k in ("labels", "answered", "coverage", "all_labels", "by_gap_s")}
         out[name]["sources"] = answers.counts()

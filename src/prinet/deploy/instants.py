@@ -41,10 +41,8 @@ from functools import partial
 import numpy as np
 
 from prinet.data.results import ResultRow
-from prinet.geometry.camera import PinholeCamera
 from prinet.track import OnlineTracker, TrackConfig, smooth
 from prinet.track.classes import Posterior, offline, online, per_frame
-from prinet.train.size_class import log_size_at
 
 SOURCES = ("frame", "track", "extrapolated", "none")
 #: ``box_answer(rows, positions, class_ids)``: the answers (M, 3) of frames ``rows`` (M,) whose depth views are
@@ -58,8 +56,6 @@ BoxAnswer = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 #: best offline.
 LIDAR_REACH_S = 5.0
 MODES = ("smooth", "causal", "none")
-#: What decides a flight's class: its frames' sizes where measured (then the class head), or the class head alone.
-CLASS_FROM = ("size", "head")
 #: Two timestamps closer than this are one instant (results CSVs write ``repr`` floats; labels parse from names).
 SAME_INSTANT_S = 1e-4
 
@@ -160,9 +156,7 @@ def answer_instants(
     config = config or TrackConfig()
     positions = np.asarray(positions, np.float64).reshape(-1, 3)
     sigma = np.asarray(sigma, np.float64).reshape(-1, 3)
-    by_seq: dict[str, list[int]] = {}
-    for i, f in enumerate(frames):
-        by_seq.setdefault(f.sequence, []).append(i)
+    by_seq = frames_by_sequence(frames)
     if queries is None or mode == "none":
         queries = {s: np.asarray([frames[i].t for i in idx], np.float64) for s, idx in by_seq.items()}
     parts = []
@@ -192,75 +186,13 @@ def answer_instants(
     return _concat(parts)
 
 
-def track_answers(
-    result, queries, deployment, mode: str = "smooth", motion: str = "cv", class_from: str = "size"
-) -> Answers:
-    """:func:`answer_instants` of a ``predict`` / ``edge`` run: ``result`` (its ``RunResult``), ``queries`` (its
-    ``Queries``), the run's prior (``deployment.sigma``) and its cues (:func:`client_cues`)."""
-    table = deployment.sigma
-    prior = (np.asarray(table.prior_m, np.float64), np.asarray(table.prior_sigma_m, np.float64))
-    config = TrackConfig(motion=motion)
-    cues = client_cues(result, deployment, class_from)
-    return answer_instants(
-        result.frames, result.positions, result.sigma, queries.times, mode, config, prior, **cues
-    )
-
-
-def frame_answers(result, deployment, mode: str = "smooth", class_from: str = "size") -> np.ndarray:
-    """What the client answers at each frame of a ``predict`` / ``edge`` run (N, 3), in frame order: the server's
-    answer, except where the frame's depth view is empty and the run answers it by its flight's box line, under the
-    class ``mode`` decides for it (:func:`answer_instants`)."""
-    cues = client_cues(result, deployment, class_from)
-    if cues["box_answer"] is None or not result.empty.any():
-        return result.positions
-    mode = "causal" if mode == "causal" else "none"  # smooth decides a flight's class as none does
-    answers = answer_instants(result.frames, result.positions, result.sigma, None, mode, **cues)
+def frames_by_sequence(frames) -> dict[str, list[int]]:
+    """The indices of ``frames`` (``EdgeFrame``) per sequence name, in frame order: the order in which
+    :func:`answer_instants` answers the frames' own times (``queries=None``)."""
     by_seq: dict[str, list[int]] = {}
-    for i, f in enumerate(result.frames):
+    for i, f in enumerate(frames):
         by_seq.setdefault(f.sequence, []).append(i)
-    out = np.empty((len(result.frames), 3))
-    # the queries were the frames' own times, sequence by sequence
-    out[np.concatenate(list(by_seq.values()))] = answers.frame_position
-    return out
-
-
-def client_cues(result, deployment, class_from: str = "size") -> dict:
-    """The class and box-line arguments of :func:`answer_instants` for a ``predict`` / ``edge`` run's ``result``:
-    the classes, the class head's probabilities, the sizes and the size classifier's posterior, the crop
-    classifier's probabilities, and the box line per type (``deployment.typed_box``, where the run answers
-    so); ``class_from`` one of :data:`CLASS_FROM` (``size`` needs the run's size classifier,
-    ``deployment.size_classifier``: without one the head decides)."""
-    if class_from not in CLASS_FROM:
-        raise ValueError(f"--class-from: expected one of {list(CLASS_FROM)}, found {class_from!r}")
-    by_size = class_from == "size" and result.probs is not None
-    size = deployment.size_classifier if by_size else None
-    log_size = appearance = None
-    if by_size and deployment.crop_classifier is not None and result.frames:
-        appearance = np.stack([f.appearance for f in result.frames])
-    space = deployment.loaded.target_space
-    rect_from_lidar = np.reshape(space.rect_from_lidar, (4, 4))
-    if size is not None:
-        angle = [f.angular_size for f in result.frames]
-        log_size = log_size_at(angle, result.positions.reshape(-1, 3), rect_from_lidar)
-    box_answer = None
-    typed = deployment.typed_box if result.probs is not None and result.frames else None
-    if typed is not None:  # a frame without a LiDAR point: its flight's box line
-        camera = PinholeCamera(*space.camera[:4], int(space.camera[4]), int(space.camera[5]))
-        centre = np.stack([f.box for f in result.frames])
-        size_px = np.array([f.angular_size for f in result.frames]) * np.sqrt(camera.fx * camera.fy)
-
-        def box_answer(rows: np.ndarray, positions: np.ndarray, class_ids: np.ndarray) -> np.ndarray:
-            rect = typed.centre_position(centre[rows], size_px[rows], class_ids, camera)
-            return typed.towards(positions, rect, rect_from_lidar)
-
-    return {
-        "probs": result.probs,
-        "classes": deployment.classes,
-        "log_size": log_size,
-        "posterior": None if size is None else size.posterior,
-        "appearance": appearance,
-        "box_answer": box_answer,
-    }
+    return by_seq
 
 
 def order_as_template(answers: Answers, rows: list[tuple[str, float, str]]) -> Answers:
@@ -493,12 +425,9 @@ def _concat(parts: list[Answers]) -> Answers:
 
 
 __all__ = [
-    "CLASS_FROM",
     "nearest",
     "order_as_template",
-    "client_cues",
-    "frame_answers",
-    "track_answers",
+    "frames_by_sequence",
     "MODES",
     "SOURCES",
     "Answers",

@@ -1,0 +1,90 @@
+"""A ``predict`` / ``edge`` run's answers, from what its deployment gives the client.
+
+:func:`client_cues` gathers, once per run, what :func:`~prinet.deploy.instants.answer_instants` takes beside the
+server's positions: the classes and the class head's probabilities, the sizes the boxes show at those positions
+and the run's size classifier, the crop classifier's probabilities, and the box line per type where the run
+answers an empty depth view by it (:mod:`prinet.train.typed_box`). :func:`track_answers` answers the run's queries
+with them, :func:`frame_answers` each frame itself (what the summary scores).
+
+Shapes: positions (N, 3) m, in frame order
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from prinet.deploy.instants import Answers, answer_instants, frames_by_sequence
+from prinet.geometry.camera import PinholeCamera
+from prinet.track import TrackConfig
+from prinet.train.size_class import log_size_at
+
+#: What decides a flight's class: its frames' sizes where measured (then the class head), or the class head alone.
+CLASS_FROM = ("size", "head")
+
+
+def client_cues(result, deployment, class_from: str = "size") -> dict:
+    """The class and box-line arguments of :func:`answer_instants` for a ``predict`` / ``edge`` run's ``result``:
+    the classes, the class head's probabilities, the sizes and the size classifier's posterior, the crop
+    classifier's probabilities, and the box line per type (``deployment.typed_box``, where the run answers
+    so); ``class_from`` one of :data:`CLASS_FROM` (``size`` needs the run's size classifier,
+    ``deployment.size_classifier``: without one the head decides)."""
+    if class_from not in CLASS_FROM:
+        raise ValueError(f"--class-from: expected one of {list(CLASS_FROM)}, found {class_from!r}")
+    by_size = class_from == "size" and result.probs is not None
+    size = deployment.size_classifier if by_size else None
+    log_size = appearance = None
+    if by_size and deployment.crop_classifier is not None and result.frames:
+        appearance = np.stack([f.appearance for f in result.frames])
+    space = deployment.loaded.target_space
+    rect_from_lidar = np.reshape(space.rect_from_lidar, (4, 4))
+    if size is not None:
+        angle = [f.angular_size for f in result.frames]
+        log_size = log_size_at(angle, result.positions.reshape(-1, 3), rect_from_lidar)
+    box_answer = None
+    typed = deployment.typed_box if result.probs is not None and result.frames else None
+    if typed is not None:  # a frame without a LiDAR point: its flight's box line
+        camera = PinholeCamera(*space.camera[:4], int(space.camera[4]), int(space.camera[5]))
+        centre = np.stack([f.box for f in result.frames])
+        size_px = np.array([f.angular_size for f in result.frames]) * np.sqrt(camera.fx * camera.fy)
+
+        def box_answer(rows: np.ndarray, positions: np.ndarray, class_ids: np.ndarray) -> np.ndarray:
+            rect = typed.centre_position(centre[rows], size_px[rows], class_ids, camera)
+            return typed.towards(positions, rect, rect_from_lidar)
+
+    return {
+        "probs": result.probs,
+        "classes": deployment.classes,
+        "log_size": log_size,
+        "posterior": None if size is None else size.posterior,
+        "appearance": appearance,
+        "box_answer": box_answer,
+    }
+
+
+def track_answers(
+    result, queries, deployment, cues: dict, mode: str = "smooth", motion: str = "cv"
+) -> Answers:
+    """:func:`answer_instants` of a ``predict`` / ``edge`` run: ``result`` (its ``RunResult``), ``queries`` (its
+    ``Queries``), the run's prior (``deployment.sigma``) and its ``cues`` (:func:`client_cues`)."""
+    table = deployment.sigma
+    prior = (np.asarray(table.prior_m, np.float64), np.asarray(table.prior_sigma_m, np.float64))
+    config = TrackConfig(motion=motion)
+    return answer_instants(
+        result.frames, result.positions, result.sigma, queries.times, mode, config, prior, **cues
+    )
+
+
+def frame_answers(result, cues: dict, mode: str = "smooth") -> np.ndarray:
+    """What the client answers at each frame of a ``predict`` / ``edge`` run (N, 3), in frame order: the server's
+    answer, except where the frame's depth view is empty and the run answers it by its flight's box line
+    (``cues``, :func:`client_cues`), under the class ``mode`` decides for it (:func:`answer_instants`)."""
+    if cues["box_answer"] is None or not result.empty.any():
+        return result.positions
+    mode = "causal" if mode == "causal" else "none"  # smooth decides a flight's class as none does
+    answers = answer_instants(result.frames, result.positions, result.sigma, None, mode, **cues)
+    out = np.empty((len(result.frames), 3))
+    out[np.concatenate(list(frames_by_sequence(result.frames).values()))] = answers.frame_position
+    return out
+
+
+__all__ = ["CLASS_FROM", "client_cues", "frame_answers", "track_answers"]
