@@ -9,6 +9,7 @@ import torch
 
 from prinet.models.crop_class import CropClassifier
 from prinet.models.encoders import fill_black
+from prinet.models.shade import shade_cues
 from prinet.preprocess.cache import Cache
 from prinet.profiles import cache_profile
 from prinet.storage import FormatError
@@ -24,6 +25,7 @@ from prinet.train.crop_class import (
     save_crop_classifier,
     size_log_posterior,
 )
+from prinet.train.size_class import angular_size
 from tests.fixtures.synthetic_cache import class_shape, make_synthetic_cache
 
 CLASSES = (0, 1, 2, 3)
@@ -80,18 +82,50 @@ def test_the_classifier_learns_the_shapes_and_round_trips_its_file(shape_cache, 
     again = read_crop_classifier(path)
     np.testing.assert_array_equal(crop_probs(again, shape_cache, parts["test"]), probs)
     assert float(again.temperature) == pytest.approx(1 / fit["weight"])
-    # the weight is the grid's most likely product with the size's posterior, on the validation frames
+    # the two weights are the grid's most likely product with the size's posterior, on the validation frames
+    assert again.shade is not None and again.shade.weight == fit["shade_weight"]
+    np.testing.assert_array_equal(again.shade.coef, net.shade.coef)
     again.temperature.fill_(1.0)
-    left, right = (
-        torch.from_numpy(shape_cache.read(parts["val"], (v,))[v]).float() / 255 for v in ("left", "right")
-    )
+    rows = shape_cache.read(parts["val"], ("left", "right", "bbox"))
+    left, right = (torch.from_numpy(rows[v]).float() / 255 for v in ("left", "right"))
     with torch.no_grad():
         logits = again(left, right)
+    angle = angular_size(rows["bbox"].astype(np.float64), shape_cache.rectified_left)
+    shade = torch.from_numpy(
+        again.shade.log_likelihood(*shade_cues(left.numpy(), right.numpy(), angle))
+    ).float()
     labels = torch.from_numpy(shape_cache.column("class_id")[parts["val"]].astype(np.int64))
     base = size_log_posterior(shape_cache, parts["train"], parts["val"], CLASSES)
     assert base.shape == (16, 4) and (base <= 0).all()
-    losses = [float(torch.nn.functional.cross_entropy(base + w * logits, labels)) for w in WEIGHTS]
-    assert np.isclose(WEIGHTS[int(np.argmin(losses))], fit["weight"], rtol=1e-6)
+    loss = lambda v, w: float(torch.nn.functional.cross_entropy(base + v * shade + w * logits, labels))  # noqa: E731
+    losses = np.array([[loss(v, w) for w in WEIGHTS] for v in WEIGHTS])
+    i, j = np.unravel_index(int(np.argmin(losses)), losses.shape)
+    assert np.isclose(WEIGHTS[j], fit["weight"], rtol=1e-6) and WEIGHTS[i] == pytest.approx(
+        fit["shade_weight"]
+    )
+    # the crops' probabilities alone and the shade's alone multiply into the classifier's
+    again.temperature.fill_(1 / fit["weight"])
+    crops = crop_probs(again, shape_cache, parts["test"], parts=("crops",))
+    alone = crop_probs(again, shape_cache, parts["test"], parts=("shade",))
+    both = crops * alone / (crops * alone).sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(both, probs, rtol=1e-9)
+
+
+def test_a_version_1_file_reads_without_a_shade(shape_cache, tmp_path):
+    net = CropClassifier(CLASSES)
+    path = tmp_path / CROP_CLASSIFIER_FILE
+    blob = {"format": "prinet-crop-classifier", "version": 1, "classes": list(CLASSES), "fit": {}}
+    torch.save({**blob, "state_dict": net.state_dict()}, path)
+    old = read_crop_classifier(path)
+    assert old.shade is None
+    parts = _parts(shape_cache)
+    np.testing.assert_array_equal(
+        crop_probs(old, shape_cache, parts["test"]),
+        crop_probs(old, shape_cache, parts["test"], parts=("crops",)),
+    )
+    np.testing.assert_allclose(crop_probs(old, shape_cache, parts["test"], parts=("shade",)), 0.25)
+    with pytest.raises(ValueError, match="parts must be among"):
+        old.probs(torch.zeros(1, 3, 8, 8), torch.zeros(1, 3, 8, 8), [0.01], ("colour",))
 
 
 def test_the_fit_ends_with_the_plain_training_crops_batch_statistics(shape_cache):

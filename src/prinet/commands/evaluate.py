@@ -123,9 +123,10 @@ def class_lines(c: dict) -> list[str]:
         )
 
     size = c["baselines"]["size"]
-    crop = [decisions("crop classifier alone", c["crop"])] if c.get("crop") else []
+    cues = {"crop": "the crops alone", "shade": "their shade alone"}
+    crop = [decisions(name, c[key]) for key, name in cues.items() if c.get(key)]
     written = "what predict writes (size where measured, else the head" + (
-        ", times the crops)" if crop else ")"
+        ", times the crops" + (" and their shade)" if c.get("shade") else ")") if crop else ")"
     )
     deployed = [decisions(written, c["deployed"])] if c.get("deployed") else []  # none in older evaluations
     return [

@@ -41,7 +41,7 @@ class EdgeFrame:
     """One encoded frame: the results-CSV identity (sequence name, time), what goes on the wire (``empty``: no
     LiDAR point in its depth view), its label, the angle its box spans (rad; it stays on the edge: times the
     depth the server answers, the drone's size, :mod:`prinet.train.size_class`) and, for a run with a crop
-    classifier, its class probabilities from the crops (C,) (``appearance``; also edge-side,
+    classifier, its class probabilities from the crops and their shade (C,) (``appearance``; also edge-side,
     :mod:`prinet.train.crop_class`)."""
 
     sequence: str
@@ -218,13 +218,13 @@ class EdgePipeline:
         batch = batch_from_fields(fields)
         z, y_img = self.encoder(batch)
         self.seconds["encode"] += time.perf_counter() - t1
+        box, angle = record.bbox[4:6].copy(), float(angular_size(record.bbox[None], self.camera)[0])
         appearance = None
         if self.crop is not None:
             t2 = time.perf_counter()
-            appearance = self.crop.probs(batch.left, batch.right)[0].double().numpy()
+            appearance = self.crop.probs(batch.left, batch.right, [angle])[0].numpy()
             self.seconds["crop_classify"] += time.perf_counter() - t2
         name = sample.sequence.rsplit("/", 1)[-1]
-        box, angle = record.bbox[4:6].copy(), float(angular_size(record.bbox[None], self.camera)[0])
         empty = record.n_points == 0
         return EdgeFrame(name, record.t, z[0], y_img[0], box, record.target, empty, angle, appearance)
 

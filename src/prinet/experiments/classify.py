@@ -84,10 +84,13 @@ def measure(ctx: Context) -> dict:
             if all(written):
                 deployed = {d: spread([w[key]["accuracy"] for w in written]) for d, key in DECISIONS.items()}
                 confusion["what predict writes"] = first.classification["deployed"]["frame"]
-            crops = [r.classification.get("crop") for r in results]  # runs with a crop classifier
-            crop = None
-            if all(crops):
-                crop = {d: spread([c[key]["accuracy"] for c in crops]) for d, key in DECISIONS.items()}
+            cues = {}  # each cue of the runs' crop classifiers alone, where every run has it
+            for cue in ("crop", "shade"):
+                found = [r.classification.get(cue) for r in results]
+                if all(found):
+                    cues[cue] = {
+                        d: spread([c[key]["accuracy"] for c in found]) for d, key in DECISIONS.items()
+                    }
     by_k = {
         str(k): {
             d: spread([accuracies(ctx.evaluate(spec("prinet", s, k)))["model"][d] for s in range(sweep)])
@@ -112,7 +115,7 @@ def measure(ctx: Context) -> dict:
         "baselines": baselines,
         "size_flights": size_flights,
         "deployed": deployed,
-        "crop": crop,
+        **cues,
         "confusion": confusion,
         "k": list(K),
         "by_k": by_k,
@@ -148,12 +151,13 @@ def summary(metrics: dict) -> str:
     ]
     for label, row in metrics["inputs"].items():
         lines.append(f"| {label} | {' | '.join(pct(row[d]) for d in DECISIONS)} |")
-    if metrics.get("crop"):
-        row = metrics["crop"]
-        lines.append(f"| the crops alone (crop classifier) | {' | '.join(pct(row[d]) for d in DECISIONS)} |")
+    for cue, label in (("crop", "the crops alone (crop classifier)"), ("shade", "their shade alone")):
+        if metrics.get(cue):
+            lines.append(f"| {label} | {' | '.join(pct(metrics[cue][d]) for d in DECISIONS)} |")
     if metrics.get("deployed"):
         row = metrics["deployed"]
         crops = ", times the crop classifier" if metrics.get("crop") else ""
+        crops += " and the shade" if metrics.get("shade") else ""
         lines.append(
             f"| what `predict` writes (PRI-Net: the size where measured, else its head{crops}) | "
             f"{' | '.join(pct(row[d]) for d in DECISIONS)} |"

@@ -19,12 +19,16 @@ Shapes: left, right (B, 3, H, W) float in [0, 1] -> (B, C) logits / probabilitie
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
 from prinet.models.encoders import fill_black
+from prinet.models.shade import ShadeClassifier, shade_cues
 
 CHANNELS = (16, 32, 64, 64)
+#: The cues of :meth:`CropClassifier.probs`: the network on the crops, and the shade classifier.
+PARTS = ("crops", "shade")
 
 
 def _block(c_in: int, c_out: int) -> nn.Sequential:
@@ -46,6 +50,9 @@ class CropClassifier(nn.Module):
         self.drop = nn.Dropout(0.3)
         self.fc = nn.Linear(CHANNELS[-1], len(classes))
         self.register_buffer("temperature", torch.ones(()))
+        self.shade: ShadeClassifier | None = (
+            None  # the drone's shade against its sky, fitted beside the crops
+        )
 
     def forward(self, left: Tensor, right: Tensor) -> Tensor:
         """Logits (B, C), divided by the temperature."""
@@ -58,15 +65,26 @@ class CropClassifier(nn.Module):
         x = self.features(x).mean(dim=(2, 3))  # (B, 64)
         return self.fc(self.drop(x)) / self.temperature
 
-    def probs(self, left: Tensor, right: Tensor) -> Tensor:
-        """Class probabilities (B, C), in eval mode and without gradients."""
-        was = self.training
-        self.eval()
-        try:
-            with torch.inference_mode():
-                return torch.softmax(self(left, right), dim=1)
-        finally:
-            self.train(was)
+    def probs(self, left: Tensor, right: Tensor, angle=None, parts: tuple[str, ...] = PARTS) -> Tensor:
+        """Class probabilities (B, C), in eval mode and without gradients: of the crops' logits and, where the
+        classifier has a shade classifier and the boxes' angular sizes ``angle`` (B,) rad are given, its
+        weighted log-likelihoods (summed); ``parts`` picks which of :data:`PARTS` count (both by default)."""
+        unknown = set(parts) - set(PARTS)
+        if unknown or not parts:
+            raise ValueError(f"CropClassifier.probs: parts must be among {list(PARTS)}, found {list(parts)}")
+        logit = torch.zeros(len(left), len(self.classes), dtype=torch.float64)
+        if "crops" in parts:
+            was = self.training
+            self.eval()
+            try:
+                with torch.inference_mode():
+                    logit = logit + self(left, right).double()
+            finally:
+                self.train(was)
+        if "shade" in parts and self.shade is not None and angle is not None:
+            features, covariates = shade_cues(left.numpy(), right.numpy(), np.asarray(angle, np.float64))
+            logit = logit + torch.from_numpy(self.shade.log_probs(features, covariates))
+        return torch.softmax(logit, dim=1)
 
 
-__all__ = ["CropClassifier"]
+__all__ = ["PARTS", "CropClassifier"]

@@ -24,7 +24,7 @@ the mean probability 23; docs/accuracy.md, "Classification"), so this is what ``
 with; :func:`per_frame` is each frame's own decision, the same way.
 
 Given each frame's ``appearance`` (the crop classifier's probabilities, :mod:`prinet.models.crop_class`: the
-drone's shape, from a crop scaled to its box, so independent of its size), it multiplies what the rest decides:
+drone's shape and shade, from a crop scaled to its box, so independent of its size), it multiplies what the rest decides:
 per frame its own, over a track the geometric mean of its frames' up to the decision (the mean log probability:
 a track's many frames count as one, for the reason the vote is a mean). Where the size cannot tell two types
 apart (a Mavic 3 and a Phantom 4, 11 % apart) their shape does, and the other way round (an M30 and an M300).

@@ -6,10 +6,13 @@ another yaw) and one brightness scale, its learning rate annealed to zero over t
 its batch-norm statistics recomputed over the plain training crops (the running averages of the last augmented
 batches are one more draw of noise). It keeps its last epoch: picking an epoch by the validation cross-entropy
 while the rate is high picked one draw of a curve that swings 10-20 points from epoch to epoch
-(docs/accuracy.md, "Classification"). Then its weight beside the size (``1 / temperature``, a
-grid from 0) is the one under which its probabilities times the size classifier's are most likely on the
-validation frames (:func:`size_log_posterior`): the crops count for what they add to the size, and a crop that
-adds nothing (a 2-px drone, whose dot mostly repeats its size) counts for nothing.
+(docs/accuracy.md, "Classification"). Beside it, the shade classifier (:mod:`prinet.models.shade`: the drone's
+darkest level against its sky, given the sky's colour and the box's size) is fitted in closed form on the same
+training frames (:func:`fit_shade_classifier`) and kept in the same file. Then the two weights beside the size
+(the crops' ``1 / temperature`` and the shade's ``weight``, a grid from 0 each, searched together) are the ones
+under which their probabilities times the size classifier's are most likely on the validation frames
+(:func:`size_log_posterior`): each cue counts for what it adds to the size and the other (the two read the same
+pixels), and a cue that adds nothing (a 2-px drone's dot mostly repeats its size) counts for nothing.
 It reads the cache, not the position model, so a two-stage run copies its image stage's file instead of fitting
 a second (:func:`crop_stage`). The client (``predict``, ``edge``, the evaluations) runs it beside the model.
 
@@ -28,7 +31,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from prinet.models.crop_class import CropClassifier
+from prinet.models.crop_class import PARTS, CropClassifier
+from prinet.models.shade import ShadeClassifier, shade_cues
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig
 from prinet.storage import FormatError, atomic_path
@@ -38,7 +42,9 @@ from prinet.train.size_class import angular_size, fit_size_classifier, log_size_
 
 log = logging.getLogger(__name__)
 CROP_CLASSIFIER_FILE = "crop_classifier.pt"
-FORMAT, VERSION = "prinet-crop-classifier", 1
+FORMAT, VERSION = "prinet-crop-classifier", 2
+#: Versions read: 1 has no shade classifier.
+READ_VERSIONS = (1, 2)
 BATCH_SIZE = 64
 LR, WEIGHT_DECAY = 1e-3, 1e-3
 #: The crop classifier's weight beside the size, ``1 / temperature`` (0: it says nothing), the grid of its fit.
@@ -70,6 +76,37 @@ def size_log_posterior(
 def _crops(cache: Cache, indices: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
     rows = cache.read(indices, ("left", "right"))
     return torch.from_numpy(rows["left"]), torch.from_numpy(rows["right"])  # uint8 (N, 3, H, W)
+
+
+def _angles(cache: Cache, indices: np.ndarray) -> np.ndarray:
+    """The angle each sample's box spans (rad). Shapes: (N,) -> (N,)."""
+    return angular_size(cache.read(indices, ("bbox",))["bbox"].astype(np.float64), cache.rectified_left)
+
+
+def _shade_cues(cache: Cache, indices: np.ndarray, crops=None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`shade_cues` of samples ``indices`` (their plain crops, or ``crops`` as read), 256 at a time."""
+    left, right = _crops(cache, indices) if crops is None else crops
+    angle = _angles(cache, indices)
+    parts = [
+        shade_cues(left[i : i + 256].numpy() / 255.0, right[i : i + 256].numpy() / 255.0, angle[i : i + 256])
+        for i in range(0, len(angle), 256)
+    ]
+    if not parts:
+        return np.zeros((0, 6)), np.zeros((0, 3))
+    return np.concatenate([f for f, _ in parts]), np.concatenate([c for _, c in parts])
+
+
+def fit_shade_classifier(cache: Cache, train_indices: np.ndarray, classes) -> ShadeClassifier | None:
+    """The :class:`ShadeClassifier` of ``classes`` fitted on training samples ``train_indices`` of ``cache`` (their
+    flights its flight spread); ``None`` where a class has fewer than 2 training flights."""
+    train_indices = np.asarray(train_indices)
+    features, covariates = _shade_cues(cache, train_indices)
+    ids = cache.column("class_id").astype(np.int64)[train_indices]
+    try:
+        return ShadeClassifier.fit(classes, features, covariates, ids, cache.sequences[train_indices])
+    except ValueError as exc:
+        log.info("no shade classifier: %s", exc)
+        return None
 
 
 def _logits(net: CropClassifier, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
@@ -150,14 +187,28 @@ def fit_crop_classifier(
             if len(yv):
                 curve.append(float((_logits(net, *val_crops).argmax(1) == yv).float().mean()))
     _settle_batch_norm(net, cache, train_indices)
+    net.shade = fit_shade_classifier(cache, train_indices, classes)
     accuracy = cross_entropy = None
+    shade_weight = None if net.shade is None else 1.0
     if len(yv):
         logits = _logits(net, *val_crops)
         base = size_log_posterior(cache, train_indices, val_indices, classes)
-        losses = [float(F.cross_entropy(base + w * logits, yv)) for w in WEIGHTS]
-        weight = float(WEIGHTS[int(np.argmin(losses))])
+        shade = torch.zeros_like(base)
+        if net.shade is not None:
+            shade = torch.from_numpy(
+                net.shade.log_likelihood(*_shade_cues(cache, val_indices, val_crops))
+            ).float()
+        # both weights at once: the shade and the crops read the same pixels, so each counts for what it adds
+        shade_grid = WEIGHTS if net.shade is not None else np.zeros(1)
+        losses = np.array(
+            [[float(F.cross_entropy(base + v * shade + w * logits, yv)) for w in WEIGHTS] for v in shade_grid]
+        )
+        i, j = np.unravel_index(int(np.argmin(losses)), losses.shape)
+        weight = float(WEIGHTS[j])
         net.temperature.fill_(1.0 / weight if weight > 0 else math.inf)
-        accuracy, cross_entropy = float((logits.argmax(1) == yv).float().mean()), min(losses)
+        if net.shade is not None:
+            net.shade.weight = shade_weight = float(shade_grid[i])
+        accuracy, cross_entropy = float((logits.argmax(1) == yv).float().mean()), float(losses[i, j])
     net.eval()
     fit = {
         "epochs": epochs,
@@ -168,21 +219,29 @@ def fit_crop_classifier(
         "val_cross_entropy": cross_entropy,
         "val_accuracy_by_epoch": curve,
         "weight": 1.0 / float(net.temperature),
+        "shade_weight": shade_weight,
     }
     log.info("crop classifier: %s", {k: v for k, v in fit.items() if k != "val_accuracy_by_epoch"})
     return net, fit
 
 
 def crop_probs(
-    net: CropClassifier, cache: Cache, indices: np.ndarray, noise: NoiseConfig | None = None
+    net: CropClassifier,
+    cache: Cache,
+    indices: np.ndarray,
+    noise: NoiseConfig | None = None,
+    parts: tuple[str, ...] = PARTS,
 ) -> np.ndarray:
-    """The classifier's probabilities of samples ``indices``, their crops under ``noise`` (the evaluation's
-    occlusion squares; default none) as :class:`CacheDataset` reads them. Shapes: (N,) -> (N, C) float64."""
+    """The classifier's probabilities of samples ``indices`` (:meth:`CropClassifier.probs`, the cues ``parts``),
+    their crops under ``noise`` (the evaluation's occlusion squares; default none) as :class:`CacheDataset`
+    reads them. Shapes: (N,) -> (N, C) float64."""
     data = CacheDataset(cache, indices, noise=noise or NoiseConfig())
+    angle = _angles(cache, np.asarray(indices))
     out = [np.zeros((0, len(net.classes)))]
     for start in range(0, len(data), 256):
-        batch = data.__getitems__(list(range(start, min(start + 256, len(data)))))
-        out.append(net.probs(batch.left, batch.right).double().numpy())
+        rows = list(range(start, min(start + 256, len(data))))
+        batch = data.__getitems__(rows)
+        out.append(net.probs(batch.left, batch.right, angle[rows], parts).numpy())
     return np.concatenate(out)
 
 
@@ -194,6 +253,7 @@ def save_crop_classifier(path: str | Path, net: CropClassifier, fit: Mapping) ->
         "classes": list(net.classes),
         "fit": dict(fit),
         "state_dict": net.state_dict(),
+        "shade": None if net.shade is None else net.shade.to_dict(),
     }
     with atomic_path(path) as tmp:
         torch.save(blob, tmp)
@@ -210,13 +270,22 @@ def read_crop_classifier(path: str | Path) -> CropClassifier:
         raise FormatError(
             f"{path}: unreadable crop classifier, truncated or corrupt ({type(exc).__name__})"
         ) from None
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT or blob.get("version") != VERSION:
-        raise FormatError(f"{path}: not a {FORMAT} file of version {VERSION}")
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT or blob.get("version") not in READ_VERSIONS:
+        raise FormatError(f"{path}: not a {FORMAT} file of version {' or '.join(map(str, READ_VERSIONS))}")
     net = CropClassifier(tuple(int(c) for c in blob["classes"]))
     try:
         net.load_state_dict(blob["state_dict"])
     except (RuntimeError, KeyError, TypeError) as exc:
         raise FormatError(f"{path}: its weights do not fit a crop classifier ({exc})") from None
+    if blob.get("shade") is not None:
+        try:
+            net.shade = ShadeClassifier.from_dict(blob["shade"], str(path))
+        except ValueError as exc:
+            raise FormatError(str(exc)) from None
+        if net.shade.classes != net.classes:
+            raise FormatError(
+                f"{path}: shade classes {list(net.shade.classes)}, the crops' {list(net.classes)}"
+            )
     return net.eval()
 
 
@@ -255,6 +324,7 @@ __all__ = [
     "crop_probs",
     "crop_stage",
     "fit_crop_classifier",
+    "fit_shade_classifier",
     "read_crop_classifier",
     "run_crop_classifier",
     "save_crop_classifier",

@@ -17,7 +17,7 @@ alone).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -188,7 +188,17 @@ def evaluate_run(
     if classes:
         lidar_pos, reason = geometric_pred["lidar_cluster"], geometric_pred["reason"]
         classification = evaluate_classes(
-            cache_obj, classes, train_indices, indices, probs, pred, lidar_pos, reason, edges_m, appearance
+            cache_obj,
+            classes,
+            train_indices,
+            indices,
+            probs,
+            pred,
+            lidar_pos,
+            reason,
+            edges_m,
+            appearance,
+            answers.cues,
         )
     result = EvalResult(
         run=str(run.resolve()),
@@ -232,13 +242,15 @@ class RunAnswers:
     """What the client of a run answers for a set of samples (:func:`run_answers`): ``position`` (N, 3) m; the
     model's own answer ``network`` (N, 3) m, which it differs from only on the empty views that ``box`` (the
     run's :class:`~prinet.train.typed_box.TypedBox`; ``None`` where the run does not answer so) answered; the
-    class head's ``probs`` and the crop classifier's ``appearance`` (N, C) (``None`` without them)."""
+    class head's ``probs`` and the crop classifier's ``appearance`` (N, C) (``None`` without them), and each
+    of its cues alone (``cues``: ``crop`` the network on the crops, ``shade`` their shade where it has one)."""
 
     position: np.ndarray
     network: np.ndarray
     probs: np.ndarray | None
     appearance: np.ndarray | None
     box: TypedBox | None
+    cues: dict = field(default_factory=dict)
 
 
 def run_answers(
@@ -260,12 +272,18 @@ def run_answers(
     pred, probs = predict_outputs(loaded, cache, indices, noise, batch_size, device, progress)
     classes = loaded.config.classes
     crop = run_crop_classifier(run, classes) if classes else None
-    appearance = None if crop is None else crop_probs(crop, cache, indices, noise)
+    cues, appearance = {}, None
+    if crop is not None:
+        cues["crop"] = crop_probs(crop, cache, indices, noise, ("crops",))
+        if crop.shade is not None:
+            cues["shade"] = crop_probs(crop, cache, indices, noise, ("shade",))
+        appearance = np.prod(list(cues.values()), axis=0)  # the classifier's probabilities: its cues' product
+        appearance /= appearance.sum(axis=1, keepdims=True)
     box, position = None, pred
     if answers_by_type(loaded) and probs is not None:
         box = run_typed_box(run, classes, cache, device)
         position = typed_answers(box, cache, train_indices, indices, pred, probs, empty, appearance)
-    return RunAnswers(position, pred, probs, appearance, box)
+    return RunAnswers(position, pred, probs, appearance, box, cues)
 
 
 def answers_by_type(loaded: LoadedModel) -> bool:
@@ -344,6 +362,7 @@ def evaluate_classes(
     reason: np.ndarray,
     edges_m: tuple[float, ...] = DEFAULT_RANGE_EDGES_M,
     appearance: np.ndarray | None = None,
+    cues: dict | None = None,
 ) -> dict | None:
     """The ``classification`` entry of an evaluation of samples ``indices``; None when none carries a class id.
 
@@ -351,8 +370,8 @@ def evaluate_classes(
     from the cache, range the true range, the samples with a LiDAR point left under this evaluation's
     interference trusted); ``deployed``, the same of what ``predict`` and ``edge`` decide (the run's size
     classifier on the size its boxes show at the model's depth ``pred_lidar``, on the trusted samples; the head
-    elsewhere; times the run's crop classifier's probabilities ``appearance``, where it has one); ``crop``, the
-    crop classifier alone (where given); and ``baselines``: ``majority`` and ``size`` (a
+    elsewhere; times the run's crop classifier's probabilities ``appearance``, where it has one); each of the
+    crop classifier's ``cues`` alone (``crop``: its network on the crops, ``shade``: their shade; where given); and ``baselines``: ``majority`` and ``size`` (a
     :class:`~prinet.train.size_class.SizeClassifier` alone, on the depth of the ``lidar_cluster`` positions
     ``lidar_cluster_lidar``; where it fell back to ``box_fit``, ``reason`` >= 0, the depth came from the box size
     itself, so the size classifier answers the majority class and ``no_depth`` counts those evaluated samples),
@@ -395,8 +414,9 @@ def evaluate_classes(
         },
     }
     out = {"classes": list(classes), **model, "deployed": deployed, "baselines": baselines}
-    if crop is not None:
-        out["crop"] = sequence_metrics(true[order], crop, seqs[order], classes, range_m[order], edges_m)
+    for name, cue in (cues or {}).items():
+        cue = np.asarray(cue, np.float64)[order]
+        out[name] = sequence_metrics(true[order], cue, seqs[order], classes, range_m[order], edges_m)
     return out
 
 
