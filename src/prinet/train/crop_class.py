@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 
 from prinet.models.crop_class import PARTS, CropClassifier
-from prinet.models.shade import ShadeClassifier, shade_cues
+from prinet.models.shade import N_COVARIATES, N_FEATURES, ShadeClassifier, shade_cues
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig
 from prinet.storage import FormatError, atomic_path
@@ -92,7 +92,7 @@ def _shade_cues(cache: Cache, indices: np.ndarray, crops=None) -> tuple[np.ndarr
         for i in range(0, len(angle), 256)
     ]
     if not parts:
-        return np.zeros((0, 6)), np.zeros((0, 3))
+        return np.zeros((0, N_FEATURES)), np.zeros((0, N_COVARIATES))
     return np.concatenate([f for f, _ in parts]), np.concatenate([c for _, c in parts])
 
 
