@@ -12,7 +12,9 @@ Four blocks of ``Conv 3x3 -> BatchNorm -> ReLU -> MaxPool 2x2`` (16, 32, 64, 64 
 right crops stacked (6 channels; black pixels filled as the stereo encoder fills them,
 :func:`~prinet.models.encoders.fill_black`), a global mean pool, dropout 0.3 and a linear layer to C logits,
 divided by ``temperature`` (the inverse of its weight beside the size, fitted on the validation flights,
-:mod:`prinet.train.crop_class`: a crop that adds nothing to the size gives uniform probabilities).
+:mod:`prinet.train.crop_class`: a crop that adds nothing to the size gives uniform probabilities). Its
+``shade`` (:mod:`prinet.models.shade`: the drone's darkest level against its sky, given the sky's colour and the
+box's size; fitted and weighed beside it) adds its log-likelihoods to those logits in :meth:`CropClassifier.probs`.
 
 Shapes: left, right (B, 3, H, W) float in [0, 1] -> (B, C) logits / probabilities in the order of ``classes``
 """
@@ -50,9 +52,8 @@ class CropClassifier(nn.Module):
         self.drop = nn.Dropout(0.3)
         self.fc = nn.Linear(CHANNELS[-1], len(classes))
         self.register_buffer("temperature", torch.ones(()))
-        self.shade: ShadeClassifier | None = (
-            None  # the drone's shade against its sky, fitted beside the crops
-        )
+        # the drone's shade against its sky (:mod:`prinet.models.shade`), fitted beside the crops
+        self.shade: ShadeClassifier | None = None
 
     def forward(self, left: Tensor, right: Tensor) -> Tensor:
         """Logits (B, C), divided by the temperature."""
