@@ -17,6 +17,7 @@ from prinet.track import classes as track_classes
 from prinet.train.crop_class import (
     CROP_CLASSIFIER_FILE,
     WEIGHTS,
+    crop_cues,
     crop_probs,
     crop_stage,
     fit_crop_classifier,
@@ -108,6 +109,10 @@ def test_the_classifier_learns_the_shapes_and_round_trips_its_file(shape_cache, 
     crops = crop_probs(again, shape_cache, parts["test"], parts=("crops",))
     alone = crop_probs(again, shape_cache, parts["test"], parts=("shade",))
     both = crops * alone / (crops * alone).sum(axis=1, keepdims=True)
+    cues = crop_cues(again, shape_cache, parts["test"])  # the same two, in one pass
+    assert list(cues) == ["crop", "shade"]
+    np.testing.assert_array_equal(cues["crop"], crops)
+    np.testing.assert_array_equal(cues["shade"], alone)
     np.testing.assert_allclose(both, probs, rtol=1e-9)
 
 

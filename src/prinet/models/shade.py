@@ -56,11 +56,13 @@ def _view_cues(view: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     edge_h, edge_w = max(1, H // 10), max(1, W // 10)
     ring[edge_h:-edge_h, edge_w:-edge_w] = False
     in_ring = np.where(missing[:, :, ring], np.nan, view[:, :, ring])  # (B, C, R)
-    everywhere = np.where(missing, np.nan, view).reshape(B, C, -1)
     with warnings.catch_warnings():  # an all-NaN row (a view without a pixel) is answered NaN: unknown
         warnings.simplefilter("ignore", RuntimeWarning)
         sky = np.nanmedian(in_ring, axis=2)  # (B, C)
-        sky = np.where(np.isnan(sky), np.nanmedian(everywhere, axis=2), sky)
+        no_ring = np.isnan(sky).any(axis=1)  # the ring all missing: the sky is the median of what is left
+        if no_ring.any():
+            rest = np.where(missing[no_ring], np.nan, view[no_ring]).reshape(int(no_ring.sum()), C, -1)
+            sky[no_ring] = np.nanmedian(rest, axis=2)
     filled = np.where(missing, np.nan_to_num(sky, nan=1.0)[:, :, None, None], view)
     qh, qw = H // 4, W // 4
     centre = filled[:, :, qh : H - qh, qw : W - qw]  # (B, C, H/2, W/2)

@@ -78,15 +78,10 @@ def _crops(cache: Cache, indices: np.ndarray) -> tuple[torch.Tensor, torch.Tenso
     return torch.from_numpy(rows["left"]), torch.from_numpy(rows["right"])  # uint8 (N, 3, H, W)
 
 
-def _angles(cache: Cache, indices: np.ndarray) -> np.ndarray:
-    """The angle each sample's box spans (rad). Shapes: (N,) -> (N,)."""
-    return angular_size(cache.read(indices, ("bbox",))["bbox"].astype(np.float64), cache.rectified_left)
-
-
 def _shade_cues(cache: Cache, indices: np.ndarray, crops=None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`shade_cues` of samples ``indices`` (their plain crops, or ``crops`` as read), 256 at a time."""
     left, right = _crops(cache, indices) if crops is None else crops
-    angle = _angles(cache, indices)
+    angle = angular_size(cache.read(indices, ("bbox",))["bbox"].astype(np.float64), cache.rectified_left)
     parts = [
         shade_cues(left[i : i + 256].numpy() / 255.0, right[i : i + 256].numpy() / 255.0, angle[i : i + 256])
         for i in range(0, len(angle), 256)
@@ -225,6 +220,21 @@ def fit_crop_classifier(
     return net, fit
 
 
+def _probs_of_parts(
+    net: CropClassifier, cache: Cache, indices: np.ndarray, noise, part_sets
+) -> list[np.ndarray]:
+    """:meth:`CropClassifier.probs` of samples ``indices`` for each of ``part_sets``, the crops read once, 256
+    at a time, under ``noise`` as :class:`CacheDataset` reads them. Shapes: (N,) -> each (N, C) float64."""
+    data = CacheDataset(cache, indices, noise=noise or NoiseConfig())
+    out = [[np.zeros((0, len(net.classes)))] for _ in part_sets]
+    for start in range(0, len(data), 256):
+        batch = data.__getitems__(list(range(start, min(start + 256, len(data)))))
+        angle = angular_size(batch.bbox.double().numpy(), cache.rectified_left)
+        for parts, probs in zip(part_sets, out):
+            probs.append(net.probs(batch.left, batch.right, angle, parts).numpy())
+    return [np.concatenate(probs) for probs in out]
+
+
 def crop_probs(
     net: CropClassifier,
     cache: Cache,
@@ -235,14 +245,16 @@ def crop_probs(
     """The classifier's probabilities of samples ``indices`` (:meth:`CropClassifier.probs`, the cues ``parts``),
     their crops under ``noise`` (the evaluation's occlusion squares; default none) as :class:`CacheDataset`
     reads them. Shapes: (N,) -> (N, C) float64."""
-    data = CacheDataset(cache, indices, noise=noise or NoiseConfig())
-    angle = _angles(cache, np.asarray(indices))
-    out = [np.zeros((0, len(net.classes)))]
-    for start in range(0, len(data), 256):
-        rows = list(range(start, min(start + 256, len(data))))
-        batch = data.__getitems__(rows)
-        out.append(net.probs(batch.left, batch.right, angle[rows], parts).numpy())
-    return np.concatenate(out)
+    return _probs_of_parts(net, cache, indices, noise, [parts])[0]
+
+
+def crop_cues(
+    net: CropClassifier, cache: Cache, indices: np.ndarray, noise: NoiseConfig | None = None
+) -> dict[str, np.ndarray]:
+    """Each cue of the classifier alone, read in one pass: ``crop`` (its network on the crops) and, where it has
+    one, ``shade``; their product, renormalised, is :func:`crop_probs`. Shapes: (N,) -> each (N, C) float64."""
+    names = {"crop": ("crops",), **({"shade": ("shade",)} if net.shade is not None else {})}
+    return dict(zip(names, _probs_of_parts(net, cache, indices, noise, list(names.values()))))
 
 
 def save_crop_classifier(path: str | Path, net: CropClassifier, fit: Mapping) -> None:
@@ -321,6 +333,7 @@ def crop_stage(
 
 __all__ = [
     "CROP_CLASSIFIER_FILE",
+    "crop_cues",
     "crop_probs",
     "crop_stage",
     "fit_crop_classifier",

@@ -31,7 +31,7 @@ from prinet.track import classes as track_classes
 from prinet.train.baselines import BASELINES, FALLBACK_REASONS, evaluate_baselines
 from prinet.train.checkpoint import LoadedModel, load_model
 from prinet.train.classify import class_metrics, majority_class, per_sequence, sequence_metrics
-from prinet.train.crop_class import crop_probs, run_crop_classifier
+from prinet.train.crop_class import crop_cues, run_crop_classifier
 from prinet.train.data import NO_NOISE, check_classes, part_indices
 from prinet.train.hardware import check_device
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics, mean_std
@@ -274,9 +274,7 @@ def run_answers(
     crop = run_crop_classifier(run, classes) if classes else None
     cues, appearance = {}, None
     if crop is not None:
-        cues["crop"] = crop_probs(crop, cache, indices, noise, ("crops",))
-        if crop.shade is not None:
-            cues["shade"] = crop_probs(crop, cache, indices, noise, ("shade",))
+        cues = crop_cues(crop, cache, indices, noise)
         appearance = np.prod(list(cues.values()), axis=0)  # the classifier's probabilities: its cues' product
         appearance /= appearance.sum(axis=1, keepdims=True)
     box, position = None, pred
