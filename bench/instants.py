@@ -174,9 +174,10 @@ def main() -> None:
         cases += [
             (f"online cv, reach {reach:g} s", "causal", "cv", frames, pos, sig, {"lidar_reach_s": reach})
         ]
-    cases += [
-        ("offline cv, points only", "smooth", "cv", [frames[i] for i in keep], pos[keep], sig[keep], {})
-    ]
+    for mode, name in (("smooth", "offline"), ("causal", "online")):
+        cases += [
+            (f"{name} cv, points only", mode, "cv", [frames[i] for i in keep], pos[keep], sig[keep], {})
+        ]
     cases += [("offline cv, one sigma", "smooth", "cv", frames, pos, points_sigma, {})]
     sigmas = {"calibrated": sig}
     if args.split != "val":  # the learned head trains on the validation flights

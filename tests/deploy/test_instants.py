@@ -71,6 +71,25 @@ def test_no_track_answers_the_frames_alone_and_causal_is_the_online_tracker():
     assert (causal.source[13:] == "extrapolated").all()
 
 
+def test_causal_frames_without_a_point_are_provisional():
+    """A flight that starts without a point: its image-only frames answer their own instants, and from the first
+    frame with a point on, the causal track is the one of the frames with a point alone."""
+    rng = np.random.default_rng(5)
+    frames, pos, sigma, _ = _flight(rng, n=12)
+    t = np.array([f.t for f in frames])
+    for i in (0, 1):
+        frames[i].empty = True
+    pos[:2] += [3.0, -2.0, 4.0]  # the image-only frames share their error
+    sigma[:2] = 2.0
+    causal = answer_instants(frames, pos, sigma, {"seq0001": t}, "causal", TrackConfig())
+    image, lidar = OnlineTracker(TrackConfig()), OnlineTracker(TrackConfig())
+    for i in range(12):
+        want = (image if i < 2 else lidar).update(t[i], pos[i], sigma[i])
+        np.testing.assert_array_equal(causal.position[i], want.position[0])
+    assert causal.track.tolist() == [0, 0] + [1] * 10
+    np.testing.assert_array_equal(causal.empty, [True, True] + [False] * 10)
+
+
 def test_an_outlier_is_gated_and_flagged():
     rng = np.random.default_rng(2)
     frames, pos, sigma, truth = _flight(rng, n=40)

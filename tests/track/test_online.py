@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -79,6 +81,49 @@ def test_update_returns_the_filtered_state_and_the_gate_decision():
     ahead = tracker.answer([0.1, 0.5, 3.0])
     assert ahead.source.tolist() == ["frame", "extrapolated", "extrapolated"]
     assert (np.diff(ahead.sigma[:, 0]) > 0).all()
+
+
+def test_provisional_estimates_answer_but_never_enter_the_state_the_plain_ones_update():
+    rng = np.random.default_rng(11)
+    t = np.arange(30) * 0.1
+    truth = np.stack([2.0 * t, 10.0 - t, 20.0 + 0.5 * t], axis=1)
+    pos, sigma = truth + rng.normal(0.0, 0.1, (30, 3)), np.full((30, 3), 0.1)
+    image = np.zeros(30, bool)
+    image[10:14] = True  # an image-only stretch, 2 m off on x with a sigma of 1 m: it shares its error
+    pos[image, 0] += 2.0
+    sigma[image] = 1.0
+    mixed, plain, forked = OnlineTracker(), OnlineTracker(), None
+    for k in range(30):
+        got = mixed.update(t[k], pos[k], sigma[k], provisional=image[k])
+        if image[k]:  # while they last: a copy of the plain state, given the provisional estimates since it
+            forked = copy.deepcopy(plain) if forked is None else forked
+            want, now = forked.update(t[k], pos[k], sigma[k]), forked.answer(t[k] + 0.05)
+        else:
+            forked = None
+            want, now = plain.update(t[k], pos[k], sigma[k]), plain.answer(t[k] + 0.05)
+        np.testing.assert_array_equal(got.position, want.position)
+        np.testing.assert_array_equal(got.sigma, want.sigma)
+        np.testing.assert_array_equal(mixed.answer(t[k] + 0.05).position, now.position)
+        assert got.track_id.tolist() == want.track_id.tolist() == [0]
+    # the plain state coasted over the stretch: fed as plain estimates, the stretch pulls it (the control)
+    control = OnlineTracker()
+    for k in range(30):
+        control.update(t[k], pos[k], sigma[k])
+    assert not np.array_equal(control.answer(t[-1]).position, mixed.answer(t[-1]).position)
+
+
+def test_a_track_started_by_provisional_estimates_yields_to_the_first_plain_one():
+    tracker = OnlineTracker()
+    first = tracker.update(0.0, [3.0, 0.0, 20.0], [1.0, 1.0, 1.0], provisional=True)
+    assert first.track_id.tolist() == [0] and not first.rejected[0]
+    tracker.update(0.1, [3.2, 0.0, 20.0], [1.0, 1.0, 1.0], provisional=True)
+    lidar = tracker.update(0.2, [0.0, 0.0, 20.0], [0.1, 0.1, 0.1])
+    # a new track at the LiDAR estimate (velocity from the prior alone, not from 3 m in 0.1 s), a new id
+    np.testing.assert_allclose(lidar.position, [[0.0, 0.0, 20.0]])
+    assert lidar.track_id.tolist() == [1]
+    fresh = OnlineTracker()
+    fresh.update(0.2, [0.0, 0.0, 20.0], [0.1, 0.1, 0.1])
+    np.testing.assert_array_equal(tracker.answer(0.7).position, fresh.answer(0.7).position)
 
 
 def test_online_misuse_errors():

@@ -25,7 +25,9 @@ own class and probability (:func:`~prinet.track.classes.per_frame`) are in the s
 
 Where the run answers so (:mod:`prinet.train.typed_box`), a frame whose depth view is empty enters the track with
 its flight's box line (the decided class's: ``causal`` from the frames up to it, ``smooth`` and ``none`` from the
-whole flight) in place of the network's image estimate, moved towards it by the run's trust.
+whole flight) in place of the network's image estimate, moved towards it by the run's trust. Under ``causal``
+a frame without a point is a provisional estimate of the track (:class:`~prinet.track.OnlineTracker`): it answers
+until the next frame with a point, which updates the state it never entered.
 
 Shapes: positions, sigma (N, 3) m; times (N,) s; probs (N, C) in the order of the run's class ids; log_size (N,)
 log m, NaN where unknown
@@ -306,7 +308,7 @@ def _answer_sequence(
             rejected[use] = ans.rejected
         else:
             pos, sig, source, track, gap, rejected[use] = _causal(
-                t_f[use], pos_f[use], sig_f[use], query_t, config
+                t_f[use], pos_f[use], sig_f[use], empty_f[use], query_t, config
             )
         gated[has] = rejected[at[has]]
     pos, sig, source = np.array(pos, np.float64), np.array(sig, np.float64), np.asarray(source, object)
@@ -384,11 +386,13 @@ def _gaps(t_f: np.ndarray, query_t: np.ndarray) -> np.ndarray:
     return np.abs(query_t - t_f[nearest(t_f, query_t)])
 
 
-def _causal(t_f, pos_f, sig_f, query_t, config):
+def _causal(t_f, pos_f, sig_f, empty_f, query_t, config):
     """The online filter as a live edge runs it: each query answered from the frames up to its time, and a query
     before the sequence's first frame (which no frame up to it answers) at that frame, as soon as it arrives: its
     estimate, ``extrapolated`` back with the sigma the filter gives the same gap forward. A live edge answers
-    those instants late by that gap; every other answer is on time."""
+    those instants late by that gap; every other answer is on time. The frames without a point (``empty_f``) are
+    the tracker's provisional estimates (:class:`OnlineTracker`): they answer until the next frame with one,
+    which updates the state they never entered."""
     n = len(query_t)
     pos, sig = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
     source = np.full(n, "none", object)
@@ -398,7 +402,7 @@ def _causal(t_f, pos_f, sig_f, query_t, config):
     q_order = np.argsort(query_t, kind="stable")
     # the queries before the first frame (t_f holds at least one: a sequence without frames never gets here)
     early = q_order[: np.searchsorted(query_t[q_order], t_f[0] - SAME_INSTANT_S, side="left")]
-    rejected[0] = bool(tracker.update(t_f[0], pos_f[0], sig_f[0]).rejected[0])
+    rejected[0] = bool(tracker.update(t_f[0], pos_f[0], sig_f[0], empty_f[0]).rejected[0])
     if len(early):
         lag = t_f[0] - query_t[early]  # (E,) s
         at, grown = tracker.answer(t_f[0]), tracker.answer(t_f[0] + lag)
@@ -407,7 +411,7 @@ def _causal(t_f, pos_f, sig_f, query_t, config):
     j = 1
     for q in q_order[len(early) :]:
         while j < len(t_f) and t_f[j] <= query_t[q] + SAME_INSTANT_S:
-            rejected[j] = bool(tracker.update(t_f[j], pos_f[j], sig_f[j]).rejected[0])
+            rejected[j] = bool(tracker.update(t_f[j], pos_f[j], sig_f[j], empty_f[j]).rejected[0])
             j += 1
         a = tracker.answer(max(query_t[q], t_f[j - 1]))  # a frame up to SAME_INSTANT_S late is this instant's
         pos[q], sig[q], source[q] = a.position[0], a.sigma[0], a.source[0]

@@ -15,6 +15,7 @@ same estimates answers at the same times.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -282,16 +283,25 @@ class OnlineTracker:
 
     ``update`` returns the filtered answer at the estimate's time with ``rejected`` (1,) saying whether the
     gate turned it away (decided then: a later re-initialisation does not revise it).
+
+    A ``provisional`` estimate (an image-only frame, whose error a flight's frames share) goes into a copy of the
+    state, which answers until the next plain estimate; that one updates the state the provisional ones never
+    entered (coasted over them, or a new track where it has none). Fed as plain estimates, a flight's first
+    image-only frames start the track and the first LiDAR frame after them, metres away and 0.1-0.2 s later,
+    reads as a velocity of metres per second that the track then carries (``bench/instants.py``,
+    docs/accuracy.md, "Every instant").
     """
 
     def __init__(self, config: TrackConfig | None = None):
         self.config = TrackConfig() if config is None else config
         self._engine = _Engine(self.config)
+        self._side: _Engine | None = None  # the state with the provisional estimates since the last plain one
         self._t_last = -np.inf
         self._count = 0
 
-    def update(self, t: float, pos, sigma) -> TrackAnswer:
-        """Feed one estimate. Shapes: t scalar s, pos (3,) m, sigma (3,) m -> TrackAnswer (N = M = 1)."""
+    def update(self, t: float, pos, sigma, provisional: bool = False) -> TrackAnswer:
+        """Feed one estimate (``provisional``: see the class docstring). Shapes: t scalar s, pos (3,) m, sigma
+        (3,) m -> TrackAnswer (N = M = 1)."""
         where = "OnlineTracker.update"
         if np.ndim(t) != 0:
             raise ValueError(f"{where}: t: expected a scalar, found shape {np.shape(t)}")
@@ -304,7 +314,12 @@ class OnlineTracker:
         if t < self._t_last:
             raise ValueError(f"{where}: t: expected >= the previous estimate's {self._t_last}, found {t}")
         self._t_last = t
-        eng = self._engine
+        if provisional and self._side is None:
+            self._side = copy.deepcopy(self._engine)
+        elif not provisional and self._side is not None:  # track ids stay unique across both states
+            self._engine.n_tracks = max(self._engine.n_tracks, self._side.n_tracks)
+            self._side = None
+        eng = self._answering
         accepted = eng.process(self._count, t, p, s * s)
         self._count += 1
         if accepted:  # the answer at an accepted estimate is the updated state itself
@@ -322,6 +337,10 @@ class OnlineTracker:
             answer.rejected, answer.estimate_track_id = np.ones(1, bool), np.full(1, -1, np.int64)
         return answer
 
+    @property
+    def _answering(self) -> _Engine:
+        return self._engine if self._side is None else self._side
+
     def answer(self, t) -> TrackAnswer:
         """Filtered predictions at times not before the latest accepted estimate ("extrapolated" past it).
 
@@ -329,7 +348,7 @@ class OnlineTracker:
         """
         query_t = check_times("OnlineTracker.answer", "t", np.atleast_1d(np.asarray(t, np.float64)))
         answer = empty_answer(query_t.shape[0], 0)
-        eng = self._engine
+        eng = self._answering
         if eng.track < 0:
             return answer
         if (query_t < eng.t_acc - FRAME_TOL_S).any():
