@@ -371,8 +371,9 @@ def evaluate_classes(
     elsewhere; times the run's crop classifier's probabilities ``appearance``, where it has one); each of the
     crop classifier's ``cues`` alone (``crop``: its network on the crops, ``shade``: their shade; where given);
     and ``baselines``: ``majority`` and ``size`` (a :class:`~prinet.train.size_class.SizeClassifier` alone, on the
-    depth of the ``lidar_cluster`` positions ``lidar_cluster_lidar``; where it fell back to ``box_fit``, ``reason`` >= 0, the depth came from the box size
-    itself, so the size classifier answers the majority class and ``no_depth`` counts those evaluated samples),
+    depth of the ``lidar_cluster`` positions ``lidar_cluster_lidar``; where it fell back to ``box_fit``,
+    ``reason`` >= 0, the depth came from the box size itself, so the size classifier answers the majority class
+    and ``no_depth`` counts those evaluated samples),
     each a :func:`~prinet.train.classify.class_metrics` on the same samples; ``size`` also holds its flight
     decision (``predict_sequences``) as ``track_offline`` and ``sequences``.
 
