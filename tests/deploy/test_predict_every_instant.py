@@ -11,6 +11,7 @@ from prinet.cli import main
 from prinet.data.mmaud import open_dataset
 from prinet.data.results import read_results_csv
 from prinet.deploy.detail import read_detail_csv
+from prinet.train.crop_class import run_crop_classifier
 
 
 def _test_flight(deploy_run):
@@ -159,3 +160,5 @@ def test_every_label_answered_and_score_agrees_with_evaluate(deploy_run, tmp_pat
     assert ev.uncertainty["all"]["count"] == ev.metrics["count"]
     crop = ev.classification["crop"]  # the run's crop classifier alone, beside what predict writes with it
     assert crop["frame"]["count"] == ev.classification["deployed"]["frame"]["count"] == ev.metrics["count"]
+    net = run_crop_classifier(deploy_run.run, tuple(ev.classification["classes"]))
+    assert crop["weight"] == pytest.approx(1 / float(net.temperature))  # read at weight 1, its weight beside

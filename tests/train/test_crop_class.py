@@ -109,11 +109,27 @@ def test_the_classifier_learns_the_shapes_and_round_trips_its_file(shape_cache, 
     crops = crop_probs(again, shape_cache, parts["test"], parts=("crops",))
     alone = crop_probs(again, shape_cache, parts["test"], parts=("shade",))
     both = crops * alone / (crops * alone).sum(axis=1, keepdims=True)
-    cues = crop_cues(again, shape_cache, parts["test"])  # the same two, in one pass
-    assert list(cues) == ["crop", "shade"]
-    np.testing.assert_array_equal(cues["crop"], crops)
-    np.testing.assert_array_equal(cues["shade"], alone)
     np.testing.assert_allclose(both, probs, rtol=1e-9)
+    # in one pass: the classifier's probabilities, and each cue's own reading at weight 1, whatever its weight
+    appearance, cues = crop_cues(again, shape_cache, parts["test"])
+    np.testing.assert_array_equal(appearance, probs)
+    assert list(cues) == ["crop", "shade"]
+    again.temperature.fill_(1.0)
+    again.shade.weight = 1.0
+    at_one = {
+        "crop": crop_probs(again, shape_cache, parts["test"], parts=("crops",)),
+        "shade": crop_probs(again, shape_cache, parts["test"], parts=("shade",)),
+    }
+    for name in cues:
+        np.testing.assert_allclose(cues[name], at_one[name], rtol=1e-9)
+        assert not np.allclose(cues[name], 0.25)
+    # both weighed 0 beside the size: they say nothing to the decision, and still read what they read
+    again.temperature.fill_(float("inf"))
+    again.shade.weight = 0.0
+    appearance, cues = crop_cues(again, shape_cache, parts["test"])
+    np.testing.assert_allclose(appearance, 0.25)
+    for name in cues:
+        np.testing.assert_allclose(cues[name], at_one[name], rtol=1e-9)
 
 
 def test_a_version_1_file_reads_without_a_shade(shape_cache, tmp_path):

@@ -123,8 +123,13 @@ def class_lines(c: dict) -> list[str]:
         )
 
     size = c["baselines"]["size"]
+
+    def alone(name: str, m: dict) -> str:  # a cue's own reading; its weight beside the size, where recorded
+        weight = m.get("weight")
+        return name if weight is None else f"{name} (its weight beside the size: {weight:.2f})"
+
     cues = {"crop": "the crops alone", "shade": "their shade alone"}
-    crop = [decisions(name, c[key]) for key, name in cues.items() if c.get(key)]
+    crop = [decisions(alone(name, c[key]), c[key]) for key, name in cues.items() if c.get(key)]
     written = "what predict writes (size where measured, else the head" + (
         ", times the crops" + (" and their shade)" if c.get("shade") else ")") if crop else ")"
     )

@@ -151,7 +151,10 @@ def summary(metrics: dict) -> str:
     ]
     for label, row in metrics["inputs"].items():
         lines.append(f"| {label} | {' | '.join(pct(row[d]) for d in DECISIONS)} |")
-    for cue, label in (("crop", "the crops alone (crop classifier)"), ("shade", "their shade alone")):
+    for cue, label in (
+        ("crop", "the crops alone (crop classifier, at weight 1)"),
+        ("shade", "their shade alone (at weight 1)"),
+    ):
         if metrics.get(cue):
             lines.append(f"| {label} | {' | '.join(pct(metrics[cue][d]) for d in DECISIONS)} |")
     if metrics.get("deployed"):

@@ -55,8 +55,8 @@ class CropClassifier(nn.Module):
         # the drone's shade against its sky (:mod:`prinet.models.shade`), fitted beside the crops
         self.shade: ShadeClassifier | None = None
 
-    def forward(self, left: Tensor, right: Tensor) -> Tensor:
-        """Logits (B, C), divided by the temperature."""
+    def logits(self, left: Tensor, right: Tensor) -> Tensor:
+        """The network's own logits (B, C), before the temperature."""
         if left.ndim != 4 or left.shape != right.shape or left.shape[1] != 3:
             raise ValueError(
                 f"CropClassifier: expected left and right crops (B, 3, H, W) of one shape, found "
@@ -64,12 +64,20 @@ class CropClassifier(nn.Module):
             )
         x = torch.cat([fill_black(left), fill_black(right)], dim=1)  # (B, 6, H, W)
         x = self.features(x).mean(dim=(2, 3))  # (B, 64)
-        return self.fc(self.drop(x)) / self.temperature
+        return self.fc(self.drop(x))
 
-    def probs(self, left: Tensor, right: Tensor, angle=None, parts: tuple[str, ...] = PARTS) -> Tensor:
+    def forward(self, left: Tensor, right: Tensor) -> Tensor:
+        """Logits (B, C), divided by the temperature."""
+        return self.logits(left, right) / self.temperature
+
+    def probs(
+        self, left: Tensor, right: Tensor, angle=None, parts: tuple[str, ...] = PARTS, weighted: bool = True
+    ) -> Tensor:
         """Class probabilities (B, C), in eval mode and without gradients: of the crops' logits and, where the
         classifier has a shade classifier and the boxes' angular sizes ``angle`` (B,) rad are given, its
-        weighted log-likelihoods (summed); ``parts`` picks which of :data:`PARTS` count (both by default)."""
+        weighted log-likelihoods (summed); ``parts`` picks which of :data:`PARTS` count (both by default).
+        ``weighted`` False reads each cue as if it were alone, at weight 1 (the crops before the temperature, the
+        shade's own likelihoods): what a cue reads, where its weight beside the size may be 0."""
         unknown = set(parts) - set(PARTS)
         if unknown or not parts:
             raise ValueError(f"CropClassifier.probs: parts must be among {list(PARTS)}, found {list(parts)}")
@@ -79,12 +87,12 @@ class CropClassifier(nn.Module):
             self.eval()
             try:
                 with torch.inference_mode():
-                    logit = logit + self(left, right).double()
+                    logit = logit + (self(left, right) if weighted else self.logits(left, right)).double()
             finally:
                 self.train(was)
         if "shade" in parts and self.shade is not None and angle is not None:
             features, covariates = shade_cues(left.numpy(), right.numpy(), np.asarray(angle, np.float64))
-            logit = logit + torch.from_numpy(self.shade.log_probs(features, covariates))
+            logit = logit + torch.from_numpy(self.shade.log_probs(features, covariates, weighted))
         return torch.softmax(logit, dim=1)
 
 

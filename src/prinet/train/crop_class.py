@@ -221,17 +221,18 @@ def fit_crop_classifier(
 
 
 def _probs_of_parts(
-    net: CropClassifier, cache: Cache, indices: np.ndarray, noise, part_sets
+    net: CropClassifier, cache: Cache, indices: np.ndarray, noise, readings
 ) -> list[np.ndarray]:
-    """:meth:`CropClassifier.probs` of samples ``indices`` for each of ``part_sets``, the crops read once, 256
-    at a time, under ``noise`` as :class:`CacheDataset` reads them. Shapes: (N,) -> each (N, C) float64."""
+    """:meth:`CropClassifier.probs` of samples ``indices`` for each ``(parts, weighted)`` of ``readings``, the
+    crops read once, 256 at a time, under ``noise`` as :class:`CacheDataset` reads them.
+    Shapes: (N,) -> each (N, C) float64."""
     data = CacheDataset(cache, indices, noise=noise or NoiseConfig())
-    out = [[np.zeros((0, len(net.classes)))] for _ in part_sets]
+    out = [[np.zeros((0, len(net.classes)))] for _ in readings]
     for start in range(0, len(data), 256):
         batch = data.__getitems__(list(range(start, min(start + 256, len(data)))))
         angle = angular_size(batch.bbox.double().numpy(), cache.rectified_left)
-        for parts, probs in zip(part_sets, out):
-            probs.append(net.probs(batch.left, batch.right, angle, parts).numpy())
+        for (parts, weighted), probs in zip(readings, out):
+            probs.append(net.probs(batch.left, batch.right, angle, parts, weighted).numpy())
     return [np.concatenate(probs) for probs in out]
 
 
@@ -245,16 +246,20 @@ def crop_probs(
     """The classifier's probabilities of samples ``indices`` (:meth:`CropClassifier.probs`, the cues ``parts``),
     their crops under ``noise`` (the evaluation's occlusion squares; default none) as :class:`CacheDataset`
     reads them. Shapes: (N,) -> (N, C) float64."""
-    return _probs_of_parts(net, cache, indices, noise, [parts])[0]
+    return _probs_of_parts(net, cache, indices, noise, [(parts, True)])[0]
 
 
 def crop_cues(
     net: CropClassifier, cache: Cache, indices: np.ndarray, noise: NoiseConfig | None = None
-) -> dict[str, np.ndarray]:
-    """Each cue of the classifier alone, read in one pass: ``crop`` (its network on the crops) and, where it has
-    one, ``shade``; their product, renormalised, is :func:`crop_probs`. Shapes: (N,) -> each (N, C) float64."""
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """In one pass over the crops: the classifier's probabilities (:func:`crop_probs`), and each cue's own
+    reading alone, at weight 1 (``crop``: its network; ``shade``, where it has one: its likelihoods), for the
+    reports: a cue weighed 0 beside the size says nothing in the first, and what it reads is still worth
+    knowing. Shapes: (N,) -> (N, C), each (N, C) float64."""
     names = {"crop": ("crops",), **({"shade": ("shade",)} if net.shade is not None else {})}
-    return dict(zip(names, _probs_of_parts(net, cache, indices, noise, list(names.values()))))
+    readings = [(PARTS, True)] + [(parts, False) for parts in names.values()]
+    probs, *alone = _probs_of_parts(net, cache, indices, noise, readings)
+    return probs, dict(zip(names, alone))
 
 
 def save_crop_classifier(path: str | Path, net: CropClassifier, fit: Mapping) -> None:

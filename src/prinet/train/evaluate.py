@@ -199,6 +199,7 @@ def evaluate_run(
             edges_m,
             appearance,
             answers.cues,
+            answers.cue_weights,
         )
     result = EvalResult(
         run=str(run.resolve()),
@@ -243,7 +244,9 @@ class RunAnswers:
     model's own answer ``network`` (N, 3) m, which it differs from only on the empty views that ``box`` (the
     run's :class:`~prinet.train.typed_box.TypedBox`; ``None`` where the run does not answer so) answered; the
     class head's ``probs`` and the crop classifier's ``appearance`` (N, C) (``None`` without them), and each
-    of its cues alone (``cues``: ``crop`` the network on the crops, ``shade`` their shade where it has one)."""
+    of its cues alone, at weight 1 (``cues``: ``crop`` the network on the crops, ``shade`` their shade where it
+    has one; :func:`~prinet.train.crop_class.crop_cues`) with the weight each has in ``appearance``
+    (``cue_weights``)."""
 
     position: np.ndarray
     network: np.ndarray
@@ -251,6 +254,7 @@ class RunAnswers:
     appearance: np.ndarray | None
     box: TypedBox | None
     cues: dict = field(default_factory=dict)
+    cue_weights: dict = field(default_factory=dict)
 
 
 def run_answers(
@@ -272,16 +276,17 @@ def run_answers(
     pred, probs = predict_outputs(loaded, cache, indices, noise, batch_size, device, progress)
     classes = loaded.config.classes
     crop = run_crop_classifier(run, classes) if classes else None
-    cues, appearance = {}, None
+    cues, weights, appearance = {}, {}, None
     if crop is not None:
-        cues = crop_cues(crop, cache, indices, noise)
-        appearance = np.prod(list(cues.values()), axis=0)  # the classifier's probabilities: its cues' product
-        appearance /= appearance.sum(axis=1, keepdims=True)
+        appearance, cues = crop_cues(crop, cache, indices, noise)
+        weights = {"crop": 1.0 / float(crop.temperature)}
+        if crop.shade is not None:
+            weights["shade"] = crop.shade.weight
     box, position = None, pred
     if answers_by_type(loaded) and probs is not None:
         box = run_typed_box(run, classes, cache, device)
         position = typed_answers(box, cache, train_indices, indices, pred, probs, empty, appearance)
-    return RunAnswers(position, pred, probs, appearance, box, cues)
+    return RunAnswers(position, pred, probs, appearance, box, cues, weights)
 
 
 def answers_by_type(loaded: LoadedModel) -> bool:
@@ -361,6 +366,7 @@ def evaluate_classes(
     edges_m: tuple[float, ...] = DEFAULT_RANGE_EDGES_M,
     appearance: np.ndarray | None = None,
     cues: dict | None = None,
+    cue_weights: dict | None = None,
 ) -> dict | None:
     """The ``classification`` entry of an evaluation of samples ``indices``; None when none carries a class id.
 
@@ -369,7 +375,8 @@ def evaluate_classes(
     interference trusted); ``deployed``, the same of what ``predict`` and ``edge`` decide (the run's size
     classifier on the size its boxes show at the model's depth ``pred_lidar``, on the trusted samples; the head
     elsewhere; times the run's crop classifier's probabilities ``appearance``, where it has one); each of the
-    crop classifier's ``cues`` alone (``crop``: its network on the crops, ``shade``: their shade; where given);
+    crop classifier's ``cues`` alone (``crop``: its network on the crops, ``shade``: their shade; where given, at
+    weight 1; their weights in ``appearance``, ``cue_weights``, as ``weight``);
     and ``baselines``: ``majority`` and ``size`` (a :class:`~prinet.train.size_class.SizeClassifier` alone, on the
     depth of the ``lidar_cluster`` positions ``lidar_cluster_lidar``; where it fell back to ``box_fit``,
     ``reason`` >= 0, the depth came from the box size itself, so the size classifier answers the majority class
@@ -416,6 +423,7 @@ def evaluate_classes(
     for name, cue in (cues or {}).items():
         cue = np.asarray(cue, np.float64)[order]
         out[name] = sequence_metrics(true[order], cue, seqs[order], classes, range_m[order], edges_m)
+        out[name]["weight"] = (cue_weights or {}).get(name)
     return out
 
 
