@@ -33,6 +33,11 @@ CHANNELS = (16, 32, 64, 64)
 PARTS = ("crops", "shade")
 
 
+def _check_parts(parts: tuple[str, ...]) -> None:
+    if set(parts) - set(PARTS) or not parts:
+        raise ValueError(f"CropClassifier.probs: parts must be among {list(PARTS)}, found {list(parts)}")
+
+
 def _block(c_in: int, c_out: int) -> nn.Sequential:
     return nn.Sequential(
         nn.Conv2d(c_in, c_out, 3, padding=1), nn.BatchNorm2d(c_out), nn.ReLU(), nn.MaxPool2d(2)
@@ -70,30 +75,41 @@ class CropClassifier(nn.Module):
         """Logits (B, C), divided by the temperature."""
         return self.logits(left, right) / self.temperature
 
-    def probs(
-        self, left: Tensor, right: Tensor, angle=None, parts: tuple[str, ...] = PARTS, weighted: bool = True
-    ) -> Tensor:
-        """Class probabilities (B, C), in eval mode and without gradients: of the crops' logits and, where the
-        classifier has a shade classifier and the boxes' angular sizes ``angle`` (B,) rad are given, its
-        weighted log-likelihoods (summed); ``parts`` picks which of :data:`PARTS` count (both by default).
-        ``weighted`` False reads each cue as if it were alone, at weight 1 (the crops before the temperature, the
-        shade's own likelihoods): what a cue reads, where its weight beside the size may be 0."""
-        unknown = set(parts) - set(PARTS)
-        if unknown or not parts:
-            raise ValueError(f"CropClassifier.probs: parts must be among {list(PARTS)}, found {list(parts)}")
-        logit = torch.zeros(len(left), len(self.classes), dtype=torch.float64)
-        if "crops" in parts:
-            was = self.training
-            self.eval()
-            try:
-                with torch.inference_mode():
-                    logit = logit + (self(left, right) if weighted else self.logits(left, right)).double()
-            finally:
-                self.train(was)
-        if "shade" in parts and self.shade is not None and angle is not None:
+    def cue_scores(self, left: Tensor, right: Tensor, angle=None) -> dict[str, Tensor]:
+        """Each cue's own class scores (B, C) float64, at weight 1, in eval mode and without gradients:
+        ``crops``, the network's logits before the temperature, and, where the classifier has a shade classifier
+        and the boxes' angular sizes ``angle`` (B,) rad are given, ``shade``, its log-likelihoods."""
+        was = self.training
+        self.eval()
+        try:
+            with torch.inference_mode():
+                scores = {"crops": self.logits(left, right).double()}
+        finally:
+            self.train(was)
+        if self.shade is not None and angle is not None:
             features, covariates = shade_cues(left.numpy(), right.numpy(), np.asarray(angle, np.float64))
-            logit = logit + torch.from_numpy(self.shade.log_probs(features, covariates, weighted))
+            scores["shade"] = torch.from_numpy(self.shade.log_likelihood(features, covariates))
+        return scores
+
+    def combine(
+        self, scores: dict[str, Tensor], parts: tuple[str, ...] = PARTS, weighted: bool = True
+    ) -> Tensor:
+        """Class probabilities (B, C) of the cues ``parts`` of :meth:`cue_scores`, summed: each at its weight
+        beside the size (the crops divided by the temperature, the shade times its ``weight``), or with
+        ``weighted`` False each at weight 1, what a cue reads alone (where its weight may be 0)."""
+        _check_parts(parts)
+        logit = torch.zeros_like(scores["crops"])
+        if "crops" in parts:
+            logit = logit + (scores["crops"] / self.temperature.double() if weighted else scores["crops"])
+        if "shade" in parts and "shade" in scores:
+            logit = logit + (self.shade.weight if weighted else 1.0) * scores["shade"]
         return torch.softmax(logit, dim=1)
+
+    def probs(self, left: Tensor, right: Tensor, angle=None, parts: tuple[str, ...] = PARTS) -> Tensor:
+        """Class probabilities (B, C), each cue at its weight: :meth:`combine` of :meth:`cue_scores` (``parts``
+        picks which of :data:`PARTS` count, both by default)."""
+        _check_parts(parts)  # before the network runs
+        return self.combine(self.cue_scores(left, right, angle), parts)
 
 
 __all__ = ["PARTS", "CropClassifier"]

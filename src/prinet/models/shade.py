@@ -148,10 +148,9 @@ class ShadeClassifier:
             out[known, i] = -0.5 * np.einsum("ni,ij,nj->n", r, precision, r)
         return out
 
-    def log_probs(self, features: np.ndarray, covariates: np.ndarray, weighted: bool = True) -> np.ndarray:
-        """The log-likelihoods times ``weight`` (``weighted`` False: times 1), normalised over the classes.
-        Shapes: (N, 6), (N, 3) -> (N, C)."""
-        logit = (self.weight if weighted else 1.0) * self.log_likelihood(features, covariates)
+    def log_probs(self, features: np.ndarray, covariates: np.ndarray) -> np.ndarray:
+        """The weighted log-likelihoods, normalised over the classes. Shapes: (N, 6), (N, 3) -> (N, C)."""
+        logit = self.weight * self.log_likelihood(features, covariates)
         logit -= logit.max(axis=1, keepdims=True)
         return logit - np.log(np.exp(logit).sum(axis=1, keepdims=True))
 

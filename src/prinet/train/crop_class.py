@@ -223,16 +223,17 @@ def fit_crop_classifier(
 def _probs_of_parts(
     net: CropClassifier, cache: Cache, indices: np.ndarray, noise, readings
 ) -> list[np.ndarray]:
-    """:meth:`CropClassifier.probs` of samples ``indices`` for each ``(parts, weighted)`` of ``readings``, the
-    crops read once, 256 at a time, under ``noise`` as :class:`CacheDataset` reads them.
+    """:meth:`CropClassifier.combine` of samples ``indices`` for each ``(parts, weighted)`` of ``readings``, the
+    crops read and their cues scored once, 256 at a time, under ``noise`` as :class:`CacheDataset` reads them.
     Shapes: (N,) -> each (N, C) float64."""
     data = CacheDataset(cache, indices, noise=noise or NoiseConfig())
     out = [[np.zeros((0, len(net.classes)))] for _ in readings]
     for start in range(0, len(data), 256):
         batch = data.__getitems__(list(range(start, min(start + 256, len(data)))))
         angle = angular_size(batch.bbox.double().numpy(), cache.rectified_left)
+        scores = net.cue_scores(batch.left, batch.right, angle)
         for (parts, weighted), probs in zip(readings, out):
-            probs.append(net.probs(batch.left, batch.right, angle, parts, weighted).numpy())
+            probs.append(net.combine(scores, parts, weighted).numpy())
     return [np.concatenate(probs) for probs in out]
 
 
