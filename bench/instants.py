@@ -5,7 +5,8 @@ per-frame sigma's calibration; the tracker's cost per frame against the edge's.
 The frames go through the model once (``run_predict``, every paired frame, the no-point ones too); each answer is
 scored against every label as ``prinet score`` does (an unanswered label takes the nearest answer). Beside the
 default (the run's calibrated sigma table): ``points only`` tracks only the frames with a LiDAR point (what the
-library answered before no-point frames went through the model), ``one sigma`` gives every frame the with-point
+library answered before no-point frames went through the model), ``no bearing`` leaves the no-point frames the track
+does not take in out of the answers at their instants (what it answered before their bearing was fused), ``one sigma`` gives every frame the with-point
 sigma (the track trusts an image-only frame as much as a LiDAR one), ``learned sigma`` takes the sigma of a small
 heteroscedastic head (an MLP over the latent z, the empty flag and the estimate's range) trained with the Gaussian
 negative log-likelihood on the validation flights' errors of the frozen model, the alternative to the calibrated
@@ -179,6 +180,8 @@ def main() -> None:
             (f"{name} cv, points only", mode, "cv", [frames[i] for i in keep], pos[keep], sig[keep], {})
         ]
     cases += [("offline cv, one sigma", "smooth", "cv", frames, pos, points_sigma, {})]
+    for mode, name in (("smooth", "offline"), ("causal", "online")):  # the empty frames left out answer nothing
+        cases += [(f"{name} cv, no bearing", mode, "cv", frames, pos, sig, {"bearing": None})]
     sigmas = {"calibrated": sig}
     if args.split != "val":  # the learned head trains on the validation flights
         _, _, val_queries = open_pipeline(args.run, args.data, part="val")
@@ -189,10 +192,13 @@ def main() -> None:
     rows, out = [], {}
     cues = client_cues(result, deployment)  # the run's classes and its box line per type, for its own frames
     for name, mode, motion, fr, p_, s_, changes in cases:
+        changes = dict(changes)
         reach = changes.pop("lidar_reach_s", LIDAR_REACH_S)
+        mine = cues if fr is frames else {}
+        if "bearing" in changes:
+            mine = mine | {"bearing": changes.pop("bearing")}
         config = TrackConfig(motion=motion, **changes)
         t1 = time.perf_counter()
-        mine = cues if fr is frames else {}
         answers = answer_instants(fr, p_, s_, queries.times, mode, config, prior, reach, **mine)
         track_s = time.perf_counter() - t1
         score = score_results(answers.rows(), labels, answers)

@@ -302,3 +302,66 @@ def test_an_empty_frame_is_answered_by_its_flights_box_line_with_the_class_decid
     calls.clear()
     plain = answer_instants(frames, pos, sigma, None, "smooth", box_answer=box_answer)
     assert calls == [] and np.array_equal(plain.frame_position, pos)
+
+
+def _bearing_flight():
+    """A turning flight (10 Hz, 3 s) seen by the LiDAR but for frames 10-19: there the image-only estimates are
+    1.5 m off along the camera's ray (the flight-shared range error of a box) and 3 cm across it; frame 15 is a
+    wrong box, 5 m off across the ray."""
+    rng = np.random.default_rng(6)
+    n, t0 = 30, 1.7e9
+    s = np.arange(n) / 10.0
+    truth = np.stack([5 + 4 * np.sin(s), 10 + 4 * np.cos(s), 20 + 0.5 * s], axis=1)
+    u = truth / np.linalg.norm(truth, axis=1, keepdims=True)  # the camera at the origin
+    pos = truth + rng.normal(0, 0.05, (n, 3))
+    across = rng.normal(0, 0.03, (n, 3))
+    across -= (across * u).sum(1, keepdims=True) * u
+    image = truth + 1.5 * u + across
+    image[15] += 5.0 * np.cross(u[15], [0.0, 0.0, 1.0]) / np.linalg.norm(np.cross(u[15], [0.0, 0.0, 1.0]))
+    empty = np.zeros(n, bool)
+    empty[10:20] = True
+    pos[empty] = image[empty]
+    sigma = np.where(empty[:, None], 2.0, 0.05) * np.ones((n, 3))
+    frames = [Frame("seq0001", t0 + float(x), bool(e)) for x, e in zip(s, empty)]
+    return frames, pos, sigma, truth
+
+
+def _ray_cov(pos, radial=1.5, lateral=0.05):
+    u = pos / np.linalg.norm(pos, axis=1, keepdims=True)
+    uu = u[:, :, None] * u[:, None, :]
+    return radial**2 * uu + lateral**2 * (np.eye(3) - uu)
+
+
+@pytest.mark.parametrize("mode", ["smooth", "causal"])
+def test_an_image_only_frame_left_out_of_the_track_gives_its_bearing(mode):
+    frames, pos, sigma, truth = _bearing_flight()
+    queries = {"seq0001": np.array([f.t for f in frames])}
+    plain = answer_instants(frames, pos, sigma, queries, mode, TrackConfig())
+    ans = answer_instants(frames, pos, sigma, queries, mode, TrackConfig(), bearing=_ray_cov)
+    left_out = np.r_[10:15, 16:20]
+    lidar = np.r_[0:10, 20:30]
+    np.testing.assert_array_equal(ans.position[lidar], plain.position[lidar])  # the track itself is unchanged
+    np.testing.assert_array_equal(ans.sigma[lidar], plain.sigma[lidar])
+    assert not plain.gated.any() and ans.gated.tolist() == [i == 15 for i in range(30)]
+    np.testing.assert_array_equal(ans.position[15], plain.position[15])  # the wrong box: turned away
+    # each answer is the track's, fused with the frame under its covariance (information form, independently)
+    for i in left_out:
+        info_t = np.diag(1.0 / plain.sigma[i] ** 2)
+        info_f = np.linalg.inv(_ray_cov(pos[i : i + 1])[0])
+        cov = np.linalg.inv(info_t + info_f)
+        np.testing.assert_allclose(
+            ans.position[i], cov @ (info_t @ plain.position[i] + info_f @ pos[i]), atol=1e-9
+        )
+        np.testing.assert_allclose(ans.sigma[i], np.sqrt(np.diag(cov)), rtol=1e-9)
+    # across the ray the answers are now the frames' few centimetres (the causal track coasts 2 m off across the
+    # gap); along it they stay the track's, the frames' 1.5 m range error kept out
+    u = truth[left_out] / np.linalg.norm(truth[left_out], axis=1, keepdims=True)
+
+    def parts(p):
+        e = p[left_out] - truth[left_out]
+        along = (e * u).sum(1)
+        return along, np.linalg.norm(e - along[:, None] * u, axis=1)
+
+    (along, across), (along_plain, across_plain) = parts(ans.position), parts(plain.position)
+    assert across.max() < 0.1 and across.mean() < 0.6 * across_plain.mean()
+    assert np.abs(along - along_plain).max() < 0.1

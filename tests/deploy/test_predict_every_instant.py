@@ -2,6 +2,7 @@
 `prinet score` scores it against every label and agrees with `prinet evaluate` on the frames both cover; bad
 templates are one line."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -162,3 +163,41 @@ def test_every_label_answered_and_score_agrees_with_evaluate(deploy_run, tmp_pat
     assert crop["frame"]["count"] == ev.classification["deployed"]["frame"]["count"] == ev.metrics["count"]
     net = run_crop_classifier(deploy_run.run, tuple(ev.classification["classes"]))
     assert crop["weight"] == pytest.approx(1 / float(net.temperature))  # read at weight 1, its weight beside
+
+
+def test_predict_fuses_the_bearing_of_a_frame_left_out_where_the_table_holds_it(
+    deploy_run, deployment, tmp_path
+):
+    """A run whose sigma table holds the error along and across the ray: ``predict`` answers an image-only frame
+    the track left out with the track's answer fused with it (closer to the frame across its ray), and every other
+    row as the run without it."""
+    from prinet.geometry.se3 import invert
+    from prinet.preprocess.cache import Cache
+    from prinet.storage import write_json
+    from prinet.train.uncertainty import FORMAT, UNCERTAINTY_FILE, VERSION, RaySigma, ray_parts
+
+    assert deployment.sigma.ray is None  # 15 validation views: under MIN_BIN, no ray of its own
+    run = tmp_path / "run"
+    run.mkdir()
+    for f in deploy_run.run.iterdir():
+        if f.name != UNCERTAINTY_FILE:
+            (run / f.name).symlink_to(f)
+    centre = invert(Cache(deploy_run.cache).rect_from_lidar)[:3, 3]
+    ray = RaySigma(tuple(centre), (100.0,) * 4, (5.0,) * 4)  # a model trained 4 steps: metres off
+    table = dataclasses.replace(deployment.sigma, ray=ray)
+    write_json(run / UNCERTAINTY_FILE, {"format": FORMAT, "version": VERSION, **table.to_dict()})
+    common = ["--data", str(deploy_run.data), "--split", "test", "--no-progress", "--track", "causal"]
+    assert main(["predict", "--run", str(deploy_run.run), *common, "--out", str(tmp_path / "a.csv")]) == 0
+    assert main(["predict", "--run", str(run), *common, "--out", str(tmp_path / "b.csv")]) == 0
+    a, b = read_detail_csv(tmp_path / "a.detail.csv"), read_detail_csv(tmp_path / "b.detail.csv")
+    left_out = b.empty & np.isfinite(b.frame_position).all(axis=1) & ~b.gated
+    assert left_out.any()
+    np.testing.assert_array_equal(b.position[~left_out], a.position[~left_out])
+    np.testing.assert_array_equal(b.frame_position, a.frame_position)
+    _, across_a = ray_parts(
+        a.position[left_out] - a.frame_position[left_out], a.frame_position[left_out], centre
+    )
+    _, across_b = ray_parts(
+        b.position[left_out] - b.frame_position[left_out], b.frame_position[left_out], centre
+    )
+    assert (np.linalg.norm(across_b, axis=1) < np.linalg.norm(across_a, axis=1)).all()

@@ -114,3 +114,23 @@ def test_the_demo_compares_the_edge_with_evaluate_on_the_frames_with_a_point():
         "on the frames with a point 0.0800 m vs offline `prinet evaluate` 0.0800 m (difference 0.0e+00 m)"
         in last
     )
+
+
+def test_image_only_answers_are_the_clients_where_a_view_has_no_point_of_its_own(deploy_run):
+    """What the sigma table measures along and across the ray (every view, its depth emptied): on a view without a
+    point of its own that is exactly what the client answers; on the others, an image-only answer."""
+    from prinet.train.checkpoint import load_model
+    from prinet.train.data import part_indices
+    from prinet.train.evaluate import image_only_answers, run_answers
+    from prinet.train.records import read_run_record
+
+    cache = Cache(deploy_run.cache)
+    split = read_run_record(deploy_run.run).split
+    train, indices = part_indices(cache, split, "train"), np.arange(len(cache))
+    empty = cache.column("n_points")[indices] == 0
+    assert empty.any() and not empty.all()
+    loaded = load_model(deploy_run.run / "best.ckpt")
+    natural = run_answers(deploy_run.run, loaded, cache, train, indices, empty)
+    image_only = image_only_answers(loaded, cache, train, indices, natural, empty)
+    np.testing.assert_allclose(image_only[empty], natural.position[empty], atol=1e-9)
+    assert not np.allclose(image_only[~empty], natural.position[~empty], atol=1e-3)  # their points are gone

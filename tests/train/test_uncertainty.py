@@ -1,11 +1,20 @@
 """The per-frame sigma table: regimes and range bins, the quantile pair, fallbacks, the file round trip."""
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
-from prinet.train.uncertainty import RANGE_EDGES_M, SigmaTable, calibrate_sigma, coverage, sigma_scale
+from prinet.train.uncertainty import (
+    RANGE_EDGES_M,
+    SigmaTable,
+    calibrate_ray,
+    calibrate_sigma,
+    coverage,
+    ray_parts,
+    sigma_scale,
+)
 
 
 def _errors(rng, n, scale):
@@ -79,3 +88,58 @@ def test_the_table_round_trips_and_a_broken_one_is_refused():
         SigmaTable.from_dict({"edges_m": [0, 1]}, "y.json")
     with pytest.raises(ValueError, match="2 positions but 1 empty"):
         table(np.zeros((2, 3)), np.zeros(1, bool))
+
+
+def _image_only(rng, n, centre, radial, lateral):
+    """Targets at 15-35 m about the camera, and estimates off them by ``radial`` along the ray and ``lateral``
+    across it (standard deviations, metres)."""
+    u = rng.normal(0, 1, (n, 3)) * [0.3, 0.3, 0.0] + [0, 0, 1]
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    target = centre + u * rng.uniform(15, 35, (n, 1))
+    across = rng.normal(0, lateral, (n, 3))
+    across -= (across * u).sum(1, keepdims=True) * u  # perpendicular to the ray
+    return target, target + u * rng.normal(0, radial, (n, 1)) + across
+
+
+def test_ray_parts_split_an_error_along_and_across_the_ray():
+    rng = np.random.default_rng(4)
+    centre = np.array([0.1, -0.2, 0.3])
+    pred = rng.normal(0, 5, (50, 3)) + [0, 0, 20]
+    err = rng.normal(0, 1, (50, 3))
+    radial, lateral = ray_parts(err, pred, centre)
+    u = (pred - centre) / np.linalg.norm(pred - centre, axis=1, keepdims=True)
+    np.testing.assert_allclose(radial, (err * u).sum(1))
+    np.testing.assert_allclose(radial**2 + (lateral**2).sum(1), (err**2).sum(1))  # an orthonormal split
+    along_only = ray_parts(3.0 * u, pred, centre)
+    np.testing.assert_allclose(along_only[0], 3.0)
+    np.testing.assert_allclose(along_only[1], 0.0, atol=1e-12)
+
+
+def test_calibrate_ray_measures_the_bearing_apart_from_the_range():
+    rng = np.random.default_rng(5)
+    centre = np.array([-0.09, 0.2, -0.1])
+    target, pred = _image_only(rng, 20_000, centre, radial=1.5, lateral=0.06)
+    ray = calibrate_ray(pred, target, centre)
+    assert ray.centre_m == tuple(centre)
+    np.testing.assert_allclose(ray.radial_m[2:], 1.5, rtol=0.05)  # the 20-30 and 30+ m bins
+    np.testing.assert_allclose(ray.lateral_m[2:], 0.06, rtol=0.05)
+    assert ray.radial_m[0] == pytest.approx(1.5, rel=0.05)  # the 0-10 m bin holds none: the pooled value
+    assert calibrate_ray(pred[:19], target[:19], centre) is None  # too few to say
+    table = calibrate_sigma(pred, target, np.ones(len(pred), bool), np.zeros(3), np.ones(3))
+    with pytest.raises(ValueError, match="no sigma along the ray"):
+        table.ray_cov(pred[:2])
+    table = dataclasses.replace(table, ray=ray)
+    cov = table.ray_cov(pred[:100])
+    u = (pred[:100] - centre) / np.linalg.norm(pred[:100] - centre, axis=1, keepdims=True)
+    along = np.einsum("ni,nij,nj->n", u, cov, u)
+    b = np.clip(np.searchsorted(RANGE_EDGES_M, np.linalg.norm(pred[:100], axis=1), side="right") - 1, 0, 3)
+    np.testing.assert_allclose(along, np.asarray(ray.radial_m)[b] ** 2)
+    np.testing.assert_allclose(np.trace(cov, axis1=1, axis2=2), along + 2 * np.asarray(ray.lateral_m)[b] ** 2)
+    # a table with the ray round-trips; one written before it reads without it; a broken ray is refused
+    d = json.loads(json.dumps(table.to_dict(), allow_nan=False))
+    assert SigmaTable.from_dict(d, "x.json") == table
+    del d["ray"]
+    assert SigmaTable.from_dict(d, "x.json").ray is None
+    d["ray"] = {"centre_m": [0, 0, 0], "radial_m": [1, 1, 1, 1], "lateral_m": [0.1, 0.0, 0.1, 0.1]}
+    with pytest.raises(ValueError, match="x.json: ray: expected"):
+        SigmaTable.from_dict(d, "x.json")

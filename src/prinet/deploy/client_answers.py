@@ -2,8 +2,9 @@
 
 :func:`client_cues` gathers, once per run, what :func:`~prinet.deploy.instants.answer_instants` takes beside the
 server's positions: the classes and the class head's probabilities, the sizes the boxes show at those positions
-and the run's size classifier, the crop classifier's probabilities, and the box line per type where the run
-answers an empty depth view by it (:mod:`prinet.train.typed_box`). :func:`track_answers` answers the run's queries
+and the run's size classifier, the crop classifier's probabilities, the box line per type where the run
+answers an empty depth view by it (:mod:`prinet.train.typed_box`), and the covariance of such a view's estimate
+along and across its ray where the run's sigma table holds it (:meth:`~prinet.train.uncertainty.SigmaTable.ray_cov`). :func:`track_answers` answers the run's queries
 with them, :func:`frame_answers` each frame itself (what the summary scores).
 
 Shapes: positions (N, 3) m, in frame order
@@ -25,8 +26,8 @@ CLASS_FROM = ("size", "head")
 def client_cues(result, deployment, class_from: str = "size") -> dict:
     """The class and box-line arguments of :func:`answer_instants` for a ``predict`` / ``edge`` run's ``result``:
     the classes, the class head's probabilities, the sizes and the size classifier's posterior, the crop
-    classifier's probabilities, and the box line per type (``deployment.typed_box``, where the run answers
-    so); ``class_from`` one of :data:`CLASS_FROM` (``size`` needs the run's size classifier,
+    classifier's probabilities, the box line per type (``deployment.typed_box``, where the run answers
+    so) and the bearing's covariance (``deployment.sigma``, where it holds one); ``class_from`` one of :data:`CLASS_FROM` (``size`` needs the run's size classifier,
     ``deployment.size_classifier``: without one the head decides)."""
     if class_from not in CLASS_FROM:
         raise ValueError(f"--class-from: expected one of {list(CLASS_FROM)}, found {class_from!r}")
@@ -58,6 +59,7 @@ def client_cues(result, deployment, class_from: str = "size") -> dict:
         "posterior": None if size is None else size.posterior,
         "appearance": appearance,
         "box_answer": box_answer,
+        "bearing": deployment.sigma.ray_cov if deployment.sigma.ray is not None else None,
     }
 
 

@@ -29,6 +29,13 @@ whole flight) in place of the network's image estimate, moved towards it by the 
 a frame without a point is a provisional estimate of the track (:class:`~prinet.track.OnlineTracker`): it answers
 until the next frame with a point, which updates the state it never entered.
 
+A frame without a point that the track does not take in (within ``LIDAR_REACH_S`` of a frame with one) still says
+where the drone is seen: its box's centre gives the bearing to centimetres, where its size gives the range to
+metres. Where the run's sigma table holds that split (``bearing``: :meth:`~prinet.train.uncertainty.SigmaTable.ray_cov`)
+the track's answer at that frame's instant is fused with the frame's estimate under that covariance (a Kalman
+update of the answer alone, gated as the track gates: the state never takes the frame in, so its flight-shared
+range error reaches no other answer), and its sigma is the fused one.
+
 Shapes: positions, sigma (N, 3) m; times (N,) s; probs (N, C) in the order of the run's class ids; log_size (N,)
 log m, NaN where unknown
 """
@@ -50,6 +57,8 @@ SOURCES = ("frame", "track", "extrapolated", "none")
 #: ``box_answer(rows, positions, class_ids)``: the answers (M, 3) of frames ``rows`` (M,) whose depth views are
 #: empty, from the network's ``positions`` (M, 3) and their flights' decided ``class_ids`` (M,).
 BoxAnswer = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+#: ``bearing(positions)``: the covariances (M, 3, 3) of estimates ``positions`` (M, 3) without a LiDAR point.
+Bearing = Callable[[np.ndarray], np.ndarray]
 #: How far (s) from every frame with a LiDAR point a frame without one must be to enter the track: its image-only
 #: error is biased per flight, so near LiDAR frames the track does better bridging them. One value for both
 #: modes, chosen on the validation flights of a held-out scenario (bench/instants.py --split val; docs/accuracy.md,
@@ -114,6 +123,7 @@ def answer_instants(
     posterior: Posterior | None = None,
     appearance: np.ndarray | None = None,
     box_answer: BoxAnswer | None = None,
+    bearing: Bearing | None = None,
 ) -> Answers:
     """Answers at ``queries`` (sequence name -> times; ``None``: the frames' own times) from the per-frame
     estimates ``positions`` / ``sigma`` (N, 3) of ``frames`` (``EdgeFrame``: ``sequence``, ``t``, ``empty``).
@@ -128,7 +138,9 @@ def answer_instants(
     given (with ``probs``), a frame whose depth view is empty is answered by ``box_answer(rows, positions,
     class_ids)`` (its flight's box line, :mod:`prinet.train.typed_box`) before it enters the track, the class
     its sequence decided for it (``causal``: from the frames up to it; ``smooth`` and ``none``: from all of them,
-    so that ``none`` answers each frame as :func:`prinet.train.evaluate.evaluate_run` scores it).
+    so that ``none`` answers each frame as :func:`prinet.train.evaluate.evaluate_run` scores it). ``bearing``: the
+    covariance of a frame without a point (see the module docstring; ``None``: such a frame outside the track
+    answers nothing).
     """
     if mode not in MODES:
         raise ValueError(f"--track: expected one of {list(MODES)}, found {mode!r}")
@@ -183,6 +195,7 @@ def answer_instants(
                 else (probs[idx], tuple(classes), None if appearance is None else appearance[idx]),
                 None if log_size is None else (log_size[idx], posterior),
                 None if box_answer is None else partial(_rows_of, box_answer, idx),
+                bearing,
             )
         )
     return _concat(parts)
@@ -274,6 +287,7 @@ def _answer_sequence(
     class_probs,
     sizes,
     box_answer=None,
+    bearing=None,
 ) -> Answers:
     n = len(query_t)
     order = np.argsort(t_f, kind="stable")
@@ -311,6 +325,14 @@ def _answer_sequence(
                 t_f[use], pos_f[use], sig_f[use], empty_f[use], query_t, config
             )
         gated[has] = rejected[at[has]]
+        if bearing is not None:  # the frames without a point the track left out: their bearing
+            pos, sig = np.array(pos, np.float64), np.array(sig, np.float64)
+            rows = np.flatnonzero(has & empty & np.isfinite(pos).all(axis=1))
+            rows = rows[~use[at[rows]]]
+            pos[rows], sig[rows], turned_away = _with_bearing(
+                pos[rows], sig[rows], frame_pos[rows], bearing(frame_pos[rows]), config.gate_chi2
+            )
+            gated[rows] |= turned_away
     pos, sig, source = np.array(pos, np.float64), np.array(sig, np.float64), np.asarray(source, object)
     unanswered = ~np.isfinite(pos).all(axis=1)  # a flight without any estimate: the prior
     if unanswered.any() and prior is not None:
@@ -373,6 +395,21 @@ def _frame_classes(mode, empty_f, probs_f, log_size_f=None, posterior=None, appe
     :func:`_answer_classes`). Shapes: -> (M,)"""
     decide = online if mode == "causal" else offline
     return decide(probs_f, np.zeros(len(probs_f), np.int64), ~empty_f, log_size_f, posterior, appearance_f)[0]
+
+
+def _with_bearing(pos, sig, frame_pos, frame_cov, gate_chi2: float):
+    """Answers ``pos`` (M, 3) of per-axis sigma ``sig`` updated by the frames' estimates ``frame_pos`` (M, 3) of
+    covariance ``frame_cov`` (M, 3, 3), one Kalman step each; a frame whose squared Mahalanobis innovation exceeds
+    ``gate_chi2`` leaves its answer as it was. Shapes: -> pos (M, 3), sigma (M, 3), turned away (M,) bool."""
+    P = sig[:, :, None] ** 2 * np.eye(3)  # (M, 3, 3) the answer's covariance, diagonal
+    S = P + frame_cov
+    y = frame_pos - pos
+    d2 = (y * np.linalg.solve(S, y[..., None])[..., 0]).sum(axis=1)
+    K = np.linalg.solve(S, P).swapaxes(-1, -2)  # P S^-1 (P and S symmetric)
+    ok = d2 <= gate_chi2
+    new_pos = np.where(ok[:, None], pos + (K @ y[..., None])[..., 0], pos)
+    new_var = np.diagonal(P - K @ P, axis1=1, axis2=2)
+    return new_pos, np.where(ok[:, None], np.sqrt(new_var), sig), ~ok
 
 
 def _rows_of(box_answer: BoxAnswer, idx: np.ndarray, rows: np.ndarray, positions, class_ids) -> np.ndarray:

@@ -35,6 +35,7 @@ from prinet.train.crop_class import crop_cues, run_crop_classifier
 from prinet.train.data import NO_NOISE, check_classes, part_indices
 from prinet.train.hardware import check_device
 from prinet.train.metrics import DEFAULT_RANGE_EDGES_M, localization_metrics, mean_std
+from prinet.train.prior import EMPTIED
 from prinet.train.records import EvalResult, read_run_record
 from prinet.train.size_class import angular_size, fit_size_classifier, log_size_at, unpublished
 from prinet.train.typed_box import TypedBox, run_typed_box
@@ -287,6 +288,25 @@ def run_answers(
         box = run_typed_box(run, classes, cache, device)
         position = typed_answers(box, cache, train_indices, indices, pred, probs, empty, appearance)
     return RunAnswers(position, pred, probs, appearance, box, cues, weights)
+
+
+def image_only_answers(
+    loaded: LoadedModel, cache: Cache, train_indices: np.ndarray, indices: np.ndarray, natural: RunAnswers,
+    empty: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """Samples ``indices`` answered as the client answers a view without a LiDAR point, every depth view emptied:
+    the model's image-only answer, by its flight's box line where the run answers so, the flight's class decided
+    as deployed from the views as they are (``natural``: the run's answers of them, :func:`run_answers`; ``empty``
+    (N,): those without a point of their own). Shapes: -> (N, 3)."""
+    pred, _ = predict_outputs(loaded, cache, indices, EMPTIED)
+    if natural.box is None:
+        return pred
+    bbox = cache.read(indices, ("bbox",))["bbox"]
+    flight = deployed_classes(
+        cache, natural.box.classes, train_indices, indices, bbox, natural.probs, natural.network, ~empty,
+        natural.appearance,
+    )  # fmt: skip
+    return natural.box.answer(pred, bbox, flight, cache.rectified_left, cache.rect_from_lidar)
 
 
 def answers_by_type(loaded: LoadedModel) -> bool:
