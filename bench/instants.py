@@ -180,7 +180,10 @@ def main() -> None:
             (f"{name} cv, points only", mode, "cv", [frames[i] for i in keep], pos[keep], sig[keep], {})
         ]
     cases += [("offline cv, one sigma", "smooth", "cv", frames, pos, points_sigma, {})]
-    for mode, name in (("smooth", "offline"), ("causal", "online")):  # the empty frames left out answer nothing
+    for mode, name in (
+        ("smooth", "offline"),
+        ("causal", "online"),
+    ):  # the empty frames left out answer nothing
         cases += [(f"{name} cv, no bearing", mode, "cv", frames, pos, sig, {"bearing": None})]
     sigmas = {"calibrated": sig}
     if args.split != "val":  # the learned head trains on the validation flights

@@ -4,8 +4,8 @@
 server's positions: the classes and the class head's probabilities, the sizes the boxes show at those positions
 and the run's size classifier, the crop classifier's probabilities, the box line per type where the run
 answers an empty depth view by it (:mod:`prinet.train.typed_box`), and the covariance of such a view's estimate
-along and across its ray where the run's sigma table holds it (:meth:`~prinet.train.uncertainty.SigmaTable.ray_cov`). :func:`track_answers` answers the run's queries
-with them, :func:`frame_answers` each frame itself (what the summary scores).
+along and across its ray where the run's sigma table holds it (``SigmaTable.ray_cov``). :func:`track_answers`
+answers the run's queries with them, :func:`frame_answers` each frame itself (what the summary scores).
 
 Shapes: positions (N, 3) m, in frame order
 """
@@ -27,8 +27,9 @@ def client_cues(result, deployment, class_from: str = "size") -> dict:
     """The class and box-line arguments of :func:`answer_instants` for a ``predict`` / ``edge`` run's ``result``:
     the classes, the class head's probabilities, the sizes and the size classifier's posterior, the crop
     classifier's probabilities, the box line per type (``deployment.typed_box``, where the run answers
-    so) and the bearing's covariance (``deployment.sigma``, where it holds one); ``class_from`` one of :data:`CLASS_FROM` (``size`` needs the run's size classifier,
-    ``deployment.size_classifier``: without one the head decides)."""
+    so) and the bearing's covariance (``deployment.sigma``, where it holds one); ``class_from`` one of
+    :data:`CLASS_FROM` (``size`` needs the run's size classifier, ``deployment.size_classifier``: without one
+    the head decides)."""
     if class_from not in CLASS_FROM:
         raise ValueError(f"--class-from: expected one of {list(CLASS_FROM)}, found {class_from!r}")
     by_size = class_from == "size" and result.probs is not None
@@ -41,7 +42,7 @@ def client_cues(result, deployment, class_from: str = "size") -> dict:
     if size is not None:
         angle = [f.angular_size for f in result.frames]
         log_size = log_size_at(angle, result.positions.reshape(-1, 3), rect_from_lidar)
-    box_answer = None
+    box_answer, table = None, deployment.sigma
     typed = deployment.typed_box if result.probs is not None and result.frames else None
     if typed is not None:  # a frame without a LiDAR point: its flight's box line
         camera = PinholeCamera(*space.camera[:4], int(space.camera[4]), int(space.camera[5]))
@@ -59,7 +60,7 @@ def client_cues(result, deployment, class_from: str = "size") -> dict:
         "posterior": None if size is None else size.posterior,
         "appearance": appearance,
         "box_answer": box_answer,
-        "bearing": deployment.sigma.ray_cov if deployment.sigma.ray is not None else None,
+        "bearing": table.ray_cov if table.ray is not None else None,
     }
 
 

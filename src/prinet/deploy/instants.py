@@ -31,10 +31,10 @@ until the next frame with a point, which updates the state it never entered.
 
 A frame without a point that the track does not take in (within ``LIDAR_REACH_S`` of a frame with one) still says
 where the drone is seen: its box's centre gives the bearing to centimetres, where its size gives the range to
-metres. Where the run's sigma table holds that split (``bearing``: :meth:`~prinet.train.uncertainty.SigmaTable.ray_cov`)
-the track's answer at that frame's instant is fused with the frame's estimate under that covariance (a Kalman
-update of the answer alone, gated as the track gates: the state never takes the frame in, so its flight-shared
-range error reaches no other answer), and its sigma is the fused one.
+metres. Where the run's sigma table holds that split (``bearing``: ``SigmaTable.ray_cov``) the track's answer
+at that frame's instant is fused with the frame's estimate under that covariance (a Kalman update of the answer
+alone, gated as the track gates: the state never takes the frame in, so its flight-shared range error reaches no
+other answer), and its sigma is the fused one.
 
 Shapes: positions, sigma (N, 3) m; times (N,) s; probs (N, C) in the order of the run's class ids; log_size (N,)
 log m, NaN where unknown
@@ -326,7 +326,6 @@ def _answer_sequence(
             )
         gated[has] = rejected[at[has]]
         if bearing is not None:  # the frames without a point the track left out: their bearing
-            pos, sig = np.array(pos, np.float64), np.array(sig, np.float64)
             rows = np.flatnonzero(has & empty & np.isfinite(pos).all(axis=1))
             rows = rows[~use[at[rows]]]
             pos[rows], sig[rows], turned_away = _with_bearing(
