@@ -274,10 +274,12 @@ def test_an_empty_frame_is_answered_by_its_flights_box_line_with_the_class_decid
     probs = np.array([[0.95, 0.05]] * 2 + [[0.4, 0.6]] * 4 + [[0.9, 0.1]] * 2)
     calls = []
 
-    def box_answer(rows, positions, class_ids):
-        calls.append((rows.tolist(), class_ids.tolist()))
-        np.testing.assert_array_equal(positions, pos[rows])
-        return 100.0 + rows[:, None] + np.zeros((1, 3))  # a mark: 100 + the frame's row
+    def box_answer(rows, positions, class_ids, seen, cumulative):
+        calls.append((rows[~seen].tolist(), class_ids[~seen].tolist()))
+        np.testing.assert_array_equal(positions, pos[rows])  # the flight's every frame, for its shift
+        np.testing.assert_array_equal(seen, ~np.asarray([frames[i].empty for i in rows]))
+        assert cumulative == (mode == "causal")  # online: the shift of the frames up to each
+        return 100.0 + rows[~seen][:, None] + np.zeros((1, 3))  # a mark: 100 + the frame's row
 
     def answers(mode):
         calls.clear()

@@ -134,3 +134,34 @@ def test_image_only_answers_are_the_clients_where_a_view_has_no_point_of_its_own
     image_only = image_only_answers(loaded, cache, train, indices, natural, empty)
     np.testing.assert_allclose(image_only[empty], natural.position[empty], atol=1e-9)
     assert not np.allclose(image_only[~empty], natural.position[~empty], atol=1e-3)  # their points are gone
+
+
+def test_predict_and_evaluate_shift_a_flights_line_alike(deploy_run, tmp_path):
+    """With a flight shift (``flight_k``), ``predict --no-track`` answers each empty frame as ``evaluate`` scores
+    it, and the shift moves those answers (the frames with a point stay the network's)."""
+    import json
+
+    from prinet.cli import main
+    from prinet.train.records import read_run_record
+    from prinet.train.typed_box import FORMAT, VERSION, run_typed_box
+
+    classes = read_run_record(deploy_run.run).model.config.classes
+    box = run_typed_box(deploy_run.run, classes)
+    run = linked(deploy_run.run, tmp_path / "run")
+    box.flight_k = 1.0
+    write_json(run / TYPED_BOX_FILE, {"format": FORMAT, "version": VERSION, **box.to_dict()})
+    summary = tmp_path / "s.json"
+    args = ["--data", str(deploy_run.data), "--split", "test", "--no-progress", "--no-track"]
+    assert (
+        main(
+            ["predict", "--run", str(run), *args, "--out", str(tmp_path / "p.csv"), "--summary", str(summary)]
+        )
+        == 0
+    )
+    printed = json.loads(summary.read_text())
+    shifted, plain = evaluate_run(run, noise=NoiseConfig()), evaluate_run(deploy_run.run, noise=NoiseConfig())
+    for axis in "xyz":
+        assert printed["rmse_m"][axis] == pytest.approx(shifted.metrics["rmse_m"][axis], abs=1e-6)
+    assert shifted.no_points["count"] > 0
+    moved = shifted.no_points["model"]["rmse_mean_m"] - plain.no_points["model"]["rmse_mean_m"]
+    assert abs(moved) > 1e-6

@@ -7,7 +7,15 @@ from prinet.geometry.camera import PinholeCamera
 from prinet.geometry.se3 import invert, transform_points
 from prinet.storage import write_json
 from prinet.train.baselines import BoxFit, box_size_px
-from prinet.train.typed_box import FORMAT, TYPED_BOX_FILE, VERSION, TypedBox, fit_typed_box, run_typed_box
+from prinet.train.typed_box import (
+    FORMAT,
+    TYPED_BOX_FILE,
+    VERSION,
+    TypedBox,
+    fit_typed_box,
+    flight_shrinkage,
+    run_typed_box,
+)
 
 CAMERA = PinholeCamera(fx=400.0, fy=380.0, cx=322.0, cy=236.0, width=640, height=480)
 RECT_FROM_LIDAR = np.array(
@@ -100,6 +108,7 @@ def test_fit_typed_box_on_a_cache_and_the_run_file(tiny_cache, tiny_run, tmp_pat
         )
         np.testing.assert_allclose(box.coef[i], expected.coef)
     np.testing.assert_array_equal(box.coef[4], box.generic)
+    assert box.flight_k is None or box.flight_k >= 0  # from the training flights' residuals
     # the run's file: read back as written; another class list, or a corrupt file, is an error naming it
     run = tmp_path / "run"
     run.mkdir()
@@ -111,3 +120,45 @@ def test_fit_typed_box_on_a_cache_and_the_run_file(tiny_cache, tiny_run, tmp_pat
     write_json(run / TYPED_BOX_FILE, {"format": FORMAT, "version": VERSION, "classes": [0], "coef": [[1.0]]})
     with pytest.raises(ValueError, match=f"{TYPED_BOX_FILE}: not a typed box"):
         run_typed_box(run, (0,), cache)
+
+
+def test_the_shrinkage_is_the_within_over_the_between_flight_variance():
+    rng = np.random.default_rng(8)
+    flights, per = 400, 25
+    groups = np.repeat(np.arange(flights), per)
+    resid = np.repeat(rng.normal(0, 0.04, flights), per) + rng.normal(0, 0.07, flights * per)
+    assert flight_shrinkage(resid, groups) == pytest.approx((0.07 / 0.04) ** 2, rel=0.15)
+    assert flight_shrinkage(resid[:per], groups[:per]) is None  # one flight: no between-flight variance
+    no_bias = rng.normal(0, 0.07, flights * per)
+    k = flight_shrinkage(no_bias, groups)
+    assert k is None or k > 50  # flights that do not differ: shrunk (nearly) to nothing
+
+
+def test_a_flights_frames_with_a_point_shift_its_line():
+    """Two flights; the frames with a point sit at their line's depth times exp(delta): each other frame of the
+    flight is shifted by delta n / (n + k) over its n other such frames (online: those up to it), 0 without one."""
+    box = TypedBox((0, 2), np.array([[3.0, -0.9], [3.5, -0.9]]), np.array([3.2, -0.5]), flight_k=2.0)
+    groups = np.array([0, 0, 0, 0, 1, 1, 1])
+    seen = np.array([False, True, False, True, False, True, True])
+    ids = np.array([0, 0, 0, 0, 2, 2, 2])
+    size_px = np.array([10.0, 12.0, 8.0, 9.0, 20.0, 25.0, 30.0])
+    delta = np.array([0.0, 0.05, 0.0, 0.05, 0.0, -0.03, -0.03])
+    depth = np.exp(box.log_depth(size_px, ids) + delta)
+    depth[~seen] = np.nan  # never read
+    shift = box.flight_shifts(groups, seen, ids, size_px, depth)
+    np.testing.assert_allclose(shift, [0.1 / 4, 0.05 / 3, 0.1 / 4, 0.05 / 3, -0.06 / 4, -0.03 / 3, -0.03 / 3])
+    online = box.flight_shifts(groups, seen, ids, size_px, depth, cumulative=True)
+    np.testing.assert_allclose(online, [0.0, 0.0, 0.05 / 3, 0.05 / 3, 0.0, 0.0, -0.03 / 3])
+    assert not box.flight_shifts(groups, np.zeros(7, bool), ids, size_px, depth).any()
+    old = TypedBox(box.classes, box.coef, box.generic)  # a file from before the shift
+    assert not old.flight_shifts(groups, seen, ids, size_px, depth).any()
+    # the shift moves the answer along the ray, by exp(shift) in depth
+    bbox = np.zeros((7, 8))
+    bbox[:, 4:6], bbox[:, 6], bbox[:, 7] = 0.5, size_px / CAMERA.width, size_px / CAMERA.height
+    z0 = box.rect_position(bbox, ids, CAMERA)[:, 2]
+    np.testing.assert_allclose(box.rect_position(bbox, ids, CAMERA, shift)[:, 2], z0 * np.exp(shift))
+    # the file keeps it; one without it reads as before; a negative one is refused
+    assert TypedBox.from_dict(box.to_dict(), "x.json").flight_k == 2.0
+    assert TypedBox.from_dict(old.to_dict(), "x.json").flight_k is None
+    with pytest.raises(ValueError, match="x.json: flight_k"):
+        TypedBox.from_dict(box.to_dict() | {"flight_k": -1.0}, "x.json")

@@ -16,6 +16,7 @@ import numpy as np
 
 from prinet.deploy.instants import Answers, answer_instants, frames_by_sequence
 from prinet.geometry.camera import PinholeCamera
+from prinet.geometry.se3 import transform_points
 from prinet.track import TrackConfig
 from prinet.train.size_class import log_size_at
 
@@ -49,9 +50,13 @@ def client_cues(result, deployment, class_from: str = "size") -> dict:
         centre = np.stack([f.box for f in result.frames])
         size_px = np.array([f.angular_size for f in result.frames]) * np.sqrt(camera.fx * camera.fy)
 
-        def box_answer(rows: np.ndarray, positions: np.ndarray, class_ids: np.ndarray) -> np.ndarray:
-            rect = typed.centre_position(centre[rows], size_px[rows], class_ids, camera)
-            return typed.towards(positions, rect, rect_from_lidar)
+        def box_answer(rows, positions, class_ids, seen, cumulative: bool) -> np.ndarray:
+            depth = transform_points(rect_from_lidar, positions)[:, 2]
+            groups = np.zeros(len(rows), np.int64)  # one flight
+            shift = typed.flight_shifts(groups, seen, class_ids, size_px[rows], depth, cumulative)
+            e = ~seen
+            rect = typed.centre_position(centre[rows][e], size_px[rows][e], class_ids[e], camera, shift[e])
+            return typed.towards(positions[e], rect, rect_from_lidar)
 
     return {
         "probs": result.probs,

@@ -54,9 +54,11 @@ from prinet.track import OnlineTracker, TrackConfig, smooth
 from prinet.track.classes import Posterior, offline, online, per_frame
 
 SOURCES = ("frame", "track", "extrapolated", "none")
-#: ``box_answer(rows, positions, class_ids)``: the answers (M, 3) of frames ``rows`` (M,) whose depth views are
-#: empty, from the network's ``positions`` (M, 3) and their flights' decided ``class_ids`` (M,).
-BoxAnswer = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+#: ``box_answer(rows, positions, class_ids, seen, cumulative)``: the answers (E, 3) of the E frames among one
+#: flight's ``rows`` (M,, in time order) whose depth views are empty (``~seen``), from the network's ``positions``
+#: (M, 3), the decided ``class_ids`` (M,) and the flight's shift measured on its frames with a point (``cumulative``:
+#: on those up to each frame; :meth:`prinet.train.typed_box.TypedBox.flight_shifts`).
+BoxAnswer = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool], np.ndarray]
 #: ``bearing(positions)``: the covariances (M, 3, 3) of estimates ``positions`` (M, 3) without a LiDAR point.
 Bearing = Callable[[np.ndarray], np.ndarray]
 #: How far (s) from every frame with a LiDAR point a frame without one must be to enter the track: its image-only
@@ -296,9 +298,9 @@ def _answer_sequence(
     crop = None if class_probs is None or class_probs[2] is None else class_probs[2][order]
     if box_answer is not None and class_probs is not None and empty_f.any():
         decided = _frame_classes(mode, empty_f, class_probs[0][order], *size, crop)
-        ids = np.asarray(class_probs[1], np.int64)[decided[empty_f]]
+        ids = np.asarray(class_probs[1], np.int64)[decided]
         pos_f = pos_f.copy()
-        pos_f[empty_f] = box_answer(order[empty_f], pos_f[empty_f], ids)
+        pos_f[empty_f] = box_answer(order, pos_f, ids, ~empty_f, mode == "causal")
     at = same_instant(t_f, query_t)  # the frame answering each query
     has = at >= 0
     frame_pos = np.full((n, 3), np.nan)
@@ -411,9 +413,9 @@ def _with_bearing(pos, sig, frame_pos, frame_cov, gate_chi2: float):
     return new_pos, np.where(ok[:, None], np.sqrt(new_var), sig), ~ok
 
 
-def _rows_of(box_answer: BoxAnswer, idx: np.ndarray, rows: np.ndarray, positions, class_ids) -> np.ndarray:
+def _rows_of(box_answer: BoxAnswer, idx: np.ndarray, rows: np.ndarray, *args) -> np.ndarray:
     """``box_answer`` of a sequence's frames ``rows`` (positions within the sequence) as rows of every frame."""
-    return box_answer(idx[rows], positions, class_ids)
+    return box_answer(idx[rows], *args)
 
 
 def _gaps(t_f: np.ndarray, query_t: np.ndarray) -> np.ndarray:

@@ -25,10 +25,11 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from prinet.geometry.se3 import transform_points
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig, collate_batches
 from prinet.track import classes as track_classes
-from prinet.train.baselines import BASELINES, FALLBACK_REASONS, evaluate_baselines
+from prinet.train.baselines import BASELINES, FALLBACK_REASONS, box_size_px, evaluate_baselines
 from prinet.train.checkpoint import LoadedModel, load_model
 from prinet.train.classify import class_metrics, majority_class, per_sequence, sequence_metrics
 from prinet.train.crop_class import crop_cues, run_crop_classifier
@@ -302,11 +303,14 @@ def image_only_answers(
     if natural.box is None:
         return pred
     bbox = cache.read(indices, ("bbox",))["bbox"]
+    box, camera, rect_from_lidar = natural.box, cache.rectified_left, cache.rect_from_lidar
     flight = deployed_classes(
-        cache, natural.box.classes, train_indices, indices, bbox, natural.probs, natural.network, ~empty,
+        cache, box.classes, train_indices, indices, bbox, natural.probs, natural.network, ~empty,
         natural.appearance,
     )  # fmt: skip
-    return natural.box.answer(pred, bbox, flight, cache.rectified_left, cache.rect_from_lidar)
+    depth = transform_points(rect_from_lidar, natural.network)[:, 2]
+    shift = box.flight_shifts(cache.sequences[indices], ~empty, flight, box_size_px(bbox, camera), depth)
+    return box.answer(pred, bbox, flight, camera, rect_from_lidar, shift)
 
 
 def answers_by_type(loaded: LoadedModel) -> bool:
@@ -360,7 +364,8 @@ def typed_answers(
 ) -> np.ndarray:
     """A run's positions ``pred_lidar`` of samples ``indices`` with those of its ``empty`` views (no LiDAR point
     left) answered by their flight's box line (``box``, the run's :func:`~prinet.train.typed_box.run_typed_box`),
-    the flight's class decided as :func:`deployed_classes` does. Shapes: (N, 3) -> (N, 3)."""
+    the flight's class decided as :func:`deployed_classes` does, the line shifted by what the flight's views with
+    a point measured (:meth:`~prinet.train.typed_box.TypedBox.flight_shifts`). Shapes: (N, 3) -> (N, 3)."""
     out = np.array(pred_lidar, np.float64)
     if not empty.any():
         return out
@@ -368,9 +373,10 @@ def typed_answers(
     flight = deployed_classes(
         cache, box.classes, train_indices, indices, bbox, probs, out, ~empty, appearance
     )
-    out[empty] = box.answer(
-        out[empty], bbox[empty], flight[empty], cache.rectified_left, cache.rect_from_lidar
-    )
+    camera, rect_from_lidar = cache.rectified_left, cache.rect_from_lidar
+    depth = transform_points(rect_from_lidar, out)[:, 2]
+    shift = box.flight_shifts(cache.sequences[indices], ~empty, flight, box_size_px(bbox, camera), depth)
+    out[empty] = box.answer(out[empty], bbox[empty], flight[empty], camera, rect_from_lidar, shift[empty])
     return out
 
 
