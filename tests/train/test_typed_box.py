@@ -150,6 +150,12 @@ def test_a_flights_frames_with_a_point_shift_its_line():
     online = box.flight_shifts(groups, seen, ids, size_px, depth, cumulative=True)
     np.testing.assert_allclose(online, [0.0, 0.0, 0.05 / 3, 0.05 / 3, 0.0, 0.0, -0.03 / 3])
     assert not box.flight_shifts(groups, np.zeros(7, bool), ids, size_px, depth).any()
+    # a row decided as another type measures the same frames against that type's line
+    other = ids.copy()
+    other[2] = 2
+    rows = [1, 3]
+    expected = (np.log(depth[rows]) - box.log_depth(size_px[rows], np.full(2, 2))).sum() / (2 + 2.0)
+    assert box.flight_shifts(groups, seen, other, size_px, depth)[2] == pytest.approx(expected)
     old = TypedBox(box.classes, box.coef, box.generic)  # a file from before the shift
     assert not old.flight_shifts(groups, seen, ids, size_px, depth).any()
     # the shift moves the answer along the ray, by exp(shift) in depth

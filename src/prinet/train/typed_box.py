@@ -75,12 +75,30 @@ class TypedBox:
         cumulative: bool = False,
     ) -> np.ndarray:
         """Each row's flight shift in log depth: over the other rows of its group (flight) that are ``seen`` (a
-        LiDAR point; ``depth`` (N,) their estimate's depth, rect frame), ``sum(log depth - line) / (n +
-        flight_k)``; ``cumulative``: over those up to it (rows in time order), as a causal client knows them. 0
-        without ``flight_k`` or such a row. Shapes: groups, seen, class_ids, size_px, depth (N,) -> (N,)."""
+        LiDAR point; ``depth`` (N,) their estimate's depth, rect frame), ``sum(log depth - line) / (n + flight_k)``,
+        the line that of the row's own class (a causal client's decision may change along the flight);
+        ``cumulative``: over those up to it (rows in time order), as a causal client knows them. 0 without
+        ``flight_k`` or such a row. Shapes: groups, seen, class_ids, size_px, depth (N,) -> (N,)."""
         out = np.zeros(len(seen))
         if self.flight_k is None or not np.any(seen):
             return out
+        seen = np.asarray(seen, bool)
+        log_d, log_s = np.zeros(len(seen)), np.zeros(len(seen))
+        log_d[seen] = np.log(np.maximum(np.asarray(depth, np.float64)[seen], 1e-3))
+        log_s[seen] = np.log(np.asarray(size_px, np.float64)[seen])
+        a, b = self._coef(class_ids).T  # each row's own line
+        groups = np.asarray(groups)
+        for g in np.unique(groups):
+            rows = np.flatnonzero(groups == g)
+            sums = np.stack([seen[rows].astype(np.float64), log_d[rows], log_s[rows]])  # (3, M)
+            sums = (
+                np.cumsum(sums, axis=1) if cumulative else np.repeat(sums.sum(1, keepdims=True), len(rows), 1)
+            )
+            n, sum_d, sum_s = sums - np.stack([seen[rows], log_d[rows], log_s[rows]])  # a row's own left out
+            total = sum_d - n * a[rows] - b[rows] * sum_s  # sum over those rows of log depth - the row's line
+            den = n + self.flight_k
+            out[rows] = np.where(den > 0, total / np.maximum(den, 1e-12), 0.0)
+        return out
         seen = np.asarray(seen, bool)
         resid = np.zeros(len(seen))
         resid[seen] = np.log(np.maximum(np.asarray(depth, np.float64)[seen], 1e-3)) - self.log_depth(
