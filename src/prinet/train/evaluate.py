@@ -302,15 +302,10 @@ def image_only_answers(
     pred, _ = predict_outputs(loaded, cache, indices, EMPTIED)
     if natural.box is None:
         return pred
-    bbox = cache.read(indices, ("bbox",))["bbox"]
-    box, camera, rect_from_lidar = natural.box, cache.rectified_left, cache.rect_from_lidar
-    flight = deployed_classes(
-        cache, box.classes, train_indices, indices, bbox, natural.probs, natural.network, ~empty,
-        natural.appearance,
+    return typed_answers(
+        natural.box, cache, train_indices, indices, natural.network, natural.probs, empty, natural.appearance,
+        image_only=pred,
     )  # fmt: skip
-    depth = transform_points(rect_from_lidar, natural.network)[:, 2]
-    shift = box.flight_shifts(cache.sequences[indices], ~empty, flight, box_size_px(bbox, camera), depth)
-    return box.answer(pred, bbox, flight, camera, rect_from_lidar, shift)
 
 
 def answers_by_type(loaded: LoadedModel) -> bool:
@@ -361,13 +356,17 @@ def typed_answers(
     probs: np.ndarray,
     empty: np.ndarray,
     appearance: np.ndarray | None = None,
+    image_only: np.ndarray | None = None,
 ) -> np.ndarray:
     """A run's positions ``pred_lidar`` of samples ``indices`` with those of its ``empty`` views (no LiDAR point
     left) answered by their flight's box line (``box``, the run's :func:`~prinet.train.typed_box.run_typed_box`),
     the flight's class decided as :func:`deployed_classes` does, the line shifted by what the flight's views with
-    a point measured (:meth:`~prinet.train.typed_box.TypedBox.flight_shifts`). Shapes: (N, 3) -> (N, 3)."""
+    a point measured (:meth:`~prinet.train.typed_box.TypedBox.flight_shifts`). With ``image_only`` (N, 3), the
+    network's answers with every depth view emptied, every view is answered so, from those (the classes and
+    shifts still from ``pred_lidar``'s views with a point). Shapes: (N, 3) -> (N, 3)."""
     out = np.array(pred_lidar, np.float64)
-    if not empty.any():
+    rows = empty if image_only is None else np.ones(len(out), bool)
+    if not rows.any():
         return out
     bbox = cache.read(indices, ("bbox",))["bbox"]
     flight = deployed_classes(
@@ -376,7 +375,8 @@ def typed_answers(
     camera, rect_from_lidar = cache.rectified_left, cache.rect_from_lidar
     depth = transform_points(rect_from_lidar, out)[:, 2]
     shift = box.flight_shifts(cache.sequences[indices], ~empty, flight, box_size_px(bbox, camera), depth)
-    out[empty] = box.answer(out[empty], bbox[empty], flight[empty], camera, rect_from_lidar, shift[empty])
+    network = out if image_only is None else np.asarray(image_only, np.float64)
+    out[rows] = box.answer(network[rows], bbox[rows], flight[rows], camera, rect_from_lidar, shift[rows])
     return out
 
 
