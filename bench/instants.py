@@ -179,12 +179,8 @@ def main() -> None:
         cases += [
             (f"{name} cv, points only", mode, "cv", [frames[i] for i in keep], pos[keep], sig[keep], {})
         ]
-    cases += [("offline cv, one sigma", "smooth", "cv", frames, pos, points_sigma, {})]
-    for mode, name in (
-        ("smooth", "offline"),
-        ("causal", "online"),
-    ):  # the empty frames left out answer nothing
         cases += [(f"{name} cv, no bearing", mode, "cv", frames, pos, sig, {"bearing": None})]
+    cases += [("offline cv, one sigma", "smooth", "cv", frames, pos, points_sigma, {})]
     sigmas = {"calibrated": sig}
     if args.split != "val":  # the learned head trains on the validation flights
         _, _, val_queries = open_pipeline(args.run, args.data, part="val")
@@ -195,7 +191,6 @@ def main() -> None:
     rows, out = [], {}
     cues = client_cues(result, deployment)  # the run's classes and its box line per type, for its own frames
     for name, mode, motion, fr, p_, s_, changes in cases:
-        changes = dict(changes)
         reach = changes.pop("lidar_reach_s", LIDAR_REACH_S)
         mine = cues if fr is frames else {}
         if "bearing" in changes:

@@ -192,7 +192,7 @@ def calibrate_sigma(
     for regime, mask in (("points", ~empty), ("no_points", empty)):
         pooled = scale_of(mask) if mask.sum() >= MIN_BIN else np.asarray(fallback_m, np.float64)
         sigma[regime] = _per_bin(scale_of, mask, b, len(edges_m) - 1, pooled)
-        counts[regime] = tuple(int((mask & (b == i)).sum()) for i in range(len(edges_m) - 1))
+        counts[regime] = tuple(int(c) for c in np.bincount(b[mask], minlength=len(edges_m) - 1))
     prior = tuple(float(v) for v in prior_m)
     prior_sigma = tuple(float(max(v, 1e-3)) for v in fallback_m)
     return SigmaTable(tuple(edges_m), sigma, counts, prior, prior_sigma, source)  # type: ignore[arg-type]
