@@ -46,7 +46,34 @@ def deploy_run(tmp_path_factory) -> DeployRun:
     build_cache(root / "data", root / "cache", cache_profile("quick"), workers=1, progress=False)
     train = TrainConfig(n_folds=2, batch_size=4, max_steps=4, log_every_n_steps=1)
     train_run(root / "run", root / "cache", "prinet", train=train, progress=False)
+    _read_the_shade(root / "run", root / "cache")
     return DeployRun(root / "data", root / "cache", root / "run")
+
+
+def _read_the_shade(run: Path, cache: Path) -> None:
+    """Give the run's crop classifier a shade classifier, which 4 flights are too few to fit (a class needs 2
+    training flights): fitted on every frame of the cache, each flight's halves in time two flights."""
+    import torch
+
+    from prinet.models.shade import ShadeClassifier
+    from prinet.preprocess.cache import Cache
+    from prinet.train.crop_class import (
+        CROP_CLASSIFIER_FILE,
+        _shade_cues,
+        read_crop_classifier,
+        save_crop_classifier,
+    )
+
+    found, path = Cache(cache), run / CROP_CLASSIFIER_FILE
+    net = read_crop_classifier(path)
+    rows = np.arange(len(found))
+    features, covariates = _shade_cues(found, rows)
+    seqs = found.sequences.astype(str)
+    half = np.array([found.t[i] > np.median(found.t[seqs == s]) for i, s in enumerate(seqs)])
+    groups = np.char.add(seqs, np.where(half, "/b", "/a"))
+    ids = found.column("class_id").astype(np.int64)
+    net.shade = ShadeClassifier.fit(net.classes, features, covariates, ids, groups)
+    save_crop_classifier(path, net, torch.load(path, weights_only=True)["fit"])
 
 
 @pytest.fixture(scope="session")
@@ -180,4 +207,29 @@ def size_classes(deployment, frames, positions: np.ndarray) -> tuple[np.ndarray,
                 seen.append(log_size[i])
             if seen:
                 running[i] = posterior(float(np.mean(seen)), len(seen))
+    return own, running
+
+
+def looks_classes(deployment, frames) -> tuple[np.ndarray, np.ndarray]:
+    """The crop classifier's log evidence of ``frames`` (time order within a flight), computed here (not by
+    :mod:`prinet.track.classes` nor ``ShadeClassifier.log_evidence``) from the frames' probabilities and shade
+    cues and the shade classifier's parameters: each frame's own (N, C), its crops' log probabilities plus its
+    shade's, and the running one over its flight's frames up to it (N, C), the crops' mean log probabilities plus
+    the shade's Gaussian of those frames' mean cues, of covariance ``flight_cov + frame_cov / n``, at its weight."""
+    shade = deployment.crop_classifier.shade
+    log_crops = np.log(np.stack([f.appearance for f in frames]))  # (N, C)
+    cues = np.stack([f.shade for f in frames])  # (N, 9)
+
+    def evidence(mean: np.ndarray, n: int) -> np.ndarray:
+        cov = shade.flight_cov + shade.frame_cov / n + 0.01**2 * np.eye(6)
+        r = mean[None, :6] - np.concatenate([[1.0], mean[6:] - shade.centre]) @ shade.coef  # (C, 6)
+        return -0.5 * shade.weight * np.einsum("ci,ij,cj->c", r, np.linalg.inv(cov), r)
+
+    own, running = np.empty((2, *log_crops.shape))
+    for name in dict.fromkeys(f.sequence for f in frames):
+        mine = [i for i, f in enumerate(frames) if f.sequence == name]
+        for k, i in enumerate(mine):
+            own[i] = log_crops[i] + evidence(cues[i], 1)
+            upto = mine[: k + 1]
+            running[i] = log_crops[upto].mean(axis=0) + evidence(cues[upto].mean(axis=0), len(upto))
     return own, running

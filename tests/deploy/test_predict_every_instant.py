@@ -32,19 +32,24 @@ def _template(path, rows):
 def template_class(deploy_run, template) -> tuple[tuple[int, float], list[int]]:
     """The offline decision over the frames paired on a one-flight template's rows (the size decision over its
     frames with a LiDAR point, :func:`size_classes`; where none has one, the class id of the mean of the
-    in-process server part's probabilities, and that mean's largest value), and the frames' own classes."""
+    in-process server part's probabilities, and that mean's largest value; times the crop classifier's reading
+    over the flight, :func:`looks_classes`), and the frames' own classes."""
     from prinet.deploy.engine import TorchServer
     from prinet.deploy.pipeline import open_pipeline
-    from tests.deploy.conftest import size_classes, stacked
+    from tests.deploy.conftest import looks_classes, size_classes, stacked
 
     deployment, pipeline, queries = open_pipeline(deploy_run.run, deploy_run.data, template=template)
     frames = list(pipeline.frames(queries.samples))
     pos, _, probs = TorchServer(deployment).locate(*stacked(frames), [f.empty for f in frames])
     own_size, running_size = size_classes(deployment, frames, pos)
     seen = ~np.asarray([f.empty for f in frames])
-    # one flight, in time order: its last running decision is over all of its frames
+    # one flight, in time order: its last running decision is over all of its frames, times the crop
+    # classifier's reading of them
+    own_looks, running_looks = looks_classes(deployment, frames)
     mean = running_size[-1] if seen.any() else probs.astype(np.float64).mean(axis=0)
-    own = np.where(seen[:, None], own_size, probs)
+    mean = mean * np.exp(running_looks[-1] - running_looks[-1].max())
+    mean /= mean.sum()
+    own = np.where(seen[:, None], own_size, probs) * np.exp(own_looks - own_looks.max(axis=1, keepdims=True))
     classes = np.asarray(deployment.classes)
     return (int(classes[mean.argmax()]), float(mean.max())), classes[own.argmax(axis=1)].tolist()
 

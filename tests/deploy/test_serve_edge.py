@@ -22,7 +22,7 @@ from prinet.deploy.codec import decode_reply, encode_request
 from prinet.deploy.detail import read_detail_csv
 from prinet.deploy.engine import TorchServer
 from prinet.deploy.keys import client_keys, create_keys
-from tests.deploy.conftest import request_reply, size_classes, stacked, thread_server
+from tests.deploy.conftest import looks_classes, request_reply, size_classes, stacked, thread_server
 
 #: Largest position change (m) f16 / i8 latents may cause against f32 (ranges here are 5-40 m).
 TOLERANCE_M = {"f32": 0.0, "f16": 1e-3, "i8": 0.05}
@@ -132,16 +132,18 @@ def check_causal_classes(deployment, frames, detail) -> None:
     """Each answer's class is its flight's running size decision up to it (:func:`size_classes`; before the first
     frame, the first frame's), and before any frame with a LiDAR point the running mean of the frame
     probabilities (computed here, not by :mod:`prinet.track.classes`); each frame's own class is its size's,
-    or where it has no point the in-process server part's; each of them times the crop classifier's probabilities
-    (the frame's own; over the flight their geometric mean up to it), which the edge computed beside the encoder."""
+    or where it has no point the in-process server part's; each of them times the crop classifier's reading,
+    which the edge computed beside the encoder: the frame's own, and over the flight the geometric mean of the
+    crops' probabilities up to it times the shade's evidence of the mean cues up to it."""
 
     def times(p, q):
         out = p * q
         return out / out.sum(axis=1, keepdims=True)
 
     classes = np.asarray(deployment.classes)
-    appearance = np.stack([f.appearance for f in frames])  # (N, C), the run has a crop classifier
-    assert deployment.crop_classifier is not None and appearance.shape == (len(frames), classes.size)
+    shade = deployment.crop_classifier.shade  # the run reads the shade
+    assert shade is not None and shade.weight > 0 and np.isfinite(np.stack([f.shade for f in frames])).all()
+    own_looks, running_looks = looks_classes(deployment, frames)
     pos, _, probs = TorchServer(deployment).locate(*stacked(frames), [f.empty for f in frames])
     assert classes.size >= 2 and probs.shape == (len(frames), classes.size)
     own_size, running_size = size_classes(deployment, frames, pos)
@@ -159,8 +161,7 @@ def check_causal_classes(deployment, frames, detail) -> None:
         )  # (n, C)
         sized = np.isfinite(running_size[mine]).all(axis=1)
         running[sized] = running_size[mine][sized]
-        log_app = np.log(appearance[mine])
-        running = times(running, np.exp(np.cumsum(log_app, axis=0) / np.arange(1, len(mine) + 1)[:, None]))
+        running = times(running, np.exp(running_looks[mine]))
         decided, prob = running.argmax(axis=1), running.max(axis=1)
         upto = np.maximum(np.searchsorted(t_f, detail.t[rows] + 1e-4, side="right"), 1) - 1
         assert detail.class_id[rows].tolist() == classes[decided[upto]].tolist()
@@ -169,7 +170,8 @@ def check_causal_classes(deployment, frames, detail) -> None:
         assert framed.size and (detail.frame_class[np.setdiff1d(rows, framed)] == -1).all()
         at = [mine[int(np.abs(t_f - t).argmin())] for t in detail.t[framed]]
         own = times(
-            np.where(lit[[mine.index(i) for i in at]][:, None], own_size[at], probs[at]), appearance[at]
+            np.where(lit[[mine.index(i) for i in at]][:, None], own_size[at], probs[at]),
+            np.exp(own_looks[at]),
         )
         assert detail.frame_class[framed].tolist() == classes[own.argmax(axis=1)].tolist()
         np.testing.assert_allclose(detail.frame_class_prob[framed], own.max(axis=1), rtol=1e-9)
@@ -326,7 +328,7 @@ def test_the_edge_s_crop_probabilities_are_the_evaluation_s(deploy_run, deployme
     from prinet.deploy.engine import TorchEdge
     from prinet.deploy.pipeline import EdgePipeline, select_samples
     from prinet.preprocess.cache import Cache
-    from prinet.train.crop_class import crop_probs
+    from prinet.train.crop_class import crop_cues, crop_probs
 
     net = deployment.crop_classifier
     fitted = float(net.temperature)
@@ -339,8 +341,10 @@ def test_the_edge_s_crop_probabilities_are_the_evaluation_s(deploy_run, deployme
         names = [s.rsplit("/", 1)[-1] for s in cache.sequences.astype(str)]
         index = {(n, round(float(t), 6)): i for i, (n, t) in enumerate(zip(names, cache.t))}
         rows = np.asarray([index[(f.sequence, round(f.t, 6))] for f in frames])
-        expected = crop_probs(net, cache, rows)
+        expected = crop_probs(net, cache, rows, parts=("crops",))
+        looks, _ = crop_cues(net, cache, rows)
     finally:
         net.temperature.fill_(fitted)
     assert expected.max() > 0.26  # not uniform: the test can fail
     np.testing.assert_allclose(np.stack([f.appearance for f in frames]), expected, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(np.stack([f.shade for f in frames]), looks.shade, rtol=1e-5, atol=1e-6)

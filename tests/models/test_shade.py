@@ -124,6 +124,41 @@ def test_the_gaussians_fit_what_they_were_given_and_decide_it():
     assert np.isfinite(flat.log_likelihood(xt[1:], zt[1:])).all() and MIN_SD > 0
 
 
+def test_a_flight_s_evidence_is_its_mean_cues_under_the_flight_spread():
+    """``log_evidence`` of a flight's mean cues: the weighted Gaussian of a mean of n frames (covariance
+    flight + frame / n), by hand; a frame's own likelihood at n = 1; surer with more frames, up to what the flight
+    shares; and it decides held-out flights better than the mean of their frames' likelihoods."""
+    x, z, ids, groups = _synthetic(np.random.default_rng(2))
+    shade = ShadeClassifier.fit((2, 5), x, z, ids, groups)
+    shade.weight = 0.7
+    xt, zt, idt, gt = _synthetic(np.random.default_rng(5), n_flights=24, per_flight=20)
+    cues = np.column_stack([xt, zt])
+    np.testing.assert_allclose(
+        shade.log_evidence(cues, np.ones(len(cues))), 0.7 * shade.log_likelihood(xt, zt), rtol=1e-12
+    )
+    flights = np.unique(gt)
+    mean = np.stack([cues[gt == g].mean(axis=0) for g in flights])  # (F, 9)
+    for k in (20, 10**9):  # by hand; at endless frames only what the flight shares is left
+        got = shade.log_evidence(mean, np.full(len(flights), k))
+        cov = shade.flight_cov + shade.frame_cov / k + MIN_SD**2 * np.eye(N_FEATURES)
+        for i in range(len(flights)):
+            design = np.concatenate([[1.0], mean[i, N_FEATURES:] - shade.centre])
+            r = mean[i, :N_FEATURES][None] - design @ shade.coef  # (2, 6)
+            expect = -0.5 * 0.7 * np.einsum("ci,ij,cj->c", r, np.linalg.inv(cov), r)
+            np.testing.assert_allclose(got[i] - got[i, 0], expect - expect[0], rtol=1e-9, atol=1e-9)
+    # surer with frames
+    ratio = lambda e: np.abs(e[:, 1] - e[:, 0])  # noqa: E731
+    one, many, endless = (shade.log_evidence(mean, np.full(len(flights), k)) for k in (1, 20, 10**9))
+    assert (ratio(many) > ratio(one)).all() and (ratio(endless) >= ratio(many)).all()
+    got = many
+    # the flights' truth: the mean cues decide at least as many as the mean of the frames' likelihoods
+    truth = np.array([idt[gt == g][0] for g in flights])
+    frames = np.stack([shade.log_likelihood(xt[gt == g], zt[gt == g]).mean(axis=0) for g in flights])
+    by_mean = (np.array([2, 5])[got.argmax(axis=1)] == truth).mean()
+    assert by_mean >= (np.array([2, 5])[frames.argmax(axis=1)] == truth).mean() and by_mean > 0.8
+    assert shade.log_evidence(np.full((1, 9), np.nan), np.ones(1)).tolist() == [[0.0, 0.0]]
+
+
 def test_the_fit_needs_two_flights_per_class_and_ignores_other_classes():
     rng = np.random.default_rng(4)
     x, z, ids, groups = _synthetic(rng)

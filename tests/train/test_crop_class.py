@@ -112,7 +112,9 @@ def test_the_classifier_learns_the_shapes_and_round_trips_its_file(shape_cache, 
     np.testing.assert_allclose(both, probs, rtol=1e-9)
     # in one pass: the classifier's probabilities, and each cue's own reading at weight 1, whatever its weight
     appearance, cues = crop_cues(again, shape_cache, parts["test"])
-    np.testing.assert_array_equal(appearance, probs)
+    np.testing.assert_allclose(appearance.probs, crops, rtol=1e-12)
+    one = appearance.probs * np.exp(appearance.shade_log())  # each frame's own shade, at its weight
+    np.testing.assert_allclose(one / one.sum(axis=1, keepdims=True), probs, rtol=1e-9)
     assert list(cues) == ["crop", "shade"]
     again.temperature.fill_(1.0)
     again.shade.weight = 1.0
@@ -127,7 +129,9 @@ def test_the_classifier_learns_the_shapes_and_round_trips_its_file(shape_cache, 
     again.temperature.fill_(float("inf"))
     again.shade.weight = 0.0
     appearance, cues = crop_cues(again, shape_cache, parts["test"])
-    np.testing.assert_allclose(appearance, 0.25)
+    np.testing.assert_allclose(appearance.probs, 0.25)
+    np.testing.assert_array_equal(appearance.shade_log(), 0.0)
+    np.testing.assert_array_equal(appearance.shade_log(running=True), 0.0)
     for name in cues:
         np.testing.assert_allclose(cues[name], at_one[name], rtol=1e-9)
 
@@ -242,6 +246,53 @@ def test_the_crops_multiply_the_track_decision():
     np.testing.assert_allclose(sized[1], (expect / expect.sum(axis=1, keepdims=True)).max(axis=1), rtol=1e-12)
     with pytest.raises(ValueError, match=r"expected appearance \(3, 2\), found \(3, 3\)"):
         track_classes.per_frame(probs, appearance=np.full((3, 3), 1 / 3))
+
+
+def test_the_shade_counts_over_a_flight_by_its_mean_cues():
+    """With shade cues, a flight's appearance is the crops' geometric mean times the shade's evidence of the
+    frames' mean cues (an unknown frame, NaN, left out of the mean and saying nothing of itself)."""
+    probs = np.array([[0.6, 0.4], [0.55, 0.45], [0.7, 0.3], [0.5, 0.5]])
+    crops = np.array([[0.2, 0.8], [0.3, 0.7], [0.5, 0.5], [0.6, 0.4]])
+    cues = np.array([[1.0, 0.0], [np.nan, 0.0], [3.0, 2.0], [0.5, 1.0]])
+    calls = []
+
+    def evidence(mean, n):  # a stand-in: class 1's log evidence grows with the mean's first cue, times n
+        calls.append((mean.copy(), n.copy()))
+        return np.column_stack([np.zeros(len(mean)), mean[:, 0] * n])
+
+    looks = track_classes.Appearance(crops, cues, evidence)
+    groups = np.zeros(4, np.int64)
+    # per frame: its own cues at n = 1, nothing where unknown
+    own = probs * crops * np.exp(np.column_stack([np.zeros(4), [1.0, 0.0, 3.0, 0.5]]))
+    own /= own.sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(
+        track_classes.per_frame(probs, appearance=looks)[1], own.max(axis=1), rtol=1e-12
+    )
+    # online: the known frames' running mean (frame 2 unknown: the mean of frame 1 alone, n 1)
+    mean, n = np.array([1.0, 1.0, 2.0, 1.5]), np.array([1, 1, 2, 3])
+    count = np.arange(1, 5)[:, None]
+    running = np.cumsum(probs, axis=0) / count * np.exp(np.cumsum(np.log(crops), axis=0) / count)
+    running *= np.exp(np.column_stack([np.zeros(4), mean * n]))
+    running /= running.sum(axis=1, keepdims=True)
+    calls.clear()
+    index, prob = track_classes.online(probs, groups, appearance=looks)
+    np.testing.assert_allclose(prob, running.max(axis=1), rtol=1e-12)
+    np.testing.assert_array_equal(index, running.argmax(axis=1))
+    np.testing.assert_array_equal(calls[0][1], n)
+    # the frames' own cues as probabilities alone would have been the geometric mean: a different answer
+    alone = np.cumsum(np.log(crops) + np.column_stack([np.zeros(4), [1.0, 0.0, 3.0, 0.5]]), axis=0) / count
+    geometric = np.cumsum(probs, axis=0) / count * np.exp(alone)
+    assert not np.allclose(geometric / geometric.sum(axis=1, keepdims=True), running)
+    assert track_classes.offline(probs, groups, appearance=looks)[0].tolist() == [index[-1]] * 4
+    # a flight of other frames: its rows only
+    assert track_classes.Appearance(crops, cues, evidence)[np.array([0, 2])].shade.tolist() == [
+        [1, 0],
+        [3, 2],
+    ]
+    with pytest.raises(ValueError, match=r"expected shade cues \(4, D\) with their evidence, found \(3, 2\)"):
+        track_classes.online(probs, groups, appearance=track_classes.Appearance(crops, cues[:3], evidence))
+    with pytest.raises(ValueError, match="with their evidence"):
+        track_classes.online(probs, groups, appearance=track_classes.Appearance(crops, cues))
 
 
 def test_the_layer_sizes():

@@ -2,7 +2,7 @@
 
 :func:`client_cues` gathers, once per run, what :func:`~prinet.deploy.instants.answer_instants` takes beside the
 server's positions: the classes and the class head's probabilities, the sizes the boxes show at those positions
-and the run's size classifier, the crop classifier's probabilities, the box line per type where the run
+and the run's size classifier, the crop classifier's reading, the box line per type where the run
 answers an empty depth view by it (:mod:`prinet.train.typed_box`), and the covariance of such a view's estimate
 along and across its ray where the run's sigma table holds it (``SigmaTable.ray_cov``). :func:`track_answers`
 answers the run's queries with them, :func:`frame_answers` each frame itself (what the summary scores).
@@ -18,6 +18,7 @@ from prinet.deploy.instants import Answers, answer_instants, frames_by_sequence
 from prinet.geometry.camera import PinholeCamera
 from prinet.geometry.se3 import transform_points
 from prinet.track import TrackConfig
+from prinet.track.classes import Appearance
 from prinet.train.size_class import log_size_at
 
 #: What decides a flight's class: its frames' sizes where measured (then the class head), or the class head alone.
@@ -27,7 +28,7 @@ CLASS_FROM = ("size", "head")
 def client_cues(result, deployment, class_from: str = "size") -> dict:
     """The class and box-line arguments of :func:`answer_instants` for a ``predict`` / ``edge`` run's ``result``:
     the classes, the class head's probabilities, the sizes and the size classifier's posterior, the crop
-    classifier's probabilities, the box line per type (``deployment.typed_box``, where the run answers
+    classifier's reading (its crops' probabilities and shade cues), the box line per type (``deployment.typed_box``, where the run answers
     so) and the bearing's covariance (``deployment.sigma``, where it holds one); ``class_from`` one of
     :data:`CLASS_FROM` (``size`` needs the run's size classifier, ``deployment.size_classifier``: without one
     the head decides)."""
@@ -36,8 +37,11 @@ def client_cues(result, deployment, class_from: str = "size") -> dict:
     by_size = class_from == "size" and result.probs is not None
     size = deployment.size_classifier if by_size else None
     log_size = appearance = None
-    if by_size and deployment.crop_classifier is not None and result.frames:
-        appearance = np.stack([f.appearance for f in result.frames])
+    crop = deployment.crop_classifier
+    if by_size and crop is not None and result.frames:
+        shade = None if crop.shade is None else np.stack([f.shade for f in result.frames])
+        probs = np.stack([f.appearance for f in result.frames])
+        appearance = Appearance(probs, shade, None if shade is None else crop.shade.log_evidence)
     space = deployment.loaded.target_space
     rect_from_lidar = np.reshape(space.rect_from_lidar, (4, 4))
     if size is not None:

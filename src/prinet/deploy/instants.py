@@ -15,8 +15,8 @@ For a run with a class head each answer also carries the drone's class: the sequ
 spans times the depth of its estimate, the run's :class:`~prinet.train.size_class.SizeClassifier` on the mean log
 size of those frames; the class head's probabilities decide a sequence without one (their mean, the frames with a
 point outvoting those without), and every frame with ``class_from="head"``. Where the run has a crop
-classifier (:mod:`prinet.train.crop_class`, run on the edge beside the encoder) its probabilities multiply that
-decision under ``class_from="size"``: the drone's shape, where its size cannot tell.
+classifier (:mod:`prinet.train.crop_class`, run on the edge beside the encoder) its reading multiplies that
+decision under ``class_from="size"``: the drone's shape and shade, where its size cannot tell.
 ``smooth`` decides from all of a sequence's frames (``offline``), ``causal`` from the frames up to the query
 (:func:`~prinet.track.classes.online` over the sequence's frames, whose state lives where the position track's
 does; a query before the first frame takes the first frame's), ``none`` gives each frame's own class. The frame's
@@ -51,7 +51,7 @@ import numpy as np
 
 from prinet.data.results import ResultRow
 from prinet.track import OnlineTracker, TrackConfig, smooth
-from prinet.track.classes import Posterior, offline, online, per_frame
+from prinet.track.classes import Appearance, Posterior, as_appearance, offline, online, per_frame
 
 SOURCES = ("frame", "track", "extrapolated", "none")
 #: ``box_answer(rows, positions, class_ids, seen, cumulative)``: the answers (E, 3) of the E frames among one
@@ -123,7 +123,7 @@ def answer_instants(
     classes: tuple[int, ...] = (),
     log_size: np.ndarray | None = None,
     posterior: Posterior | None = None,
-    appearance: np.ndarray | None = None,
+    appearance: Appearance | np.ndarray | None = None,
     box_answer: BoxAnswer | None = None,
     bearing: Bearing | None = None,
 ) -> Answers:
@@ -135,8 +135,9 @@ def answer_instants(
     ``lidar_reach_s`` (default :data:`LIDAR_REACH_S`): see :func:`in_track`. ``probs``: the frames' class
     probabilities (N, C) for the class ids ``classes`` (C of them), ``None`` for a run without a class head;
     ``log_size`` (N,) and ``posterior`` (over the same ``classes``): the frames' sizes and the size classifier
-    that decides from them (see the module docstring; ``None``: the probabilities decide); ``appearance`` (N, C):
-    the crop classifier's probabilities, which multiply the decision (``None``: none). ``box_answer``: where
+    that decides from them (see the module docstring; ``None``: the probabilities decide); ``appearance``: the
+    crop classifier's reading of the frames (an :class:`~prinet.track.classes.Appearance`, or its probabilities
+    (N, C) alone), which multiplies the decision (``None``: none). ``box_answer``: where
     given (with ``probs``), a frame whose depth view is empty is answered by ``box_answer(rows, positions,
     class_ids)`` (its flight's box line, :mod:`prinet.train.typed_box`) before it enters the track, the class
     its sequence decided for it (``causal``: from the frames up to it; ``smooth`` and ``none``: from all of them,
@@ -162,12 +163,12 @@ def answer_instants(
                 f"found {log_size.shape}"
             )
     if appearance is not None:
-        appearance = np.asarray(appearance, np.float64)
-        if probs is None or appearance.shape != probs.shape:
-            raise ValueError(
-                f"crop class probabilities: expected {None if probs is None else probs.shape} beside the class "
-                f"probabilities, found {appearance.shape}"
-            )
+        if probs is None:
+            raise ValueError("crop class probabilities: given without the class probabilities")
+        try:
+            appearance = as_appearance(appearance, probs.shape)
+        except ValueError as exc:
+            raise ValueError(f"crop class probabilities: {exc}") from None
     lidar_reach_s = LIDAR_REACH_S if lidar_reach_s is None else lidar_reach_s
     config = config or TrackConfig()
     positions = np.asarray(positions, np.float64).reshape(-1, 3)
@@ -365,10 +366,10 @@ def _answer_classes(
     mode, t_f, empty_f, probs_f, classes, query_t, at, log_size_f=None, posterior=None, appearance_f=None
 ) -> tuple[np.ndarray, ...]:
     """The class answers of one sequence's queries ``query_t`` (Q,) from its frames' probabilities ``probs_f``
-    (M, C), sizes ``log_size_f`` (M,) and crop probabilities ``appearance_f`` (M, C) at the sorted times ``t_f``
-    (``empty_f``: no LiDAR point, outvoted by the frames with one, its size not measured; ``at``: the frame at
-    each query's instant, -1 for none): the decided class id and probability (see the module docstring) and the
-    frame's own. Shapes: -> 4 x (Q,)."""
+    (M, C), sizes ``log_size_f`` (M,) and crop classifier's reading ``appearance_f`` (of M frames) at the sorted
+    times ``t_f`` (``empty_f``: no LiDAR point, outvoted by the frames with one, its size not measured; ``at``: the
+    frame at each query's instant, -1 for none): the decided class id and probability (see the module docstring)
+    and the frame's own. Shapes: -> 4 x (Q,)."""
     n = len(query_t)
     decided, decided_p = np.full(n, -1, np.int64), np.full(n, np.nan)
     own, own_p = np.full(n, -1, np.int64), np.full(n, np.nan)

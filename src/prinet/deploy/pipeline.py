@@ -41,8 +41,9 @@ class EdgeFrame:
     """One encoded frame: the results-CSV identity (sequence name, time), what goes on the wire (``empty``: no
     LiDAR point in its depth view), its label, the angle its box spans (rad; it stays on the edge: times the
     depth the server answers, the drone's size, :mod:`prinet.train.size_class`) and, for a run with a crop
-    classifier, its class probabilities from the crops and their shade (C,) (``appearance``; also edge-side,
-    :mod:`prinet.train.crop_class`)."""
+    classifier, its class probabilities from the crops (C,) (``appearance``, at their weight; also edge-side,
+    :mod:`prinet.train.crop_class`) and, where it reads the shade, its shade cues (9,) (``shade``: what a
+    flight's shade evidence averages, :meth:`~prinet.models.shade.ShadeClassifier.log_evidence`)."""
 
     sequence: str
     t: float
@@ -53,6 +54,7 @@ class EdgeFrame:
     empty: bool = False
     angular_size: float = float("nan")
     appearance: np.ndarray | None = None
+    shade: np.ndarray | None = None
 
 
 def select_sequences(ds: Dataset, deployment: Deployment, part: str = "all") -> list:
@@ -219,14 +221,16 @@ class EdgePipeline:
         z, y_img = self.encoder(batch)
         self.seconds["encode"] += time.perf_counter() - t1
         box, angle = record.bbox[4:6].copy(), float(angular_size(record.bbox[None], self.camera)[0])
-        appearance = None
+        appearance = shade = None
         if self.crop is not None:
             t2 = time.perf_counter()
-            appearance = self.crop.probs(batch.left, batch.right, [angle])[0].numpy()
+            scores = self.crop.cue_scores(batch.left, batch.right, [angle])
+            appearance = self.crop.combine(scores, ("crops",))[0].numpy()
+            shade = scores["shade_cues"][0].numpy() if "shade_cues" in scores else None
             self.seconds["crop_classify"] += time.perf_counter() - t2
         name = sample.sequence.rsplit("/", 1)[-1]
         empty = record.n_points == 0
-        return EdgeFrame(name, record.t, z[0], y_img[0], box, record.target, empty, angle, appearance)
+        return EdgeFrame(name, record.t, z[0], y_img[0], box, record.target, empty, angle, appearance, shade)
 
     def frames(self, samples: list[Sample]) -> Iterator[EdgeFrame]:
         """The encoded frames of ``samples`` in order (skipped ones counted in ``skipped``)."""

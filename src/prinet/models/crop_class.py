@@ -78,7 +78,9 @@ class CropClassifier(nn.Module):
     def cue_scores(self, left: Tensor, right: Tensor, angle=None) -> dict[str, Tensor]:
         """Each cue's own class scores (B, C) float64, at weight 1, in eval mode and without gradients:
         ``crops``, the network's logits before the temperature, and, where the classifier has a shade classifier
-        and the boxes' angular sizes ``angle`` (B,) rad are given, ``shade``, its log-likelihoods."""
+        and the boxes' angular sizes ``angle`` (B,) rad are given, ``shade``, its log-likelihoods, and the cues
+        they read, ``shade_cues`` (B, 9) (features then covariates: what a flight's evidence averages,
+        :meth:`~prinet.models.shade.ShadeClassifier.log_evidence`)."""
         was = self.training
         self.eval()
         try:
@@ -89,6 +91,7 @@ class CropClassifier(nn.Module):
         if self.shade is not None and angle is not None:
             features, covariates = shade_cues(left.numpy(), right.numpy(), np.asarray(angle, np.float64))
             scores["shade"] = torch.from_numpy(self.shade.log_likelihood(features, covariates))
+            scores["shade_cues"] = torch.from_numpy(np.column_stack([features, covariates]))
         return scores
 
     def combine(

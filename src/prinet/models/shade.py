@@ -16,7 +16,9 @@ red / blue and green / blue. :class:`ShadeClassifier` is one Gaussian per class 
 linear in the covariates, its spread shared by the classes: the spread of a flight's mean (what a flight shares:
 its sky, its yaw) plus that of its frames around it. Fitted in closed form on training flights
 (:func:`prinet.train.crop_class.fit_shade_classifier`), weighed beside the size and the crops on the validation
-flights, and kept in the crop classifier's file. Measured in docs/accuracy.md, "Classification".
+flights, and kept in the crop classifier's file. Over a flight the evidence is that of its frames' mean cues
+(:meth:`ShadeClassifier.log_evidence`): their own noise averages out, what they share does not, as for the size
+(:meth:`prinet.train.size_class.SizeClassifier.posterior`). Measured in docs/accuracy.md, "Classification".
 
 Shapes: left, right (B, 3, H, W) float in [0, 1]; angle (B,) rad -> features (B, 6), covariates (B, 3);
 log-likelihoods and probabilities (B, C) in the order of ``classes``
@@ -30,6 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 
 N_FEATURES, N_COVARIATES = 6, 3
+#: A frame's shade cues side by side: its features, then its covariates (:meth:`ShadeClassifier.log_evidence`).
+N_CUES = N_FEATURES + N_COVARIATES
 #: The darkest fraction of the central pixels whose mean is the second feature.
 DARKEST = 0.05
 #: Levels below this (of 1) are read as this: an 8-bit image has no darker step.
@@ -138,14 +142,28 @@ class ShadeClassifier:
     def log_likelihood(self, features: np.ndarray, covariates: np.ndarray) -> np.ndarray:
         """Each class's log-likelihood of one frame's features, up to a constant (0 in every class where the
         row holds a NaN: the shade says nothing). Shapes: (N, 6), (N, 3) -> (N, C)."""
+        return self._log_likelihood(features, covariates, np.ones(len(features)))
+
+    def log_evidence(self, cues: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """``weight`` times each class's log-likelihood of a flight whose ``n`` frames average the shade cues
+        ``cues`` (features then covariates, as :func:`shade_cues` gives them, each averaged): the Gaussian of a
+        mean, covariance ``flight_cov + frame_cov / n``, so that a flight's frames average their own noise and
+        not what they share (their sky, their yaw); at ``n`` 1, a frame's :meth:`log_likelihood`, weighted. (A
+        class's mean is linear in the covariates, so at the mean covariates it is the mean of the frames' own.)
+        Shapes: (M, 9), (M,) -> (M, C)."""
+        cues = np.asarray(cues, np.float64)
+        return self.weight * self._log_likelihood(cues[:, :N_FEATURES], cues[:, N_FEATURES:], n)
+
+    def _log_likelihood(self, features: np.ndarray, covariates: np.ndarray, n: np.ndarray) -> np.ndarray:
         features, covariates = np.asarray(features, np.float64), np.asarray(covariates, np.float64)
         known = np.isfinite(features).all(1) & np.isfinite(covariates).all(1)
         out = np.zeros((len(features), len(self.classes)))
         design = np.column_stack([np.ones(known.sum()), covariates[known] - self.centre])  # (M, 4)
-        precision = np.linalg.inv(self.flight_cov + self.frame_cov + MIN_SD**2 * np.eye(N_FEATURES))
+        n = np.maximum(np.asarray(n, np.float64)[known], 1.0)[:, None, None]
+        precision = np.linalg.inv(self.flight_cov + self.frame_cov / n + MIN_SD**2 * np.eye(N_FEATURES))
         for i, b in enumerate(self.coef):
             r = features[known] - design @ b  # (M, 6)
-            out[known, i] = -0.5 * np.einsum("ni,ij,nj->n", r, precision, r)
+            out[known, i] = -0.5 * np.einsum("ni,nij,nj->n", r, precision, r)
         return out
 
     def log_probs(self, features: np.ndarray, covariates: np.ndarray) -> np.ndarray:
@@ -184,4 +202,4 @@ class ShadeClassifier:
         return out
 
 
-__all__ = ["MIN_SD", "N_COVARIATES", "N_FEATURES", "ShadeClassifier", "shade_cues"]
+__all__ = ["MIN_SD", "N_COVARIATES", "N_CUES", "N_FEATURES", "ShadeClassifier", "shade_cues"]

@@ -23,13 +23,16 @@ network's votes do not (on seeds 31 and 37 of ``heldout_classes`` the size decid
 the mean probability 23; docs/accuracy.md, "Classification"), so this is what ``predict`` and ``edge`` decide
 with; :func:`per_frame` is each frame's own decision, the same way.
 
-Given each frame's ``appearance`` (the crop classifier's probabilities, :mod:`prinet.models.crop_class`: the
-drone's shape and shade, from a crop scaled to its box, so independent of its size), it multiplies what the rest decides:
-per frame its own, over a track the geometric mean of its frames' up to the decision (the mean log probability:
-a track's many frames count as one, for the reason the vote is a mean). Where the size cannot tell two types
-apart (a Mavic 3 and a Phantom 4, 11 % apart) their shape does, and the other way round (an M30 and an M300).
+Given each frame's ``appearance`` (the crop classifier's reading, :mod:`prinet.models.crop_class`: the drone's
+shape and shade, from a crop scaled to its box, so independent of its size), it multiplies what the rest decides:
+per frame its own; over a track, the geometric mean of its frames' crop probabilities up to the decision (the mean
+log probability: a track's many frames count as one, for the reason the vote is a mean) times the shade's
+evidence of their mean cues (:class:`Appearance`: a physical measurement, like the size, whose frames average
+their own noise but not what the flight shares). Where the size cannot tell two types apart (a Mavic 3 and a
+Phantom 4, 11 % apart) their shape and shade do, and the other way round (an M30 and an M300).
 
-Shapes: probs, appearance (N, C) per frame, rows summing to 1; groups (N,) the track (sequence) of each frame,
+Shapes: probs (N, C) per frame, rows summing to 1; appearance an :class:`Appearance` of N frames, or its
+probabilities (N, C) alone; groups (N,) the track (sequence) of each frame,
 frames in time order within a group; trusted (N,) bool (default: all); log_size (N,) log metres, NaN where
 unknown; -> index (N,) int64, probability (N,) float64
 """
@@ -37,6 +40,7 @@ unknown; -> index (N,) int64, probability (N,) float64
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -71,19 +75,67 @@ def _sized(n: int, trusted: np.ndarray | None, log_size: np.ndarray | None, post
     return trusted, trusted & np.isfinite(log_size), log_size
 
 
-def _log_appearance(appearance: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray | None:
+@dataclass(frozen=True)
+class Appearance:
+    """What N frames look like to the crop classifier: ``probs`` (N, C), its crops' probabilities, and where it
+    reads the shade, each frame's shade cues ``shade`` (N, D) (a row holding a NaN: unknown) with
+    ``shade_evidence(mean, n)`` (M, D), (M,) -> (M, C): the class log-likelihoods of a flight whose ``n`` known
+    frames average the cues ``mean`` (:meth:`prinet.models.shade.ShadeClassifier.log_evidence`)."""
+
+    probs: np.ndarray
+    shade: np.ndarray | None = None
+    shade_evidence: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+
+    def __getitem__(self, rows) -> Appearance:
+        """The appearance of frames ``rows`` (an index array or mask)."""
+        return Appearance(
+            self.probs[rows], None if self.shade is None else self.shade[rows], self.shade_evidence
+        )
+
+    def shade_log(self, running: bool = False) -> np.ndarray:
+        """The shade's log evidence (N, C) of each frame's own cues, or (``running``) of the mean cues of the
+        known frames up to each (frames in time order); 0 before any is known, and everywhere without a shade."""
+        out = np.zeros(self.probs.shape)
+        if self.shade is None:
+            return out
+        known = np.isfinite(self.shade).all(axis=1)
+        if not running:
+            out[known] = self.shade_evidence(self.shade[known], np.ones(int(known.sum())))
+            return out
+        n = np.cumsum(known)
+        mean = np.cumsum(np.where(known[:, None], self.shade, 0.0), axis=0) / np.maximum(n, 1)[:, None]
+        out[n > 0] = self.shade_evidence(mean[n > 0], n[n > 0])
+        return out
+
+
+def as_appearance(appearance: Appearance | np.ndarray | None, shape: tuple[int, ...]) -> Appearance | None:
+    """``appearance`` checked against class probabilities of ``shape`` (N, C); probabilities alone (N, C)
+    become an :class:`Appearance` without a shade."""
     if appearance is None:
         return None
-    appearance, _ = _check(appearance, np.zeros(len(appearance)))
-    if appearance.shape != shape:
-        raise ValueError(f"track classes: expected appearance {shape}, found {appearance.shape}")
-    return np.log(np.maximum(appearance, 1e-12))
+    if not isinstance(appearance, Appearance):
+        appearance = Appearance(np.asarray(appearance, np.float64))
+    probs, _ = _check(appearance.probs, np.zeros(len(appearance.probs)))
+    if probs.shape != shape:
+        raise ValueError(f"track classes: expected appearance {shape}, found {probs.shape}")
+    shade = appearance.shade
+    if shade is not None and (
+        appearance.shade_evidence is None or np.ndim(shade) != 2 or len(shade) != len(probs)
+    ):
+        raise ValueError(
+            f"track classes: expected shade cues ({len(probs)}, D) with their evidence, found {np.shape(shade)}"
+        )
+    return Appearance(
+        probs, None if shade is None else np.asarray(shade, np.float64), appearance.shade_evidence
+    )
 
 
-def _times(p: np.ndarray, log_appearance: np.ndarray | None) -> np.ndarray:
-    """``p`` times ``exp(log_appearance)``, rows renormalised (``p`` itself without an appearance)."""
-    if log_appearance is None:
-        return p
+def _log_probs(appearance: Appearance) -> np.ndarray:
+    return np.log(np.maximum(appearance.probs, 1e-12))
+
+
+def _times(p: np.ndarray, log_appearance: np.ndarray) -> np.ndarray:
+    """``p`` times ``exp(log_appearance)``, rows renormalised."""
     logit = np.log(np.maximum(p, 1e-300)) + log_appearance
     q = np.exp(logit - logit.max(axis=1, keepdims=True))
     return q / q.sum(axis=1, keepdims=True)
@@ -94,7 +146,7 @@ def per_frame(
     trusted: np.ndarray | None = None,
     log_size: np.ndarray | None = None,
     posterior: Posterior | None = None,
-    appearance: np.ndarray | None = None,
+    appearance: Appearance | np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each frame's own decision: its argmax, or where it is trusted and has a size, its size's posterior; times
     its ``appearance`` where given."""
@@ -103,7 +155,9 @@ def per_frame(
     _, sized, log_size = _sized(len(probs), trusted, log_size, posterior)
     if sized is not None and sized.any():
         probs[sized] = posterior(log_size[sized], np.ones(int(sized.sum())))
-    probs = _times(probs, _log_appearance(appearance, probs.shape))
+    app = as_appearance(appearance, probs.shape)
+    if app is not None:
+        probs = _times(probs, _log_probs(app) + app.shade_log())
     return probs.argmax(axis=1), probs.max(axis=1)
 
 
@@ -113,14 +167,15 @@ def online(
     trusted: np.ndarray | None = None,
     log_size: np.ndarray | None = None,
     posterior: Posterior | None = None,
-    appearance: np.ndarray | None = None,
+    appearance: Appearance | np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each frame's causal decision: argmax of the mean probability of its group's (trusted) frames up to it;
     with ``log_size`` and ``posterior``, the posterior of the mean log size of its group's trusted frames with
-    a size up to it, once there is one; times the geometric mean of its group's ``appearance`` up to it."""
+    a size up to it, once there is one; times its group's ``appearance`` up to it (the geometric mean of the
+    crops' probabilities, the shade's evidence of the mean cues)."""
     probs, groups = _check(probs, groups)
     trusted, sized, log_size = _sized(len(probs), trusted, log_size, posterior)
-    log_app = _log_appearance(appearance, probs.shape)
+    app = as_appearance(appearance, probs.shape)
     index = np.empty(len(probs), np.int64)
     prob = np.empty(len(probs), np.float64)
     for g in np.unique(groups):
@@ -134,9 +189,11 @@ def online(
             n = np.cumsum(sized[rows])
             mean = np.cumsum(np.where(sized[rows], log_size[rows], 0.0)) / np.maximum(n, 1)
             running = np.where((n > 0)[:, None], posterior(mean, n), running)
-        if log_app is not None:
-            count = np.arange(1, len(rows) + 1)[:, None]
-            running = _times(running, np.cumsum(log_app[rows], axis=0) / count)
+        if app is not None:  # the crops' geometric mean, the shade's evidence of the mean cues
+            looks, count = app[rows], np.arange(1, len(rows) + 1)[:, None]
+            running = _times(
+                running, np.cumsum(_log_probs(looks), axis=0) / count + looks.shade_log(running=True)
+            )
         index[rows], prob[rows] = running.argmax(axis=1), running.max(axis=1)
     return index, prob
 
@@ -147,7 +204,7 @@ def offline(
     trusted: np.ndarray | None = None,
     log_size: np.ndarray | None = None,
     posterior: Posterior | None = None,
-    appearance: np.ndarray | None = None,
+    appearance: Appearance | np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each frame's track decision from every frame of its group: the causal decision at its last frame, whose
     running mean is the group's mean (over its trusted frames, where it has one)."""
@@ -158,4 +215,4 @@ def offline(
     return index, prob
 
 
-__all__ = ["Posterior", "offline", "online", "per_frame"]
+__all__ = ["Appearance", "Posterior", "as_appearance", "offline", "online", "per_frame"]

@@ -139,7 +139,7 @@ def sequence_metrics(
     trusted: np.ndarray | None = None,
     log_size: np.ndarray | None = None,
     posterior: track_classes.Posterior | None = None,
-    appearance: np.ndarray | None = None,
+    appearance: track_classes.Appearance | np.ndarray | None = None,
 ) -> dict:
     """The class decisions scored per frame and per sequence (``groups``: each frame's sequence, frames in time
     order within one): ``frame`` (:func:`prinet.track.classes.per_frame`), ``track_offline`` and
@@ -150,7 +150,8 @@ def sequence_metrics(
     decision once per sequence against the sequence's class (the most frequent class of its labelled frames;
     ``mixed`` counts the sequences whose frames disagree).
 
-    Shapes: true_ids (N,); probs, appearance (N, C) in the order of ``classes``; groups (N,); range_m (N,) m;
+    Shapes: true_ids (N,); probs (N, C) in the order of ``classes``, appearance of N (an Appearance, or its
+    probabilities (N, C)); groups (N,); range_m (N,) m;
     trusted (N,); log_size (N,) log m.
     """
     true_ids, classes = _ids(true_ids, "true_ids"), _classes(classes)

@@ -32,10 +32,11 @@ import torch
 import torch.nn.functional as F
 
 from prinet.models.crop_class import PARTS, CropClassifier
-from prinet.models.shade import N_COVARIATES, N_FEATURES, ShadeClassifier, shade_cues
+from prinet.models.shade import N_COVARIATES, N_CUES, N_FEATURES, ShadeClassifier, shade_cues
 from prinet.preprocess.cache import Cache
 from prinet.preprocess.dataset import CacheDataset, NoiseConfig
 from prinet.storage import FormatError, atomic_path
+from prinet.track.classes import Appearance
 from prinet.train.baselines import fit_baselines, predict_baselines
 from prinet.train.class_head import class_indices
 from prinet.train.size_class import angular_size, fit_size_classifier, log_size_at, unpublished
@@ -222,19 +223,22 @@ def fit_crop_classifier(
 
 def _probs_of_parts(
     net: CropClassifier, cache: Cache, indices: np.ndarray, noise, readings
-) -> list[np.ndarray]:
+) -> tuple[list[np.ndarray], np.ndarray | None]:
     """:meth:`CropClassifier.combine` of samples ``indices`` for each ``(parts, weighted)`` of ``readings``, the
-    crops read and their cues scored once, 256 at a time, under ``noise`` as :class:`CacheDataset` reads them.
-    Shapes: (N,) -> each (N, C) float64."""
+    crops read and their cues scored once, 256 at a time, under ``noise`` as :class:`CacheDataset` reads them;
+    and their shade cues (``None`` without a shade classifier). Shapes: (N,) -> each (N, C), (N, 9) float64."""
     data = CacheDataset(cache, indices, noise=noise or NoiseConfig())
     out = [[np.zeros((0, len(net.classes)))] for _ in readings]
+    shade = [np.zeros((0, N_CUES))]
     for start in range(0, len(data), 256):
         batch = data.__getitems__(list(range(start, min(start + 256, len(data)))))
         angle = angular_size(batch.bbox.double().numpy(), cache.rectified_left)
         scores = net.cue_scores(batch.left, batch.right, angle)
         for (parts, weighted), probs in zip(readings, out):
             probs.append(net.combine(scores, parts, weighted).numpy())
-    return [np.concatenate(probs) for probs in out]
+        if "shade_cues" in scores:
+            shade.append(scores["shade_cues"].numpy())
+    return [np.concatenate(probs) for probs in out], None if net.shade is None else np.concatenate(shade)
 
 
 def crop_probs(
@@ -247,20 +251,22 @@ def crop_probs(
     """The classifier's probabilities of samples ``indices`` (:meth:`CropClassifier.probs`, the cues ``parts``),
     their crops under ``noise`` (the evaluation's occlusion squares; default none) as :class:`CacheDataset`
     reads them. Shapes: (N,) -> (N, C) float64."""
-    return _probs_of_parts(net, cache, indices, noise, [(parts, True)])[0]
+    return _probs_of_parts(net, cache, indices, noise, [(parts, True)])[0][0]
 
 
 def crop_cues(
     net: CropClassifier, cache: Cache, indices: np.ndarray, noise: NoiseConfig | None = None
-) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """In one pass over the crops: the classifier's probabilities (:func:`crop_probs`), and each cue's own
-    reading alone, at weight 1 (``crop``: its network; ``shade``, where it has one: its likelihoods), for the
-    reports: a cue weighed 0 beside the size says nothing in the first, and what it reads is still worth
-    knowing. Shapes: (N,) -> (N, C), each (N, C) float64."""
+) -> tuple[Appearance, dict[str, np.ndarray]]:
+    """In one pass over the crops: the classifier's reading of them (an :class:`~prinet.track.classes.Appearance`:
+    the crops' probabilities at their weight, and the shade's cues with its evidence, where it has one; per
+    frame, :func:`crop_probs`), and each cue's own reading alone, at weight 1 (``crop``: its network; ``shade``:
+    its likelihoods), for the reports: a cue weighed 0 beside the size says nothing in the first, and what it
+    reads is still worth knowing. Shapes: (N,) -> (N, C) and (N, 9), each (N, C) float64."""
     names = {"crop": ("crops",), **({"shade": ("shade",)} if net.shade is not None else {})}
-    readings = [(PARTS, True)] + [(parts, False) for parts in names.values()]
-    probs, *alone = _probs_of_parts(net, cache, indices, noise, readings)
-    return probs, dict(zip(names, alone))
+    readings = [(("crops",), True)] + [(parts, False) for parts in names.values()]
+    (probs, *alone), shade = _probs_of_parts(net, cache, indices, noise, readings)
+    appearance = Appearance(probs, shade, None if net.shade is None else net.shade.log_evidence)
+    return appearance, dict(zip(names, alone))
 
 
 def save_crop_classifier(path: str | Path, net: CropClassifier, fit: Mapping) -> None:

@@ -245,7 +245,8 @@ class RunAnswers:
     """What the client of a run answers for a set of samples (:func:`run_answers`): ``position`` (N, 3) m; the
     model's own answer ``network`` (N, 3) m, which it differs from only on the empty views that ``box`` (the
     run's :class:`~prinet.train.typed_box.TypedBox`; ``None`` where the run does not answer so) answered; the
-    class head's ``probs`` and the crop classifier's ``appearance`` (N, C) (``None`` without them), and each
+    class head's ``probs`` (N, C) and the crop classifier's ``appearance`` (an
+    :class:`~prinet.track.classes.Appearance`) (``None`` without them), and each
     of its cues alone, at weight 1 (``cues``: ``crop`` the network on the crops, ``shade`` their shade where it
     has one; :func:`~prinet.train.crop_class.crop_cues`) with the weight each has in ``appearance``
     (``cue_weights``)."""
@@ -253,7 +254,7 @@ class RunAnswers:
     position: np.ndarray
     network: np.ndarray
     probs: np.ndarray | None
-    appearance: np.ndarray | None
+    appearance: track_classes.Appearance | None
     box: TypedBox | None
     cues: dict = field(default_factory=dict)
     cue_weights: dict = field(default_factory=dict)
@@ -323,13 +324,13 @@ def deployed_classes(
     probs: np.ndarray,
     pred_lidar: np.ndarray,
     seen: np.ndarray,
-    appearance: np.ndarray | None = None,
+    appearance: track_classes.Appearance | np.ndarray | None = None,
 ) -> np.ndarray:
     """Each sample's flight class as ``predict`` decides it (``--track smooth``): the size its boxes ``bbox``
     show at the model's depth ``pred_lidar`` over the flight's ``seen`` samples (a LiDAR point left), the class
     head's ``probs`` elsewhere, times the crop classifier's ``appearance`` (:func:`prinet.track.classes.offline`).
 
-    Shapes: indices, seen (N,); bbox (N, 8); probs, appearance (N, C) in the order of ``classes``; pred_lidar
+    Shapes: indices, seen (N,); bbox (N, 8); probs (N, C) in the order of ``classes``, appearance of N; pred_lidar
     (N, 3) -> (N,) ids
     """
     seqs = cache.sequences[indices].astype(str)
@@ -339,7 +340,7 @@ def deployed_classes(
         angle = angular_size(bbox, cache.rectified_left)
         log_size = log_size_at(angle, pred_lidar, cache.rect_from_lidar)[order]
         sizes = (log_size, fit_size_classifier(cache, train_indices, classes).posterior)
-    crop = None if appearance is None else np.asarray(appearance, np.float64)[order]
+    crop = None if appearance is None else track_classes.as_appearance(appearance, probs.shape)[order]
     probs, seen = np.asarray(probs, np.float64)[order], np.asarray(seen)[order]
     index, _ = track_classes.offline(probs, seqs[order], seen, *sizes, crop)
     out = np.empty(len(indices), np.int64)
@@ -355,7 +356,7 @@ def typed_answers(
     pred_lidar: np.ndarray,
     probs: np.ndarray,
     empty: np.ndarray,
-    appearance: np.ndarray | None = None,
+    appearance: track_classes.Appearance | np.ndarray | None = None,
     image_only: np.ndarray | None = None,
 ) -> np.ndarray:
     """A run's positions ``pred_lidar`` of samples ``indices`` with those of its ``empty`` views (no LiDAR point
@@ -390,7 +391,7 @@ def evaluate_classes(
     lidar_cluster_lidar: np.ndarray,
     reason: np.ndarray,
     edges_m: tuple[float, ...] = DEFAULT_RANGE_EDGES_M,
-    appearance: np.ndarray | None = None,
+    appearance: track_classes.Appearance | np.ndarray | None = None,
     cues: dict | None = None,
     cue_weights: dict | None = None,
 ) -> dict | None:
@@ -410,7 +411,7 @@ def evaluate_classes(
     each a :func:`~prinet.train.classify.class_metrics` on the same samples; ``size`` also holds its flight
     decision (``predict_sequences``) as ``track_offline`` and ``sequences``.
 
-    Shapes: indices (N,); probs, appearance (N, C) in the order of ``classes``; pred_lidar, lidar_cluster_lidar (N, 3) LiDAR
+    Shapes: indices (N,); probs (N, C) in the order of ``classes``, appearance of N; pred_lidar, lidar_cluster_lidar (N, 3) LiDAR
     frame; reason (N,) the fallback index of :func:`~prinet.train.baselines.predict_baselines`.
     """
     class_id = cache.column("class_id").astype(np.int64)
@@ -427,7 +428,7 @@ def evaluate_classes(
     common = (true[order], probs[order], seqs[order], classes, range_m[order], edges_m, seen[order])
     model = sequence_metrics(*common)
     deployed_size = log_size_at(angle, pred_lidar, cache.rect_from_lidar)[order]
-    crop = None if appearance is None else np.asarray(appearance, np.float64)[order]
+    crop = None if appearance is None else track_classes.as_appearance(appearance, probs.shape)[order]
     deployed = sequence_metrics(*common, deployed_size, size.posterior, crop)
     no_depth = np.asarray(reason) >= 0
     measured = np.exp(
