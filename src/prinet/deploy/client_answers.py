@@ -28,10 +28,10 @@ CLASS_FROM = ("size", "head")
 def client_cues(result, deployment, class_from: str = "size") -> dict:
     """The class and box-line arguments of :func:`answer_instants` for a ``predict`` / ``edge`` run's ``result``:
     the classes, the class head's probabilities, the sizes and the size classifier's posterior, the crop
-    classifier's reading (its crops' probabilities and shade cues), the box line per type (``deployment.typed_box``, where the run answers
-    so) and the bearing's covariance (``deployment.sigma``, where it holds one); ``class_from`` one of
-    :data:`CLASS_FROM` (``size`` needs the run's size classifier, ``deployment.size_classifier``: without one
-    the head decides)."""
+    classifier's reading (its crops' probabilities and shade cues), the box line per type
+    (``deployment.typed_box``, where the run answers so) and the bearing's covariance (``deployment.sigma``,
+    where it holds one); ``class_from`` one of :data:`CLASS_FROM` (``size`` needs the run's size classifier,
+    ``deployment.size_classifier``: without one the head decides)."""
     if class_from not in CLASS_FROM:
         raise ValueError(f"--class-from: expected one of {list(CLASS_FROM)}, found {class_from!r}")
     by_size = class_from == "size" and result.probs is not None
@@ -39,9 +39,9 @@ def client_cues(result, deployment, class_from: str = "size") -> dict:
     log_size = appearance = None
     crop = deployment.crop_classifier
     if by_size and crop is not None and result.frames:
+        crops = np.stack([f.appearance for f in result.frames])
         shade = None if crop.shade is None else np.stack([f.shade for f in result.frames])
-        probs = np.stack([f.appearance for f in result.frames])
-        appearance = Appearance(probs, shade, None if shade is None else crop.shade.log_evidence)
+        appearance = Appearance(crops, shade, None if shade is None else crop.shade.log_evidence)
     space = deployment.loaded.target_space
     rect_from_lidar = np.reshape(space.rect_from_lidar, (4, 4))
     if size is not None:

@@ -411,8 +411,9 @@ def evaluate_classes(
     each a :func:`~prinet.train.classify.class_metrics` on the same samples; ``size`` also holds its flight
     decision (``predict_sequences``) as ``track_offline`` and ``sequences``.
 
-    Shapes: indices (N,); probs (N, C) in the order of ``classes``, appearance of N; pred_lidar, lidar_cluster_lidar (N, 3) LiDAR
-    frame; reason (N,) the fallback index of :func:`~prinet.train.baselines.predict_baselines`.
+    Shapes: indices (N,); probs (N, C) in the order of ``classes``, appearance of N; pred_lidar,
+    lidar_cluster_lidar (N, 3) LiDAR frame; reason (N,) the fallback index of
+    :func:`~prinet.train.baselines.predict_baselines`.
     """
     class_id = cache.column("class_id").astype(np.int64)
     true = class_id[indices]
