@@ -138,8 +138,8 @@ def answer_instants(
     that decides from them (see the module docstring; ``None``: the probabilities decide); ``appearance``: the
     crop classifier's reading of the frames (an :class:`~prinet.track.classes.Appearance`, or its probabilities
     (N, C) alone), which multiplies the decision (``None``: none). ``box_answer``: where
-    given (with ``probs``), a frame whose depth view is empty is answered by ``box_answer(rows, positions,
-    class_ids)`` (its flight's box line, :mod:`prinet.train.typed_box`) before it enters the track, the class
+    given (with ``probs``), a frame whose depth view is empty is answered by ``box_answer`` (:data:`BoxAnswer`:
+    its flight's box line, :mod:`prinet.train.typed_box`) before it enters the track, the class
     its sequence decided for it (``causal``: from the frames up to it; ``smooth`` and ``none``: from all of them,
     so that ``none`` answers each frame as :func:`prinet.train.evaluate.evaluate_run` scores it). ``bearing``: the
     covariance of a frame without a point (see the module docstring; ``None``: such a frame outside the track

@@ -340,7 +340,7 @@ def deployed_classes(
         angle = angular_size(bbox, cache.rectified_left)
         log_size = log_size_at(angle, pred_lidar, cache.rect_from_lidar)[order]
         sizes = (log_size, fit_size_classifier(cache, train_indices, classes).posterior)
-    crop = None if appearance is None else track_classes.as_appearance(appearance, probs.shape)[order]
+    crop = None if appearance is None else appearance[order]
     probs, seen = np.asarray(probs, np.float64)[order], np.asarray(seen)[order]
     index, _ = track_classes.offline(probs, seqs[order], seen, *sizes, crop)
     out = np.empty(len(indices), np.int64)
@@ -429,7 +429,7 @@ def evaluate_classes(
     common = (true[order], probs[order], seqs[order], classes, range_m[order], edges_m, seen[order])
     model = sequence_metrics(*common)
     deployed_size = log_size_at(angle, pred_lidar, cache.rect_from_lidar)[order]
-    crop = None if appearance is None else track_classes.as_appearance(appearance, probs.shape)[order]
+    crop = None if appearance is None else appearance[order]
     deployed = sequence_metrics(*common, deployed_size, size.posterior, crop)
     no_depth = np.asarray(reason) >= 0
     measured = np.exp(

@@ -90,31 +90,14 @@ class TypedBox:
         groups = np.asarray(groups)
         for g in np.unique(groups):
             rows = np.flatnonzero(groups == g)
-            sums = np.stack([seen[rows].astype(np.float64), log_d[rows], log_s[rows]])  # (3, M)
+            own = np.stack([seen[rows].astype(np.float64), log_d[rows], log_s[rows]])  # (3, M)
             sums = (
-                np.cumsum(sums, axis=1) if cumulative else np.repeat(sums.sum(1, keepdims=True), len(rows), 1)
+                np.cumsum(own, axis=1) if cumulative else np.repeat(own.sum(1, keepdims=True), len(rows), 1)
             )
-            n, sum_d, sum_s = sums - np.stack([seen[rows], log_d[rows], log_s[rows]])  # a row's own left out
+            n, sum_d, sum_s = sums - own  # a row's own left out
             total = sum_d - n * a[rows] - b[rows] * sum_s  # sum over those rows of log depth - the row's line
             den = n + self.flight_k
             out[rows] = np.where(den > 0, total / np.maximum(den, 1e-12), 0.0)
-        return out
-        seen = np.asarray(seen, bool)
-        resid = np.zeros(len(seen))
-        resid[seen] = np.log(np.maximum(np.asarray(depth, np.float64)[seen], 1e-3)) - self.log_depth(
-            np.asarray(size_px)[seen], np.asarray(class_ids)[seen]
-        )
-        groups = np.asarray(groups)
-        for g in np.unique(groups):
-            rows = np.flatnonzero(groups == g)
-            total, n = resid[rows], seen[rows].astype(np.float64)
-            if cumulative:
-                total, n = np.cumsum(total), np.cumsum(n)
-            else:
-                total, n = np.full(len(rows), total.sum()), np.full(len(rows), n.sum())
-            own = seen[rows]
-            den = n - own + self.flight_k  # a seen row's own residual left out
-            out[rows] = np.where(den > 0, (total - resid[rows]) / np.maximum(den, 1e-12), 0.0)
         return out
 
     def _coef(self, class_ids: np.ndarray) -> np.ndarray:
