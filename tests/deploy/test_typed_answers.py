@@ -137,18 +137,18 @@ def test_image_only_answers_are_the_clients_where_a_view_has_no_point_of_its_own
 
 
 def test_predict_and_evaluate_shift_a_flights_line_alike(deploy_run, tmp_path):
-    """With a flight shift (``flight_k``), ``predict --no-track`` answers each empty frame as ``evaluate`` scores
+    """With a flight shift (a residual that drifts along the flight), ``predict --no-track`` answers each empty frame as ``evaluate`` scores
     it, and the shift moves those answers (the frames with a point stay the network's)."""
     import json
 
     from prinet.cli import main
     from prinet.train.records import read_run_record
-    from prinet.train.typed_box import FORMAT, VERSION, run_typed_box
+    from prinet.train.typed_box import FORMAT, VERSION, FlightResiduals, run_typed_box
 
     classes = read_run_record(deploy_run.run).model.config.classes
     box = run_typed_box(deploy_run.run, classes)
     run = linked(deploy_run.run, tmp_path / "run")
-    box.flight_k = 1.0
+    box.residuals = FlightResiduals(0.03, 0.05, 0.5, 0.02)
     write_json(run / TYPED_BOX_FILE, {"format": FORMAT, "version": VERSION, **box.to_dict()})
     summary = tmp_path / "s.json"
     args = ["--data", str(deploy_run.data), "--split", "test", "--no-progress", "--no-track"]

@@ -11,9 +11,10 @@ from prinet.train.typed_box import (
     FORMAT,
     TYPED_BOX_FILE,
     VERSION,
+    FlightResiduals,
     TypedBox,
+    fit_flight_residuals,
     fit_typed_box,
-    flight_shrinkage,
     run_typed_box,
 )
 
@@ -108,7 +109,7 @@ def test_fit_typed_box_on_a_cache_and_the_run_file(tiny_cache, tiny_run, tmp_pat
         )
         np.testing.assert_allclose(box.coef[i], expected.coef)
     np.testing.assert_array_equal(box.coef[4], box.generic)
-    assert box.flight_k is None or box.flight_k >= 0  # from the training flights' residuals
+    assert box.residuals is None or box.residuals.frame >= 0  # from the training flights' residuals
     # the run's file: read back as written; another class list, or a corrupt file, is an error naming it
     run = tmp_path / "run"
     run.mkdir()
@@ -122,49 +123,121 @@ def test_fit_typed_box_on_a_cache_and_the_run_file(tiny_cache, tiny_run, tmp_pat
         run_typed_box(run, (0,), cache)
 
 
-def test_the_shrinkage_is_the_within_over_the_between_flight_variance():
+def drifting_residuals(model, flights, per, rng, step=0.2):
+    """Residuals drawn from ``model`` (:class:`FlightResiduals`) on ``flights`` flights of ``per`` frames ``step`` s
+    apart: the groups, times and residuals (N,)."""
+    t = np.arange(per) * step
+    cov = model.cov(t, t) + model.frame**2 * np.eye(per)
+    resid = rng.multivariate_normal(np.zeros(per), cov, size=flights).ravel()
+    return np.repeat(np.arange(flights), per), np.tile(t, flights), resid
+
+
+def test_the_residual_model_is_fitted_by_its_likelihood():
+    """Drawn from a known process, the fit finds it; the offset alone is found so too; one flight is too few."""
     rng = np.random.default_rng(8)
-    flights, per = 400, 25
-    groups = np.repeat(np.arange(flights), per)
-    resid = np.repeat(rng.normal(0, 0.04, flights), per) + rng.normal(0, 0.07, flights * per)
-    assert flight_shrinkage(resid, groups) == pytest.approx((0.07 / 0.04) ** 2, rel=0.15)
-    assert flight_shrinkage(resid[:per], groups[:per]) is None  # one flight: no between-flight variance
-    no_bias = rng.normal(0, 0.07, flights * per)
-    k = flight_shrinkage(no_bias, groups)
-    assert k is None or k > 50  # flights that do not differ: shrunk (nearly) to nothing
+    truth = FlightResiduals(0.03, 0.06, 1.2, 0.025)
+    groups, t, resid = drifting_residuals(truth, 300, 30, rng)
+    fit = fit_flight_residuals(resid, groups, t)
+    assert fit.local == pytest.approx(0.06, rel=0.15) and fit.tau_s == pytest.approx(1.2, rel=0.3)
+    assert fit.frame == pytest.approx(0.025, rel=0.1) and fit.flight == pytest.approx(0.03, rel=0.3)
+    offset = FlightResiduals(0.04, 0.0, 1.0, 0.07)
+    groups, t, resid = drifting_residuals(offset, 300, 25, rng)
+    fit = fit_flight_residuals(resid, groups, t)
+    assert fit.flight == pytest.approx(0.04, rel=0.15) and fit.frame == pytest.approx(0.07, rel=0.05)
+    assert fit.local < 0.02  # nothing drifts
+    assert fit_flight_residuals(resid[:25], groups[:25], t[:25]) is None
+
+
+def test_a_drifting_residual_is_predicted_from_the_flight_s_other_frames():
+    """The prediction is the Gaussian conditional mean, checked by a direct solve per row: offline from every
+    other measured frame, online from those before; the offset alone is the others' sum over n + k."""
+    rng = np.random.default_rng(3)
+    model = FlightResiduals(0.03, 0.06, 1.2, 0.025)
+    t = np.sort(rng.uniform(0, 6, 23))
+    seen = rng.random(23) < 0.7
+    y = rng.normal(size=(23, 2))
+    for cumulative in (False, True):
+        got = model.predict(t, seen, y, cumulative)
+        for i in range(23):
+            others = np.flatnonzero(seen & (np.arange(23) != i) & ((np.arange(23) < i) | (not cumulative)))
+            if len(others) == 0:
+                np.testing.assert_array_equal(got[i], 0.0)
+                continue
+            c = model.cov(t[others], t[others]) + model.frame**2 * np.eye(len(others))
+            expected = model.cov(t[i : i + 1], t[others]) @ np.linalg.solve(c, y[others])
+            np.testing.assert_allclose(got[i], expected[0], rtol=1e-6, atol=1e-9)
+    with pytest.raises(ValueError, match="time order"):
+        model.predict(t[::-1], seen, y, cumulative=True)
+    k = 2.0
+    got = FlightResiduals.shrinkage(k).predict(t, seen, y[:, :1])[:, 0]
+    n = seen.sum() - seen  # the other measured frames
+    np.testing.assert_allclose(got, (y[seen, 0].sum() - np.where(seen, y[:, 0], 0)) / (n + k))
+    # a view emptied between measured frames: the drift reads it far better than the flight's mean does
+    groups, times, resid = drifting_residuals(model, 200, 30, rng)
+    near = far = 0.0
+    for g in range(200):
+        rows = groups == g
+        known = np.ones(30, bool)
+        known[15] = False
+        near += (model.predict(times[rows], known, resid[rows, None])[15, 0] - resid[rows][15]) ** 2
+        mean = FlightResiduals.shrinkage((model.frame**2 + model.local**2) / model.flight**2)
+        far += (mean.predict(times[rows], known, resid[rows, None])[15, 0] - resid[rows][15]) ** 2
+    assert near < 0.6 * far
 
 
 def test_a_flights_frames_with_a_point_shift_its_line():
     """Two flights; the frames with a point sit at their line's depth times exp(delta): each other frame of the
     flight is shifted by delta n / (n + k) over its n other such frames (online: those up to it), 0 without one."""
-    box = TypedBox((0, 2), np.array([[3.0, -0.9], [3.5, -0.9]]), np.array([3.2, -0.5]), flight_k=2.0)
+    shrunk = FlightResiduals.shrinkage(2.0)  # the offset alone: its frames' sum over n + 2
+    box = TypedBox((0, 2), np.array([[3.0, -0.9], [3.5, -0.9]]), np.array([3.2, -0.5]), residuals=shrunk)
     groups = np.array([0, 0, 0, 0, 1, 1, 1])
     seen = np.array([False, True, False, True, False, True, True])
     ids = np.array([0, 0, 0, 0, 2, 2, 2])
+    t = np.array([0.0, 0.2, 0.4, 0.6, 0.0, 0.2, 0.4])
     size_px = np.array([10.0, 12.0, 8.0, 9.0, 20.0, 25.0, 30.0])
     delta = np.array([0.0, 0.05, 0.0, 0.05, 0.0, -0.03, -0.03])
     depth = np.exp(box.log_depth(size_px, ids) + delta)
     depth[~seen] = np.nan  # never read
-    shift = box.flight_shifts(groups, seen, ids, size_px, depth)
+    shift = box.flight_shifts(groups, t, seen, ids, size_px, depth)
     np.testing.assert_allclose(shift, [0.1 / 4, 0.05 / 3, 0.1 / 4, 0.05 / 3, -0.06 / 4, -0.03 / 3, -0.03 / 3])
-    online = box.flight_shifts(groups, seen, ids, size_px, depth, cumulative=True)
+    online = box.flight_shifts(groups, t, seen, ids, size_px, depth, cumulative=True)
     np.testing.assert_allclose(online, [0.0, 0.0, 0.05 / 3, 0.05 / 3, 0.0, 0.0, -0.03 / 3])
-    assert not box.flight_shifts(groups, np.zeros(7, bool), ids, size_px, depth).any()
+    assert not box.flight_shifts(groups, t, np.zeros(7, bool), ids, size_px, depth).any()
     # a row decided as another type measures the same frames against that type's line
     other = ids.copy()
     other[2] = 2
     rows = [1, 3]
     expected = (np.log(depth[rows]) - box.log_depth(size_px[rows], np.full(2, 2))).sum() / (2 + 2.0)
-    assert box.flight_shifts(groups, seen, other, size_px, depth)[2] == pytest.approx(expected)
+    assert box.flight_shifts(groups, t, seen, other, size_px, depth)[2] == pytest.approx(expected)
+    # a drifting residual: each row's shift is the process' prediction of its own line's residuals
+    drift = TypedBox(box.classes, box.coef, box.generic, residuals=FlightResiduals(0.02, 0.05, 0.5, 0.01))
+    for cumulative in (False, True):
+        got = drift.flight_shifts(groups, t, seen, other, size_px, depth, cumulative)
+        for i in range(7):
+            rows = np.flatnonzero(groups == groups[i])
+            resid = np.where(
+                seen, np.log(np.where(seen, depth, 1.0)) - box.log_depth(size_px, np.full(7, other[i])), 0
+            )
+            expected = drift.residuals.predict(t[rows], seen[rows], resid[rows, None], cumulative)[:, 0]
+            assert got[i] == pytest.approx(expected[rows == i][0], abs=1e-12)
+    assert not np.allclose(drift.flight_shifts(groups, t, seen, ids, size_px, depth), shift)
     old = TypedBox(box.classes, box.coef, box.generic)  # a file from before the shift
-    assert not old.flight_shifts(groups, seen, ids, size_px, depth).any()
+    assert not old.flight_shifts(groups, t, seen, ids, size_px, depth).any()
     # the shift moves the answer along the ray, by exp(shift) in depth
     bbox = np.zeros((7, 8))
     bbox[:, 4:6], bbox[:, 6], bbox[:, 7] = 0.5, size_px / CAMERA.width, size_px / CAMERA.height
     z0 = box.rect_position(bbox, ids, CAMERA)[:, 2]
     np.testing.assert_allclose(box.rect_position(bbox, ids, CAMERA, shift)[:, 2], z0 * np.exp(shift))
-    # the file keeps it; one without it reads as before; a negative one is refused
-    assert TypedBox.from_dict(box.to_dict(), "x.json").flight_k == 2.0
-    assert TypedBox.from_dict(old.to_dict(), "x.json").flight_k is None
+    # the file keeps it; one without it reads as before; one from before the drift (flight_k) as the offset
+    # alone; a negative or malformed one is refused, naming the file
+    assert TypedBox.from_dict(box.to_dict(), "x.json").residuals == shrunk
+    assert TypedBox.from_dict(old.to_dict(), "x.json").residuals is None
+    assert TypedBox.from_dict(old.to_dict() | {"flight_k": 2.0}, "x.json").residuals == shrunk
     with pytest.raises(ValueError, match="x.json: flight_k"):
-        TypedBox.from_dict(box.to_dict() | {"flight_k": -1.0}, "x.json")
+        TypedBox.from_dict(old.to_dict() | {"flight_k": -1.0}, "x.json")
+    bad = box.to_dict()
+    bad["residuals"] = bad["residuals"] | {"tau_s": 0.0}
+    with pytest.raises(ValueError, match="x.json: residuals"):
+        TypedBox.from_dict(bad, "x.json")
+    with pytest.raises(ValueError, match="x.json: residuals"):
+        TypedBox.from_dict(box.to_dict() | {"residuals": {"flight_sd": 1.0}}, "x.json")

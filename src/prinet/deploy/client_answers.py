@@ -53,11 +53,14 @@ def client_cues(result, deployment, class_from: str = "size") -> dict:
         camera = PinholeCamera(*space.camera[:4], int(space.camera[4]), int(space.camera[5]))
         centre = np.stack([f.box for f in result.frames])
         size_px = np.array([f.angular_size for f in result.frames]) * np.sqrt(camera.fx * camera.fy)
+        times = np.array([f.t for f in result.frames], np.float64)
 
         def box_answer(rows, positions, class_ids, seen, cumulative: bool) -> np.ndarray:
             depth = transform_points(rect_from_lidar, positions)[:, 2]
             groups = np.zeros(len(rows), np.int64)  # one flight
-            shift = typed.flight_shifts(groups, seen, class_ids, size_px[rows], depth, cumulative)
+            shift = typed.flight_shifts(
+                groups, times[rows], seen, class_ids, size_px[rows], depth, cumulative
+            )
             e = ~seen
             rect = typed.centre_position(centre[rows][e], size_px[rows][e], class_ids[e], camera, shift[e])
             return typed.towards(positions[e], rect, rect_from_lidar)

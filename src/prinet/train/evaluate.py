@@ -375,7 +375,8 @@ def typed_answers(
     )
     camera, rect_from_lidar = cache.rectified_left, cache.rect_from_lidar
     depth = transform_points(rect_from_lidar, out)[:, 2]
-    shift = box.flight_shifts(cache.sequences[indices], ~empty, flight, box_size_px(bbox, camera), depth)
+    seqs, t = cache.sequences[indices], cache.t[indices]
+    shift = box.flight_shifts(seqs, t, ~empty, flight, box_size_px(bbox, camera), depth)
     network = out if image_only is None else np.asarray(image_only, np.float64)
     out[rows] = box.answer(network[rows], bbox[rows], flight[rows], camera, rect_from_lidar, shift[rows])
     return out

@@ -11,13 +11,16 @@ and answers such a frame with its flight's line, moved towards the network's own
 the rectified camera frame, the least-squares factor on the validation flights, clamped to [0, 1], as the image
 head's trust is: :func:`prinet.train.prior.fit_image_trust`).
 
-A type's line is right on average, but each flight is off it by its own few per cent (its drone seen at its own
-attitudes and heading: the line's log-depth residual is 0.07 per frame and 0.03-0.05 per flight on the
-full-resolution held-out flights). Where the flight's other frames hold LiDAR points, they measured it: the mean
-residual of the flight's frames with a point (their estimate's depth against the line at their box's size), shrunk
-by ``n / (n + flight_k)`` towards 0 (``flight_k`` the within- over the between-flight variance of the residuals on
-the training flights), shifts the line in log depth for the flight's frames without one
-(:meth:`TypedBox.flight_shifts`; a file from before it has no ``flight_k``, and no shift).
+A type's line is right on average, but each flight is off it, and by an amount that drifts along the flight:
+the drone is seen at its own attitudes and heading, which turn slowly (the line's log-depth residual is 0.066 per
+frame on the full-resolution held-out flights, and correlated 0.66 between frames 0.2 s apart, 0.13 at 1 s).
+Where the flight's other frames hold LiDAR points they measured it: :class:`FlightResiduals` models the residual
+as a Gaussian process in time (a flight's offset, a part that decays as ``exp(-dt / tau_s)``, each frame's own),
+fitted by maximum likelihood on the training flights, and its prediction from the frames with a point (their
+estimate's depth against the line at their box's size) shifts the line in log depth for the frames without one
+(:meth:`TypedBox.flight_shifts`). A view emptied between frames that hold points is thus read near their depth;
+one deep in a gap, by the flight's mean. A file from before it holds ``flight_k`` (the offset alone: the mean
+residual shrunk by ``n / (n + flight_k)``, which the process reproduces exactly); one older still, no shift.
 
 It is an answer of the flight, not of the frame: :func:`run_typed_box` fits it for a PRI-Net run with a switch
 (``ModelConfig.empty_fallback``) and classes, kept in ``RUN/typed_box.json``. The evaluations and the sigma
@@ -27,7 +30,7 @@ without a point, with each flight's decision under that interference; ``predict`
 track has decided.
 
 Frames: ``bbox`` box vectors of the rectified left camera (eq. (6)); positions in the LiDAR frame.
-Shapes: bbox (N, 8); class_ids (N,) int (an id not among ``classes``, e.g. -1: the line over every type)
+Shapes: bbox (N, 8); class_ids (N,) int; t (N,) s (an id not among ``classes``, e.g. -1: the line over every type)
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve, solve_triangular
+from scipy.optimize import minimize
 
 from prinet.geometry.camera import PinholeCamera
 from prinet.geometry.se3 import invert, transform_points
@@ -47,18 +52,137 @@ TYPED_BOX_FILE = "typed_box.json"
 FORMAT, VERSION = "prinet-typed-box", 1
 
 
+#: The longest run of a flight's frames the fit of :class:`FlightResiduals` takes at once (a longer flight is fitted
+#: in such pieces, each its own offset: the fit's cost grows with the cube of a piece's length).
+FIT_PIECE = 256
+
+
+@dataclass(frozen=True)
+class FlightResiduals:
+    """The line's log-depth residuals along a flight, a Gaussian process in time ``t`` (s): a flight's offset (sd
+    ``flight``), a part correlated as ``exp(-|dt| / tau_s)`` (sd ``local``), each frame's own (sd ``frame``).
+    Its prediction at a frame from the flight's other measured frames is :meth:`predict`."""
+
+    flight: float
+    local: float
+    tau_s: float
+    frame: float
+
+    @classmethod
+    def shrinkage(cls, k: float) -> FlightResiduals:
+        """The offset alone, ``frame^2 / flight^2 = k``: the prediction is the others' sum over ``n + k``."""
+        return cls(1.0, 0.0, 1.0, float(np.sqrt(k)))
+
+    def cov(self, t_a: np.ndarray, t_b: np.ndarray) -> np.ndarray:
+        """The covariance of the residuals at times ``t_a`` and ``t_b``, each frame's own left out. Shapes: (A,),
+        (B,) -> (A, B)."""
+        dt = np.abs(np.subtract.outer(t_a, t_b))
+        return self.flight**2 + self.local**2 * np.exp(-dt / self.tau_s)
+
+    def _noisy(self, t: np.ndarray) -> np.ndarray:
+        """The covariance of the measured residuals at ``t``, each frame's own in (and a jitter for a flight whose
+        frames share everything)."""
+        c = self.cov(t, t)
+        return c + (self.frame**2 + 1e-9 * (self.flight**2 + self.local**2 + 1e-6)) * np.eye(len(t))
+
+    def predict(self, t: np.ndarray, seen: np.ndarray, y: np.ndarray, cumulative: bool = False) -> np.ndarray:
+        """The mean of each row's residual given the ``seen`` rows' ``y`` (each column a signal; the prediction is
+        linear in it), the row's own left out; ``cumulative``: from the seen rows before it alone (rows in time
+        order). 0 where none informs it. Shapes: t, seen (N,); y (N, K) -> (N, K)."""
+        t, seen, y = np.asarray(t, np.float64), np.asarray(seen, bool), np.asarray(y, np.float64)
+        out = np.zeros(y.shape)
+        s = np.flatnonzero(seen)
+        if len(s) == 0:
+            return out
+        if not cumulative:
+            factor = cho_factor(self._noisy(t[s]), lower=True)
+            alpha = cho_solve(factor, y[s])  # (M, K)
+            out[~seen] = self.cov(t[~seen], t[s]) @ alpha
+            inv_diag = np.diag(cho_solve(factor, np.eye(len(s))))
+            out[s] = y[s] - alpha / inv_diag[:, None]  # leave one out (Rasmussen & Williams eq. 5.12)
+            return out
+        return self._filtered(t, seen, y)
+
+    def _filtered(self, t: np.ndarray, seen: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """:meth:`predict` from the rows before each (``cumulative``): the Kalman filter of the process' state (the
+        offset, the drift), whose prediction before each row's own update is that row's; O(N), exactly the
+        Gaussian conditional of :meth:`predict` offline."""
+        if np.any(np.diff(t) < 0):
+            raise ValueError("a causal flight shift needs its rows in time order")
+        out = np.zeros(y.shape)
+        offset, drift = np.zeros(y.shape[1]), np.zeros(y.shape[1])  # the state's mean, per signal
+        p00, p01, p11 = self.flight**2, 0.0, self.local**2  # its covariance
+        for i in range(len(t)):
+            if i:
+                a = np.exp(-(t[i] - t[i - 1]) / self.tau_s)
+                drift *= a
+                p01, p11 = a * p01, a * a * p11 + self.local**2 * (1 - a * a)
+            out[i] = offset + drift
+            if seen[i]:
+                gain0, gain1 = p00 + p01, p01 + p11
+                innovation_var = max(gain0 + gain1 + self.frame**2, 1e-30)
+                gain0, gain1 = gain0 / innovation_var, gain1 / innovation_var
+                innovation = y[i] - out[i]
+                offset, drift = offset + gain0 * innovation, drift + gain1 * innovation
+                h0, h1 = p00 + p01, p01 + p11  # H P, before the update
+                p00, p01, p11 = p00 - gain0 * h0, p01 - gain0 * h1, p11 - gain1 * h1
+        return out
+
+    def to_dict(self) -> dict:
+        return {"flight_sd": self.flight, "local_sd": self.local, "tau_s": self.tau_s, "frame_sd": self.frame}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> FlightResiduals:
+        out = cls(*(float(d[k]) for k in ("flight_sd", "local_sd", "tau_s", "frame_sd")))
+        values = np.array([out.flight, out.local, out.tau_s, out.frame])
+        if not (np.isfinite(values).all() and (values >= 0).all() and out.tau_s > 0):
+            raise ValueError(f"expected finite sds >= 0 and tau_s > 0, found {out.to_dict()}")
+        return out
+
+
+def fit_flight_residuals(resid: np.ndarray, groups: np.ndarray, t: np.ndarray) -> FlightResiduals | None:
+    """The :class:`FlightResiduals` of residuals ``resid`` (N,) of flights ``groups`` at times ``t`` (N,) s, by
+    maximum likelihood (each flight in pieces of at most :data:`FIT_PIECE` frames); ``None`` under two flights.
+    Shapes: (N,), (N,), (N,)."""
+    resid, groups, t = (np.asarray(a) for a in (resid, groups, t))
+    names = np.unique(groups)
+    if len(names) < 2 or len(resid) <= len(names):
+        return None
+    pieces = []
+    for g in names:
+        rows = np.flatnonzero(groups == g)
+        rows = rows[np.argsort(t[rows], kind="stable")]
+        pieces += [rows[i : i + FIT_PIECE] for i in range(0, len(rows), FIT_PIECE)]
+    sd = float(np.std(resid)) + 1e-6
+    step = float(np.median(np.concatenate([np.diff(t[p]) for p in pieces if len(p) > 1] or [np.ones(1)])))
+
+    def nll(log_p: np.ndarray) -> float:
+        model = FlightResiduals(*np.exp(log_p))
+        total = 0.0
+        for p in pieces:
+            low = np.linalg.cholesky(model._noisy(t[p].astype(np.float64)))
+            w = solve_triangular(low, resid[p].astype(np.float64), lower=True)
+            total += 0.5 * w @ w + np.log(np.diag(low)).sum()
+        return total
+
+    start = np.log([sd / 2, sd / 2, 5 * max(step, 1e-3), sd / 2])
+    fit = minimize(nll, start, method="Nelder-Mead", options={"maxiter": 4000, "xatol": 1e-4, "fatol": 1e-6})
+    return FlightResiduals(*(float(v) for v in np.exp(fit.x)))
+
+
 @dataclass
 class TypedBox:
     """Per class id of ``classes`` the ``(a, b)`` of ``log z = a + b log size_px`` (``coef`` (C, 2), fitted on
     that type's training samples; ``generic`` (2,) over every type, for an id it does not know), and ``trust``
     (3,): the answer is ``box + trust * (network - box)`` per rect-frame axis (0: the box line alone);
-    ``flight_k``: the shrinkage of a flight's own shift (see the module docstring; ``None``: no shift)."""
+    ``residuals``: how the line's residual runs along a flight, what shifts a flight's line (see the module
+    docstring; ``None``: no shift)."""
 
     classes: tuple[int, ...]
     coef: np.ndarray
     generic: np.ndarray
     trust: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    flight_k: float | None = None
+    residuals: FlightResiduals | None = None
 
     def log_depth(self, size_px: np.ndarray, class_ids: np.ndarray) -> np.ndarray:
         """The type's line ``a + b log size_px``: the log depth of boxes ``size_px`` (N,). Shapes: -> (N,)."""
@@ -68,36 +192,34 @@ class TypedBox:
     def flight_shifts(
         self,
         groups: np.ndarray,
+        t: np.ndarray,
         seen: np.ndarray,
         class_ids: np.ndarray,
         size_px: np.ndarray,
         depth: np.ndarray,
         cumulative: bool = False,
     ) -> np.ndarray:
-        """Each row's flight shift in log depth: over the other rows of its group (flight) that are ``seen`` (a
-        LiDAR point; ``depth`` (N,) their estimate's depth, rect frame), ``sum(log depth - line) / (n + flight_k)``,
-        the line that of the row's own class (a causal client's decision may change along the flight);
-        ``cumulative``: over those up to it (rows in time order), as a causal client knows them. 0 without
-        ``flight_k`` or such a row. Shapes: groups, seen, class_ids, size_px, depth (N,) -> (N,)."""
+        """Each row's flight shift in log depth: the ``residuals``' prediction (:meth:`FlightResiduals.predict`)
+        of its line's residual from the other rows of its group (flight) at times ``t`` that are ``seen`` (a LiDAR
+        point; ``depth`` (N,) their estimate's depth, rect frame), against the line of the row's own class (a
+        causal client's decision may change along the flight); ``cumulative``: from those before it (rows in time
+        order), as a causal client knows them. 0 without ``residuals`` or such a row. Shapes: groups, t, seen,
+        class_ids, size_px, depth (N,) -> (N,)."""
         out = np.zeros(len(seen))
-        if self.flight_k is None or not np.any(seen):
+        if self.residuals is None or not np.any(seen):
             return out
-        seen = np.asarray(seen, bool)
-        log_d, log_s = np.zeros(len(seen)), np.zeros(len(seen))
-        log_d[seen] = np.log(np.maximum(np.asarray(depth, np.float64)[seen], 1e-3))
-        log_s[seen] = np.log(np.asarray(size_px, np.float64)[seen])
+        seen, groups, t = np.asarray(seen, bool), np.asarray(groups), np.asarray(t, np.float64)
+        signals = np.zeros(
+            (len(seen), 3)
+        )  # the residual is linear in (1, log depth, log size) given the line
+        signals[seen, 0] = 1.0
+        signals[seen, 1] = np.log(np.maximum(np.asarray(depth, np.float64)[seen], 1e-3))
+        signals[seen, 2] = np.log(np.asarray(size_px, np.float64)[seen])
         a, b = self._coef(class_ids).T  # each row's own line
-        groups = np.asarray(groups)
         for g in np.unique(groups):
             rows = np.flatnonzero(groups == g)
-            own = np.stack([seen[rows].astype(np.float64), log_d[rows], log_s[rows]])  # (3, M)
-            sums = (
-                np.cumsum(own, axis=1) if cumulative else np.repeat(own.sum(1, keepdims=True), len(rows), 1)
-            )
-            n, sum_d, sum_s = sums - own  # a row's own left out
-            total = sum_d - n * a[rows] - b[rows] * sum_s  # sum over those rows of log depth - the row's line
-            den = n + self.flight_k
-            out[rows] = np.where(den > 0, total / np.maximum(den, 1e-12), 0.0)
+            ones, log_d, log_s = self.residuals.predict(t[rows], seen[rows], signals[rows], cumulative).T
+            out[rows] = log_d - a[rows] * ones - b[rows] * log_s
         return out
 
     def _coef(self, class_ids: np.ndarray) -> np.ndarray:
@@ -176,7 +298,7 @@ class TypedBox:
             "coef": np.asarray(self.coef).tolist(),
             "generic": np.asarray(self.generic).tolist(),
             "trust": np.asarray(self.trust).tolist(),
-        } | ({} if self.flight_k is None else {"flight_k": float(self.flight_k)})
+        } | ({} if self.residuals is None else {"residuals": self.residuals.to_dict()})
 
     @classmethod
     def from_dict(cls, d: dict, where: str) -> TypedBox:
@@ -186,7 +308,6 @@ class TypedBox:
                 np.asarray(d["coef"], np.float64).reshape(len(d["classes"]), 2),
                 np.asarray(d["generic"], np.float64).reshape(2),
                 np.asarray(d["trust"], np.float64).reshape(3),
-                None if d.get("flight_k") is None else float(d["flight_k"]),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{where}: not a typed box ({type(exc).__name__}: {exc})") from None
@@ -194,15 +315,23 @@ class TypedBox:
             np.isfinite(out.coef).all() and np.isfinite(out.generic).all() and np.isfinite(out.trust).all()
         ):
             raise ValueError(f"{where}: a typed box with non-finite numbers")
-        if out.flight_k is not None and not (np.isfinite(out.flight_k) and out.flight_k >= 0):
-            raise ValueError(f"{where}: flight_k: expected a finite number >= 0, found {out.flight_k}")
+        if d.get("residuals") is not None:
+            try:
+                out.residuals = FlightResiduals.from_dict(d["residuals"])
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ValueError(f"{where}: residuals: {exc}") from None
+        elif d.get("flight_k") is not None:  # a file from before the drift: the flight's offset alone
+            k = d["flight_k"]
+            if not (isinstance(k, (int, float)) and np.isfinite(k) and k >= 0):
+                raise ValueError(f"{where}: flight_k: expected a finite number >= 0, found {k}")
+            out.residuals = FlightResiduals.shrinkage(float(k))
         return out
 
 
 def fit_typed_box(cache: Cache, train_indices: np.ndarray, classes) -> TypedBox:
     """The per-type lines of ``classes`` fitted on training samples ``train_indices`` of ``cache`` (their class
     ids and true depths); a class with fewer than 2 of them gets the line over every type. ``trust`` is 0;
-    ``flight_k`` from the lines' residuals per training flight (:func:`flight_shrinkage`)."""
+    ``residuals`` fitted on the lines' residuals along the training flights (:func:`fit_flight_residuals`)."""
     rows = cache.read(train_indices, ("bbox", "target"))
     bbox, target = rows["bbox"].astype(np.float64), rows["target"].astype(np.float64)
     ids = cache.column("class_id").astype(np.int64)[train_indices]
@@ -217,23 +346,8 @@ def fit_typed_box(cache: Cache, train_indices: np.ndarray, classes) -> TypedBox:
     box = TypedBox(tuple(int(c) for c in classes), coef.reshape(len(classes), 2), generic)
     depth = transform_points(cache.rect_from_lidar, target)[:, 2]
     resid = np.log(np.maximum(depth, 1e-3)) - box.log_depth(box_size_px(bbox, cache.rectified_left), ids)
-    box.flight_k = flight_shrinkage(resid, cache.sequences[train_indices])
+    box.residuals = fit_flight_residuals(resid, cache.sequences[train_indices], cache.t[train_indices])
     return box
-
-
-def flight_shrinkage(resid: np.ndarray, groups: np.ndarray) -> float | None:
-    """``sigma_w^2 / sigma_b^2`` of residuals ``resid`` (N,) in flights ``groups`` (N,): the within-flight
-    variance over the between-flight one (the variance of the flight means less what their own noise gives), so
-    that a flight's mean residual over n rows is shrunk by ``n / (n + k)``; ``None`` under two flights or no
-    between-flight variance left."""
-    groups = np.asarray(groups)
-    names, inverse, n = np.unique(groups, return_inverse=True, return_counts=True)
-    if len(names) < 2 or len(resid) <= len(names):
-        return None
-    means = np.bincount(inverse, resid) / n
-    within = float(((resid - means[inverse]) ** 2).sum() / (len(resid) - len(names)))
-    between = float(means.var(ddof=1) - np.mean(within / n))
-    return within / between if between > 0 else None
 
 
 def run_typed_box(
@@ -272,10 +386,17 @@ def run_typed_box(
         depth = transform_points(rect_from_lidar, predict_m(model, cache, val, device=device))[:, 2]
         seen = cache.column("n_points")[val] > 0
         size_px = box_size_px(rows["bbox"], camera)
-        shift = box.flight_shifts(cache.sequences[val], seen, ids, size_px, depth)
+        shift = box.flight_shifts(cache.sequences[val], cache.t[val], seen, ids, size_px, depth)
         box.fit_trust(network, rows["bbox"], ids, rows["target"], camera, rect_from_lidar, shift)
     write_json(path, {"format": FORMAT, "version": VERSION, "source": str(cache.root), **box.to_dict()})
     return box
 
 
-__all__ = ["TYPED_BOX_FILE", "TypedBox", "fit_typed_box", "flight_shrinkage", "run_typed_box"]
+__all__ = [
+    "TYPED_BOX_FILE",
+    "FlightResiduals",
+    "TypedBox",
+    "fit_flight_residuals",
+    "fit_typed_box",
+    "run_typed_box",
+]
