@@ -137,8 +137,9 @@ def test_image_only_answers_are_the_clients_where_a_view_has_no_point_of_its_own
 
 
 def test_predict_and_evaluate_shift_a_flights_line_alike(deploy_run, tmp_path):
-    """With a flight shift (a residual that drifts along the flight), ``predict --no-track`` answers each empty frame as ``evaluate`` scores
-    it, and the shift moves those answers (the frames with a point stay the network's)."""
+    """With a flight shift (a residual that drifts along the flight), ``predict --no-track`` answers each empty
+    frame as ``evaluate`` scores it, and the shift moves those answers (the frames with a point stay the
+    network's)."""
     import json
 
     from prinet.cli import main

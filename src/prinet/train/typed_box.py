@@ -30,7 +30,7 @@ without a point, with each flight's decision under that interference; ``predict`
 track has decided.
 
 Frames: ``bbox`` box vectors of the rectified left camera (eq. (6)); positions in the LiDAR frame.
-Shapes: bbox (N, 8); class_ids (N,) int; t (N,) s (an id not among ``classes``, e.g. -1: the line over every type)
+Shapes: bbox (N, 8); class_ids (N,) int (an id not among ``classes``, e.g. -1: the line over every type); t (N,) s
 """
 
 from __future__ import annotations
@@ -74,8 +74,8 @@ class FlightResiduals:
         return cls(1.0, 0.0, 1.0, float(np.sqrt(k)))
 
     def cov(self, t_a: np.ndarray, t_b: np.ndarray) -> np.ndarray:
-        """The covariance of the residuals at times ``t_a`` and ``t_b``, each frame's own left out. Shapes: (A,),
-        (B,) -> (A, B)."""
+        """The covariance of the residuals at times ``t_a`` and ``t_b`` without each frame's own part (that of two
+        distinct frames). Shapes: (A,), (B,) -> (A, B)."""
         dt = np.abs(np.subtract.outer(t_a, t_b))
         return self.flight**2 + self.local**2 * np.exp(-dt / self.tau_s)
 
@@ -209,9 +209,8 @@ class TypedBox:
         if self.residuals is None or not np.any(seen):
             return out
         seen, groups, t = np.asarray(seen, bool), np.asarray(groups), np.asarray(t, np.float64)
-        signals = np.zeros(
-            (len(seen), 3)
-        )  # the residual is linear in (1, log depth, log size) given the line
+        # given the line, a residual is linear in (1, log depth, log size): predict those, apply each row's line
+        signals = np.zeros((len(seen), 3))
         signals[seen, 0] = 1.0
         signals[seen, 1] = np.log(np.maximum(np.asarray(depth, np.float64)[seen], 1e-3))
         signals[seen, 2] = np.log(np.asarray(size_px, np.float64)[seen])
