@@ -159,8 +159,10 @@ class ShadeClassifier:
         known = np.isfinite(features).all(1) & np.isfinite(covariates).all(1)
         out = np.zeros((len(features), len(self.classes)))
         design = np.column_stack([np.ones(known.sum()), covariates[known] - self.centre])  # (M, 4)
-        n = np.maximum(np.asarray(n, np.float64)[known], 1.0)[:, None, None]
-        precision = np.linalg.inv(self.flight_cov + self.frame_cov / n + MIN_SD**2 * np.eye(N_FEATURES))
+        # one precision per distinct frame count (every frame's own: all 1)
+        counts, which = np.unique(np.maximum(np.asarray(n, np.float64)[known], 1.0), return_inverse=True)
+        spread = self.flight_cov + self.frame_cov / counts[:, None, None] + MIN_SD**2 * np.eye(N_FEATURES)
+        precision = np.linalg.inv(spread)[which]  # (M, 6, 6)
         for i, b in enumerate(self.coef):
             r = features[known] - design @ b  # (M, 6)
             out[known, i] = -0.5 * np.einsum("ni,nij,nj->n", r, precision, r)

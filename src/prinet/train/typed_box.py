@@ -119,12 +119,11 @@ class FlightResiduals:
                 p01, p11 = a * p01, a * a * p11 + self.local**2 * (1 - a * a)
             out[i] = offset + drift
             if seen[i]:
-                gain0, gain1 = p00 + p01, p01 + p11
-                innovation_var = max(gain0 + gain1 + self.frame**2, 1e-30)
-                gain0, gain1 = gain0 / innovation_var, gain1 / innovation_var
+                h0, h1 = p00 + p01, p01 + p11  # H P: the residual is the offset plus the drift
+                innovation_var = max(h0 + h1 + self.frame**2, 1e-30)
+                gain0, gain1 = h0 / innovation_var, h1 / innovation_var
                 innovation = y[i] - out[i]
                 offset, drift = offset + gain0 * innovation, drift + gain1 * innovation
-                h0, h1 = p00 + p01, p01 + p11  # H P, before the update
                 p00, p01, p11 = p00 - gain0 * h0, p01 - gain0 * h1, p11 - gain1 * h1
         return out
 
