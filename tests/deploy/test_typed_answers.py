@@ -137,9 +137,9 @@ def test_image_only_answers_are_the_clients_where_a_view_has_no_point_of_its_own
 
 
 def test_predict_and_evaluate_shift_a_flights_line_alike(deploy_run, tmp_path):
-    """With a flight shift (a residual that drifts along the flight), ``predict --no-track`` answers each empty
-    frame as ``evaluate`` scores it, and the shift moves those answers (the frames with a point stay the
-    network's)."""
+    """With a flight shift (a residual that drifts along the flight) and each view's own trust, ``predict
+    --no-track`` answers each empty frame as ``evaluate`` scores it, and both move those answers (the frames with
+    a point stay the network's)."""
     import json
 
     from prinet.cli import main
@@ -150,6 +150,7 @@ def test_predict_and_evaluate_shift_a_flights_line_alike(deploy_run, tmp_path):
     box = run_typed_box(deploy_run.run, classes)
     run = linked(deploy_run.run, tmp_path / "run")
     box.residuals = FlightResiduals(0.03, 0.05, 0.5, 0.02)
+    box.network_var = np.array([1e-3, 3e-3, 2e-3])  # each view's own trust, from its shifted line's variance
     write_json(run / TYPED_BOX_FILE, {"format": FORMAT, "version": VERSION, **box.to_dict()})
     summary = tmp_path / "s.json"
     args = ["--data", str(deploy_run.data), "--split", "test", "--no-progress", "--no-track"]
@@ -166,3 +167,7 @@ def test_predict_and_evaluate_shift_a_flights_line_alike(deploy_run, tmp_path):
     assert shifted.no_points["count"] > 0
     moved = shifted.no_points["model"]["rmse_mean_m"] - plain.no_points["model"]["rmse_mean_m"]
     assert abs(moved) > 1e-6
+    box.network_var = None  # the constant trust: other answers on the same empty frames
+    write_json(run / TYPED_BOX_FILE, {"format": FORMAT, "version": VERSION, **box.to_dict()})
+    constant = evaluate_run(run, noise=NoiseConfig()).no_points["model"]["rmse_mean_m"]
+    assert abs(constant - shifted.no_points["model"]["rmse_mean_m"]) > 1e-6

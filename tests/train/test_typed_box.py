@@ -93,6 +93,50 @@ def test_the_trust_is_the_least_squares_factor_clamped():
         box.fit_trust(target[:0], bbox[:0], ids[:0], target[:0], CAMERA, RECT_FROM_LIDAR)
 
 
+def test_each_view_s_trust_follows_its_line_s_variance():
+    """With the line's variance per view, the trust is line_var / (line_var + network_var): fitted by least squares,
+    it is the constant trust where every view's variance is the same, and it leans towards the network where the
+    line is uncertain (the network right there, the line right where it is sure), which no constant trust does."""
+    rng = np.random.default_rng(5)
+    box, ids, bbox, target = fitted(rng)
+    other = TypedBox(box.classes, box.coef[::-1].copy(), box.generic)  # a line off by the other type's size
+    rect_box = transform_points(invert(RECT_FROM_LIDAR), other.rect_position(bbox, ids, CAMERA))
+    network = rect_box + 4 * (target - rect_box)  # the truth a quarter of the way to the network
+    flat = np.full(len(ids), 0.003)
+    constant = other.fit_trust(network, bbox, ids, target, CAMERA, RECT_FROM_LIDAR).trust.copy()
+    per_view = other.fit_trust(network, bbox, ids, target, CAMERA, RECT_FROM_LIDAR, line_var=flat)
+    np.testing.assert_allclose(per_view.trust, constant)
+    np.testing.assert_allclose(
+        per_view.weights(flat, len(ids)), np.broadcast_to(constant, (len(ids), 3)), atol=1e-4
+    )
+    np.testing.assert_allclose(per_view.network_var, 0.003 * 3, rtol=1e-3)  # 0.25 = v / (v + 3 v)
+    # half the views sure of their line (the truth on it), half unsure (the truth at the network)
+    sure = np.arange(len(ids)) % 2 == 0
+    truth = np.where(sure[:, None], rect_box, network)
+    line_var = np.where(sure, 1e-6, 1e-2)
+    fit = other.fit_trust(network, bbox, ids, truth, CAMERA, RECT_FROM_LIDAR, line_var=line_var)
+    answer = fit.answer(network, bbox, ids, CAMERA, RECT_FROM_LIDAR, line_var=line_var)
+    rms = np.sqrt(((answer - truth) ** 2).mean())
+    constant_rms = np.sqrt(((fit.answer(network, bbox, ids, CAMERA, RECT_FROM_LIDAR) - truth) ** 2).mean())
+    assert rms < 0.1 * constant_rms
+    assert (
+        fit.weights(line_var, len(ids))[sure].max() < 0.1 < 0.9 < fit.weights(line_var, len(ids))[~sure].min()
+    )
+    # the file keeps it; a file without it (or no variance given) answers with the constant trust
+    back = TypedBox.from_dict(fit.to_dict(), "here")
+    np.testing.assert_array_equal(back.network_var, fit.network_var)
+    old = {k: v for k, v in fit.to_dict().items() if k != "network_var"}
+    np.testing.assert_array_equal(TypedBox.from_dict(old, "here").weights(line_var, 2), [fit.trust] * 2)
+    with pytest.raises(ValueError, match="here: network_var"):
+        TypedBox.from_dict(fit.to_dict() | {"network_var": [0.1, -1.0, 0.2]}, "here")
+    # a flight's line: sure between frames with a point, the whole prior where none informs it
+    lines = TypedBox(box.classes, box.coef, box.generic, residuals=FlightResiduals(0.02, 0.05, 1.0, 0.01))
+    t = np.arange(6) * 0.1
+    var = lines.line_variance(np.array([0, 0, 0, 1, 1, 1]), t, np.array([1, 0, 1, 0, 0, 0], bool))
+    assert var[1] < 0.25 * var[3] and var[3] == pytest.approx(0.02**2 + 0.05**2 + 0.01**2)
+    assert box.line_variance(np.zeros(6), t, np.ones(6, bool)) is None
+
+
 def test_fit_typed_box_on_a_cache_and_the_run_file(tiny_cache, tiny_run, tmp_path):
     from prinet.preprocess.cache import Cache
     from prinet.train.data import part_indices
@@ -156,16 +200,20 @@ def test_a_drifting_residual_is_predicted_from_the_flight_s_other_frames():
     t = np.sort(rng.uniform(0, 6, 23))
     seen = rng.random(23) < 0.7
     y = rng.normal(size=(23, 2))
+    prior = model.flight**2 + model.local**2 + model.frame**2
     for cumulative in (False, True):
-        got = model.predict(t, seen, y, cumulative)
+        got, var = model.predict(t, seen, y, cumulative), model.variance(t, seen, cumulative)
         for i in range(23):
             others = np.flatnonzero(seen & (np.arange(23) != i) & ((np.arange(23) < i) | (not cumulative)))
             if len(others) == 0:
                 np.testing.assert_array_equal(got[i], 0.0)
+                assert var[i] == pytest.approx(prior)
                 continue
             c = model.cov(t[others], t[others]) + model.frame**2 * np.eye(len(others))
-            expected = model.cov(t[i : i + 1], t[others]) @ np.linalg.solve(c, y[others])
+            k = model.cov(t[i : i + 1], t[others])
+            expected = k @ np.linalg.solve(c, y[others])
             np.testing.assert_allclose(got[i], expected[0], rtol=1e-6, atol=1e-9)
+            assert var[i] == pytest.approx(prior - (k @ np.linalg.solve(c, k.T))[0, 0], rel=1e-6)
     with pytest.raises(ValueError, match="time order"):
         model.predict(t[::-1], seen, y, cumulative=True)
     k = 2.0

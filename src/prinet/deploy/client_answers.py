@@ -61,9 +61,12 @@ def client_cues(result, deployment, class_from: str = "size") -> dict:
             shift = typed.flight_shifts(
                 groups, times[rows], seen, class_ids, size_px[rows], depth, cumulative
             )
+            line_var = typed.line_variance(groups, times[rows], seen, cumulative)
             e = ~seen
             rect = typed.centre_position(centre[rows][e], size_px[rows][e], class_ids[e], camera, shift[e])
-            return typed.towards(positions[e], rect, rect_from_lidar)
+            return typed.towards(
+                positions[e], rect, rect_from_lidar, None if line_var is None else line_var[e]
+            )
 
     return {
         "probs": result.probs,

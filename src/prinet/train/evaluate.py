@@ -377,8 +377,12 @@ def typed_answers(
     depth = transform_points(rect_from_lidar, out)[:, 2]
     seqs, t = cache.sequences[indices], cache.t[indices]
     shift = box.flight_shifts(seqs, t, ~empty, flight, box_size_px(bbox, camera), depth)
+    line_var = box.line_variance(seqs, t, ~empty)
     network = out if image_only is None else np.asarray(image_only, np.float64)
-    out[rows] = box.answer(network[rows], bbox[rows], flight[rows], camera, rect_from_lidar, shift[rows])
+    out[rows] = box.answer(
+        network[rows], bbox[rows], flight[rows], camera, rect_from_lidar, shift[rows],
+        None if line_var is None else line_var[rows],
+    )  # fmt: skip
     return out
 
 

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
-from scipy.optimize import minimize
+from scipy.optimize import minimize, minimize_scalar
 
 from prinet.geometry.camera import PinholeCamera
 from prinet.geometry.se3 import invert, transform_points
@@ -89,27 +89,43 @@ class FlightResiduals:
         """The mean of each row's residual given the ``seen`` rows' ``y`` (each column a signal; the prediction is
         linear in it), the row's own left out; ``cumulative``: from the seen rows before it alone (rows in time
         order). 0 where none informs it. Shapes: t, seen (N,); y (N, K) -> (N, K)."""
-        t, seen, y = np.asarray(t, np.float64), np.asarray(seen, bool), np.asarray(y, np.float64)
+        return self._conditional(t, seen, np.asarray(y, np.float64), cumulative)[0]
+
+    def variance(self, t: np.ndarray, seen: np.ndarray, cumulative: bool = False) -> np.ndarray:
+        """The variance of each row's residual about :meth:`predict`'s mean (its own frame's part in): how far a
+        line shifted so is to be trusted, small between measured frames, the whole prior where none informs it.
+        Shapes: t, seen (N,) -> (N,)."""
+        return self._conditional(t, seen, np.zeros((len(t), 0)), cumulative)[1]
+
+    def _conditional(
+        self, t: np.ndarray, seen: np.ndarray, y: np.ndarray, cumulative: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict`'s mean (N, K) and :meth:`variance`'s (N,)."""
+        t, seen = np.asarray(t, np.float64), np.asarray(seen, bool)
+        if cumulative:
+            return self._filtered(t, seen, y)
         out = np.zeros(y.shape)
+        var = np.full(len(t), self.flight**2 + self.local**2 + self.frame**2)
         s = np.flatnonzero(seen)
         if len(s) == 0:
-            return out
-        if not cumulative:
-            factor = cho_factor(self._noisy(t[s]), lower=True)
-            alpha = cho_solve(factor, y[s])  # (M, K)
-            out[~seen] = self.cov(t[~seen], t[s]) @ alpha
-            inv_diag = np.diag(cho_solve(factor, np.eye(len(s))))
-            out[s] = y[s] - alpha / inv_diag[:, None]  # leave one out (Rasmussen & Williams eq. 5.12)
-            return out
-        return self._filtered(t, seen, y)
+            return out, var
+        factor = cho_factor(self._noisy(t[s]), lower=True)
+        alpha = cho_solve(factor, y[s])  # (M, K)
+        cross = self.cov(t[~seen], t[s])  # (U, M)
+        out[~seen] = cross @ alpha
+        var[~seen] -= np.einsum("um,mu->u", cross, cho_solve(factor, cross.T))
+        inv_diag = np.diag(cho_solve(factor, np.eye(len(s))))
+        out[s] = y[s] - alpha / inv_diag[:, None]  # leave one out (Rasmussen & Williams eq. 5.12)
+        var[s] = 1.0 / inv_diag
+        return out, var
 
-    def _filtered(self, t: np.ndarray, seen: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """:meth:`predict` from the rows before each (``cumulative``): the Kalman filter of the process' state (the
-        offset, the drift), whose prediction before each row's own update is that row's; O(N), exactly the
-        Gaussian conditional of :meth:`predict` offline."""
+    def _filtered(self, t: np.ndarray, seen: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_conditional` from the rows before each (``cumulative``): the Kalman filter of the process'
+        state (the offset, the drift), whose prediction before each row's own update is that row's; O(N), exactly
+        the Gaussian conditional of :meth:`predict` offline."""
         if np.any(np.diff(t) < 0):
             raise ValueError("a causal flight shift needs its rows in time order")
-        out = np.zeros(y.shape)
+        out, var = np.zeros(y.shape), np.zeros(len(t))
         offset, drift = np.zeros(y.shape[1]), np.zeros(y.shape[1])  # the state's mean, per signal
         p00, p01, p11 = self.flight**2, 0.0, self.local**2  # its covariance
         for i in range(len(t)):
@@ -118,14 +134,15 @@ class FlightResiduals:
                 drift *= a
                 p01, p11 = a * p01, a * a * p11 + self.local**2 * (1 - a * a)
             out[i] = offset + drift
+            h0, h1 = p00 + p01, p01 + p11  # H P: the residual is the offset plus the drift
+            var[i] = h0 + h1 + self.frame**2
             if seen[i]:
-                h0, h1 = p00 + p01, p01 + p11  # H P: the residual is the offset plus the drift
-                innovation_var = max(h0 + h1 + self.frame**2, 1e-30)
+                innovation_var = max(var[i], 1e-30)
                 gain0, gain1 = h0 / innovation_var, h1 / innovation_var
                 innovation = y[i] - out[i]
                 offset, drift = offset + gain0 * innovation, drift + gain1 * innovation
                 p00, p01, p11 = p00 - gain0 * h0, p01 - gain0 * h1, p11 - gain1 * h1
-        return out
+        return out, var
 
     def to_dict(self) -> dict:
         return {"flight_sd": self.flight, "local_sd": self.local, "tau_s": self.tau_s, "frame_sd": self.frame}
@@ -175,13 +192,17 @@ class TypedBox:
     that type's training samples; ``generic`` (2,) over every type, for an id it does not know), and ``trust``
     (3,): the answer is ``box + trust * (network - box)`` per rect-frame axis (0: the box line alone);
     ``residuals``: how the line's residual runs along a flight, what shifts a flight's line (see the module
-    docstring; ``None``: no shift)."""
+    docstring; ``None``: no shift). With ``network_var`` (3,), each view's trust is its own, the shifted line's
+    variance there over the sum of it and ``network_var`` (:meth:`weights`; the network's variance per axis in
+    the line's log-depth units, fitted as the trust is): a view between frames with a point keeps to the line, one
+    deep in a gap, or of a flight no point has seen, leans towards the network."""
 
     classes: tuple[int, ...]
     coef: np.ndarray
     generic: np.ndarray
     trust: np.ndarray = field(default_factory=lambda: np.zeros(3))
     residuals: FlightResiduals | None = None
+    network_var: np.ndarray | None = None
 
     def log_depth(self, size_px: np.ndarray, class_ids: np.ndarray) -> np.ndarray:
         """The type's line ``a + b log size_px``: the log depth of boxes ``size_px`` (N,). Shapes: -> (N,)."""
@@ -220,6 +241,28 @@ class TypedBox:
             out[rows] = log_d - a[rows] * ones - b[rows] * log_s
         return out
 
+    def line_variance(
+        self, groups: np.ndarray, t: np.ndarray, seen: np.ndarray, cumulative: bool = False
+    ) -> np.ndarray | None:
+        """The variance of each row's shifted line in log depth (:meth:`FlightResiduals.variance` per group, as
+        :meth:`flight_shifts` predicts it); ``None`` without ``residuals``. Shapes: (N,) -> (N,)."""
+        if self.residuals is None:
+            return None
+        groups, t, seen = np.asarray(groups), np.asarray(t, np.float64), np.asarray(seen, bool)
+        out = np.empty(len(seen))
+        for g in np.unique(groups):
+            rows = np.flatnonzero(groups == g)
+            out[rows] = self.residuals.variance(t[rows], seen[rows], cumulative)
+        return out
+
+    def weights(self, line_var: np.ndarray | None, n: int) -> np.ndarray:
+        """The trust of each of ``n`` views, (n, 3): ``line_var / (line_var + network_var)`` per axis with both,
+        else ``trust``. Shapes: line_var (n,) or None -> (n, 3)."""
+        if line_var is None or self.network_var is None:
+            return np.broadcast_to(self.trust, (n, 3))
+        line_var = np.asarray(line_var, np.float64)[:, None]
+        return line_var / (line_var + self.network_var)
+
     def _coef(self, class_ids: np.ndarray) -> np.ndarray:
         """(N, 2): each sample's line, the generic one for an id not among ``classes``."""
         class_ids = np.asarray(class_ids, np.int64)
@@ -254,20 +297,26 @@ class TypedBox:
         camera: PinholeCamera,
         rect_from_lidar: np.ndarray,
         shift=0.0,
+        line_var: np.ndarray | None = None,
     ) -> np.ndarray:
         """The answer on views without a point: the type's box position (shifted by its flight's ``shift``, (N,))
-        moved towards the network's ``network_lidar`` by ``trust``. Shapes: network_lidar (N, 3) -> (N, 3) LiDAR
-        frame."""
+        moved towards the network's ``network_lidar`` by each view's trust (:meth:`weights` of its ``line_var``).
+        Shapes: network_lidar (N, 3) -> (N, 3) LiDAR frame."""
         box = self.rect_position(bbox, class_ids, camera, shift)
-        return self.towards(network_lidar, box, rect_from_lidar)
+        return self.towards(network_lidar, box, rect_from_lidar, line_var)
 
     def towards(
-        self, network_lidar: np.ndarray, box_rect: np.ndarray, rect_from_lidar: np.ndarray
+        self,
+        network_lidar: np.ndarray,
+        box_rect: np.ndarray,
+        rect_from_lidar: np.ndarray,
+        line_var: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Box positions ``box_rect`` (rect frame) moved towards ``network_lidar`` by ``trust``: :meth:`answer`.
-        Shapes: (N, 3), (N, 3) -> (N, 3) LiDAR frame."""
+        """Box positions ``box_rect`` (rect frame) moved towards ``network_lidar`` by each view's trust:
+        :meth:`answer`. Shapes: (N, 3), (N, 3), line_var (N,) or None -> (N, 3) LiDAR frame."""
         network = transform_points(rect_from_lidar, np.asarray(network_lidar, np.float64))
-        return transform_points(invert(rect_from_lidar), box_rect + self.trust * (network - box_rect))
+        step = self.weights(line_var, len(box_rect)) * (network - box_rect)
+        return transform_points(invert(rect_from_lidar), box_rect + step)
 
     def fit_trust(
         self,
@@ -278,25 +327,37 @@ class TypedBox:
         camera: PinholeCamera,
         rect_from_lidar: np.ndarray,
         shift=0.0,
+        line_var: np.ndarray | None = None,
     ) -> TypedBox:
         """Set ``trust`` to ``argmin_t ||y - (box + t (network - box))||^2`` per rect axis, clamped to [0, 1]
-        (``box`` shifted by each flight's ``shift``, (N,))."""
+        (``box`` shifted by each flight's ``shift``, (N,)); with each view's ``line_var`` (N,) also
+        ``network_var``, the same least squares over each view's own trust (:meth:`weights`)."""
         if len(bbox) == 0:
             raise ValueError("typed box: no validation sample to fit its trust on")
         box = self.rect_position(bbox, class_ids, camera, shift)
         network = transform_points(rect_from_lidar, np.asarray(network_lidar, np.float64))
         y = transform_points(rect_from_lidar, np.asarray(target_lidar, np.float64))
-        step = network - box
-        self.trust = np.clip((step * (y - box)).sum(0) / np.maximum((step**2).sum(0), 1e-12), 0.0, 1.0)
+        step, miss = network - box, y - box
+        self.trust = np.clip((step * miss).sum(0) / np.maximum((step**2).sum(0), 1e-12), 0.0, 1.0)
+        self.network_var = None
+        if line_var is not None:
+            line_var = np.asarray(line_var, np.float64)
+            self.network_var = np.array(
+                [_fit_network_var(line_var, step[:, a], miss[:, a]) for a in range(3)]
+            )
         return self
 
     def to_dict(self) -> dict:
-        return {
-            "classes": list(self.classes),
-            "coef": np.asarray(self.coef).tolist(),
-            "generic": np.asarray(self.generic).tolist(),
-            "trust": np.asarray(self.trust).tolist(),
-        } | ({} if self.residuals is None else {"residuals": self.residuals.to_dict()})
+        return (
+            {
+                "classes": list(self.classes),
+                "coef": np.asarray(self.coef).tolist(),
+                "generic": np.asarray(self.generic).tolist(),
+                "trust": np.asarray(self.trust).tolist(),
+            }
+            | ({} if self.residuals is None else {"residuals": self.residuals.to_dict()})
+            | ({} if self.network_var is None else {"network_var": np.asarray(self.network_var).tolist()})
+        )
 
     @classmethod
     def from_dict(cls, d: dict, where: str) -> TypedBox:
@@ -323,7 +384,31 @@ class TypedBox:
             if not (isinstance(k, (int, float)) and np.isfinite(k) and k >= 0):
                 raise ValueError(f"{where}: flight_k: expected a finite number >= 0, found {k}")
             out.residuals = FlightResiduals.shrinkage(float(k))
+        if d.get("network_var") is not None:
+            try:
+                out.network_var = np.asarray(d["network_var"], np.float64).reshape(3)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{where}: network_var: {exc}") from None
+            if not (np.isfinite(out.network_var).all() and (out.network_var > 0).all()):
+                raise ValueError(
+                    f"{where}: network_var: expected 3 finite numbers > 0, found {d['network_var']}"
+                )
         return out
+
+
+def _fit_network_var(line_var: np.ndarray, step: np.ndarray, miss: np.ndarray) -> float:
+    """``argmin_v ||miss - line_var / (line_var + v) step||^2`` over ``v > 0``: a grid over twelve decades about
+    the median ``line_var``, then the bounded minimum about its best. Shapes: (N,), (N,), (N,) -> ()."""
+
+    def loss(log_v: float) -> float:
+        w = line_var / (line_var + np.exp(log_v))
+        return float(((miss - w * step) ** 2).sum())
+
+    centre = np.log(max(float(np.median(line_var)), 1e-12))
+    grid = centre + np.linspace(-6, 6, 241) * np.log(10)
+    best = int(np.argmin([loss(g) for g in grid]))
+    lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, len(grid) - 1)]
+    return float(np.exp(minimize_scalar(loss, bounds=(lo, hi), method="bounded").x))
 
 
 def fit_typed_box(cache: Cache, train_indices: np.ndarray, classes) -> TypedBox:
@@ -384,8 +469,10 @@ def run_typed_box(
         depth = transform_points(rect_from_lidar, predict_m(model, cache, val, device=device))[:, 2]
         seen = cache.column("n_points")[val] > 0
         size_px = box_size_px(rows["bbox"], camera)
-        shift = box.flight_shifts(cache.sequences[val], cache.t[val], seen, ids, size_px, depth)
-        box.fit_trust(network, rows["bbox"], ids, rows["target"], camera, rect_from_lidar, shift)
+        groups, t = cache.sequences[val], cache.t[val]
+        shift = box.flight_shifts(groups, t, seen, ids, size_px, depth)
+        line_var = box.line_variance(groups, t, seen)
+        box.fit_trust(network, rows["bbox"], ids, rows["target"], camera, rect_from_lidar, shift, line_var)
     write_json(path, {"format": FORMAT, "version": VERSION, "source": str(cache.root), **box.to_dict()})
     return box
 
