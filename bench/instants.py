@@ -1,6 +1,6 @@
 """Every labelled instant of a trained run's test flights: the frames alone against the tracks (offline smoothing,
 online filter; constant velocity, constant acceleration), by gap to the nearest frame, by sigma strategy; the
-per-frame sigma's calibration; the tracker's cost per frame against the edge's.
+per-frame sigma's calibration (each frame's answer as the client gives it against its sigma); the tracker's cost per frame against the edge's.
 
 The frames go through the model once (``run_predict``, every paired frame, the no-point ones too); each answer is
 scored against every label as ``prinet score`` does (an unanswered label takes the nearest answer). Beside the
@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.timing import print_table, write_results  # noqa: E402
 from prinet.data.mmaud import open_dataset  # noqa: E402
-from prinet.deploy.client_answers import client_cues  # noqa: E402
+from prinet.deploy.client_answers import client_cues, frame_answers  # noqa: E402
 from prinet.deploy.edge import per_axis_rmse, run_predict  # noqa: E402
 from prinet.deploy.engine import server_engine  # noqa: E402
 from prinet.deploy.instants import LIDAR_REACH_S, answer_instants, nearest, same_instant  # noqa: E402
@@ -224,8 +224,13 @@ def main() -> None:
         )
     labelled = np.isfinite(result.targets).all(axis=1)
     parts = (("all", np.ones(len(pos), bool)), ("with_points", ~empty), ("no_points", empty))
+    answered = frame_answers(
+        result, cues
+    )  # each frame as the client answers it (an empty view by its box line)
     cal = {
-        f"{how} {part}": coverage(pos[labelled & mask], result.targets[labelled & mask], s_[labelled & mask])
+        f"{how} {part}": coverage(
+            answered[labelled & mask], result.targets[labelled & mask], s_[labelled & mask]
+        )
         for how, s_ in sigmas.items()
         for part, mask in parts
     }
