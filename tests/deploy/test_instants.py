@@ -279,7 +279,9 @@ def test_an_empty_frame_is_answered_by_its_flights_box_line_with_the_class_decid
         np.testing.assert_array_equal(positions, pos[rows])  # the flight's every frame, for its shift
         np.testing.assert_array_equal(seen, ~np.asarray([frames[i].empty for i in rows]))
         assert cumulative == (mode == "causal")  # online: the shift of the frames up to each
-        return 100.0 + rows[~seen][:, None] + np.zeros((1, 3))  # a mark: 100 + the frame's row
+        return 100.0 + rows[~seen][:, None] + np.zeros((1, 3)), np.ones(
+            (~seen).sum()
+        )  # a mark: 100 + its row
 
     def answers(mode):
         calls.clear()
@@ -328,10 +330,11 @@ def _bearing_flight():
     return frames, pos, sigma, truth
 
 
-def _ray_cov(pos, radial=1.5, lateral=0.05):
+def _ray_cov(pos, radial_scale=None, radial=1.5, lateral=0.05):
     u = pos / np.linalg.norm(pos, axis=1, keepdims=True)
     uu = u[:, :, None] * u[:, None, :]
-    return radial**2 * uu + lateral**2 * (np.eye(3) - uu)
+    radial = radial * (np.ones(len(pos)) if radial_scale is None else np.asarray(radial_scale))
+    return radial[:, None, None] ** 2 * uu + lateral**2 * (np.eye(3) - uu)
 
 
 @pytest.mark.parametrize("mode", ["smooth", "causal"])
@@ -367,3 +370,29 @@ def test_an_image_only_frame_left_out_of_the_track_gives_its_bearing(mode):
     (along, across), (along_plain, across_plain) = parts(ans.position), parts(plain.position)
     assert across.max() < 0.1 and across.mean() < 0.6 * across_plain.mean()
     assert np.abs(along - along_plain).max() < 0.1
+
+
+@pytest.mark.parametrize("mode", ["smooth", "causal"])
+def test_a_box_line_answer_s_own_sigma_along_the_ray_reaches_its_bearing(mode):
+    """The box line's answers (here the frames' own, each 2x or 0.5x the run's sigma along its ray) are fused with
+    the track under their own covariance: the run's along the ray times that scale, the same across it."""
+    frames, pos, sigma, _ = _bearing_flight()
+    queries = {"seq0001": np.array([f.t for f in frames])}
+    scale = np.where(np.arange(30) < 15, 2.0, 0.5)
+    probs = np.full((30, 2), 0.5)
+
+    def box_answer(rows, positions, class_ids, seen, cumulative):
+        return positions[~seen], scale[rows[~seen]]
+
+    cues = dict(probs=probs, classes=CLASS_IDS, box_answer=box_answer, bearing=_ray_cov)
+    ans = answer_instants(frames, pos, sigma, queries, mode, TrackConfig(), **cues)
+    plain = answer_instants(frames, pos, sigma, queries, mode, TrackConfig())
+    for i in np.r_[10:15, 16:20]:
+        info_t = np.diag(1.0 / plain.sigma[i] ** 2)
+        info_f = np.linalg.inv(_ray_cov(pos[i : i + 1], scale[i : i + 1])[0])
+        cov = np.linalg.inv(info_t + info_f)
+        np.testing.assert_allclose(
+            ans.position[i], cov @ (info_t @ plain.position[i] + info_f @ pos[i]), atol=1e-9
+        )
+    unscaled = answer_instants(frames, pos, sigma, queries, mode, TrackConfig(), bearing=_ray_cov)
+    assert not np.allclose(ans.position[10:15], unscaled.position[10:15])

@@ -137,6 +137,31 @@ def test_each_view_s_trust_follows_its_line_s_variance():
     assert box.line_variance(np.zeros(6), t, np.ones(6, bool)) is None
 
 
+def test_a_view_s_sigma_along_its_ray_follows_its_blended_variance():
+    """The answer's variance along the range is the line's and the network's blended, L V / (L + V); its sigma along
+    the ray is the run's (calibrated on the views the trust was fitted on) times sqrt(blend / their median)."""
+    rng = np.random.default_rng(8)
+    box, ids, bbox, target = fitted(rng)
+    network = target + rng.normal(0, 0.3, target.shape)
+    line_var = rng.uniform(1e-4, 1e-2, len(ids))
+    fit = box.fit_trust(network, bbox, ids, target, CAMERA, RECT_FROM_LIDAR, line_var=line_var)
+    v = fit.network_var[2]
+    np.testing.assert_allclose(fit.blended_var(line_var), line_var * v / (line_var + v))
+    assert fit.reference_var == pytest.approx(np.median(line_var * v / (line_var + v)))
+    scale = fit.radial_scale(line_var, len(ids))
+    np.testing.assert_allclose(scale, np.sqrt(fit.blended_var(line_var) / fit.reference_var))
+    assert np.median(scale) == pytest.approx(1.0, rel=1e-3) and np.all(np.diff(scale[np.argsort(line_var)]) >= 0)
+    # the file keeps it; without it, or without a view's variance, the run's own sigma (a scale of 1)
+    back = TypedBox.from_dict(fit.to_dict(), "here")
+    np.testing.assert_array_equal(back.radial_scale(line_var, len(ids)), scale)
+    old = {k: v for k, v in fit.to_dict().items() if k != "reference_var"}
+    np.testing.assert_array_equal(TypedBox.from_dict(old, "here").radial_scale(line_var, len(ids)), 1.0)
+    np.testing.assert_array_equal(fit.radial_scale(None, 3), [1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="here: reference_var"):
+        TypedBox.from_dict(fit.to_dict() | {"reference_var": 0.0}, "here")
+    assert box.fit_trust(network, bbox, ids, target, CAMERA, RECT_FROM_LIDAR).reference_var is None
+
+
 def test_fit_typed_box_on_a_cache_and_the_run_file(tiny_cache, tiny_run, tmp_path):
     from prinet.preprocess.cache import Cache
     from prinet.train.data import part_indices

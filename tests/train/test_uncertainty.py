@@ -135,6 +135,15 @@ def test_calibrate_ray_measures_the_bearing_apart_from_the_range():
     b = np.clip(np.searchsorted(RANGE_EDGES_M, np.linalg.norm(pred[:100], axis=1), side="right") - 1, 0, 3)
     np.testing.assert_allclose(along, np.asarray(ray.radial_m)[b] ** 2)
     np.testing.assert_allclose(np.trace(cov, axis1=1, axis2=2), along + 2 * np.asarray(ray.lateral_m)[b] ** 2)
+    scaled = table.ray_cov(pred[:100], np.linspace(0.5, 3.0, 100))  # each view's own sigma along its ray
+    np.testing.assert_allclose(
+        np.einsum("ni,nij,nj->n", u, scaled, u), along * np.linspace(0.5, 3.0, 100) ** 2
+    )
+    np.testing.assert_allclose(
+        scaled - np.einsum("n,ni,nj->nij", np.einsum("ni,nij,nj->n", u, scaled, u), u, u),
+        cov - np.einsum("n,ni,nj->nij", along, u, u),
+        atol=1e-12,
+    )  # across: unchanged
     # a table with the ray round-trips; one written before it reads without it; a broken ray is refused
     d = json.loads(json.dumps(table.to_dict(), allow_nan=False))
     assert SigmaTable.from_dict(d, "x.json") == table

@@ -55,7 +55,7 @@ def client_cues(result, deployment, class_from: str = "size") -> dict:
         size_px = np.array([f.angular_size for f in result.frames]) * np.sqrt(camera.fx * camera.fy)
         times = np.array([f.t for f in result.frames], np.float64)
 
-        def box_answer(rows, positions, class_ids, seen, cumulative: bool) -> np.ndarray:
+        def box_answer(rows, positions, class_ids, seen, cumulative: bool) -> tuple[np.ndarray, np.ndarray]:
             depth = transform_points(rect_from_lidar, positions)[:, 2]
             groups = np.zeros(len(rows), np.int64)  # one flight
             shift = typed.flight_shifts(
@@ -63,10 +63,10 @@ def client_cues(result, deployment, class_from: str = "size") -> dict:
             )
             line_var = typed.line_variance(groups, times[rows], seen, cumulative)
             e = ~seen
+            line_var = None if line_var is None else line_var[e]
             rect = typed.centre_position(centre[rows][e], size_px[rows][e], class_ids[e], camera, shift[e])
-            return typed.towards(
-                positions[e], rect, rect_from_lidar, None if line_var is None else line_var[e]
-            )
+            answer = typed.towards(positions[e], rect, rect_from_lidar, line_var)
+            return answer, typed.radial_scale(line_var, len(answer))
 
     return {
         "probs": result.probs,

@@ -57,10 +57,12 @@ SOURCES = ("frame", "track", "extrapolated", "none")
 #: ``box_answer(rows, positions, class_ids, seen, cumulative)``: the answers (E, 3) of the E frames among one
 #: flight's ``rows`` (M,, in time order) whose depth views are empty (``~seen``), from the network's ``positions``
 #: (M, 3), the decided ``class_ids`` (M,) and the flight's shift measured on its frames with a point (``cumulative``:
-#: on those up to each frame; :meth:`prinet.train.typed_box.TypedBox.flight_shifts`).
-BoxAnswer = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool], np.ndarray]
-#: ``bearing(positions)``: the covariances (M, 3, 3) of estimates ``positions`` (M, 3) without a LiDAR point.
-Bearing = Callable[[np.ndarray], np.ndarray]
+#: on those up to each frame; :meth:`prinet.train.typed_box.TypedBox.flight_shifts`), and how many times the run's
+#: sigma along the ray each is off (E,) (:meth:`prinet.train.typed_box.TypedBox.radial_scale`).
+BoxAnswer = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool], tuple[np.ndarray, np.ndarray]]
+#: ``bearing(positions, radial_scale)``: the covariances (M, 3, 3) of estimates ``positions`` (M, 3) without a
+#: LiDAR point, their sigma along the ray times ``radial_scale`` (M,).
+Bearing = Callable[[np.ndarray, np.ndarray], np.ndarray]
 #: How far (s) from every frame with a LiDAR point a frame without one must be to enter the track: its image-only
 #: error is biased per flight, so near LiDAR frames the track does better bridging them. One value for both
 #: modes, chosen on the validation flights of a held-out scenario (bench/instants.py --split val; docs/accuracy.md,
@@ -295,13 +297,16 @@ def _answer_sequence(
     n = len(query_t)
     order = np.argsort(t_f, kind="stable")
     t_f, pos_f, sig_f, empty_f = t_f[order], pos_f[order], sig_f[order], empty_f[order]
+    scale_f = np.ones(
+        len(t_f)
+    )  # each frame's sigma along its ray over the run's (a box line's answer: its own)
     size = () if sizes is None else (sizes[0][order], sizes[1])
     crop = None if class_probs is None or class_probs[2] is None else class_probs[2][order]
     if box_answer is not None and class_probs is not None and empty_f.any():
         decided = _frame_classes(mode, empty_f, class_probs[0][order], *size, crop)
         ids = np.asarray(class_probs[1], np.int64)[decided]
         pos_f = pos_f.copy()
-        pos_f[empty_f] = box_answer(order, pos_f, ids, ~empty_f, mode == "causal")
+        pos_f[empty_f], scale_f[empty_f] = box_answer(order, pos_f, ids, ~empty_f, mode == "causal")
     at = same_instant(t_f, query_t)  # the frame answering each query
     has = at >= 0
     frame_pos = np.full((n, 3), np.nan)
@@ -331,8 +336,9 @@ def _answer_sequence(
         if bearing is not None:  # the frames without a point the track left out: their bearing
             rows = np.flatnonzero(has & empty & np.isfinite(pos).all(axis=1))
             rows = rows[~use[at[rows]]]
+            cov = bearing(frame_pos[rows], scale_f[at[rows]])
             pos[rows], sig[rows], turned_away = _with_bearing(
-                pos[rows], sig[rows], frame_pos[rows], bearing(frame_pos[rows]), config.gate_chi2
+                pos[rows], sig[rows], frame_pos[rows], cov, config.gate_chi2
             )
             gated[rows] |= turned_away
     pos, sig, source = np.array(pos, np.float64), np.array(sig, np.float64), np.asarray(source, object)

@@ -195,7 +195,10 @@ class TypedBox:
     docstring; ``None``: no shift). With ``network_var`` (3,), each view's trust is its own, the shifted line's
     variance there over the sum of it and ``network_var`` (:meth:`weights`; the network's variance per axis in
     the line's log-depth units, fitted as the trust is): a view between frames with a point keeps to the line, one
-    deep in a gap, or of a flight no point has seen, leans towards the network."""
+    deep in a gap, or of a flight no point has seen, leans towards the network. ``reference_var``: the median
+    variance of the answer so blended along the range (:meth:`blended_var`) over the views the trust was fitted on,
+    the views the run's sigma along the ray is calibrated on; a view's sigma along its ray is that sigma times
+    :meth:`radial_scale`."""
 
     classes: tuple[int, ...]
     coef: np.ndarray
@@ -203,6 +206,7 @@ class TypedBox:
     trust: np.ndarray = field(default_factory=lambda: np.zeros(3))
     residuals: FlightResiduals | None = None
     network_var: np.ndarray | None = None
+    reference_var: float | None = None
 
     def log_depth(self, size_px: np.ndarray, class_ids: np.ndarray) -> np.ndarray:
         """The type's line ``a + b log size_px``: the log depth of boxes ``size_px`` (N,). Shapes: -> (N,)."""
@@ -262,6 +266,21 @@ class TypedBox:
             return np.broadcast_to(self.trust, (n, 3))
         line_var = np.asarray(line_var, np.float64)[:, None]
         return line_var / (line_var + self.network_var)
+
+    def blended_var(self, line_var: np.ndarray) -> np.ndarray:
+        """The variance in log depth of each view's answer along the range (the rect frame's z): the line's
+        ``line_var`` and the network's ``network_var`` blended by :meth:`weights`, ``L V / (L + V)``, the variance of
+        the best mix of two independent estimates. Shapes: (n,) -> (n,)."""
+        line_var, v = np.asarray(line_var, np.float64), float(self.network_var[2])
+        return line_var * v / (line_var + v)
+
+    def radial_scale(self, line_var: np.ndarray | None, n: int) -> np.ndarray:
+        """How many times its run's sigma along the ray each of ``n`` views' answers is off: ``sqrt(blended_var /
+        reference_var)``, above 1 deep in a gap (the line forgets its flight's measured frames), below it between
+        them; 1 without ``line_var``, ``network_var`` or ``reference_var``. Shapes: (n,) or None -> (n,)."""
+        if line_var is None or self.network_var is None or self.reference_var is None:
+            return np.ones(n)
+        return np.sqrt(self.blended_var(line_var) / self.reference_var)
 
     def _coef(self, class_ids: np.ndarray) -> np.ndarray:
         """(N, 2): each sample's line, the generic one for an id not among ``classes``."""
@@ -331,7 +350,8 @@ class TypedBox:
     ) -> TypedBox:
         """Set ``trust`` to ``argmin_t ||y - (box + t (network - box))||^2`` per rect axis, clamped to [0, 1]
         (``box`` shifted by each flight's ``shift``, (N,)); with each view's ``line_var`` (N,) also
-        ``network_var``, the same least squares over each view's own trust (:meth:`weights`)."""
+        ``network_var``, the same least squares over each view's own trust (:meth:`weights`), and
+        ``reference_var``, the median :meth:`blended_var` of these views."""
         if len(bbox) == 0:
             raise ValueError("typed box: no validation sample to fit its trust on")
         box = self.rect_position(bbox, class_ids, camera, shift)
@@ -339,12 +359,13 @@ class TypedBox:
         y = transform_points(rect_from_lidar, np.asarray(target_lidar, np.float64))
         step, miss = network - box, y - box
         self.trust = np.clip((step * miss).sum(0) / np.maximum((step**2).sum(0), 1e-12), 0.0, 1.0)
-        self.network_var = None
+        self.network_var = self.reference_var = None
         if line_var is not None:
             line_var = np.asarray(line_var, np.float64)
             self.network_var = np.array(
                 [_fit_network_var(line_var, step[:, a], miss[:, a]) for a in range(3)]
             )
+            self.reference_var = float(np.median(self.blended_var(line_var)))
         return self
 
     def to_dict(self) -> dict:
@@ -357,6 +378,7 @@ class TypedBox:
             }
             | ({} if self.residuals is None else {"residuals": self.residuals.to_dict()})
             | ({} if self.network_var is None else {"network_var": np.asarray(self.network_var).tolist()})
+            | ({} if self.reference_var is None else {"reference_var": self.reference_var})
         )
 
     @classmethod
@@ -393,6 +415,11 @@ class TypedBox:
                 raise ValueError(
                     f"{where}: network_var: expected 3 finite numbers > 0, found {d['network_var']}"
                 )
+        ref = d.get("reference_var")
+        if ref is not None:
+            if not (isinstance(ref, (int, float)) and np.isfinite(ref) and ref > 0):
+                raise ValueError(f"{where}: reference_var: expected a finite number > 0, found {ref}")
+            out.reference_var = float(ref)
         return out
 
 

@@ -109,9 +109,11 @@ class SigmaTable:
             out[mask] = table[b[mask]]
         return out.astype(np.float32)
 
-    def ray_cov(self, pos: np.ndarray) -> np.ndarray:
+    def ray_cov(self, pos: np.ndarray, radial_scale: np.ndarray | None = None) -> np.ndarray:
         """The covariance [m^2] of estimates ``pos`` (B, 3) without a LiDAR point: ``radial^2 u u^T + lateral^2
-        (I - u u^T)``, ``u`` the unit ray from the camera through each (:class:`RaySigma`). Shapes: -> (B, 3, 3)."""
+        (I - u u^T)``, ``u`` the unit ray from the camera through each (:class:`RaySigma`), ``radial`` times each
+        one's ``radial_scale`` (B,) where given (:meth:`prinet.train.typed_box.TypedBox.radial_scale`). Shapes:
+        -> (B, 3, 3)."""
         if self.ray is None:
             raise ValueError(f"sigma table {self.source!r}: no sigma along the ray (calibrated before it)")
         pos = np.asarray(pos, np.float64).reshape(-1, 3)
@@ -119,6 +121,8 @@ class SigmaTable:
         u = _unit_rays(pos, self.ray.centre_m)
         uu = u[:, :, None] * u[:, None, :]
         radial, lateral = np.asarray(self.ray.radial_m)[b], np.asarray(self.ray.lateral_m)[b]
+        if radial_scale is not None:
+            radial = radial * np.asarray(radial_scale, np.float64).reshape(-1)
         return radial[:, None, None] ** 2 * uu + lateral[:, None, None] ** 2 * (np.eye(3) - uu)
 
     def to_dict(self) -> dict:
