@@ -150,7 +150,9 @@ def test_a_view_s_sigma_along_its_ray_follows_its_blended_variance():
     assert fit.reference_var == pytest.approx(np.median(line_var * v / (line_var + v)))
     scale = fit.radial_scale(line_var, len(ids))
     np.testing.assert_allclose(scale, np.sqrt(fit.blended_var(line_var) / fit.reference_var))
-    assert np.median(scale) == pytest.approx(1.0, rel=1e-3) and np.all(np.diff(scale[np.argsort(line_var)]) >= 0)
+    assert np.median(scale) == pytest.approx(1.0, rel=1e-3) and np.all(
+        np.diff(scale[np.argsort(line_var)]) >= 0
+    )
     # the file keeps it; without it, or without a view's variance, the run's own sigma (a scale of 1)
     back = TypedBox.from_dict(fit.to_dict(), "here")
     np.testing.assert_array_equal(back.radial_scale(line_var, len(ids)), scale)

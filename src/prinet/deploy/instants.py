@@ -297,9 +297,7 @@ def _answer_sequence(
     n = len(query_t)
     order = np.argsort(t_f, kind="stable")
     t_f, pos_f, sig_f, empty_f = t_f[order], pos_f[order], sig_f[order], empty_f[order]
-    scale_f = np.ones(
-        len(t_f)
-    )  # each frame's sigma along its ray over the run's (a box line's answer: its own)
+    scale_f = np.ones(len(t_f))  # each frame's sigma along its ray over the run's (a box line's: its own)
     size = () if sizes is None else (sizes[0][order], sizes[1])
     crop = None if class_probs is None or class_probs[2] is None else class_probs[2][order]
     if box_answer is not None and class_probs is not None and empty_f.any():
