@@ -143,8 +143,9 @@ def test_predict_and_evaluate_shift_a_flights_line_alike(deploy_run, tmp_path):
     import json
 
     from prinet.cli import main
+    from prinet.train.flight_residuals import FlightResiduals
     from prinet.train.records import read_run_record
-    from prinet.train.typed_box import FORMAT, VERSION, FlightResiduals, run_typed_box
+    from prinet.train.typed_box import FORMAT, VERSION, run_typed_box
 
     classes = read_run_record(deploy_run.run).model.config.classes
     box = run_typed_box(deploy_run.run, classes)
