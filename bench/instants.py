@@ -1,6 +1,7 @@
 """Every labelled instant of a trained run's test flights: the frames alone against the tracks (offline smoothing,
 online filter; constant velocity, constant acceleration), by gap to the nearest frame, by sigma strategy; the
-per-frame sigma's calibration (each frame's answer as the client gives it against its sigma); the tracker's cost per frame against the edge's.
+per-frame sigma's calibration (each frame's answer as the client gives it, against its sigma); the tracker's cost
+per frame against the edge's.
 
 The frames go through the model once (``run_predict``, every paired frame, the no-point ones too); each answer is
 scored against every label as ``prinet score`` does (an unanswered label takes the nearest answer). Beside the
@@ -224,9 +225,8 @@ def main() -> None:
         )
     labelled = np.isfinite(result.targets).all(axis=1)
     parts = (("all", np.ones(len(pos), bool)), ("with_points", ~empty), ("no_points", empty))
-    answered = frame_answers(
-        result, cues
-    )  # each frame as the client answers it (an empty view by its box line)
+    # each frame as the client answers it (an empty view: its box line)
+    answered = frame_answers(result, cues)
     cal = {
         f"{how} {part}": coverage(
             answered[labelled & mask], result.targets[labelled & mask], s_[labelled & mask]

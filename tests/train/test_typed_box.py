@@ -131,9 +131,15 @@ def test_each_view_s_trust_follows_its_line_s_variance():
     # a flight's line: sure between frames with a point, the whole prior where none informs it
     lines = TypedBox(box.classes, box.coef, box.generic, residuals=FlightResiduals(0.02, 0.05, 1.0, 0.01))
     t = np.arange(6) * 0.1
-    var = lines.line_variance(np.array([0, 0, 0, 1, 1, 1]), t, np.array([1, 0, 1, 0, 0, 0], bool))
+    groups, seen, ids6, ones = (
+        np.array([0, 0, 0, 1, 1, 1]),
+        np.array([1, 0, 1, 0, 0, 0], bool),
+        np.zeros(6),
+        np.ones(6),
+    )
+    _, var = lines.flight_line(groups, t, seen, ids6, ones, ones)
     assert var[1] < 0.25 * var[3] and var[3] == pytest.approx(0.02**2 + 0.05**2 + 0.01**2)
-    assert box.line_variance(np.zeros(6), t, np.ones(6, bool)) is None
+    assert box.flight_line(groups, t, seen, ids6, ones, ones)[1] is None
 
 
 def test_a_view_s_sigma_along_its_ray_follows_its_blended_variance():
@@ -206,21 +212,24 @@ def test_a_flights_frames_with_a_point_shift_its_line():
     delta = np.array([0.0, 0.05, 0.0, 0.05, 0.0, -0.03, -0.03])
     depth = np.exp(box.log_depth(size_px, ids) + delta)
     depth[~seen] = np.nan  # never read
-    shift = box.flight_shifts(groups, t, seen, ids, size_px, depth)
+    shift = box.flight_line(groups, t, seen, ids, size_px, depth)[0]
     np.testing.assert_allclose(shift, [0.1 / 4, 0.05 / 3, 0.1 / 4, 0.05 / 3, -0.06 / 4, -0.03 / 3, -0.03 / 3])
-    online = box.flight_shifts(groups, t, seen, ids, size_px, depth, cumulative=True)
+    online = box.flight_line(groups, t, seen, ids, size_px, depth, cumulative=True)[0]
     np.testing.assert_allclose(online, [0.0, 0.0, 0.05 / 3, 0.05 / 3, 0.0, 0.0, -0.03 / 3])
-    assert not box.flight_shifts(groups, t, np.zeros(7, bool), ids, size_px, depth).any()
+    assert not box.flight_line(groups, t, np.zeros(7, bool), ids, size_px, depth)[0].any()
     # a row decided as another type measures the same frames against that type's line
     other = ids.copy()
     other[2] = 2
     rows = [1, 3]
     expected = (np.log(depth[rows]) - box.log_depth(size_px[rows], np.full(2, 2))).sum() / (2 + 2.0)
-    assert box.flight_shifts(groups, t, seen, other, size_px, depth)[2] == pytest.approx(expected)
+    assert box.flight_line(groups, t, seen, other, size_px, depth)[0][2] == pytest.approx(expected)
     # a drifting residual: each row's shift is the process' prediction of its own line's residuals
     drift = TypedBox(box.classes, box.coef, box.generic, residuals=FlightResiduals(0.02, 0.05, 0.5, 0.01))
     for cumulative in (False, True):
-        got = drift.flight_shifts(groups, t, seen, other, size_px, depth, cumulative)
+        got, var = drift.flight_line(groups, t, seen, other, size_px, depth, cumulative)
+        for g in (0, 1):  # the same solve gives each flight's variance
+            rows = groups == g
+            np.testing.assert_allclose(var[rows], drift.residuals.variance(t[rows], seen[rows], cumulative))
         for i in range(7):
             rows = np.flatnonzero(groups == groups[i])
             resid = np.where(
@@ -228,9 +237,9 @@ def test_a_flights_frames_with_a_point_shift_its_line():
             )
             expected = drift.residuals.predict(t[rows], seen[rows], resid[rows, None], cumulative)[:, 0]
             assert got[i] == pytest.approx(expected[rows == i][0], abs=1e-12)
-    assert not np.allclose(drift.flight_shifts(groups, t, seen, ids, size_px, depth), shift)
+    assert not np.allclose(drift.flight_line(groups, t, seen, ids, size_px, depth)[0], shift)
     old = TypedBox(box.classes, box.coef, box.generic)  # a file from before the shift
-    assert not old.flight_shifts(groups, t, seen, ids, size_px, depth).any()
+    assert not old.flight_line(groups, t, seen, ids, size_px, depth)[0].any()
     # the shift moves the answer along the ray, by exp(shift) in depth
     bbox = np.zeros((7, 8))
     bbox[:, 4:6], bbox[:, 6], bbox[:, 7] = 0.5, size_px / CAMERA.width, size_px / CAMERA.height

@@ -58,10 +58,9 @@ def client_cues(result, deployment, class_from: str = "size") -> dict:
         def box_answer(rows, positions, class_ids, seen, cumulative: bool) -> tuple[np.ndarray, np.ndarray]:
             depth = transform_points(rect_from_lidar, positions)[:, 2]
             groups = np.zeros(len(rows), np.int64)  # one flight
-            shift = typed.flight_shifts(
+            shift, line_var = typed.flight_line(
                 groups, times[rows], seen, class_ids, size_px[rows], depth, cumulative
             )
-            line_var = typed.line_variance(groups, times[rows], seen, cumulative)
             e = ~seen
             line_var = None if line_var is None else line_var[e]
             rect = typed.centre_position(centre[rows][e], size_px[rows][e], class_ids[e], camera, shift[e])

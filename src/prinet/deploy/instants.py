@@ -57,7 +57,7 @@ SOURCES = ("frame", "track", "extrapolated", "none")
 #: ``box_answer(rows, positions, class_ids, seen, cumulative)``: the answers (E, 3) of the E frames among one
 #: flight's ``rows`` (M,, in time order) whose depth views are empty (``~seen``), from the network's ``positions``
 #: (M, 3), the decided ``class_ids`` (M,) and the flight's shift measured on its frames with a point (``cumulative``:
-#: on those up to each frame; :meth:`prinet.train.typed_box.TypedBox.flight_shifts`), and how many times the run's
+#: on those up to each frame; :meth:`prinet.train.typed_box.TypedBox.flight_line`), and how many times the run's
 #: sigma along the ray each is off (E,) (:meth:`prinet.train.typed_box.TypedBox.radial_scale`).
 BoxAnswer = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool], tuple[np.ndarray, np.ndarray]]
 #: ``bearing(positions, radial_scale)``: the covariances (M, 3, 3) of estimates ``positions`` (M, 3) without a

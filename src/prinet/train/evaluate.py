@@ -362,7 +362,7 @@ def typed_answers(
     """A run's positions ``pred_lidar`` of samples ``indices`` with those of its ``empty`` views (no LiDAR point
     left) answered by their flight's box line (``box``, the run's :func:`~prinet.train.typed_box.run_typed_box`),
     the flight's class decided as :func:`deployed_classes` does, the line shifted by what the flight's views with
-    a point measured (:meth:`~prinet.train.typed_box.TypedBox.flight_shifts`). With ``image_only`` (N, 3), the
+    a point measured (:meth:`~prinet.train.typed_box.TypedBox.flight_line`). With ``image_only`` (N, 3), the
     network's answers with every depth view emptied, every view is answered so, from those (the classes and
     shifts still from ``pred_lidar``'s views with a point). Shapes: (N, 3) -> (N, 3)."""
     out = np.array(pred_lidar, np.float64)
@@ -376,8 +376,7 @@ def typed_answers(
     camera, rect_from_lidar = cache.rectified_left, cache.rect_from_lidar
     depth = transform_points(rect_from_lidar, out)[:, 2]
     seqs, t = cache.sequences[indices], cache.t[indices]
-    shift = box.flight_shifts(seqs, t, ~empty, flight, box_size_px(bbox, camera), depth)
-    line_var = box.line_variance(seqs, t, ~empty)
+    shift, line_var = box.flight_line(seqs, t, ~empty, flight, box_size_px(bbox, camera), depth)
     network = out if image_only is None else np.asarray(image_only, np.float64)
     out[rows] = box.answer(
         network[rows], bbox[rows], flight[rows], camera, rect_from_lidar, shift[rows],

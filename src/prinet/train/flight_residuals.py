@@ -56,19 +56,19 @@ class FlightResiduals:
         """The mean of each row's residual given the ``seen`` rows' ``y`` (each column a signal; the prediction is
         linear in it), the row's own left out; ``cumulative``: from the seen rows before it alone (rows in time
         order). 0 where none informs it. Shapes: t, seen (N,); y (N, K) -> (N, K)."""
-        return self._conditional(t, seen, np.asarray(y, np.float64), cumulative)[0]
+        return self.conditional(t, seen, y, cumulative)[0]
 
     def variance(self, t: np.ndarray, seen: np.ndarray, cumulative: bool = False) -> np.ndarray:
         """The variance of each row's residual about :meth:`predict`'s mean (its own frame's part in): how far a
         line shifted so is to be trusted, small between measured frames, the whole prior where none informs it.
         Shapes: t, seen (N,) -> (N,)."""
-        return self._conditional(t, seen, np.zeros((len(t), 0)), cumulative)[1]
+        return self.conditional(t, seen, np.zeros((len(t), 0)), cumulative)[1]
 
-    def _conditional(
-        self, t: np.ndarray, seen: np.ndarray, y: np.ndarray, cumulative: bool
+    def conditional(
+        self, t: np.ndarray, seen: np.ndarray, y: np.ndarray, cumulative: bool = False
     ) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`predict`'s mean (N, K) and :meth:`variance`'s (N,)."""
-        t, seen = np.asarray(t, np.float64), np.asarray(seen, bool)
+        """:meth:`predict`'s mean (N, K) and :meth:`variance`'s (N,), from one solve."""
+        t, seen, y = np.asarray(t, np.float64), np.asarray(seen, bool), np.asarray(y, np.float64)
         if cumulative:
             return self._filtered(t, seen, y)
         out = np.zeros(y.shape)
@@ -87,7 +87,7 @@ class FlightResiduals:
         return out, var
 
     def _filtered(self, t: np.ndarray, seen: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`_conditional` from the rows before each (``cumulative``): the Kalman filter of the process'
+        """:meth:`conditional` from the rows before each (``cumulative``): the Kalman filter of the process'
         state (the offset, the drift), whose prediction before each row's own update is that row's; O(N), exactly
         the Gaussian conditional of :meth:`predict` offline."""
         if np.any(np.diff(t) < 0):

@@ -18,7 +18,7 @@ Where the flight's other frames hold LiDAR points they measured it: :class:`~pri
 as a Gaussian process in time (a flight's offset, a part that decays as ``exp(-dt / tau_s)``, each frame's own),
 fitted by maximum likelihood on the training flights, and its prediction from the frames with a point (their
 estimate's depth against the line at their box's size) shifts the line in log depth for the frames without one
-(:meth:`TypedBox.flight_shifts`). A view emptied between frames that hold points is thus read near their depth;
+(:meth:`TypedBox.flight_line`). A view emptied between frames that hold points is thus read near their depth;
 one deep in a gap, by the flight's mean. A file from before it holds ``flight_k`` (the offset alone: the mean
 residual shrunk by ``n / (n + flight_k)``, which the process reproduces exactly); one older still, no shift.
 The process also says how sure the shift is at each view (:meth:`FlightResiduals.variance`), so each view moves
@@ -83,7 +83,7 @@ class TypedBox:
         a, b = self._coef(class_ids).T
         return a + b * np.log(np.asarray(size_px, np.float64))
 
-    def flight_shifts(
+    def flight_line(
         self,
         groups: np.ndarray,
         t: np.ndarray,
@@ -92,16 +92,17 @@ class TypedBox:
         size_px: np.ndarray,
         depth: np.ndarray,
         cumulative: bool = False,
-    ) -> np.ndarray:
-        """Each row's flight shift in log depth: the ``residuals``' prediction (:meth:`FlightResiduals.predict`)
-        of its line's residual from the other rows of its group (flight) at times ``t`` that are ``seen`` (a LiDAR
-        point; ``depth`` (N,) their estimate's depth, rect frame), against the line of the row's own class (a
-        causal client's decision may change along the flight); ``cumulative``: from those before it (rows in time
-        order), as a causal client knows them. 0 without ``residuals`` or such a row. Shapes: groups, t, seen,
-        class_ids, size_px, depth (N,) -> (N,)."""
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Each row's flight shift in log depth and its variance, from one conditional of the ``residuals``
+        (:meth:`FlightResiduals.conditional`) per group (flight): the prediction of the row's line residual from
+        the other rows of its flight at times ``t`` that are ``seen`` (a LiDAR point; ``depth`` (N,) their
+        estimate's depth, rect frame), against the line of the row's own class (a causal client's decision may
+        change along the flight); ``cumulative``: from those before it (rows in time order), as a causal client
+        knows them. The shift is 0 where no such row informs it; without ``residuals`` it is 0 and the variance
+        ``None``. Shapes: groups, t, seen, class_ids, size_px, depth (N,) -> (N,), (N,) or None."""
         out = np.zeros(len(seen))
-        if self.residuals is None or not np.any(seen):
-            return out
+        if self.residuals is None:
+            return out, None
         seen, groups, t = np.asarray(seen, bool), np.asarray(groups), np.asarray(t, np.float64)
         # given the line, a residual is linear in (1, log depth, log size): predict those, apply each row's line
         signals = np.zeros((len(seen), 3))
@@ -109,25 +110,13 @@ class TypedBox:
         signals[seen, 1] = np.log(np.maximum(np.asarray(depth, np.float64)[seen], 1e-3))
         signals[seen, 2] = np.log(np.asarray(size_px, np.float64)[seen])
         a, b = self._coef(class_ids).T  # each row's own line
+        var = np.empty(len(seen))
         for g in np.unique(groups):
             rows = np.flatnonzero(groups == g)
-            ones, log_d, log_s = self.residuals.predict(t[rows], seen[rows], signals[rows], cumulative).T
+            mean, var[rows] = self.residuals.conditional(t[rows], seen[rows], signals[rows], cumulative)
+            ones, log_d, log_s = mean.T
             out[rows] = log_d - a[rows] * ones - b[rows] * log_s
-        return out
-
-    def line_variance(
-        self, groups: np.ndarray, t: np.ndarray, seen: np.ndarray, cumulative: bool = False
-    ) -> np.ndarray | None:
-        """The variance of each row's shifted line in log depth (:meth:`FlightResiduals.variance` per group, as
-        :meth:`flight_shifts` predicts it); ``None`` without ``residuals``. Shapes: (N,) -> (N,)."""
-        if self.residuals is None:
-            return None
-        groups, t, seen = np.asarray(groups), np.asarray(t, np.float64), np.asarray(seen, bool)
-        out = np.empty(len(seen))
-        for g in np.unique(groups):
-            rows = np.flatnonzero(groups == g)
-            out[rows] = self.residuals.variance(t[rows], seen[rows], cumulative)
-        return out
+        return out, var
 
     def weights(self, line_var: np.ndarray | None, n: int) -> np.ndarray:
         """The trust of each of ``n`` views, (n, 3): ``line_var / (line_var + network_var)`` per axis with both,
@@ -367,8 +356,7 @@ def run_typed_box(
         seen = cache.column("n_points")[val] > 0
         size_px = box_size_px(rows["bbox"], camera)
         groups, t = cache.sequences[val], cache.t[val]
-        shift = box.flight_shifts(groups, t, seen, ids, size_px, depth)
-        line_var = box.line_variance(groups, t, seen)
+        shift, line_var = box.flight_line(groups, t, seen, ids, size_px, depth)
         box.fit_trust(network, rows["bbox"], ids, rows["target"], camera, rect_from_lidar, shift, line_var)
     write_json(path, {"format": FORMAT, "version": VERSION, "source": str(cache.root), **box.to_dict()})
     return box
