@@ -41,7 +41,7 @@ def test_a_drifting_residual_is_predicted_from_the_flight_s_other_frames():
     y = rng.normal(size=(23, 2))
     prior = model.flight**2 + model.local**2 + model.frame**2
     for cumulative in (False, True):
-        got, var = model.predict(t, seen, y, cumulative), model.variance(t, seen, cumulative)
+        got, var = model.conditional(t, seen, y, cumulative)
         for i in range(23):
             others = np.flatnonzero(seen & (np.arange(23) != i) & ((np.arange(23) < i) | (not cumulative)))
             if len(others) == 0:
@@ -54,9 +54,9 @@ def test_a_drifting_residual_is_predicted_from_the_flight_s_other_frames():
             np.testing.assert_allclose(got[i], expected[0], rtol=1e-6, atol=1e-9)
             assert var[i] == pytest.approx(prior - (k @ np.linalg.solve(c, k.T))[0, 0], rel=1e-6)
     with pytest.raises(ValueError, match="time order"):
-        model.predict(t[::-1], seen, y, cumulative=True)
+        model.conditional(t[::-1], seen, y, cumulative=True)
     k = 2.0
-    got = FlightResiduals.shrinkage(k).predict(t, seen, y[:, :1])[:, 0]
+    got = FlightResiduals.shrinkage(k).conditional(t, seen, y[:, :1])[0][:, 0]
     n = seen.sum() - seen  # the other measured frames
     np.testing.assert_allclose(got, (y[seen, 0].sum() - np.where(seen, y[:, 0], 0)) / (n + k))
     # a view emptied between measured frames: the drift reads it far better than the flight's mean does
@@ -66,7 +66,7 @@ def test_a_drifting_residual_is_predicted_from_the_flight_s_other_frames():
         rows = groups == g
         known = np.ones(30, bool)
         known[15] = False
-        near += (model.predict(times[rows], known, resid[rows, None])[15, 0] - resid[rows][15]) ** 2
+        near += (model.conditional(times[rows], known, resid[rows, None])[0][15, 0] - resid[rows][15]) ** 2
         mean = FlightResiduals.shrinkage((model.frame**2 + model.local**2) / model.flight**2)
-        far += (mean.predict(times[rows], known, resid[rows, None])[15, 0] - resid[rows][15]) ** 2
+        far += (mean.conditional(times[rows], known, resid[rows, None])[0][15, 0] - resid[rows][15]) ** 2
     assert near < 0.6 * far

@@ -225,17 +225,20 @@ def test_a_flights_frames_with_a_point_shift_its_line():
     assert box.flight_line(groups, t, seen, other, size_px, depth)[0][2] == pytest.approx(expected)
     # a drifting residual: each row's shift is the process' prediction of its own line's residuals
     drift = TypedBox(box.classes, box.coef, box.generic, residuals=FlightResiduals(0.02, 0.05, 0.5, 0.01))
+    resid_none = np.zeros((len(t), 0))  # no signal: the variance alone
     for cumulative in (False, True):
         got, var = drift.flight_line(groups, t, seen, other, size_px, depth, cumulative)
         for g in (0, 1):  # the same solve gives each flight's variance
             rows = groups == g
-            np.testing.assert_allclose(var[rows], drift.residuals.variance(t[rows], seen[rows], cumulative))
+            _, expected_var = drift.residuals.conditional(t[rows], seen[rows], resid_none[rows], cumulative)
+            np.testing.assert_allclose(var[rows], expected_var)
         for i in range(7):
             rows = np.flatnonzero(groups == groups[i])
             resid = np.where(
                 seen, np.log(np.where(seen, depth, 1.0)) - box.log_depth(size_px, np.full(7, other[i])), 0
             )
-            expected = drift.residuals.predict(t[rows], seen[rows], resid[rows, None], cumulative)[:, 0]
+            mean, _ = drift.residuals.conditional(t[rows], seen[rows], resid[rows, None], cumulative)
+            expected = mean[:, 0]
             assert got[i] == pytest.approx(expected[rows == i][0], abs=1e-12)
     assert not np.allclose(drift.flight_line(groups, t, seen, ids, size_px, depth)[0], shift)
     old = TypedBox(box.classes, box.coef, box.generic)  # a file from before the shift

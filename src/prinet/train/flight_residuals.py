@@ -28,7 +28,7 @@ FIT_PIECE = 256
 class FlightResiduals:
     """The line's log-depth residuals along a flight, a Gaussian process in time ``t`` (s): a flight's offset (sd
     ``flight``), a part correlated as ``exp(-|dt| / tau_s)`` (sd ``local``), each frame's own (sd ``frame``).
-    Its prediction at a frame from the flight's other measured frames is :meth:`predict`."""
+    Its conditional at a frame from the flight's other measured frames is :meth:`conditional`."""
 
     flight: float
     local: float
@@ -52,22 +52,14 @@ class FlightResiduals:
         c = self.cov(t, t)
         return c + (self.frame**2 + 1e-9 * (self.flight**2 + self.local**2 + 1e-6)) * np.eye(len(t))
 
-    def predict(self, t: np.ndarray, seen: np.ndarray, y: np.ndarray, cumulative: bool = False) -> np.ndarray:
-        """The mean of each row's residual given the ``seen`` rows' ``y`` (each column a signal; the prediction is
-        linear in it), the row's own left out; ``cumulative``: from the seen rows before it alone (rows in time
-        order). 0 where none informs it. Shapes: t, seen (N,); y (N, K) -> (N, K)."""
-        return self.conditional(t, seen, y, cumulative)[0]
-
-    def variance(self, t: np.ndarray, seen: np.ndarray, cumulative: bool = False) -> np.ndarray:
-        """The variance of each row's residual about :meth:`predict`'s mean (its own frame's part in): how far a
-        line shifted so is to be trusted, small between measured frames, the whole prior where none informs it.
-        Shapes: t, seen (N,) -> (N,)."""
-        return self.conditional(t, seen, np.zeros((len(t), 0)), cumulative)[1]
-
     def conditional(
         self, t: np.ndarray, seen: np.ndarray, y: np.ndarray, cumulative: bool = False
     ) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`predict`'s mean (N, K) and :meth:`variance`'s (N,), from one solve."""
+        """The mean (N, K) of each row's residual given the ``seen`` rows' ``y`` (each column a signal; the mean is
+        linear in it), the row's own left out, and its variance (N,) about that mean (its own frame's part in: how far
+        a line shifted so is to be trusted, small between measured frames, the whole prior where none informs it),
+        from one solve; ``cumulative``: from the seen rows before it alone (rows in time order). The mean is 0 where
+        none informs it. Shapes: t, seen (N,); y (N, K) -> (N, K), (N,)."""
         t, seen, y = np.asarray(t, np.float64), np.asarray(seen, bool), np.asarray(y, np.float64)
         if cumulative:
             return self._filtered(t, seen, y)
@@ -89,7 +81,7 @@ class FlightResiduals:
     def _filtered(self, t: np.ndarray, seen: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`conditional` from the rows before each (``cumulative``): the Kalman filter of the process'
         state (the offset, the drift), whose prediction before each row's own update is that row's; O(N), exactly
-        the Gaussian conditional of :meth:`predict` offline."""
+        the Gaussian conditional of the offline case."""
         if np.any(np.diff(t) < 0):
             raise ValueError("a causal flight shift needs its rows in time order")
         out, var = np.zeros(y.shape), np.zeros(len(t))

@@ -21,7 +21,7 @@ estimate's depth against the line at their box's size) shifts the line in log de
 (:meth:`TypedBox.flight_line`). A view emptied between frames that hold points is thus read near their depth;
 one deep in a gap, by the flight's mean. A file from before it holds ``flight_k`` (the offset alone: the mean
 residual shrunk by ``n / (n + flight_k)``, which the process reproduces exactly); one older still, no shift.
-The process also says how sure the shift is at each view (:meth:`FlightResiduals.variance`), so each view moves
+The process also says how sure the shift is at each view (:meth:`FlightResiduals.conditional`), so each view moves
 towards the network by its own trust, ``L / (L + V)`` of that variance ``L`` and the network's ``V`` (fitted on the
 validation flights beside the constant trust, which a file without ``V`` keeps), and carries its own sigma along
 the ray into the tracks (:meth:`TypedBox.radial_scale`).
