@@ -279,9 +279,8 @@ def test_an_empty_frame_is_answered_by_its_flights_box_line_with_the_class_decid
         np.testing.assert_array_equal(positions, pos[rows])  # the flight's every frame, for its shift
         np.testing.assert_array_equal(seen, ~np.asarray([frames[i].empty for i in rows]))
         assert cumulative == (mode == "causal")  # online: the shift of the frames up to each
-        return 100.0 + rows[~seen][:, None] + np.zeros((1, 3)), np.ones(
-            (~seen).sum()
-        )  # a mark: 100 + its row
+        mark = 100.0 + rows[~seen][:, None] + np.zeros((1, 3))  # a mark: 100 + the frame's row
+        return mark, np.ones(len(mark))
 
     def answers(mode):
         calls.clear()
